@@ -1,0 +1,27 @@
+"""Array-namespace dispatch: one physics for JAX (simulator) and NumPy (rig, virtual rig)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def namespace(*xs):
+    """Return ``jax.numpy`` if any argument is a JAX array or tracer, else ``numpy``.
+
+    Python scalars and NumPy arrays select NumPy, so the rig's float64 path never
+    touches JAX at run time.
+    """
+    for x in xs:
+        if type(x).__module__.startswith("jax") or _is_jax(x):
+            import jax.numpy as jnp
+
+            return jnp
+    return np
+
+
+def _is_jax(x) -> bool:
+    try:
+        import jax
+    except ImportError:  # pragma: no cover - jax is a hard dependency
+        return False
+    return isinstance(x, jax.Array | jax.core.Tracer)

@@ -1,0 +1,6 @@
+import jax
+
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_numpy_dtype_promotion", "strict")
+
+import mpajax  # noqa: E402,F401  (after the config, as a user script would)

@@ -1,0 +1,89 @@
+"""`mpajax simulate`: the design.md section 3 contract and its error paths."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from mpajax.cli import main
+
+ARRAYS = ("t", "theta", "theta_dot", "phi1", "phi2", "p1", "p2", "f1", "f2")
+PARAM_KEYS = ("l0 m g l1 l2 l3 lw1 lw2 I L0 D0 b n Vr C1 C2 L_tilde S1 S2 S3 S4 gamma A omega sigma phi0 "
+              "tension_model slack").split()
+
+
+def test_npz_contract_and_plot(tmp_path, capsys):
+    out, png = tmp_path / "run.npz", tmp_path / "run.png"
+    assert main(["simulate", "--preset", "fig5", "--t-final", "2", "--out", str(out), "--plot", str(png)]) == 0
+    z = np.load(out)
+    for k in ARRAYS:
+        assert z[k].ndim == 1 and z[k].shape == z["t"].shape and z[k].dtype == np.float64
+    assert z["t"][-1] == pytest.approx(2.0) and z["t"].size == 201
+    params = json.loads(str(z["params_json"]))
+    assert set(PARAM_KEYS) <= set(params)
+    assert params["omega"] == pytest.approx(0.2 * math.pi) and params["sigma"] == -0.075
+    assert params["tension_model"] == "linear" and params["slack"] is False
+    assert png.stat().st_size > 10_000
+    # pressures in [0, 2A], phi1(0) - phi2(0) = phi0
+    assert z["p1"].min() >= 0 and z["p1"].max() <= 2 * params["A"] * (1 + 1e-12)
+    assert z["phi1"][0] - z["phi2"][0] == pytest.approx(math.pi / 2)
+    assert "simulated 2.00 s" in capsys.readouterr().out
+
+
+def test_flags_override_preset_and_negative_values(tmp_path, capsys):
+    for argv in (["--omega", "-0.2pi", "--sigma", "-0.075"], ["--omega=-0.2pi", "--sigma=-0.075"]):
+        out = tmp_path / "neg.npz"
+        assert main(["simulate", *argv, "--phi0", "pi/2", "--t-final", "1", "--A", "60000",
+                     "--tension-model", "conservation", "--slack", "--out", str(out)]) == 0
+        p = json.loads(str(np.load(out)["params_json"]))
+        assert p["omega"] == pytest.approx(-0.2 * math.pi) and p["sigma"] == -0.075 and p["A"] == 60000
+        assert p["tension_model"] == "conservation" and p["slack"] is True
+    assert main(["simulate", "--preset", "exp16", "--sigma", "0.01", "--t-final", "0.5", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["t_end"] == pytest.approx(0.5) and summary["diverged"] is False
+
+
+def test_params_file_round_trip(tmp_path):
+    a, b = tmp_path / "a.npz", tmp_path / "b.npz"
+    assert main(["simulate", "--preset", "fig7", "--gamma", "-250", "--t-final", "0.5", "--out", str(a)]) == 0
+    pj = tmp_path / "p.json"
+    pj.write_text(str(np.load(a)["params_json"]))
+    assert main(["simulate", "--params", str(pj), "--omega", "0.2pi", "--sigma", "-0.17", "--phi0", "pi/2",
+                 "--t-final", "0.5", "--out", str(b)]) == 0
+    np.testing.assert_array_equal(np.load(a)["theta"], np.load(b)["theta"])
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--omega", "abc", "--sigma", "0", "--phi0", "0"], "'abc' is not a number"),
+    (["--preset", "nope"], "invalid choice: 'nope'"),
+    (["--sigma", "0.1"], "give --preset NAME, or all of --omega, --sigma and --phi0"),
+    (["--preset", "fig5", "--A", "-5"], "Controller.A = -5 is out of range"),
+    (["--preset", "fig5", "--gamma", "10"], "gamma <= 0"),
+    (["--preset", "fig5", "--t-final", "-1"], "must be > 0"),
+    (["--preset", "fig5", "--t-final", "0"], "must be > 0"),
+    (["--preset", "fig5", "--tension-model", "hill"], "invalid choice: 'hill'"),
+    (["--preset", "fig5", "--out", "x.txt"], "must end in .npz"),
+    (["--preset", "fig5", "--plot", "x.jpg"], "must end in .png"),
+    (["--preset", "fig5", "--params", "/nonexistent/p.json"], "no such file"),
+    (["--preset", "fig5", "--dt", "100"], "dt"),
+    (["--preset", "fig5", "--bogus"], "unrecognized arguments"),
+])
+def test_bad_input_one_line_exit_2_no_file(argv, needle, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "never.npz"
+    extra = [] if "--out" in argv else ["--out", str(out)]
+    assert main(["simulate", *argv, *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("mpajax: error:") and needle in err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_bad_params_json(tmp_path, capsys):
+    pj = tmp_path / "p.json"
+    pj.write_text("{not json")
+    assert main(["simulate", "--params", str(pj), "--preset", "fig5"]) == 2
+    assert "not valid JSON" in capsys.readouterr().err
+    pj.write_text(json.dumps({"C1": -3}))
+    assert main(["simulate", "--params", str(pj), "--preset", "fig5"]) == 2
+    assert "MPA.C1" in capsys.readouterr().err

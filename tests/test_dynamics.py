@@ -1,0 +1,96 @@
+"""Invariants of the closed loop (Eqs. 1-8)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mpajax as mp
+
+MODELS = ["linear", "conservation"]
+
+
+def params(model="linear", **kw):
+    return mp.Params().replace(tension_model=model, **kw)
+
+
+def random_states(seed, n=25):
+    rng = np.random.default_rng(seed)
+    return rng.uniform([-1.2, -4, -10, -10], [1.2, 4, 10, 10], size=(n, 4))
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("slack", [False, True])
+def test_mirror_symmetry(model, slack):
+    """theta -> -theta with MPA1 <-> MPA2 maps the vector field onto itself."""
+    p = params(model, slack=slack, sigma=-0.12)
+    for y in random_states(0):
+        y = jnp.asarray(y)
+        Sy = jnp.asarray([-y[0], -y[1], y[3], y[2]])
+        F, FS = mp.vector_field(0.0, y, p), mp.vector_field(0.0, Sy, p)
+        np.testing.assert_allclose(np.asarray(FS), np.asarray([-F[0], -F[1], F[3], F[2]]), rtol=1e-12,
+                                   atol=1e-10)
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_numpy_and_jax_vector_fields_agree(model):
+    p = params(model, sigma=0.07)
+    coeffs = tuple(float(c) for c in mp.linear_coefficients(p.mpa))
+    ys = random_states(1)
+    F_np = mp.vector_field(0.0, ys, p, coeffs)
+    assert isinstance(F_np, np.ndarray) and F_np.dtype == np.float64
+    F_j = jax.vmap(lambda y: mp.vector_field(0.0, y, p))(jnp.asarray(ys))
+    np.testing.assert_allclose(F_np, np.asarray(F_j), rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_phi0_zero_stays_synchronous(model):
+    """C5: phi0 = 0 keeps phi1 - phi2 = 0 over 80 s (theta stays at rest)."""
+    for omega, sigma in [(0.2 * np.pi, -0.075), (0.8 * np.pi, 0.01), (-1.5 * np.pi, 0.15)]:
+        sol = mp.simulate(params(model, omega=omega, sigma=sigma, phi0=0.0), 80.0, dt=0.1)
+        assert not bool(sol.diverged)
+        assert float(jnp.max(jnp.abs(sol.phi))) < 1e-10
+        assert float(jnp.max(jnp.abs(sol.theta))) < 1e-10
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_energy_conserved_without_pressure_or_damping(model):
+    """A = 0, gamma = 0: kinetic + gravity + rubber elastic energy is a constant of motion.
+
+    The only loss is the integrator's: its local error is held to rtol, so the drift must shrink
+    in proportion when rtol does (we measured ~3.6e-7 J at 1e-8 and ~3.7e-9 J at 1e-10 over 20 s,
+    for a kinetic-energy swing of ~0.3 J). Bound: drift < 100 rtol * E_kin,max, and >= 30x smaller
+    at a 100x tighter rtol (first-order-in-tolerance scaling).
+    """
+    p = params(model, A=0.0, gamma=0.0, sigma=-0.1)
+    y0 = jnp.asarray([0.6, 0.0, 0.3, 0.0])
+    drifts = []
+    for rtol in (1e-8, 1e-10):
+        sol = mp.simulate(p, 20.0, y0=y0, rtol=rtol, atol=rtol / 10)
+        E = np.asarray(mp.total_energy(sol.y, p))
+        ek = 0.5 * float(p.pendulum.I) * np.max(np.asarray(sol.theta_dot) ** 2)
+        drift = np.max(np.abs(E - E[0]))
+        assert drift < 100 * rtol * ek
+        drifts.append(drift)
+    assert drifts[0] / drifts[1] > 30
+
+
+def test_energy_decays_with_damping():
+    p = params("conservation", A=0.0, gamma=-50.0)
+    sol = mp.simulate(p, 10.0, y0=jnp.asarray([0.6, 0.0, 0.0, 0.0]))
+    E = np.asarray(mp.total_energy(sol.y, p))
+    assert np.all(np.diff(E) <= 1e-9) and E[-1] < E[0] - 0.1
+
+
+def test_gradient_through_solver_is_finite():
+    """d(theta(5 s))/d(sigma) by reverse mode through diffrax: finite and matching a central difference."""
+    def final_theta(sigma):
+        p = params("linear").replace(sigma=sigma)
+        return mp.simulate(p, 5.0, dt=0.5).theta[-1]
+
+    s0 = -0.075
+    g = float(jax.grad(final_theta)(jnp.asarray(s0)))
+    h = 1e-6
+    fd = (float(final_theta(s0 + h)) - float(final_theta(s0 - h))) / (2 * h)
+    assert np.isfinite(g)
+    np.testing.assert_allclose(g, fd, rtol=1e-4)
