@@ -31,6 +31,16 @@ def _num(text: str) -> float:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+def _key_value(text: str) -> tuple[str, float]:
+    key, sep, val = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. C1=2e5)")
+    try:
+        return key.strip(), parse_number(val)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"{key}: {e}") from None
+
+
 def _join_negative_values(argv: list[str], flags: set[str]) -> list[str]:
     """``--omega -0.2pi`` -> ``--omega=-0.2pi``: argparse would read ``-0.2pi`` as an option."""
     out, i = [], 0
@@ -70,6 +80,8 @@ def _add_simulate(sub):
     p.add_argument("--tension-model", choices=["linear", "conservation"], help="Eq. 18 (default) or Eq. 14")
     p.add_argument("--slack", action=argparse.BooleanOptionalAction, default=None,
                    help="clamp tension at 0 (an MPA cannot push)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", type=_key_value,
+                   help="any other parameter field, SI units, e.g. --set braid_angle=25*pi/180 --set C1=2e5")
     p.add_argument("--t-final", type=_num, help="duration, s (default 80, or the preset's)")
     p.add_argument("--dt", type=_num, default=0.01, help="sample interval, s (default 0.01)")
     p.add_argument("--rtol", type=_num, default=1e-8)
@@ -109,6 +121,8 @@ def resolve_params(args):
         raise UsageError("give --preset NAME, or all of --omega, --sigma and --phi0")
     over = {k: getattr(args, k) for k in ("omega", "sigma", "phi0", "A", "gamma")
             if getattr(args, k, None) is not None}
+    for key, val in getattr(args, "set", []):
+        over[key] = val
     if getattr(args, "tension_model", None):
         over["tension_model"] = args.tension_model
     if getattr(args, "slack", None) is not None:

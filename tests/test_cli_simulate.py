@@ -44,6 +44,14 @@ def test_flags_override_preset_and_negative_values(tmp_path, capsys):
     assert summary["t_end"] == pytest.approx(0.5) and summary["diverged"] is False
 
 
+def test_set_any_field(tmp_path):
+    out = tmp_path / "s.npz"
+    assert main(["simulate", "--preset", "fig5", "--t-final", "0.2", "--set", "braid_angle=28*pi/180",
+                 "--set", "C1=2e5", "--set", "wall=1.5e-3", "--out", str(out)]) == 0
+    p = json.loads(str(np.load(out)["params_json"]))
+    assert p["braid_angle"] == pytest.approx(28 * math.pi / 180) and p["C1"] == 2e5 and p["wall"] == 1.5e-3
+
+
 def test_params_file_round_trip(tmp_path):
     a, b = tmp_path / "a.npz", tmp_path / "b.npz"
     assert main(["simulate", "--preset", "fig7", "--gamma", "-250", "--t-final", "0.5", "--out", str(a)]) == 0
@@ -68,6 +76,9 @@ def test_params_file_round_trip(tmp_path):
     (["--preset", "fig5", "--params", "/nonexistent/p.json"], "no such file"),
     (["--preset", "fig5", "--dt", "100"], "dt"),
     (["--preset", "fig5", "--bogus"], "unrecognized arguments"),
+    (["--preset", "fig5", "--set", "omgea=1"], "unknown parameter 'omgea'"),
+    (["--preset", "fig5", "--set", "C1"], "is not KEY=VALUE"),
+    (["--preset", "fig5", "--set", "braid_angle=60*pi/180"], "MPA.braid_angle"),
 ])
 def test_bad_input_one_line_exit_2_no_file(argv, needle, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)

@@ -1,0 +1,26 @@
+"""The claim measurements behave on signals whose answer is known."""
+
+import numpy as np
+
+import mpajax as mp
+from mpajax._claims import _recurrence, claim_checks, run_features
+
+
+def test_recurrence_detects_periodicity():
+    t = np.arange(0, 80.001, 0.01)
+    periodic = np.stack([np.sin(2 * np.pi * 0.7 * t), np.cos(2 * np.pi * 1.4 * t)], 1)
+    assert _recurrence(t, periodic) < 1e-2
+    rng = np.random.default_rng(0)
+    assert _recurrence(t, rng.standard_normal((t.size, 2))) > 0.5
+
+
+def test_stopped_run_satisfies_c4_measurements():
+    """fig9 (sigma = 0.05) with the defaults: features computed from a real run agree with Eq. 9."""
+    p, _ = mp.preset("fig9")
+    sol = mp.simulate(p, 80.0)
+    f = run_features(sol.t, sol.y, p)
+    assert not f["diverged"]
+    assert abs(f["speed1"]) < 1e-6 and f["eq9_residual"] < 1e-6  # at rest: omega = sigma f cos(theta)
+    div = {"diverged": True}
+    out = claim_checks(div, div, f, float(p.controller.A))
+    assert out["C1"] is False and out["C2"] is False and out["C3"] is False and out["C4"] is True
