@@ -91,11 +91,11 @@ class MPA(eqx.Module):
 
     L0: Any = 0.300  # natural length, m (Table 1)
     D0: Any = 0.015  # natural diameter, m (Table 1)
-    braid_angle: Any = math.radians(25.0)  # rest braid angle, rad (not in the paper)
-    wall: Any = 1.0e-3  # rubber tube wall thickness, m (not in the paper)
-    C1: Any = 0.1e6  # Mooney-Rivlin C10, Pa (not in the paper)
-    C2: Any = 0.01e6  # Mooney-Rivlin C01, Pa (not in the paper)
-    gamma: Any = -100.0  # velocity coefficient f_v = gamma v, N s/m (not in the paper)
+    braid_angle: Any = math.radians(28.5)  # rest braid angle, rad (calibrated; docs/model.md)
+    wall: Any = 2.0e-3  # rubber tube wall thickness, m (calibrated)
+    C1: Any = 0.30e6  # Mooney-Rivlin C10, Pa (calibrated)
+    C2: Any = 0.045e6  # Mooney-Rivlin C01, Pa (calibrated)
+    gamma: Any = -150.0  # velocity coefficient f_v = gamma v, N s/m (calibrated)
     tension_model: str = eqx.field(default="linear", static=True)
     slack: bool = eqx.field(default=False, static=True)
 
@@ -143,7 +143,7 @@ class Controller(eqx.Module):
 
     omega: Any = 0.2 * math.pi  # intrinsic angular velocity, rad/s
     sigma: Any = -0.075  # feedback gain, rad/(s N)
-    A: Any = 0.05e6  # pressure amplitude, Pa: P = A (1 - sin phi) in [0, 2A]
+    A: Any = 0.08e6  # pressure amplitude, Pa: P = A (1 - sin phi) in [0, 2A] (calibrated)
     phi0: Any = math.pi / 2  # initial phase difference phi1 - phi2, rad
 
     def __check_init__(self):
