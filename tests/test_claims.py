@@ -24,3 +24,14 @@ def test_stopped_run_satisfies_c4_measurements():
     div = {"diverged": True}
     out = claim_checks(div, div, f, float(p.controller.A))
     assert out["C1"] is False and out["C2"] is False and out["C3"] is False and out["C4"] is True
+
+
+def test_calibrated_defaults_reproduce_documented_claims():
+    """docs/model.md reports C1, C3, C4 hold and C2 does not with the defaults (linear model)."""
+    feats = {}
+    for name in ("fig5", "fig7", "fig9"):
+        p, _ = mp.preset(name)
+        sol = mp.simulate(p, 80.0)
+        feats[name] = run_features(sol.t, sol.y, p)
+    got = claim_checks(feats["fig5"], feats["fig7"], feats["fig9"], float(mp.Params().controller.A))
+    assert got == {"C1": True, "C2": False, "C3": True, "C4": True}
