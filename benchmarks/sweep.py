@@ -1,0 +1,217 @@
+"""Sweep throughput: mpajax's engine vs a scipy.integrate.solve_ivp loop vs a hand-written numba kernel.
+
+    python benchmarks/sweep.py [--cells 16] [--scipy-cells 4] [--t-final 20]
+
+Same cells (a regular patch of the Fig. 6 grid: no chaotic or diverging cell, where "error" has no
+meaning), same model (linear tension, Eq. 18), float64. Accuracy is matched by measuring each method's
+error in the final state against a tight mpajax reference (rtol 1e-12) on the same cells; trajectories/s
+count full [0, t_final] solves. Peak memory: tracemalloc (Python heap) per method and the process RSS.
+Everything runs on one core (mpajax on one host device, numba without prange), so the ratios compare
+implementations, not core counts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import platform
+import resource
+import time
+import tracemalloc
+
+import numpy as np
+
+
+def cells(n):
+    rng = np.random.default_rng(0)
+    om = rng.uniform(0.1 * np.pi, 0.6 * np.pi, n)
+    sg = rng.uniform(-0.08, 0.04, n)
+    return om, sg
+
+
+def _rss_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def run_mpajax(om, sg, t_final, rtol, atol):
+    """The project's engine: final state via a 3-sample window at t_final (the engine saves only its window)."""
+    import jax
+    import jax.numpy as jnp
+
+    import mpajax
+    from mpajax._simulate import _solve, make_solver
+    from mpajax._sweep import sweep_cells
+
+    kw = dict(t_final=t_final, window=(t_final - 0.02, t_final), rtol=rtol, atol=atol, lanes=max(1, len(om)),
+              devices=jax.local_devices()[:1])
+    sweep_cells({"omega": om[:1], "sigma": sg[:1], "phi0": np.full(1, np.pi / 2)}, **kw)  # compile (padded)
+    t0 = time.perf_counter()
+    sweep_cells({"omega": om, "sigma": sg, "phi0": np.full(om.size, np.pi / 2)}, **kw)
+    dt = time.perf_counter() - t0
+    # final states for the error, with the same solve (the engine reduces them to metrics)
+    solver = make_solver("tsit5")
+    base = mpajax.Params()
+
+    def final(o, s):
+        p = base.replace(omega=o, sigma=s, phi0=jnp.asarray(np.pi / 2))
+        y0 = mpajax.initial_state(p, jnp)
+        return _solve(p, y0, jnp.asarray([t_final]), jnp.asarray(0.0), jnp.asarray(t_final), solver, rtol, atol,
+                      jnp.asarray(1e-3), 2**20)[1][0]
+
+    ys = np.asarray(jax.jit(lambda o, s: jax.lax.map(lambda a: final(*a), (o, s)))(jnp.asarray(om), jnp.asarray(sg)))
+    return dt, ys
+
+
+def run_scipy(om, sg, t_final, rtol, atol, method="RK45"):
+    from scipy.integrate import solve_ivp
+
+    import mpajax
+
+    ys = []
+    t0 = time.perf_counter()
+    for o, s in zip(om, sg, strict=True):
+        p = mpajax.Params().replace(omega=float(o), sigma=float(s), phi0=np.pi / 2)
+        coeffs = tuple(float(c) for c in mpajax.linear_coefficients(p.mpa))
+        y0 = np.array([0.0, 0.0, np.pi / 2, 0.0])
+        sol = solve_ivp(lambda t, y, p=p, c=coeffs: mpajax.vector_field(t, y, p, c), (0.0, t_final), y0,
+                        method=method, rtol=rtol, atol=atol)
+        ys.append(sol.y[:, -1])
+    return time.perf_counter() - t0, np.array(ys)
+
+
+def numba_kernel():
+    import numba
+
+    @numba.njit(cache=False, fastmath=False)
+    def vf(y, k, out):
+        # Eqs. 1-4, 6, 7 and the linear tension Eq. 18, the same expressions as mpajax/_dynamics.py
+        l0, m, g, l1, l2, l3, lw1, lw2, inertia, S1, S2, S3, S4, gamma, A, omega, sigma = k[:17]
+        th, td = y[0], y[1]
+        s, c = math.sin(th), math.cos(th)
+        d1 = math.sqrt(l1 * l1 + l3 * l3 - 2.0 * l1 * l3 * s)
+        d2 = math.sqrt(l2 * l2 + l3 * l3 + 2.0 * l2 * l3 * s)
+        L1, L2 = d1 - lw1, d2 - lw2
+        v1, v2 = l1 * l3 * c * td / d1, -l2 * l3 * c * td / d2
+        P1, P2 = A * (1.0 - math.sin(y[2])), A * (1.0 - math.sin(y[3]))
+        f1 = S1 * P1 + S2 * P1 * L1 + S3 * L1 + S4 + gamma * v1
+        f2 = S1 * P2 + S2 * P2 * L2 + S3 * L2 + S4 + gamma * v2
+        r1, r2 = l3 * l1 * c / d1, l3 * l2 * c / d2
+        drive = 0.5 * ((f1 + f2) * (r1 - r2) + (f1 - f2) * (r1 + r2))
+        out[0] = td
+        out[1] = (drive - 0.5 * m * g * l0 * s) / inertia
+        out[2] = omega - sigma * f1 * c
+        out[3] = omega - sigma * f2 * c
+
+    # Dormand-Prince 5(4) with FSAL and the standard step-size control
+    a = np.array([[0, 0, 0, 0, 0, 0], [1 / 5, 0, 0, 0, 0, 0], [3 / 40, 9 / 40, 0, 0, 0, 0],
+                  [44 / 45, -56 / 15, 32 / 9, 0, 0, 0], [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729, 0, 0],
+                  [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656, 0]])
+    b = np.array([35 / 384, 0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0])
+    e = b - np.array([5179 / 57600, 0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40])
+
+    @numba.njit(cache=False)
+    def solve(y0, k, t1, rtol, atol):
+        y = y0.copy()
+        K = np.zeros((7, 4))
+        vf(y, k, K[0])
+        t, h, steps = 0.0, 1e-3, 0
+        yn = np.empty(4)
+        while t < t1 and steps < 10_000_000:
+            h = min(h, t1 - t)
+            for i in range(1, 6):
+                for j in range(4):
+                    acc = 0.0
+                    for q in range(i):
+                        acc += a[i, q] * K[q, j]
+                    yn[j] = y[j] + h * acc
+                vf(yn, k, K[i])
+            for j in range(4):
+                acc = 0.0
+                for q in range(6):
+                    acc += b[q] * K[q, j]
+                yn[j] = y[j] + h * acc
+            vf(yn, k, K[6])
+            err = 0.0
+            for j in range(4):
+                ej = 0.0
+                for q in range(7):
+                    ej += e[q] * K[q, j]
+                sc = atol + rtol * max(abs(y[j]), abs(yn[j]))
+                err += (h * ej / sc) ** 2
+            err = math.sqrt(err / 4)
+            if err <= 1.0:
+                t += h
+                y[:] = yn
+                K[0] = K[6]
+                steps += 1
+                if abs(y[0]) > math.pi or not np.all(np.isfinite(y)):
+                    break
+            h *= min(5.0, max(0.2, 0.9 * (err + 1e-300) ** -0.2))
+        return y
+
+    return vf, solve
+
+
+def run_numba(om, sg, t_final, rtol, atol, kern):
+    import mpajax
+
+    vf, solve = kern
+    ks = []
+    for o, s in zip(om, sg, strict=True):
+        p = mpajax.Params().replace(omega=float(o), sigma=float(s), phi0=np.pi / 2)
+        pe, mp, c = p.pendulum, p.mpa, p.controller
+        S = [float(x) for x in mpajax.linear_coefficients(mp)]
+        ks.append(np.array([pe.l0, pe.m, pe.g, pe.l1, pe.l2, pe.l3, pe.lw1, pe.lw2, pe.I, *S, mp.gamma, c.A, c.omega,
+                            c.sigma], float))
+    # check the kernel's vector field against mpajax's NumPy path before timing it
+    y = np.array([0.3, -0.4, 1.0, 0.2])
+    out = np.empty(4)
+    vf(y, ks[0], out)
+    ref = mpajax.vector_field(0.0, y, p.replace(omega=float(om[-1]), sigma=float(sg[-1])))
+    vf(y, ks[-1], out)
+    assert np.allclose(out, ref, rtol=1e-12, atol=1e-12), (out, ref)
+    y0 = np.array([0.0, 0.0, np.pi / 2, 0.0])
+    solve(y0, ks[0], 0.1, rtol, atol)  # compile
+    t0 = time.perf_counter()
+    ys = np.array([solve(y0, k, t_final, rtol, atol) for k in ks])
+    return time.perf_counter() - t0, ys
+
+
+def timed(label, fn, n, ref_rows, results):
+    tracemalloc.start()
+    dt, ys = fn()
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    err = float(np.max(np.abs(ys - ref_rows[: len(ys)])))
+    results[label] = n / dt
+    print(f"{label:28s} {n:5d} traj {dt:8.3f} s {n / dt:10.2f} traj/s  max |y(T) - ref| {err:.1e}  "
+          f"py-heap peak {peak / 1e6:7.1f} MB  RSS so far {_rss_mb():7.1f} MB")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cells", type=int, default=16)
+    ap.add_argument("--scipy-cells", type=int, default=4)
+    ap.add_argument("--t-final", type=float, default=20.0)
+    ap.add_argument("--rtol", type=float, default=1e-8)
+    ap.add_argument("--atol", type=float, default=1e-9)
+    a = ap.parse_args(argv)
+    import mpajax  # noqa: F401  (float64)
+
+    om, sg = cells(a.cells)
+    print(f"{platform.processor() or platform.machine()}, {platform.python_version()}, "
+          f"t_final {a.t_final} s, rtol {a.rtol:g}, atol {a.atol:g}")
+    _, ref = run_mpajax(om, sg, a.t_final, 1e-12, 1e-13)
+    kern = numba_kernel()
+    res = {}
+    timed("mpajax sweep (float64)", lambda: run_mpajax(om, sg, a.t_final, a.rtol, a.atol), a.cells, ref, res)
+    timed("numba DP5(4) kernel", lambda: run_numba(om, sg, a.t_final, a.rtol, a.atol, kern), a.cells, ref, res)
+    ns = a.scipy_cells
+    timed("scipy solve_ivp RK45 loop", lambda: run_scipy(om[:ns], sg[:ns], a.t_final, a.rtol, a.atol), ns, ref, res)
+    m = res["mpajax sweep (float64)"]
+    print(f"ratios: mpajax / scipy = {m / res['scipy solve_ivp RK45 loop']:.1f}x, "
+          f"mpajax / numba = {m / res['numba DP5(4) kernel']:.2f}x")
+
+
+if __name__ == "__main__":
+    main()

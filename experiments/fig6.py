@@ -1,0 +1,104 @@
+"""Paper Fig. 6: phi0 = pi/2 over omega in [-2pi, 2pi] rad/s and sigma in [-0.2, 0.2] rad/(s N).
+
+    python experiments/fig6.py [--n 201] [--out-dir results/fig6]
+
+Writes fig6.npz (the `mpajax sweep` file contract) and fig6.png: (a) phi_bar on a cyclic colormap,
+(b) amplitude with diverged cells hatched, region labels from the mode rule (docs/sweep.md).
+Resumable: rerun the same command after an interruption.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def parse(argv, default_out: str):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=201, help="grid points per axis (default 201)")
+    ap.add_argument("--out-dir", type=Path, default=Path(default_out))
+    ap.add_argument("--t-final", type=float, default=80.0)
+    ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: all cores)")
+    args = ap.parse_args(argv)
+    if args.n < 2:
+        ap.error("--n must be >= 2")
+    return args
+
+
+def run_sweep(phi0, args, name):
+    import os
+
+    from mpajax import _sweep
+
+    _sweep._local_cpu_devices(args.devices or os.cpu_count())
+    omega = np.linspace(-2 * np.pi, 2 * np.pi, args.n)
+    sigma = np.linspace(-0.2, 0.2, args.n)
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    return _sweep.sweep(omega, sigma, phi0, out=args.out_dir / f"{name}.npz", t_final=args.t_final, progress=True)
+
+
+def label_regions(ax, res, k, min_frac=0.02):
+    """Write each mode's name at the middle cell of each connected region holding >= min_frac of the grid."""
+    from scipy import ndimage
+
+    mode, names = res["mode"][k], list(res["mode_names"])
+    S, O = np.meshgrid(res["sigma"], res["omega"] / np.pi)  # the axes show omega in units of pi
+    for code, name in enumerate(names):
+        lab, n = ndimage.label(mode == code)
+        for r in range(1, n + 1):
+            cells = np.argwhere(lab == r)
+            if len(cells) < max(2, min_frac * mode.size):
+                continue
+            c = cells[np.argmin(((cells - cells.mean(0)) ** 2).sum(1))]
+            ax.text(S[tuple(c)], O[tuple(c)], name, ha="center", va="center", fontsize=8, weight="bold",
+                    color="k", bbox={"boxstyle": "round,pad=0.15", "fc": "w", "alpha": 0.6, "lw": 0})
+
+
+def draw_phi_bar(ax, res, k, title):
+    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, res["phi_bar"][k], cmap="twilight", vmin=0,
+                       vmax=2 * np.pi, shading="nearest")
+    cb = ax.figure.colorbar(im, ax=ax, ticks=[0, np.pi / 2, np.pi, 3 * np.pi / 2, 2 * np.pi])
+    cb.ax.set_yticklabels(["0", "π/2", "π", "3π/2", "2π"])
+    cb.set_label("φ̄ (rad)")
+    _axes(ax, title)
+    label_regions(ax, res, k)
+
+
+def draw_amplitude(ax, res, k, title):
+    amp = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["amplitude"][k]), res["amplitude"][k])
+    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, amp, cmap="viridis", shading="nearest", vmin=0)
+    ax.figure.colorbar(im, ax=ax).set_label("amplitude (rad)")
+    if res["diverged"][k].any():
+        ax.contourf(res["sigma"], res["omega"] / np.pi, res["diverged"][k].astype(float), levels=[0.5, 1.5],
+                    colors="none", hatches=["////"])
+    _axes(ax, title + " (hatched: diverged)")
+
+
+def _axes(ax, title):
+    ax.set_xlabel("σ (rad s⁻¹ N⁻¹)")
+    ax.set_ylabel("ω (π rad/s)")
+    ax.set_title(title, fontsize=9)
+
+
+def main(argv=None):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    args = parse(argv, "results/fig6")
+    res = run_sweep([np.pi / 2], args, "fig6")
+    fig, axs = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
+    draw_phi_bar(axs[0], res, 0, f"(a) φ̄, φ0 = π/2 ({args.n}×{args.n})")
+    draw_amplitude(axs[1], res, 0, "(b) amplitude, φ0 = π/2")
+    fig.savefig(args.out_dir / "fig6.png", dpi=130)
+    names = [str(x) for x in res["mode_names"]]
+    counts = {names[c]: int(n) for c, n in zip(*np.unique(res["mode"], return_counts=True), strict=True)}
+    print(f"wrote {args.out_dir}/fig6.npz and fig6.png; modes {counts}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,371 @@
+"""The bifurcation sweep: every cell of an (omega, sigma, phi0) grid in one compiled, vmapped, sharded call.
+
+Each cell is the single-run solve of ``mpajax.simulate`` (the same ``_solve``, so the same adaptive
+steps) saving only the metric window's samples, reduced on the device to the per-cell metrics of
+``_metrics.window_metrics`` and ``_metrics.oscillator_metrics``. Cells are flattened in
+(phi0, omega, sigma) order, run in batches of ``lanes`` cells per device (vmap inside one jit; a
+``shard_map`` over a Mesh of the local devices splits each batch), and every batch is written to a
+chunk store as soon as it is done, so an interrupted sweep resumes where it stopped. Design and file
+format: docs/sweep.md.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._dynamics import initial_state
+from ._io import atomic_path
+from ._metrics import oscillator_metrics, window_metrics
+from ._modes import MODE_NAMES, classify
+from ._params import Params
+from ._simulate import DIVERGENCE_CAUSES, _solve, make_solver
+
+__all__ = ["sweep", "sweep_cells", "grid_cells", "window_times", "chunk_lanes", "default_vmap_width", "save_sweep",
+           "load_sweep", "METRIC_KEYS", "STORE_VERSION"]
+
+AXES = ("phi0", "omega", "sigma")  # array layout of the sweep file
+STORE_VERSION = 1
+# Per-cell outputs, in the order they are stored.
+METRIC_KEYS = ("phi_bar", "phi_R", "amplitude", "n_peaks", "swing", "posture", "speed1", "speed2",
+               "alternation", "speed_cv", "eq9_residual", "peak_spread", "stopped", "t_end", "divergence",
+               "result", "num_steps")
+_INT_KEYS = {"divergence": np.int8, "result": np.int16, "num_steps": np.int64, "stopped": np.bool_}
+# Rough device bytes per cell and window sample: the (T, 4) saved states plus the vector field and
+# metric temporaries over them (measured peak / cell on CPU is below this).
+_BYTES_PER_SAMPLE = 4 * 8 * 12
+_TEST_SLEEP = float(os.environ.get("MPAJAX_SWEEP_TEST_SLEEP", "0") or 0)
+
+
+def window_times(t_final: float, window: tuple[float, float], dt: float = 0.01) -> np.ndarray:
+    """The samples of ``simulate(t_final, dt=dt)`` that fall in the window: the identical floats."""
+    n = int(round(t_final / dt))
+    ts = np.linspace(0.0, n * dt, n + 1)
+    ts = ts[ts <= t_final * (1 + 1e-12)]
+    ts = ts[(ts >= window[0]) & (ts <= window[1])]
+    if ts.size < 3:
+        raise ValueError(f"window {window} holds {ts.size} samples at dt = {dt:g} s: need at least 3")
+    return ts
+
+
+def grid_cells(omega, sigma, phi0, extra: dict | None = None) -> tuple[dict[str, np.ndarray], tuple[int, ...]]:
+    """Flatten the grid to cells in (phi0, omega, sigma) C order.
+
+    ``extra`` maps other parameter leaves (``A``, ``gamma``, ``braid_angle``, ...) to scalars or arrays
+    broadcastable to the grid shape (phi0, omega, sigma). Returns ({leaf: (n_cells,)}, grid shape).
+    """
+    axes = {"omega": omega, "sigma": sigma, "phi0": phi0}
+    for k, v in axes.items():
+        a = np.atleast_1d(np.asarray(v, dtype=float))
+        if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)):
+            raise ValueError(f"{k}: need a non-empty 1-D array of finite numbers")
+        axes[k] = a
+    shape = (axes["phi0"].size, axes["omega"].size, axes["sigma"].size)
+    P, O, S = np.meshgrid(axes["phi0"], axes["omega"], axes["sigma"], indexing="ij")
+    cells = {"phi0": P.ravel(), "omega": O.ravel(), "sigma": S.ravel()}
+    for k, v in (extra or {}).items():
+        if k in cells:
+            raise ValueError(f"extra leaf {k!r} is a grid axis")
+        try:
+            cells[k] = np.broadcast_to(np.asarray(v, dtype=float), shape).ravel().copy()
+        except ValueError:
+            raise ValueError(f"extra leaf {k!r}: shape {np.shape(v)} does not broadcast to the grid {shape}") from None
+    return cells, shape
+
+
+def _cell(cell: dict, base: Params, ts, t_final, solver, rtol, atol, max_steps, window):
+    """One cell: Params with the cell's leaves, the simulate solve, the window metrics."""
+    p = base.replace(**cell)
+    _, ys, t_end, div, res, nsteps = _solve(p, initial_state(p, jnp), ts, jnp.asarray(0.0),
+                                            jnp.asarray(float(t_final)), solver, rtol, atol, jnp.asarray(1e-3),
+                                            max_steps)
+    out = window_metrics(ts, ys, window) | oscillator_metrics(ts, ys, p, window)
+    out.update(t_end=t_end, divergence=div, result=res._value, num_steps=nsteps)
+    return out
+
+
+def default_vmap_width(devices, lanes: int) -> int:
+    """Cells vectorised together per device: all lanes on an accelerator; 1 on the CPU, where a
+    vmapped adaptive solve measured 3x slower per cell (every lane steps until the slowest is done,
+    and branches become selects) and rounds differently from the single-run solve (docs/sweep.md)."""
+    return 1 if devices[0].platform == "cpu" else lanes
+
+
+def _batch_fn(base, ts, settings, devices, vmap_width):
+    """jit(shard_map(lax.map(vmap(cell)))) over the devices; one compile per sweep.
+
+    ``lax.map`` with ``batch_size`` runs ``vmap_width`` cells at a time vectorised, the groups in a
+    loop; width 1 is the scalar solve of ``simulate`` itself."""
+    solver = make_solver(settings["solver"])
+    window = tuple(settings["window"])
+
+    def one(c):
+        return _cell(c, base, jnp.asarray(ts), settings["t_final"], solver, settings["rtol"], settings["atol"],
+                     settings["max_steps"], window)
+
+    def local(cells):
+        return jax.lax.map(one, cells, batch_size=vmap_width if vmap_width > 1 else None)
+
+    if len(devices) == 1:
+        return jax.jit(local), None
+    mode = os.environ.get("MPAJAX_SWEEP_SHARDING", "dispatch")
+    if mode == "dispatch":
+        # The single-device program on each device's slice, dispatched asynchronously so the devices
+        # run at once. shard_map and pmap compile a different program whose rounding differs at the
+        # ulp level, which ill-conditioned (stopped, chaotic) cells amplify; this path gives the
+        # 1-device arrays bit for bit.
+        fn = jax.jit(local)
+
+        def run(cells):
+            n = len(devices)
+            parts = [jax.device_put(jax.tree.map(lambda a, i=i: a[i::n], cells), d) for i, d in enumerate(devices)]
+            outs = jax.device_get([fn(p) for p in parts])
+            return jax.tree.map(lambda *a: np.stack(a, 1).reshape(-1, *a[0].shape[1:]), *outs)
+
+        return run, None
+    if mode == "pmap":
+        # pmap compiles the single-device program once per device: the same rounding as 1 device.
+        pm = jax.pmap(local, devices=devices)
+
+        def run(cells):
+            n = len(devices)
+            x = jax.tree.map(lambda a: a.reshape(n, -1, *a.shape[1:]), cells)
+            return jax.tree.map(lambda a: a.reshape(-1, *a.shape[2:]), pm(x))
+
+        return run, None
+    from jax.sharding import Mesh, NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    mesh = Mesh(np.asarray(devices), ("cells",))
+    # check_vma off: diffrax's while loops carry unbatched counters next to per-cell state.
+    f = jax.shard_map(local, mesh=mesh, in_specs=P("cells"), out_specs=P("cells"), check_vma=False)
+    return jax.jit(f), NamedSharding(mesh, P("cells"))
+
+
+_FN_CACHE: dict = {}
+
+
+def _cached_batch_fn(base, ts, settings, devices, vmap_width):
+    """Reuse the compiled batch function across calls with the same base, settings and devices."""
+    key = (json.dumps(base.to_dict(), sort_keys=True), json.dumps(settings, sort_keys=True), ts.size,
+           tuple(d.id for d in devices), vmap_width)
+    if key not in _FN_CACHE:
+        if len(_FN_CACHE) > 8:
+            _FN_CACHE.clear()
+        _FN_CACHE[key] = _batch_fn(base, ts, settings, devices, vmap_width)
+    return _FN_CACHE[key]
+
+
+def chunk_lanes(n_window: int, mem_budget: float = 512e6, cap: int = 256) -> int:
+    """Cells per device per call from a device-memory budget (bytes), capped: a vmapped adaptive
+    solve runs until its slowest lane finishes, so small batches waste less on stragglers."""
+    per_cell = n_window * _BYTES_PER_SAMPLE
+    return int(max(1, min(cap, mem_budget // per_cell)))
+
+
+def _settings(t_final, window, dt, solver, rtol, atol, max_steps) -> dict:
+    if not (math.isfinite(t_final) and t_final > 0):
+        raise ValueError(f"t_final = {t_final!r} must be a finite number of seconds > 0")
+    if window is None:
+        window = (70.0, 80.0) if t_final >= 80 else (max(0.0, t_final - 10.0), float(t_final))
+    w0, w1 = (float(x) for x in window)
+    if not 0 <= w0 < w1 <= t_final:
+        raise ValueError(f"window {w0:g}-{w1:g} s must satisfy 0 <= start < end <= t_final = {t_final:g} s")
+    for name, tol in (("rtol", rtol), ("atol", atol)):
+        if not 0 < tol < 1:
+            raise ValueError(f"{name} = {tol:g} must be in (0, 1)")
+    make_solver(solver)
+    return {"t_final": float(t_final), "window": [w0, w1], "dt": float(dt), "solver": str(solver).lower(),
+            "rtol": float(rtol), "atol": float(atol), "max_steps": int(max_steps)}
+
+
+def sweep_key(cells: dict, base: Params, settings: dict) -> str:
+    """Hash of everything that determines the per-cell values (not the batching or devices)."""
+    h = hashlib.sha256()
+    h.update(json.dumps({"v": STORE_VERSION, "params": base.to_dict(), "settings": settings}, sort_keys=True).encode())
+    for k in sorted(cells):
+        h.update(k.encode())
+        h.update(np.ascontiguousarray(cells[k], dtype="<f8").tobytes())
+    return h.hexdigest()[:32]
+
+
+class _Store:
+    """Directory of chunk files ``c<first>-<last>.npz`` (cell indices + metrics) and a manifest."""
+
+    def __init__(self, path: Path, key: str, n_cells: int, meta: dict):
+        self.path = Path(path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        man = self.path / "manifest.json"
+        if man.exists():
+            old = json.loads(man.read_text())
+            if old.get("key") != key:
+                raise ValueError(f"{self.path} holds a different sweep (grid, parameters or solver settings "
+                                 f"differ): remove it or write elsewhere")
+        else:
+            with atomic_path(man) as tmp:
+                Path(tmp).write_text(json.dumps({"key": key, "n_cells": n_cells, **meta}, indent=1))
+        self.n_cells = n_cells
+
+    def _chunks(self):
+        """Readable chunk files; a torn or foreign file is skipped and its cells are recomputed."""
+        for f in sorted(self.path.glob("c*.npz")):
+            try:
+                with np.load(f, allow_pickle=False) as z:
+                    data = {k: z[k] for k in ("index", *METRIC_KEYS)}
+            except Exception:  # noqa: BLE001 - any unreadable file means "not done"
+                continue
+            yield data
+
+    def done_mask(self) -> np.ndarray:
+        done = np.zeros(self.n_cells, bool)
+        for z in self._chunks():
+            done[z["index"]] = True
+        return done
+
+    def write(self, index: np.ndarray, out: dict):
+        with atomic_path(self.path / f"c{index[0]:09d}-{index[-1]:09d}.npz") as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, index=index, **out)
+
+    def gather(self) -> dict:
+        res = {k: np.zeros(self.n_cells, _INT_KEYS.get(k, np.float64)) for k in METRIC_KEYS}
+        for z in self._chunks():
+            for k in METRIC_KEYS:
+                res[k][z["index"]] = z[k]
+        return res
+
+
+def _progress(done, total, rate, stream):
+    eta = (total - done) / rate if rate > 0 else float("inf")
+    eta_s = "?" if not math.isfinite(eta) else time.strftime("%H:%M:%S", time.gmtime(eta))
+    print(f"sweep: {done}/{total} cells ({100 * done / max(total, 1):.1f}%), {rate:.2f} cells/s, ETA {eta_s}",
+          file=stream, flush=True)
+
+
+def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, window=None, dt=0.01, solver="tsit5",
+                rtol=1e-8, atol=1e-9, max_steps=2**20, lanes=None, vmap_width=None, mem_budget=512e6, devices=None,
+                store=None, progress=False, process_index=0, process_count=1) -> dict | None:
+    """Metrics of flat cells {leaf: (n,)} (any Params leaf names: omega, sigma, phi0, A, gamma, ...).
+
+    Each device runs ``lanes`` cells per call, ``vmap_width`` of them vectorised at a time (default:
+    see :func:`default_vmap_width`); ``mem_budget`` (bytes per device) sizes ``lanes`` when not given.
+    Returns {metric: (n,)} (METRIC_KEYS). With ``store`` (a directory), finished batches are read
+    from it and new ones written to it; ``process_index/process_count`` split the batches between
+    processes writing into one store (multi-host). A process returns None when other processes'
+    cells are still missing from the store.
+    """
+    base = Params() if params is None else params
+    settings = _settings(t_final, window, dt, solver, rtol, atol, max_steps)
+    cells = {k: np.asarray(v, dtype=float).ravel() for k, v in cells.items()}
+    n = {v.size for v in cells.values()}
+    if len(n) != 1 or 0 in n:
+        raise ValueError(f"cells: every leaf needs the same non-zero length, got {sorted(n)}")
+    n = n.pop()
+    for k in cells:  # fail fast on a bad leaf name, and on concrete values out of range
+        base.replace(**{k: cells[k][:1].copy()})
+    ts = window_times(settings["t_final"], settings["window"], settings["dt"])
+    devices = list(devices or jax.local_devices())
+    lanes = lanes or chunk_lanes(ts.size, mem_budget)  # per device, so 1 and N devices batch alike
+    vmap_width = min(vmap_width or default_vmap_width(devices, lanes), lanes)
+    batch = lanes * len(devices)
+    key = sweep_key(cells, base, settings)
+    st = _Store(store, key, n, {"settings": settings, "batch": batch}) if store else None
+    done = st.done_mask() if st else np.zeros(n, bool)
+    results = st.gather() if st else {}
+    fn, sharding = _cached_batch_fn(base, ts, settings, devices, vmap_width)
+    t0, computed, stream = time.perf_counter(), 0, sys.stderr
+    for b, first in enumerate(range(0, n, batch)):
+        if b % process_count != process_index:
+            continue
+        need = np.arange(first, min(first + batch, n))
+        need = need[~done[need]]
+        if need.size == 0:
+            continue
+        idx = np.concatenate([need, np.full(batch - need.size, need[0])])  # pad: one compiled shape
+        x = {k: jnp.asarray(v[idx]) for k, v in cells.items()}
+        if sharding is not None:
+            x = jax.device_put(x, sharding)
+        y = jax.device_get(fn(x))
+        out = {k: np.asarray(y[k])[: need.size].astype(_INT_KEYS.get(k, np.float64)) for k in METRIC_KEYS}
+        if st:
+            st.write(need, out)
+        for k, v in out.items():
+            results.setdefault(k, np.zeros(n, _INT_KEYS.get(k, np.float64)))[need] = v
+        done[need] = True
+        computed += need.size
+        if _TEST_SLEEP:  # lets the kill-and-resume test stop a sweep mid-run deterministically
+            time.sleep(_TEST_SLEEP)
+        if progress:
+            _progress(int(done.sum()), n, computed / (time.perf_counter() - t0), stream)
+    if not done.all():
+        if st is None or process_count == 1:
+            raise RuntimeError("sweep finished with cells missing")  # pragma: no cover
+        return None
+    return results
+
+
+def sweep(omega, sigma, phi0, params: Params | None = None, *, extra: dict | None = None, out=None, **kw) -> dict:
+    """Sweep the (omega, sigma, phi0) grid; arrays shaped (phi0, omega, sigma).
+
+    ``out`` (FILE.npz): stream batches to ``FILE.chunks/`` (resumable: rerun to continue) and write the
+    assembled FILE.npz. Other keywords go to :func:`sweep_cells`. Returns the assembled dict (None
+    for a process of a multi-process run whose partners are not finished).
+    """
+    base = Params() if params is None else params
+    cells, shape = grid_cells(omega, sigma, phi0, extra)
+    store = kw.pop("store", None) or (_chunk_dir(out) if out is not None else None)
+    m = sweep_cells(cells, base, store=store, **kw)
+    if m is None:
+        return None
+    settings = _settings(kw.get("t_final", 80.0), kw.get("window"), kw.get("dt", 0.01), kw.get("solver", "tsit5"),
+                         kw.get("rtol", 1e-8), kw.get("atol", 1e-9), kw.get("max_steps", 2**20))
+    res = {"omega": np.atleast_1d(np.asarray(omega, float)), "sigma": np.atleast_1d(np.asarray(sigma, float)),
+           "phi0": np.atleast_1d(np.asarray(phi0, float))}
+    res.update({k: v.reshape(shape) for k, v in m.items()})
+    res["diverged"] = res["divergence"] != 0
+    res["mode"] = classify(res)
+    for k in extra or {}:
+        res[f"leaf_{k}"] = cells[k].reshape(shape)
+    res["params_json"] = json.dumps(base.to_dict())
+    res["sweep_json"] = json.dumps({"axes": list(AXES), "settings": settings, "extra": sorted(extra or {}),
+                                    "mode_names": list(MODE_NAMES), "cause_names": list(DIVERGENCE_CAUSES),
+                                    "key": sweep_key(cells, base, settings)})
+    res["mode_names"] = np.array(MODE_NAMES)
+    res["cause_names"] = np.array(DIVERGENCE_CAUSES)
+    if out is not None:
+        save_sweep(out, res)
+    return res
+
+
+def _chunk_dir(out) -> Path:
+    out = Path(out)
+    return out.with_name(out.name[:-4] + ".chunks" if out.name.endswith(".npz") else out.name + ".chunks")
+
+
+def save_sweep(path, res: dict) -> None:
+    """Write the assembled sweep atomically (it appears whole or not at all)."""
+    arrays = {k: (np.asarray(v) if not isinstance(v, str) else np.asarray(v)) for k, v in res.items()}
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def load_sweep(path) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        return {k: (str(z[k]) if z[k].dtype.kind == "U" and z[k].ndim == 0 else z[k]) for k in z.files}
+
+
+def _local_cpu_devices(n: int | None) -> None:
+    """Ask for ``n`` host devices before the backend starts (CPU only; a no-op once it has started)."""
+    from jax._src import xla_bridge
+
+    if n is not None and not xla_bridge.backends_are_initialized():
+        jax.config.update("jax_num_cpu_devices", int(n))
+

@@ -1,0 +1,136 @@
+"""The sweep engine: a cell equals simulate, C5, labelled failures, the chunk store, two devices."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mpajax
+from mpajax._modes import MODE_NAMES, classify
+from mpajax._sweep import grid_cells, load_sweep, sweep, sweep_cells
+
+PI = np.pi
+OMEGA = np.array([-2 * PI, 0.2 * PI])
+SIGMA = np.array([-0.075, 0.0, 0.05])
+SHORT = {"t_final": 20.0, "window": (10.0, 20.0)}
+
+
+def _circ(a, b):
+    return np.abs(np.angle(np.exp(1j * (np.asarray(a) - np.asarray(b)))))
+
+
+@pytest.fixture(scope="module")
+def full():
+    """Six cells with the paper's semantics: 80 s, window 70-80 s."""
+    return sweep(OMEGA, SIGMA, [PI / 2], lanes=3)
+
+
+def test_cell_equals_simulate(full):
+    keys = ("phi_R", "amplitude", "swing", "posture", "speed1", "speed2", "n_peaks")
+    for i, om in enumerate(OMEGA):
+        for j, sg in enumerate(SIGMA):
+            # array leaves: one compile for all cells (Python floats would be static, same numbers)
+            p = mpajax.Params().replace(omega=jnp.asarray(om), sigma=jnp.asarray(sg), phi0=jnp.asarray(PI / 2))
+            sol = mpajax.simulate(p, 80.0)
+            assert int(sol.divergence) == full["divergence"][0, i, j]
+            assert int(sol.num_steps) == full["num_steps"][0, i, j]
+            if sol.diverged:
+                assert float(sol.t_end) == pytest.approx(full["t_end"][0, i, j], abs=1e-9)
+                continue
+            m = {k: float(v) for k, v in mpajax.window_metrics(sol.t, sol.y).items()}
+            assert _circ(m["phi_bar"], full["phi_bar"][0, i, j]) < 1e-9
+            for k in keys:
+                assert m[k] == pytest.approx(full[k][0, i, j], abs=1e-9, rel=1e-9), (k, om, sg)
+
+
+def test_paper_cells_and_labels(full):
+    """A diverging cell is labelled with its cause, never a bare NaN; every cell gets a label."""
+    names = list(full["mode_names"])
+    assert full["mode"].dtype == np.int8 and np.all((full["mode"] >= 0) & (full["mode"] < len(names)))
+    div = full["divergence"] != 0
+    assert div.any(), "the grid was chosen to hold a diverging cell"
+    assert all(names[c] == "diverged" for c in full["mode"][div])
+    assert all(mpajax.DIVERGENCE_CAUSES[c] != "none" for c in full["divergence"][div])
+    assert np.all(np.isfinite(full["t_end"]))
+
+
+def test_phi0_zero_stays_synchronous():
+    """C5: phi0 = 0 gives phi_bar = 0 and amplitude 0 in every cell (the phi = 0 subspace is invariant)."""
+    r = sweep(np.linspace(-2 * PI, 2 * PI, 3), np.linspace(-0.2, 0.2, 3), [0.0], lanes=9, **SHORT)
+    assert np.all(r["divergence"] == 0)
+    assert np.all(_circ(r["phi_bar"], 0.0) == 0.0)
+    assert np.all(r["amplitude"] == 0.0)
+
+
+def test_vmap_width_matches_on_regular_cells():
+    """The vectorised path (vmap across cells) agrees with the scalar one on a periodic cell."""
+    kw = dict(SHORT, lanes=2)
+    a = sweep([0.2 * PI], [-0.075, -0.03], [PI / 2], vmap_width=1, **kw)
+    b = sweep([0.2 * PI], [-0.075, -0.03], [PI / 2], vmap_width=2, **kw)
+    assert np.max(_circ(a["phi_bar"], b["phi_bar"])) < 1e-6
+    np.testing.assert_allclose(a["amplitude"], b["amplitude"], atol=1e-6)
+
+
+def test_extra_leaves_and_bad_leaf():
+    cells, shape = grid_cells([0.2 * PI], [-0.075], [PI / 2], extra={"A": [[[0.05e6]]]})
+    assert shape == (1, 1, 1) and cells["A"].shape == (1,)
+    with pytest.raises(mpajax.ParameterError):
+        sweep_cells({"omega": [1.0], "nonsense": [1.0]}, **SHORT)
+    with pytest.raises(ValueError, match="broadcast"):
+        grid_cells([1.0, 2.0], [0.0], [0.0], extra={"A": [1.0, 2.0, 3.0]})
+
+
+def test_store_resume_identical(tmp_path):
+    out = tmp_path / "s.npz"
+    kw = dict(SHORT, lanes=2)
+    om, sg = np.linspace(-PI, PI, 3), np.linspace(-0.2, 0.1, 3)
+    ref = sweep(om, sg, [PI / 2], out=out, **kw)
+    chunks = sorted((tmp_path / "s.chunks").glob("c*.npz"))
+    assert len(chunks) == 5
+    for f in chunks[1::2]:
+        f.unlink()
+    (tmp_path / "s.chunks" / "cgarbage.npz").write_bytes(b"torn")  # a partial write is ignored
+    again = sweep(om, sg, [PI / 2], out=out, **kw)
+    for k, v in ref.items():
+        if isinstance(v, np.ndarray) and v.dtype.kind in "fbi":
+            np.testing.assert_array_equal(v, again[k], err_msg=k)
+    z = load_sweep(out)
+    assert z["phi_bar"].shape == (1, 3, 3) and json.loads(z["params_json"])["tension_model"] == "linear"
+    with pytest.raises(ValueError, match="different sweep"):
+        sweep(om, sg, [PI / 2], out=out, **dict(kw, rtol=1e-7))
+
+
+def test_mode_rule_order():
+    base = {"phi_bar": np.array([0.1, 1.6, 3.1, 3.1, 3.1, 3.1, 3.1]), "phi_R": np.array([1, 1, 1, 1, 0.5, 1, 1.0]),
+            "amplitude": np.ones(7), "swing": np.ones(7), "peak_spread": np.zeros(7),
+            "alternation": np.array([0, 0, 0, 0.5, 0, 0, 0]), "stopped": np.array([0, 0, 0, 0, 0, 1, 0], bool),
+            "divergence": np.array([0, 0, 0, 0, 0, 0, 1]), "result": np.zeros(7)}
+    got = [MODE_NAMES[c] for c in classify(base)]
+    assert got == ["I", "II", "IIIa", "IIIb", "irregular", "stopped", "diverged"]
+    nan = dict(base, phi_bar=np.full(7, np.nan), divergence=np.zeros(7))
+    assert all(MODE_NAMES[c] == "diverged" for c in classify(nan))
+
+
+def test_two_host_devices_identical(tmp_path):
+    """One device vs two host devices (set before jax starts, so in a subprocess): identical arrays."""
+    code = textwrap.dedent(f"""
+        import numpy as np, jax
+        import mpajax
+        from mpajax._sweep import sweep
+        assert len(jax.local_devices()) == 2
+        r = sweep(np.linspace(-2*np.pi, 2*np.pi, 4), np.linspace(-0.2, 0.2, 3), [np.pi/2], lanes=2,
+                  t_final=20.0, window=(10.0, 20.0))
+        np.savez({str(tmp_path / 'two.npz')!r}, **{{k: v for k, v in r.items() if k.endswith('json') is False}})
+    """)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=120)
+    one = sweep(np.linspace(-2 * PI, 2 * PI, 4), np.linspace(-0.2, 0.2, 3), [PI / 2], lanes=2, **SHORT)
+    with np.load(tmp_path / "two.npz") as two:
+        for k in ("phi_bar", "phi_R", "amplitude", "posture", "speed1", "speed2", "alternation", "num_steps",
+                  "divergence", "mode"):
+            np.testing.assert_array_equal(one[k], two[k], err_msg=k)
