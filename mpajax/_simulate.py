@@ -126,7 +126,7 @@ def simulate(params: Params, t_final: float = 80.0, *, dt: float = 0.01, ts=None
             raise ValueError(f"dt = {dt!r} must be in (0, t_final] seconds")
         n = int(round(t_final / dt))
         ts = np.linspace(0.0, n * dt, n + 1)
-        ts = ts[ts <= t_final * (1 + 1e-12)]
+        ts = np.minimum(ts[ts <= t_final * (1 + 1e-12)], t_final)  # n dt may overshoot t_final by an ulp
     ts = jnp.asarray(ts, dtype=float)
     if ts.ndim != 1 or ts.size == 0 or bool(jnp.any(jnp.diff(ts) <= 0)) or float(ts[-1]) > t_final \
             or float(ts[0]) < 0:

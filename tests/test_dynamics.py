@@ -94,3 +94,10 @@ def test_gradient_through_solver_is_finite():
     fd = (float(final_theta(s0 + h)) - float(final_theta(s0 - h))) / (2 * h)
     assert np.isfinite(g)
     np.testing.assert_allclose(g, fd, rtol=1e-4)
+
+
+def test_sample_grid_reaches_t_final_exactly():
+    """n dt can overshoot t_final by an ulp (e.g. 10.009999999999831 with dt 0.01); the grid ends at t_final."""
+    t_final = 10.009999999999831
+    sol = mp.simulate(params(), t_final, dt=0.01)
+    assert float(sol.t[-1]) <= t_final and float(sol.t[-1]) == pytest.approx(t_final, abs=1e-12)

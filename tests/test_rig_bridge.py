@@ -1,0 +1,151 @@
+"""The bridge loop against a scripted port: clock wrap, missed frames, the safety stops, the hello wait."""
+
+import math
+
+import numpy as np
+import pytest
+
+import mpajax
+from mpajax.rig.bridge import BridgeError, run_bridge, wait_for_hello
+from mpajax.rig.config import make_config
+from mpajax.rig.protocol import FLAG_BOOT, Command, Decoder, Hello, HelloRequest, Sensor, encode
+from mpajax.rig.runlog import RunLog, load_log
+
+
+class FakeSerial:
+    """Returns scripted chunks from read(), records writes; a fake clock advances 1 ms per read."""
+
+    port = "fake"
+
+    def __init__(self, chunks, clock):
+        self.chunks = list(chunks)
+        self.clock = clock
+        self.written = bytearray()
+        self.flushed_input = 0
+
+    @property
+    def in_waiting(self):
+        return len(self.chunks[0]) if self.chunks else 0
+
+    def read(self, n):
+        self.clock.t += 0.001
+        return self.chunks.pop(0) if self.chunks else b""
+
+    def write(self, data):
+        self.written += data
+        return len(data)
+
+    def flush(self):
+        pass
+
+    def reset_input_buffer(self):
+        self.flushed_input += 1
+
+    def commands(self):
+        return [m for _, m in Decoder().feed(bytes(self.written))]
+
+
+class Clock:
+    t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def _sensor(t_us, pot=2048, lc=2048, flags=0):
+    return Sensor(t_us % 2**32, lc, lc, pot, 819, 819, flags=flags)
+
+
+def _run(tmp_path, frames, duration=1.0, step=None, hello=None, cfg=None):
+    clock = Clock()
+    # A leading partial frame: the bridge resyncs at the first delimiter after the flush.
+    chunks = [b"\x00"] + [encode(m, s) for s, m in frames]
+    ser = FakeSerial(chunks, clock)
+    params, _ = mpajax.preset("exp16")
+    log = RunLog(tmp_path / "log.csv", {"params": params.to_dict()})
+    kw = {"step": step} if step else {}
+    res = run_bridge(ser, cfg or make_config(), params, duration, log, hello=hello, status=None, clock=clock, **kw)
+    log.close({"reason": res.reason})
+    return res, ser, load_log(tmp_path / "log.csv")
+
+
+def test_clock_wrap_missed_frames_and_completion(tmp_path):
+    t0 = 2**32 - 25_000  # micros() wraps after 2.5 samples
+    all_seqs = [65534, 65535, *range(0, 120)]  # seq wraps too
+    frames = [(s, _sensor(t0 + 10_000 * i)) for i, s in enumerate(all_seqs) if s != 1]  # seq 1 is lost
+    res, ser, log = _run(tmp_path, frames, duration=0.5)
+    assert res.reason == "completed" and res.exit_code == 0
+    d = log.data
+    np.testing.assert_allclose(np.diff(d["t"])[:5], [0.01, 0.01, 0.02, 0.01, 0.01])  # across the wrap, the gap
+    assert d["missed"][-1] == 1 and d["t"][-1] >= 0.5
+    cmds = ser.commands()
+    assert len(cmds) == len(log) + 3 and all(isinstance(c, Command) for c in cmds)
+    assert [c.heartbeat for c in cmds[:len(log)]] == list(d["seq"])
+    assert cmds[-3:] == [Command(0, 0, 0)] * 3  # zero at the end of the run
+    assert max(max(c.sp1, c.sp2) for c in cmds) <= make_config().code_for(0.3e6)
+    assert log.events[-1]["kind"] == "stop"
+
+
+def test_angle_outside_range_stops_with_zero(tmp_path):
+    frames = [(i, _sensor(10_000 * i, pot=2048 + (1200 if i == 30 else 0))) for i in range(100)]  # 1.7 rad at 30
+    res, ser, log = _run(tmp_path, frames)
+    assert res.reason == "fault" and res.exit_code == 1 and "angle" in res.fault
+    assert len(log) == 31 and log.data["fault"][-1] == 1
+    assert log.data["p1_cmd"][-1] == 0 and log.data["p2_cmd"][-1] == 0
+    assert all(c.sp1 == c.sp2 == 0 for c in ser.commands()[30:])
+    assert any(e["kind"] == "fault" and "angle" in e["message"] for e in log.events)
+
+
+def test_controller_nan_becomes_zero_and_a_fault(tmp_path):
+    calls = []
+
+    def bad_step(ctrl, phi1, phi2, f1, f2, theta, dt):
+        calls.append(1)
+        out = mpajax.controller_step(ctrl, phi1, phi2, f1, f2, theta, dt)
+        return out if len(calls) < 20 else (out[0], out[1], np.float64(math.nan), out[3])
+
+    frames = [(i, _sensor(10_000 * i)) for i in range(100)]
+    res, ser, log = _run(tmp_path, frames, step=bad_step)
+    assert res.reason == "fault" and "not finite" in res.fault
+    assert len(log) == 20 and math.isnan(log.data["p1_ctrl"][-1]) and log.data["p1_cmd"][-1] == 0
+    cmds = ser.commands()
+    assert cmds[19] == Command(0, 0, 19) and cmds[-1] == Command(0, 0, 0)
+
+
+def test_no_sensor_frame_for_100_ms_is_a_fault(tmp_path):
+    frames = [(i, _sensor(10_000 * i)) for i in range(10)]
+    res, ser, log = _run(tmp_path, frames, duration=5.0)
+    assert res.reason == "fault" and "no sensor frame for 100 ms" in res.fault
+    assert len(log) == 10 and ser.commands()[-3:] == [Command(0, 0, 0)] * 3
+
+
+def test_firmware_clock_gap_and_restart_are_faults(tmp_path):
+    frames = [(0, _sensor(0)), (1, _sensor(10_000)), (2, _sensor(150_000))]
+    res, _, _ = _run(tmp_path, frames)
+    assert "ms apart by the firmware clock" in res.fault
+    frames = [(0, _sensor(0)), (1, _sensor(10_000)), (0, _sensor(20_000, flags=FLAG_BOOT))]
+    res, _, _ = _run(tmp_path, frames)
+    assert "restarted" in res.fault
+
+
+def test_dac_full_scale_mismatch_stops_before_any_command(tmp_path):
+    res, ser, log = _run(tmp_path, [(0, _sensor(0))], hello=Hello(dac_max=4095))
+    assert res.reason == "fault" and "dac.max_code" in res.fault and len(log) == 0
+    assert ser.commands() == [Command(0, 0, 0)] * 3
+
+
+def test_wait_for_hello_skips_garbage_then_flushes(tmp_path):
+    clock = Clock()
+    ser = FakeSerial([b"\x13\x37\x00garbage", encode(_sensor(0), 3), encode(Hello(reset_flags=2), 0)], clock)
+    hello = wait_for_hello(ser, make_config(), clock=clock)
+    assert hello.reset_flags == 2 and ser.flushed_input == 1
+
+
+def test_wait_for_hello_asks_then_gives_up_with_one_line(tmp_path):
+    clock = Clock()
+    ser = FakeSerial([], clock)
+    with pytest.raises(BridgeError) as e:
+        wait_for_hello(ser, make_config(), clock=clock)
+    assert "no hello frame from fake within 3 s" in str(e.value) and "\n" not in str(e.value)
+    requests = [m for _, m in Decoder().feed(bytes(ser.written))]
+    assert len(requests) >= 5 and all(isinstance(m, HelloRequest) for m in requests)
