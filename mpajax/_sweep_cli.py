@@ -92,10 +92,9 @@ def _check(args, window):
 
 
 def _params(args):
-    from ._params import Params
-    from .cli import load_params_file
+    from .cli import base_params
 
-    base = load_params_file(args.params) if args.params else Params()
+    base = base_params(args)
     over = {k: getattr(args, k) for k in ("A", "gamma") if getattr(args, k) is not None}
     if args.tension_model:
         over["tension_model"] = args.tension_model

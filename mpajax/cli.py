@@ -67,15 +67,9 @@ NUMERIC_FLAGS = {"--omega", "--sigma", "--phi0", "--A", "--t-final", "--dt", "--
 
 
 def _add_simulate(sub):
-    from ._presets import PRESETS
 
     p = sub.add_parser("simulate", help="simulate one trajectory (Eqs. 1-8) and save / plot it")
-    p.add_argument("--preset", choices=sorted(PRESETS), help="a named run of the paper")
-    p.add_argument("--params", type=Path, help="JSON parameter file (params_json of an .npz, or identify output)")
-    p.add_argument("--omega", type=_num, help="intrinsic angular velocity, rad/s (e.g. 0.2pi)")
-    p.add_argument("--sigma", type=_num, help="feedback gain, rad/(s N)")
-    p.add_argument("--phi0", type=_num, help="initial phase difference, rad")
-    p.add_argument("--A", type=_num, help="pressure amplitude, Pa (P = A (1 - sin phi))")
+    add_run_args(p)
     p.add_argument("--gamma", type=_num, help="MPA velocity coefficient, N s/m (<= 0)")
     p.add_argument("--tension-model", choices=["linear", "conservation"], help="Eq. 18 (default) or Eq. 14")
     p.add_argument("--slack", action=argparse.BooleanOptionalAction, default=None,
@@ -90,6 +84,28 @@ def _add_simulate(sub):
     p.add_argument("--plot", type=Path, help="write a figure to FILE.png")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(run=_run_simulate)
+
+
+def add_run_args(p, preset_help: str = "a named run of the paper"):
+    """The flags that pick one run's parameters: --preset, --params and the controller's values.
+
+    ``resolve_params`` reads them; ``simulate`` and ``rig`` share them.
+    """
+    from ._presets import PRESETS
+
+    p.add_argument("--preset", choices=sorted(PRESETS), help=preset_help)
+    p.add_argument("--params", type=Path, help="JSON parameter file (params_json of an .npz, or identify output)")
+    p.add_argument("--omega", type=_num, help="intrinsic angular velocity, rad/s (e.g. 0.2pi)")
+    p.add_argument("--sigma", type=_num, help="feedback gain, rad/(s N)")
+    p.add_argument("--phi0", type=_num, help="initial phase difference, rad")
+    p.add_argument("--A", type=_num, help="pressure amplitude, Pa (P = A (1 - sin phi))")
+
+
+def base_params(args):
+    """Params from ``--params FILE`` when given, else the defaults."""
+    from ._params import Params
+
+    return load_params_file(args.params) if getattr(args, "params", None) else Params()
 
 
 def load_params_file(path: Path):
@@ -110,10 +126,9 @@ def load_params_file(path: Path):
 
 def resolve_params(args):
     """Params and t_final from --params, --preset and explicit flags (flags win)."""
-    from ._params import Params
     from ._presets import preset
 
-    base = load_params_file(args.params) if getattr(args, "params", None) else Params()
+    base = base_params(args)
     t_final = 80.0
     if getattr(args, "preset", None):
         base, t_final = preset(args.preset, base)

@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..cli import UsageError, _num
+from ..cli import UsageError, _num, add_run_args
 
 __all__ = ["add_commands"]
 
@@ -38,12 +38,7 @@ def add_commands(sub, numeric_flags: set[str]) -> None:
     r = sub.add_parser("rig", help="run the serial bridge to the pendulum rig (or the virtual rig)")
     r.add_argument("--port", required=True, help="serial port, e.g. /dev/ttyACM0 or the path virtual-rig printed")
     r.add_argument("--config", type=Path, help="rig config TOML (default: built-in = hardware/rig.toml)")
-    r.add_argument("--preset", choices=sorted(PRESETS), help="controller parameters (default exp16)")
-    r.add_argument("--params", type=Path, help="JSON parameter file")
-    r.add_argument("--omega", type=_num, help="intrinsic angular velocity, rad/s")
-    r.add_argument("--sigma", type=_num, help="feedback gain, rad/(s N)")
-    r.add_argument("--phi0", type=_num, help="initial phase difference, rad")
-    r.add_argument("--A", type=_num, help="pressure amplitude, Pa")
+    add_run_args(r, preset_help="controller parameters (default exp16)")
     r.add_argument("--duration", type=_num, help="run length, s of rig time (default: the preset's t_final)")
     r.add_argument("--log", type=Path, help="run log, CSV (default rig-YYYYmmdd-HHMMSS.csv)")
     r.add_argument("--quiet", action="store_true", help="no live status line")
@@ -72,11 +67,10 @@ def _rate(name: str, x: float) -> float:
 
 
 def _plant_params(args):
-    from .._params import Params
     from .._presets import preset
-    from ..cli import load_params_file
+    from ..cli import base_params
 
-    base = load_params_file(args.params) if args.params else Params()
+    base = base_params(args)
     return preset(args.preset, base)[0] if args.preset else base
 
 
