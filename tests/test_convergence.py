@@ -13,9 +13,10 @@ CASES = [("fig5", "linear"), ("fig5", "conservation"), ("exp16", "linear"), ("fi
 def test_tolerance_convergence(name, model):
     """Default tolerances (rtol 1e-8, atol 1e-9) vs 100x tighter over 10 s.
 
-    Measured: max state difference 2e-8..3.3e-7 (rad, rad/s) on these cases. Bound 1e-5: the error
+    Measured (calibrated defaults): max state difference 2.0e-8..1.2e-7 (rad, rad/s) on these cases.
+    Bound 1e-5: the error
     of a tolerance-controlled solve grows with the steps taken (~1e3 here) and with the flow's
-    stretching over 10 s; 1e-5 rad is far below anything a figure or metric can resolve and 30x
+    stretching over 10 s; 1e-5 rad is far below anything a figure or metric can resolve and 80x
     above what we measured.
     """
     p, _ = mp.preset(name)

@@ -58,8 +58,8 @@ def test_energy_conserved_without_pressure_or_damping(model):
     """A = 0, gamma = 0: kinetic + gravity + rubber elastic energy is a constant of motion.
 
     The only loss is the integrator's: its local error is held to rtol, so the drift must shrink
-    in proportion when rtol does (we measured ~3.6e-7 J at 1e-8 and ~3.7e-9 J at 1e-10 over 20 s,
-    for a kinetic-energy swing of ~0.3 J). Bound: drift < 100 rtol * E_kin,max, and >= 30x smaller
+    in proportion when rtol does (measured with the defaults: 0.8-1.2e-6 J at 1e-8 and 0.8-1.3e-8 J at
+    1e-10 over 20 s, for a kinetic-energy peak of 2.4-2.8 J). Bound: drift < 100 rtol * E_kin,max, and >= 30x smaller
     at a 100x tighter rtol (first-order-in-tolerance scaling).
     """
     p = params(model, A=0.0, gamma=0.0, sigma=-0.1)
