@@ -96,10 +96,18 @@ class MPA(eqx.Module):
     C1: Any = 0.30e6  # Mooney-Rivlin C10, Pa (calibrated)
     C2: Any = 0.045e6  # Mooney-Rivlin C01, Pa (calibrated)
     gamma: Any = -150.0  # velocity coefficient f_v = gamma v, N s/m (calibrated)
+    # Identified S1..S4 of Eq. 18 (m^2, m, N/m, N), e.g. from `mpajax identify`; None: derived from the
+    # braid and rubber by autodiff (the paper's route).
+    S_fit: Any = eqx.field(default=None, converter=lambda s: None if s is None else tuple(s))
     tension_model: str = eqx.field(default="linear", static=True)
     slack: bool = eqx.field(default=False, static=True)
 
     def __check_init__(self):
+        if self.S_fit is not None:
+            vals = [_concrete(x) for x in self.S_fit]
+            if len(vals) != 4 or any(v is not None and not np.all(np.isfinite(v)) for v in vals):
+                raise ParameterError(f"MPA.S_fit = {self.S_fit!r}: allowed None or 4 finite numbers S1..S4 "
+                                     "(m^2, m, N/m, N)")
         if self.tension_model not in TENSION_MODELS:
             raise ParameterError(
                 f"MPA.tension_model = {self.tension_model!r} is not known: allowed {', '.join(TENSION_MODELS)}")
@@ -181,7 +189,8 @@ class Params(eqx.Module):
         for k in ("L0", "D0", "braid_angle", "wall", "C1", "C2", "gamma"):
             d[k] = float(getattr(a, k))
         d.update(b=float(a.b), n=float(a.n), Vr=float(a.Vr), L_tilde=float(a.L_tilde),
-                 S1=S1, S2=S2, S3=S3, S4=S4, tension_model=a.tension_model, slack=a.slack)
+                 S1=S1, S2=S2, S3=S3, S4=S4, tension_model=a.tension_model, slack=a.slack,
+                 S_fit=None if a.S_fit is None else [float(x) for x in a.S_fit])
         for k in Controller.__dataclass_fields__:
             d[k] = float(getattr(c, k))
         return d

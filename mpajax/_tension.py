@@ -64,7 +64,12 @@ def conservation_tension(mpa: MPA, P, L, v):
 
 
 def linear_coefficients(mpa: MPA):
-    """S1..S4 of Eq. 18 about L~ = L0, from jax.grad of G1 and G2 (units: m^2, m, N/m, N)."""
+    """S1..S4 of Eq. 18 about L~ = L0, from jax.grad of G1 and G2 (units: m^2, m, N/m, N).
+
+    An MPA with identified coefficients (``mpa.S_fit``) returns those instead.
+    """
+    if mpa.S_fit is not None:
+        return tuple(jnp.asarray(s, dtype=float) for s in mpa.S_fit)
     Lt = jnp.asarray(mpa.L_tilde, dtype=float)
     g1 = G1(mpa, Lt)
     g2 = G2(mpa, Lt)

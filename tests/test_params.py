@@ -57,3 +57,13 @@ def test_round_trip_dict():
 def test_inertia_is_uniform_rod_about_end():
     p = mp.Pendulum()
     assert p.I == pytest.approx(1.0 * 0.55**2 / 3, rel=1e-15)
+
+
+def test_identified_coefficients_override_and_round_trip():
+    p = mp.Params().replace(S_fit=[1e-3, 1e-2, 5e3, -1e3])
+    assert [float(s) for s in mp.linear_coefficients(p.mpa)] == [1e-3, 1e-2, 5e3, -1e3]
+    assert mp.Params.from_dict(p.to_dict()).mpa.S_fit == (1e-3, 1e-2, 5e3, -1e3)
+    with pytest.raises(mp.ParameterError, match="allowed None or 4 finite numbers"):
+        mp.Params().replace(S_fit=[1.0, 2.0])
+    with pytest.raises(mp.ParameterError, match="allowed None or 4 finite numbers"):
+        mp.Params().replace(S_fit=[1.0, 2.0, float("nan"), 4.0])

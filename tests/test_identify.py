@@ -1,0 +1,121 @@
+"""Static identification of the tension models (Eqs. 14, 18) and `mpajax identify`."""
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import mpajax as mp
+from mpajax._identify import IdentificationError, fit_conservation, fit_linear
+from mpajax.cli import main
+
+TRUE = mp.MPA()
+S_TRUE = dict(zip(("S1", "S2", "S3", "S4"), (float(s) for s in mp.linear_coefficients(TRUE)), strict=True))
+
+
+def synthetic(seed, model, n=1500, noise=2.0):
+    rng = np.random.default_rng(seed)
+    P, L, v = rng.uniform(0, 1.6e5, n), rng.uniform(0.27, 0.33, n), rng.normal(0, 0.05, n)
+    f = np.asarray(mp.tension(mp.MPA(tension_model=model), P, L, v)) + rng.normal(0, noise, n)
+    return P, L, v, f
+
+
+def within(fit, truth, k=3.0):
+    for name, val in truth.items():
+        assert abs(fit.values[name] - val) < k * fit.stderr[name], (name, fit.values[name], val, fit.stderr[name])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_linear_fit_recovers_within_standard_errors(seed):
+    fit = fit_linear(*synthetic(seed, "linear"))
+    within(fit, S_TRUE | {"gamma": float(TRUE.gamma)})
+    assert fit.rms == pytest.approx(2.0, rel=0.1)  # the noise level we put in
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_conservation_fit_recovers_within_standard_errors(seed):
+    start = mp.MPA(tension_model="conservation", braid_angle=0.45, C1=2e5, C2=2e4, gamma=-50.0)
+    fit = fit_conservation(*synthetic(seed, "conservation"), start)
+    within(fit, {"braid_angle": float(TRUE.braid_angle), "C1": float(TRUE.C1), "C2": float(TRUE.C2),
+                 "gamma": float(TRUE.gamma)})
+
+
+def test_bad_data_is_refused_with_the_reason():
+    P, L, v, f = synthetic(0, "linear", n=200)
+    with pytest.raises(IdentificationError, match=r"S1, S2, S3, S4 are collinear"):
+        fit_linear(np.full_like(P, 5e4), L, v, f)  # constant pressure: P and P L duplicate 1 and L
+    with pytest.raises(IdentificationError, match=r"6 usable samples for 5 parameters"):
+        fit_linear(P[:6], L[:6], v[:6], f[:6])
+    with pytest.raises(IdentificationError, match=r"gamma \(the data never excite them\)"):
+        fit_linear(P, L, np.zeros_like(v), f)
+    Pn = P.copy()
+    Pn[:50] = np.nan
+    with pytest.warns(UserWarning, match="dropped 50 of 200 samples"):
+        fit_linear(Pn, L, v, f)
+    with pytest.raises(IdentificationError, match="0 usable samples"), pytest.warns(UserWarning):
+        fit_linear(np.full_like(P, np.nan), L, v, f)
+
+
+# -- from virtual-rig logs (real bridge, real pty), and the CLI round trip --------------------------------
+
+def _rig_log(tmp_path, model, seed, duration=10):
+    p, _ = mp.preset("exp16")
+    pj = tmp_path / f"{model}.json"
+    pj.write_text(json.dumps(p.replace(tension_model=model).to_dict()))
+    # The sensor watchdog has its own tests; here a loaded CI core must not end the run early.
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text("[serial]\nhello_request_after = 0.05\n[timing]\nsensor_timeout = 1.0\n")
+    cli = [sys.executable, "-m", "mpajax.cli"]
+    vr = subprocess.Popen([*cli, "virtual-rig", "--speed", "5", "--seed", str(seed), "--params", str(pj),
+                           "--config", str(cfg)],
+                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        port = vr.stdout.readline().strip()
+        log = tmp_path / f"{model}.csv"
+        r = subprocess.run([*cli, "rig", "--port", port, "--config", str(cfg), "--params", str(pj), "--preset",
+                            "exp16", "--duration",
+                            str(duration), "--log", str(log), "--quiet"], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr[-1000:]
+    finally:
+        vr.terminate()
+        vr.wait(timeout=10)
+    time.sleep(0.1)
+    return log
+
+
+@pytest.mark.parametrize("model,seed", [("linear", 3), ("conservation", 4)])
+def test_identify_virtual_rig_log(tmp_path, capsys, model, seed):
+    """The virtual rig's plant (known parameters, sensor noise, quantisation, regulator lag) is fitted back."""
+    log = _rig_log(tmp_path, model, seed)
+    out = tmp_path / "id.json"
+    assert main(["identify", str(log), "--model", model, "--out", str(out), "--plot", str(tmp_path / "r.png")]) == 0
+    res = json.loads(out.read_text())
+    fit = res["fit"]
+    truth = S_TRUE if model == "linear" else {"braid_angle": float(TRUE.braid_angle), "C1": float(TRUE.C1),
+                                               "C2": float(TRUE.C2)}
+    truth = truth | {"gamma": float(TRUE.gamma)}
+    for name, val in truth.items():
+        assert abs(fit["values"][name] - val) < 3 * fit["stderr"][name], (name, fit["values"][name], val)
+    # the output is a parameter file for simulate
+    npz = tmp_path / "s.npz"
+    assert main(["simulate", "--params", str(out), "--preset", "exp16", "--t-final", "1", "--out", str(npz)]) == 0
+    p = json.loads(str(np.load(npz)["params_json"]))
+    assert p["tension_model"] == model
+    if model == "linear":
+        assert p["S_fit"] == pytest.approx([fit["values"][k] for k in ("S1", "S2", "S3", "S4")])
+        assert p["S3"] == pytest.approx(fit["values"]["S3"])
+    else:
+        assert p["C1"] == pytest.approx(fit["values"]["C1"])
+
+
+def test_identify_cli_errors(tmp_path, capsys):
+    bad = tmp_path / "x.csv"
+    bad.write_text("hello\n")
+    for argv, needle in [([str(tmp_path / "none.csv")], "no such log file"), ([str(bad)], "not an mpajax rig log"),
+                         ([str(bad), "--out", "p.txt"], "must end in .json")]:
+        assert main(["identify", *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and needle in err
