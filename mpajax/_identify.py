@@ -25,8 +25,8 @@ from ._params import MPA, Params
 from ._pendulum import contraction_velocities, mpa_lengths
 from ._tension import conservation_tension
 
-__all__ = ["FitResult", "IdentificationError", "fit_linear", "fit_conservation", "samples_from_log",
-           "identified_params"]
+__all__ = ["FitResult", "IdentificationError", "fit_linear", "fit_conservation", "fit_dynamic", "samples_from_log",
+           "identified_params", "replay_plant", "replay_error"]
 
 COND_LIMIT = 1e8  # column-scaled condition number above which a fit is refused
 
@@ -177,3 +177,102 @@ def identified_params(base: Params, fit: FitResult) -> Params:
                             tension_model="linear")
     return base.replace(braid_angle=v["braid_angle"], C1=max(v["C1"], 0.0), C2=max(v["C2"], 0.0),
                         gamma=min(v["gamma"], 0.0), tension_model="conservation")
+
+
+# -- dynamic fit: the open-loop plant replayed against a log -------------------------------------------------
+
+DYNAMIC_NAMES = ("gamma", "tau", "theta_offset")
+
+
+def _plant_rhs(t, y, args):
+    """Eqs. 1-5 with the regulator lag P_i' = (u_i - P_i) / tau; u_i the logged commands, held per sample."""
+    from ._dynamics import plant_vector_field
+
+    params, tau, t_grid, u1, u2 = args
+    k = jnp.clip(jnp.searchsorted(t_grid, t, side="right") - 1, 0, t_grid.size - 1)
+    th_d, th_dd, _, _ = plant_vector_field(y[0], y[1], y[2], y[3], params)
+    return jnp.stack([th_d, th_dd, (u1[k] - y[2]) / tau, (u2[k] - y[3]) / tau])
+
+
+def replay_plant(params: Params, tau, y0, t_grid, u1, u2, ts):
+    """Integrate the plant from y0 = (theta, theta', P1, P2) at ts[0] over ts with the logged commands."""
+    import diffrax as dfx
+
+    dt = float(np.median(np.diff(np.asarray(t_grid)))) / 2
+    sol = dfx.diffeqsolve(dfx.ODETerm(_plant_rhs), dfx.Tsit5(), ts[0], ts[-1], dt, y0,
+                          args=(params, tau, t_grid, u1, u2), saveat=dfx.SaveAt(ts=ts),
+                          stepsize_controller=dfx.ConstantStepSize(), max_steps=100_000, throw=False,
+                          adjoint=dfx.ForwardMode())  # LM takes Jacobians by forward mode
+    return sol.ys
+
+
+def fit_dynamic(data: dict, params: Params, *, segment: float = 1.0, tau0: float = 0.1,
+                gamma0: float | None = None) -> FitResult:
+    """Fit gamma, the regulator lag tau and the angle-sensor offset to a log by multiple shooting.
+
+    The log's commanded pressures drive the plant (Eqs. 1-5 + lag); each ``segment`` s starts from its own
+    fitted state, with continuity between segments as residuals. Residuals: the angle (rad) and the monitored
+    pressures (weighted 1e-5 rad/Pa, so 10 kPa counts like 0.1 rad), so tau is seen directly in the
+    regulators' monitor signal. tau is the effective lag from a logged command to the measured pressure: it
+    includes the command's transport delay, which a first-order lag absorbs.
+    """
+    t = np.asarray(data["t"], float)
+    theta_m = np.asarray(data["theta"], float)
+    u1, u2 = np.asarray(data["p1_cmd"], float), np.asarray(data["p2_cmd"], float)
+    pm1, pm2 = np.asarray(data["p1_meas"], float), np.asarray(data["p2_meas"], float)
+    dt = float(np.median(np.diff(t)))
+    per = max(int(round(segment / dt)), 4)
+    nseg = (t.size - 1) // per
+    if nseg < 1:
+        raise IdentificationError(f"{t.size} samples: need at least {per + 1} for one {segment:g} s segment")
+    idx = np.arange(nseg)[:, None] * per + np.arange(per + 1)[None, :]  # segment sample indices, overlapping ends
+    ts = jnp.asarray(t[idx])
+    th_seg, p1_seg, p2_seg = (jnp.asarray(a[idx]) for a in (theta_m, pm1, pm2))
+    t_grid, U1, U2 = jnp.asarray(t), jnp.asarray(u1), jnp.asarray(u2)
+    g0 = float(params.mpa.gamma) if gamma0 is None else gamma0
+    # unknowns: [gamma/100, log tau, offset, then per segment theta, theta', P1/1e5, P2/1e5]
+    thd0 = np.gradient(theta_m, t)[idx[:, 0]]
+    starts = np.stack([theta_m[idx[:, 0]], thd0, pm1[idx[:, 0]] / 1e5, pm2[idx[:, 0]] / 1e5], 1)
+    y0 = jnp.concatenate([jnp.asarray([g0 / 100.0, math.log(tau0), 0.0]), jnp.asarray(starts).ravel()])
+    kP = 1e-5  # rad per Pa in the residual
+
+    def residual(y, args):
+        p = eqx.tree_at(lambda q: q.mpa.gamma, params, 100.0 * y[0])
+        tau, off = jnp.exp(y[1]), y[2]
+        s = y[3:].reshape(nseg, 4)
+        s0 = jnp.stack([s[:, 0], s[:, 1], 1e5 * s[:, 2], 1e5 * s[:, 3]], 1)
+        ys = jax.vmap(lambda a, b: replay_plant(p, tau, a, t_grid, U1, U2, b))(s0, ts)
+        r_th = ys[..., 0] - (th_seg - off)
+        r_p = kP * jnp.stack([ys[..., 2] - p1_seg, ys[..., 3] - p2_seg])
+        gap = ys[:-1, -1] - s0[1:]  # continuity of the shooting segments
+        r_gap = 10.0 * jnp.concatenate([gap[:, 0], 0.1 * gap[:, 1], kP * gap[:, 2], kP * gap[:, 3]])
+        return jnp.concatenate([r_th.ravel(), r_p.ravel(), r_gap])
+
+    names = DYNAMIC_NAMES + tuple(f"seg{j}_{k}" for j in range(nseg) for k in ("theta", "theta_dot", "P1", "P2"))
+
+    def transform(y):
+        return jnp.stack([100.0 * y[0], jnp.exp(y[1]), y[2]])
+
+    vals, se, cond, r = _solve(residual, y0, None, names, int(r_size := residual(y0, None).size), transform)
+    return FitResult("dynamic", DYNAMIC_NAMES, dict(zip(DYNAMIC_NAMES, vals.tolist(), strict=True)),
+                     dict(zip(DYNAMIC_NAMES, se.tolist(), strict=True)), cond, float(np.sqrt(np.mean(r**2))),
+                     int(r_size), r, fixed={"segment": segment, "segments": nseg},
+                     notes=[f"multiple shooting over {nseg} segments of {per * dt:.3g} s"])
+
+
+def replay_error(data: dict, params: Params, tau: float, theta_offset: float = 0.0, *, start: int = 0,
+                 stop: int | None = None) -> float:
+    """RMS angle error (rad) of the open-loop plant replayed over samples [start, stop) of a log.
+
+    Starts from the measured state there (theta, theta' by central difference, the monitored pressures)
+    and is driven by the logged commands: the sim-to-real error a parameter set leaves on that stretch.
+    """
+    t = np.asarray(data["t"], float)
+    stop = t.size if stop is None else stop
+    sl = slice(start, stop)
+    theta = np.asarray(data["theta"], float) - theta_offset
+    thd = np.gradient(theta, t)
+    y0 = jnp.asarray([theta[start], thd[start], data["p1_meas"][start], data["p2_meas"][start]], dtype=float)
+    ys = replay_plant(params, jnp.asarray(tau), y0, jnp.asarray(t), jnp.asarray(data["p1_cmd"], dtype=float),
+                      jnp.asarray(data["p2_cmd"], dtype=float), jnp.asarray(t[sl]))
+    return float(np.sqrt(np.mean((np.asarray(ys[:, 0]) - theta[sl]) ** 2)))

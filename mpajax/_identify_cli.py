@@ -20,6 +20,10 @@ def add_commands(sub, numeric_flags: set[str]) -> None:
                    help="regressor: the regulators' measured output (default) or the command")
     p.add_argument("--out", type=Path, help="parameters JSON, accepted by `simulate --params` and `sweep --params`")
     p.add_argument("--plot", type=Path, help="residual figure, PNG")
+    p.add_argument("--dynamic", action="store_true",
+                   help="also fit gamma, the regulator lag and the angle offset through the plant's dynamics "
+                        "(first 70 %% of the log, at most --fit-seconds) and report the held-out replay error")
+    p.add_argument("--fit-seconds", type=float, default=6.0, help="longest stretch for the dynamic fit, s")
     p.add_argument("--json", action="store_true", help="print the fit as one JSON object")
     p.set_defaults(run=_run)
 
@@ -55,6 +59,8 @@ def _run(args) -> int:
     notes = [str(w.message) for w in caught] + fit.notes
     params = identified_params(base, fit)
     out = {"params": params.to_dict(), "fit": fit.to_dict() | {"notes": notes}, "log": str(args.log)}
+    if args.dynamic:
+        out["dynamic"] = _dynamic(log.data, base, params, args.fit_seconds)
     if args.out:
         with atomic_path(args.out) as tmp:
             Path(tmp).write_text(json.dumps(out, indent=1))
@@ -68,7 +74,33 @@ def _run(args) -> int:
         print(f"{fit.model} fit of {fit.n} samples: {est}; residual RMS {fit.rms:.3g} N, condition {fit.cond:.3g}")
         for n in notes:
             print(f"note: {n}")
+        if args.dynamic:
+            d = out["dynamic"]
+            est = ", ".join(f"{k} = {d['values'][k]:.5g} +- {d['stderr'][k]:.2g}" for k in d["values"])
+            print(f"dynamic fit over {d['fit_samples']} samples: {est}; held-out angle RMS error "
+                  f"{d['heldout_rms_before']:.4g} rad with the log's parameters, {d['heldout_rms_after']:.4g} rad "
+                  "identified")
     return 0
+
+
+def _dynamic(data, base, params, fit_seconds):
+    import numpy as np
+
+    from ._identify import IdentificationError, fit_dynamic, replay_error
+
+    t = np.asarray(data["t"])
+    n_fit = int(min(0.7 * t.size, np.searchsorted(t, t[0] + fit_seconds)))
+    if t.size - n_fit < 20:
+        raise UsageError(f"--dynamic: the log is too short to hold out a test stretch ({t.size} samples)")
+    try:
+        dyn = fit_dynamic({k: v[:n_fit] for k, v in data.items()}, params)
+    except IdentificationError as e:
+        raise UsageError(f"--dynamic: {e}") from None
+    v = dyn.values
+    before = replay_error(data, base, 0.1, start=n_fit)  # the log's parameters, a nominal 0.1 s lag
+    after = replay_error(data, params.replace(gamma=min(v["gamma"], 0.0)), v["tau"], v["theta_offset"],
+                         start=n_fit)
+    return dyn.to_dict() | {"fit_samples": n_fit, "heldout_rms_before": before, "heldout_rms_after": after}
 
 
 def _plot(fit, P, path):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import mpajax as mp
-from mpajax._identify import IdentificationError, fit_conservation, fit_linear
+from mpajax._identify import IdentificationError, fit_conservation, fit_dynamic, fit_linear, replay_plant
 from mpajax.cli import main
 
 TRUE = mp.MPA()
@@ -86,10 +86,16 @@ def _rig_log(tmp_path, model, seed, duration=10):
     return log
 
 
-@pytest.mark.parametrize("model,seed", [("linear", 3), ("conservation", 4)])
-def test_identify_virtual_rig_log(tmp_path, capsys, model, seed):
+@pytest.fixture(scope="module")
+def rig_logs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("idlogs")
+    return {"linear": _rig_log(tmp, "linear", 3), "conservation": _rig_log(tmp, "conservation", 4)}
+
+
+@pytest.mark.parametrize("model", ["linear", "conservation"])
+def test_identify_virtual_rig_log(tmp_path, capsys, model, rig_logs):
     """The virtual rig's plant (known parameters, sensor noise, quantisation, regulator lag) is fitted back."""
-    log = _rig_log(tmp_path, model, seed)
+    log = rig_logs[model]
     out = tmp_path / "id.json"
     assert main(["identify", str(log), "--model", model, "--out", str(out), "--plot", str(tmp_path / "r.png")]) == 0
     res = json.loads(out.read_text())
@@ -119,3 +125,21 @@ def test_identify_cli_errors(tmp_path, capsys):
         assert main(["identify", *argv]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and needle in err
+
+
+def test_dynamic_fit_recovers_lag_damping_and_offset():
+    """A log made by the replay model itself (commands held per 10 ms sample, sensor noise): exact recovery."""
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(7)
+    p, _ = mp.preset("exp16")
+    t = np.round(np.arange(0, 3.0, 0.01), 10)
+    u1 = 75e3 * (1 - np.sin(2.5 * t + 1.6)) + 20e3 * (np.sin(7 * t) > 0)
+    u2 = 75e3 * (1 - np.sin(2.5 * t))
+    ys = np.asarray(replay_plant(p, jnp.asarray(0.05), jnp.asarray([0.0, 0.0, 0.0, 0.0]), jnp.asarray(t),
+                                 jnp.asarray(u1), jnp.asarray(u2), jnp.asarray(t)))
+    data = {"t": t, "theta": ys[:, 0] + 0.01 + rng.normal(0, 7e-4, t.size), "p1_cmd": u1, "p2_cmd": u2,
+            "p1_meas": ys[:, 2] + rng.normal(0, 1e3, t.size), "p2_meas": ys[:, 3] + rng.normal(0, 1e3, t.size)}
+    fit = fit_dynamic(data, p.replace(gamma=-50.0))
+    within(fit, {"gamma": float(p.mpa.gamma), "tau": 0.05, "theta_offset": 0.01})
+
