@@ -37,6 +37,9 @@ from ._presets import preset as preset  # noqa: E402
 from ._simulate import DIVERGENCE_CAUSES as DIVERGENCE_CAUSES  # noqa: E402
 from ._simulate import Solution as Solution  # noqa: E402
 from ._simulate import simulate as simulate  # noqa: E402
+from ._stability import Stability as Stability  # noqa: E402
+from ._stability import stability as stability  # noqa: E402
+from ._stability import stability_grid as stability_grid  # noqa: E402
 from ._tension import G1 as G1  # noqa: E402
 from ._tension import G2 as G2  # noqa: E402
 from ._tension import conservation_tension as conservation_tension  # noqa: E402

@@ -1,0 +1,157 @@
+"""Stability map of the phi = 0 (synchronous) solution over the (omega, sigma) plane of Fig. 6 / Fig. 10.
+
+    python experiments/stability.py [--n 51] [--out-dir results/stability] [--sweep results/fig6/fig6.npz ...]
+
+Writes stability.npz (coords omega, sigma; arrays kind, stable, period, rate, max_mu, max_re, multipliers)
+and stability.png: (a) equilibrium / periodic x stable / unstable, (b) the transverse growth rate
+(max Re eigenvalue, or max log|mu| / T), (c) max |transverse multiplier| of the orbits (log scale),
+and one panel per sweep layer found (mode map with the phi = 0 stability boundary drawn on it).
+A grid whose points are a subset of the sweep's (n = 51 on the 201 grid) is compared cell by cell.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+CATS = ("stable equilibrium", "unstable equilibrium", "stable orbit", "unstable orbit")
+
+
+def parse(argv):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=51, help="grid points per axis (default 51, a subset of 201)")
+    ap.add_argument("--out-dir", type=Path, default=Path("results/stability"))
+    ap.add_argument("--sweep", type=Path, nargs="*", default=[Path("results/fig6/fig6.npz"),
+                                                              Path("results/fig10/fig10.npz"),
+                                                              Path("results/fig10_n21/fig10.npz")],
+                    help="sweep files to compare with (skipped when missing)")
+    args = ap.parse_args(argv)
+    if args.n < 2:
+        ap.error("--n must be >= 2")
+    return args
+
+
+def compute(n: int) -> dict:
+    import jax
+
+    from mpajax import _stability as st
+
+    omega = np.linspace(-2 * np.pi, 2 * np.pi, n)
+    sigma = np.linspace(-0.2, 0.2, n)
+    t0 = time.time()
+    r = jax.block_until_ready(st.stability_grid(omega, sigma))
+    mult = np.asarray(r.multipliers)
+    periodic = np.asarray(r.kind) == 1
+    tr = mult[..., 1:]
+    res = {"omega": omega, "sigma": sigma, "kind": np.asarray(r.kind), "stable": np.asarray(r.stable),
+           "period": np.asarray(r.period), "rate": np.asarray(r.rate), "multipliers": mult,
+           "max_mu": np.where(periodic, np.abs(tr).max(-1), np.nan),
+           "max_re": np.where(periodic, np.nan, tr.real.max(-1)),
+           "trivial_err": np.where(periodic, np.abs(mult[..., 0] - 1.0), np.nan),
+           "result": np.asarray(r.result), "seconds": time.time() - t0}
+    res["category"] = 2 * periodic + ~res["stable"]
+    return res
+
+
+def summarise(res) -> list[str]:
+    cat, n = res["category"], res["category"].size
+    lines = [f"{n} cells in {res['seconds']:.1f} s; solver failures: {int(np.sum(res['result'] != 0))}"]
+    lines += [f"  {name}: {int(np.sum(cat == k))}" for k, name in enumerate(CATS)]
+    err = res["trivial_err"][np.isfinite(res["trivial_err"])]
+    if err.size:
+        lines.append(f"  max |trivial multiplier - 1| over the orbits: {err.max():.2e}")
+    return lines
+
+
+def _sub_index(coarse, fine):
+    """Indices of the coarse axis in the fine one, or None if it is not a subset."""
+    idx = np.abs(fine[None, :] - coarse[:, None]).argmin(1)
+    return idx if np.allclose(fine[idx], coarse, rtol=0, atol=1e-9) else None
+
+
+def compare(res, path: Path) -> tuple[list[str], dict]:
+    """Cross-table of phi = 0 stability against the sweep's modes at each phi0 layer of ``path``."""
+    d = np.load(path)
+    io, js = _sub_index(res["omega"], d["omega"]), _sub_index(res["sigma"], d["sigma"])
+    names = [str(x) for x in d["mode_names"]]
+    layers = {f"{path.stem} phi0 = {p0 / np.pi:.3g}pi": (d["omega"], d["sigma"], d["mode"][k], names)
+              for k, p0 in enumerate(d["phi0"])}
+    if io is None or js is None:
+        return [f"{path}: grid not a superset of the stability grid; plotted, no cell table"], layers
+    lines = []
+    for k, phi0 in enumerate(d["phi0"]):
+        mode = d["mode"][k][np.ix_(io, js)]
+        lines.append(f"{path} phi0 = {phi0:.4f}: sweep mode by phi = 0 stability (cells)")
+        for s_name, mask in (("stable", res["stable"]), ("unstable", ~res["stable"])):
+            counts = {names[c]: int(np.sum(mode[mask] == c)) for c in range(len(names)) if np.any(mode[mask] == c)}
+            lines.append(f"  phi = 0 {s_name}: {counts}")
+    return lines, layers
+
+
+def plot(res, layers: dict, path: Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm, SymLogNorm
+
+    S, O = res["sigma"], res["omega"] / np.pi
+    npan = 3 + len(layers)
+    fig, axes = plt.subplots(1, npan, figsize=(4.6 * npan, 4.4), constrained_layout=True)
+    cmap = ListedColormap(["#2b83ba", "#abdda4", "#1a9641", "#d7191c"])
+    im = axes[0].pcolormesh(S, O, res["category"], cmap=cmap, norm=BoundaryNorm(np.arange(5) - 0.5, 4))
+    cb = fig.colorbar(im, ax=axes[0], ticks=range(4))
+    cb.ax.set_yticklabels([c.replace(" ", "\n") for c in CATS], fontsize=7)
+    axes[0].set_title("(a) phi = 0: kind and stability")
+    lim = np.nanmax(np.abs(res["rate"]))
+    im = axes[1].pcolormesh(S, O, res["rate"], cmap="RdBu_r", norm=SymLogNorm(1e-3, vmin=-lim, vmax=lim))
+    fig.colorbar(im, ax=axes[1], label="transverse growth rate, 1/s")
+    axes[1].set_title("(b) max Re(eig) or max log|mu| / T")
+    mu = np.ma.masked_invalid(res["max_mu"])
+    im = axes[2].pcolormesh(S, O, mu, cmap="viridis", norm=LogNorm(vmin=max(mu.min(), 1e-12), vmax=mu.max()))
+    fig.colorbar(im, ax=axes[2], label="max |transverse multiplier| (orbits)")
+    axes[2].set_title("(c) Floquet multipliers; grey: equilibrium")
+    axes[2].set_facecolor("0.85")
+    for ax, (title, (om, sg, mode, names)) in zip(axes[3:], layers.items(), strict=True):
+        im = ax.pcolormesh(sg, om / np.pi, mode, cmap="tab10", norm=BoundaryNorm(np.arange(len(names) + 1) - 0.5,
+                                                                                     len(names)))
+        cb = fig.colorbar(im, ax=ax, ticks=range(len(names)))
+        cb.ax.set_yticklabels(names, fontsize=7)
+        ax.set_title(f"sweep: {title}\n(black: phi = 0 stable / unstable boundary)", fontsize=9)
+    for ax in axes:
+        ax.contour(S, O, res["stable"].astype(float), levels=[0.5], colors="k", linewidths=0.8)
+        ax.contour(S, O, res["kind"].astype(float), levels=[0.5], colors="w", linewidths=0.8, linestyles="--")
+        ax.set_xlabel("sigma, rad/(s N)")
+        ax.set_ylabel("omega / pi, rad/s")
+    fig.suptitle("Stability of the synchronous solution phi = 0 (white dashed: equilibrium / orbit boundary)")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    args = parse(argv)
+    import mpajax  # noqa: F401  (float64)
+
+    res = compute(args.n)
+    lines = summarise(res)
+    layers = {}
+    for path in args.sweep:
+        if path.exists():
+            more, lay = compare(res, path)
+            lines += more
+            layers |= lay
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    np.savez(args.out_dir / "stability.npz", **{k: v for k, v in res.items() if k != "seconds"})
+    plot(res, layers, args.out_dir / "stability.png")
+    (args.out_dir / "stability.txt").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    print(f"wrote {args.out_dir}/stability.npz, stability.png, stability.txt", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
