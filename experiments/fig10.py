@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-from fig6 import draw_amplitude, draw_phi_bar, parse, run_sweep
+from fig6 import draw_amplitude, draw_phi_bar, parse, run_sweep, summarize
 
 
 def main(argv=None):
@@ -27,6 +27,8 @@ def main(argv=None):
         draw_amplitude(axs[k, 1], res, k, f"amplitude, φ0 = {lab}")
     fig.savefig(args.out_dir / "fig10.png", dpi=130)
     print(f"wrote {args.out_dir}/fig10.npz and fig10.png", file=sys.stderr)
+    for k in range(len(res["phi0"])):
+        print(summarize(res, k), file=sys.stderr)
 
 
 if __name__ == "__main__":

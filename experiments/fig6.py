@@ -41,7 +41,9 @@ def run_sweep(phi0, args, name):
 
 
 def label_regions(ax, res, k, min_frac=0.02):
-    """Write each mode's name at the middle cell of each connected region holding >= min_frac of the grid."""
+    """Write each mode's name inside each connected region holding >= min_frac of the grid, at the
+    region's most interior cell (largest distance to its edge: a centroid can fall outside a
+    non-convex region, e.g. on the pinch of region II at the origin)."""
     from scipy import ndimage
 
     mode, names = res["mode"][k], list(res["mode_names"])
@@ -49,32 +51,68 @@ def label_regions(ax, res, k, min_frac=0.02):
     for code, name in enumerate(names):
         lab, n = ndimage.label(mode == code)
         for r in range(1, n + 1):
-            cells = np.argwhere(lab == r)
-            if len(cells) < max(2, min_frac * mode.size):
+            region = lab == r
+            if region.sum() < max(2, min_frac * mode.size):
                 continue
-            c = cells[np.argmin(((cells - cells.mean(0)) ** 2).sum(1))]
-            ax.text(S[tuple(c)], O[tuple(c)], name, ha="center", va="center", fontsize=8, weight="bold",
+            c = np.unravel_index(np.argmax(ndimage.distance_transform_edt(np.pad(region, 1))[1:-1, 1:-1]),
+                                 region.shape)
+            ax.text(S[c], O[c], name, ha="center", va="center", fontsize=8, weight="bold",
                     color="k", bbox={"boxstyle": "round,pad=0.15", "fc": "w", "alpha": 0.6, "lw": 0})
 
 
+def summarize(res, k, rows=(0.2, 0.5, 1.0, 1.5)) -> str:
+    """The numbers docs/sweep.md quotes: mode counts, the phi_bar ~ 0 area, and the mode sequence
+    along decreasing sigma on a few omega > 0 rows (claim C7)."""
+    names = [str(x) for x in res["mode_names"]]
+    mode = res["mode"][k]
+    lines = [f"phi0 = {res['phi0'][k]:.4f}: {mode.size} cells; modes " + ", ".join(
+        f"{n} {int((mode == c).sum())}" for c, n in enumerate(names))]
+    near0 = (np.abs(np.angle(np.exp(1j * res["phi_bar"][k]))) < np.pi / 4) & ~res["diverged"][k]
+    lines.append(f"  phi_bar within pi/4 of 0 (not diverged): {int(near0.sum())} cells "
+                 f"({100 * near0.mean():.1f} %); mode I {int((mode == names.index('I')).sum())}")
+    for w in rows:
+        i = int(np.argmin(np.abs(res["omega"] / np.pi - w)))
+        segs, j0 = [], len(res["sigma"]) - 1
+        for j in range(len(res["sigma"]) - 1, -1, -1):
+            if j == 0 or mode[i, j - 1] != mode[i, j]:
+                a = res["amplitude"][k, i, j:j0 + 1]
+                amp = f"{np.nanmedian(a):.2f}" if np.isfinite(a).any() else "-"
+                segs.append(f"{names[mode[i, j]]} [{res['sigma'][j0]:+.3f}..{res['sigma'][j]:+.3f}] amp {amp}")
+                j0 = j - 1
+        lines.append(f"  omega = {res['omega'][i] / np.pi:.2f} pi, sigma decreasing: " + "; ".join(segs))
+    return "\n".join(lines)
+
+
 def draw_phi_bar(ax, res, k, title):
-    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, res["phi_bar"][k], cmap="twilight", vmin=0,
+    # Diverged cells have no phi_bar: grey and hatched, never the white of twilight's 0 / 2 pi.
+    pb = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["phi_bar"][k]), res["phi_bar"][k])
+    ax.set_facecolor("0.6")
+    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, pb, cmap="twilight", vmin=0,
                        vmax=2 * np.pi, shading="nearest")
+    _hatch_diverged(ax, res, k)
     cb = ax.figure.colorbar(im, ax=ax, ticks=[0, np.pi / 2, np.pi, 3 * np.pi / 2, 2 * np.pi])
     cb.ax.set_yticklabels(["0", "π/2", "π", "3π/2", "2π"])
     cb.set_label("φ̄ (rad)")
-    _axes(ax, title)
+    _axes(ax, title + " (grey, hatched: diverged)")
     label_regions(ax, res, k)
 
 
 def draw_amplitude(ax, res, k, title):
     amp = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["amplitude"][k]), res["amplitude"][k])
-    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, amp, cmap="viridis", shading="nearest", vmin=0)
+    top = float(amp.max()) if amp.count() else 0.0
+    # an all-zero map (phi0 = 0) keeps a [0, 0.1] rad scale instead of matplotlib's symmetric one
+    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, amp, cmap="viridis", shading="nearest", vmin=0,
+                       vmax=max(top, 0.1))
     ax.figure.colorbar(im, ax=ax).set_label("amplitude (rad)")
+    ax.set_facecolor("0.6")
+    _hatch_diverged(ax, res, k)
+    _axes(ax, title + " (grey, hatched: diverged)")
+
+
+def _hatch_diverged(ax, res, k):
     if res["diverged"][k].any():
         ax.contourf(res["sigma"], res["omega"] / np.pi, res["diverged"][k].astype(float), levels=[0.5, 1.5],
                     colors="none", hatches=["////"])
-    _axes(ax, title + " (hatched: diverged)")
 
 
 def _axes(ax, title):
@@ -95,9 +133,7 @@ def main(argv=None):
     draw_phi_bar(axs[0], res, 0, f"(a) φ̄, φ0 = π/2 ({args.n}×{args.n})")
     draw_amplitude(axs[1], res, 0, "(b) amplitude, φ0 = π/2")
     fig.savefig(args.out_dir / "fig6.png", dpi=130)
-    names = [str(x) for x in res["mode_names"]]
-    counts = {names[c]: int(n) for c, n in zip(*np.unique(res["mode"], return_counts=True), strict=True)}
-    print(f"wrote {args.out_dir}/fig6.npz and fig6.png; modes {counts}", file=sys.stderr)
+    print(f"wrote {args.out_dir}/fig6.npz and fig6.png\n{summarize(res, 0)}", file=sys.stderr)
 
 
 if __name__ == "__main__":

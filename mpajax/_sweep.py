@@ -30,8 +30,8 @@ from ._modes import MODE_NAMES, classify
 from ._params import Params
 from ._simulate import DIVERGENCE_CAUSES, _solve, make_solver
 
-__all__ = ["sweep", "sweep_cells", "grid_cells", "window_times", "chunk_lanes", "default_vmap_width", "save_sweep",
-           "load_sweep", "METRIC_KEYS", "STORE_VERSION"]
+__all__ = ["sweep", "sweep_cells", "distributed_init", "grid_cells", "window_times", "chunk_lanes",
+           "default_vmap_width", "save_sweep", "load_sweep", "METRIC_KEYS", "STORE_VERSION"]
 
 AXES = ("phi0", "omega", "sigma")  # array layout of the sweep file
 STORE_VERSION = 1
@@ -82,14 +82,32 @@ def grid_cells(omega, sigma, phi0, extra: dict | None = None) -> tuple[dict[str,
     return cells, shape
 
 
-def _cell(cell: dict, base: Params, ts, t_final, solver, rtol, atol, max_steps, window):
-    """One cell: Params with the cell's leaves, the simulate solve, the window metrics."""
+def _cell(cell: dict, base: Params, ts, t_final, solver, rtol, atol, max_steps, window, two_phase=False):
+    """One cell: Params with the cell's leaves, the simulate solve, the window metrics.
+
+    ``two_phase``: solve 0 -> window start saving nothing but the end state, then window start ->
+    t_final saving the window samples. Saving the window's samples costs on every step of an
+    adaptive solve that carries them (measured: about half the per-cell time for an 80 s cell), so
+    this is ~1.5-2x faster per cell, but the restart at the window start (a step clipped to land on
+    it, a fresh initial step) makes it differ from ``simulate`` by about the solver tolerance on
+    regular cells, and by anything on chaotic ones. Opt-in; its error bound is tested."""
     p = base.replace(**cell)
-    _, ys, t_end, div, res, nsteps = _solve(p, initial_state(p, jnp), ts, jnp.asarray(0.0),
-                                            jnp.asarray(float(t_final)), solver, rtol, atol, jnp.asarray(1e-3),
-                                            max_steps)
+    y0 = initial_state(p, jnp)
+    dt0, t_end_all = jnp.asarray(1e-3), jnp.asarray(float(t_final))
+    if not two_phase:
+        _, ys, t_end, div, res, nsteps = _solve(p, y0, ts, jnp.asarray(0.0), t_end_all, solver, rtol, atol, dt0,
+                                                max_steps)
+    else:
+        w0 = ts[:1]
+        _, y1, t1, div1, res1, n1 = _solve(p, y0, w0, jnp.asarray(0.0), w0[0], solver, rtol, atol, dt0, max_steps)
+        ok = (div1 == 0) & (res1._value == 0)
+        _, ys2, t2, div2, res2, n2 = _solve(p, jnp.where(ok, y1[0], y0), ts, w0[0], t_end_all, solver, rtol, atol,
+                                            dt0, max_steps)
+        ys = jnp.where(ok, ys2, jnp.inf)
+        t_end, div, nsteps = jnp.where(ok, t2, t1), jnp.where(ok, div2, div1), n1 + jnp.where(ok, n2, 0)
+        res = jnp.where(ok, res2._value, res1._value)
     out = window_metrics(ts, ys, window) | oscillator_metrics(ts, ys, p, window)
-    out.update(t_end=t_end, divergence=div, result=res._value, num_steps=nsteps)
+    out.update(t_end=t_end, divergence=div, result=res if two_phase else res._value, num_steps=nsteps)
     return out
 
 
@@ -110,7 +128,7 @@ def _batch_fn(base, ts, settings, devices, vmap_width):
 
     def one(c):
         return _cell(c, base, jnp.asarray(ts), settings["t_final"], solver, settings["rtol"], settings["atol"],
-                     settings["max_steps"], window)
+                     settings["max_steps"], window, settings.get("two_phase", False))
 
     def local(cells):
         return jax.lax.map(one, cells, batch_size=vmap_width if vmap_width > 1 else None)
@@ -172,7 +190,7 @@ def chunk_lanes(n_window: int, mem_budget: float = 512e6, cap: int = 256) -> int
     return int(max(1, min(cap, mem_budget // per_cell)))
 
 
-def _settings(t_final, window, dt, solver, rtol, atol, max_steps) -> dict:
+def _settings(t_final, window, dt, solver, rtol, atol, max_steps, two_phase=False) -> dict:
     if not (math.isfinite(t_final) and t_final > 0):
         raise ValueError(f"t_final = {t_final!r} must be a finite number of seconds > 0")
     if window is None:
@@ -184,14 +202,20 @@ def _settings(t_final, window, dt, solver, rtol, atol, max_steps) -> dict:
         if not 0 < tol < 1:
             raise ValueError(f"{name} = {tol:g} must be in (0, 1)")
     make_solver(solver)
-    return {"t_final": float(t_final), "window": [w0, w1], "dt": float(dt), "solver": str(solver).lower(),
-            "rtol": float(rtol), "atol": float(atol), "max_steps": int(max_steps)}
+    out = {"t_final": float(t_final), "window": [w0, w1], "dt": float(dt), "solver": str(solver).lower(),
+           "rtol": float(rtol), "atol": float(atol), "max_steps": int(max_steps)}
+    if two_phase and w0 > 0:  # only when set, so the default settings (and store keys) are unchanged
+        out["two_phase"] = True
+    return out
 
 
 def sweep_key(cells: dict, base: Params, settings: dict) -> str:
     """Hash of everything that determines the per-cell values (not the batching or devices)."""
     h = hashlib.sha256()
-    h.update(json.dumps({"v": STORE_VERSION, "params": base.to_dict(), "settings": settings}, sort_keys=True).encode())
+    # A parameter set to None is "not set": leaving it out keeps stores written before an optional
+    # parameter existed (e.g. MPA.S_fit) valid, since None reproduces the earlier behaviour.
+    params = {k: v for k, v in base.to_dict().items() if v is not None}
+    h.update(json.dumps({"v": STORE_VERSION, "params": params, "settings": settings}, sort_keys=True).encode())
     for k in sorted(cells):
         h.update(k.encode())
         h.update(np.ascontiguousarray(cells[k], dtype="<f8").tobytes())
@@ -243,27 +267,65 @@ class _Store:
         return res
 
 
-def _progress(done, total, rate, stream):
+def _progress(done, total, rate, stream, tag=""):
     eta = (total - done) / rate if rate > 0 else float("inf")
     eta_s = "?" if not math.isfinite(eta) else time.strftime("%H:%M:%S", time.gmtime(eta))
-    print(f"sweep: {done}/{total} cells ({100 * done / max(total, 1):.1f}%), {rate:.2f} cells/s, ETA {eta_s}",
+    print(f"sweep: {tag}{done}/{total} cells ({100 * done / max(total, 1):.1f}%), {rate:.2f} cells/s, ETA {eta_s}",
           file=stream, flush=True)
+
+
+def distributed_init(coordinator: str | None = None, num_processes: int | None = None,
+                     process_id: int | None = None, timeout_s: int = 300) -> None:
+    """``jax.distributed.initialize`` for a multi-process sweep; call before any device is used.
+
+    With all three arguments None, jax detects the cluster (SLURM, Open MPI, ...; see the jax docs);
+    ``coordinator`` is HOST:PORT of process 0 (jax also reads ``JAX_COORDINATOR_ADDRESS``).
+    """
+    jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
+                               process_id=process_id, initialization_timeout=int(timeout_s))
+
+
+def _distributed_client():
+    """The coordination-service client when ``jax.distributed`` is initialised, else None."""
+    try:
+        from jax._src import distributed
+    except ImportError:  # pragma: no cover - layout of a future jax
+        return None
+    return getattr(distributed.global_state, "client", None)
+
+
+_BARRIERS = [0]
+
+
+def _barrier(key: str, timeout_s: float) -> None:
+    """Wait until every process of the ``jax.distributed`` job has reached this point."""
+    _BARRIERS[0] += 1
+    _distributed_client().wait_at_barrier(f"mpajax-sweep-{key}-{_BARRIERS[0]}", int(timeout_s * 1000))
 
 
 def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, window=None, dt=0.01, solver="tsit5",
                 rtol=1e-8, atol=1e-9, max_steps=2**20, lanes=None, vmap_width=None, mem_budget=512e6, devices=None,
-                store=None, progress=False, process_index=0, process_count=1) -> dict | None:
+                store=None, progress=False, process_index=None, process_count=None,
+                barrier_timeout_s=7 * 24 * 3600.0, two_phase=False) -> dict | None:
     """Metrics of flat cells {leaf: (n,)} (any Params leaf names: omega, sigma, phi0, A, gamma, ...).
 
     Each device runs ``lanes`` cells per call, ``vmap_width`` of them vectorised at a time (default:
     see :func:`default_vmap_width`); ``mem_budget`` (bytes per device) sizes ``lanes`` when not given.
     Returns {metric: (n,)} (METRIC_KEYS). With ``store`` (a directory), finished batches are read
-    from it and new ones written to it; ``process_index/process_count`` split the batches between
-    processes writing into one store (multi-host). A process returns None when other processes'
-    cells are still missing from the store.
+    from it and new ones written to it.
+
+    Several processes share the cells through one ``store`` (on a file system they all see): process
+    ``i`` of ``n`` computes the cells with ``index % n == i`` not yet in the store. Defaults:
+    ``jax.process_index()`` / ``jax.process_count()``, so under ``jax.distributed`` every process takes
+    its share, waits at a barrier for the others and returns the whole result. Without
+    ``jax.distributed`` (explicit ``process_index``/``process_count``, independent jobs) a process
+    returns None while other processes' cells are still missing; rerunning with ``process_count=1``
+    then only gathers the store.
+
+    ``two_phase`` (opt-in, faster, not bit-equal to ``simulate``): see :func:`_cell`.
     """
     base = Params() if params is None else params
-    settings = _settings(t_final, window, dt, solver, rtol, atol, max_steps)
+    settings = _settings(t_final, window, dt, solver, rtol, atol, max_steps, two_phase)
     cells = {k: np.asarray(v, dtype=float).ravel() for k, v in cells.items()}
     n = {v.size for v in cells.values()}
     if len(n) != 1 or 0 in n:
@@ -271,24 +333,32 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
     n = n.pop()
     for k in cells:  # fail fast on a bad leaf name, and on concrete values out of range
         base.replace(**{k: cells[k][:1].copy()})
+    coordinated = process_count is None and jax.process_count() > 1
+    process_count = jax.process_count() if process_count is None else int(process_count)
+    process_index = jax.process_index() if process_index is None else int(process_index)
+    if not 0 <= process_index < process_count:
+        raise ValueError(f"process_index {process_index} must be in [0, process_count = {process_count})")
+    if process_count > 1 and store is None:
+        raise ValueError("a multi-process sweep needs a store (out=FILE.npz) that every process can see")
     ts = window_times(settings["t_final"], settings["window"], settings["dt"])
     devices = list(devices or jax.local_devices())
     lanes = lanes or chunk_lanes(ts.size, mem_budget)  # per device, so 1 and N devices batch alike
     vmap_width = min(vmap_width or default_vmap_width(devices, lanes), lanes)
     batch = lanes * len(devices)
     key = sweep_key(cells, base, settings)
-    st = _Store(store, key, n, {"settings": settings, "batch": batch}) if store else None
+    st = _Store(store, key, n, {"settings": settings}) if store else None
     done = st.done_mask() if st else np.zeros(n, bool)
-    results = st.gather() if st else {}
-    fn, sharding = _cached_batch_fn(base, ts, settings, devices, vmap_width)
+    # This process's share, strided over the cells (neighbouring cells cost alike, so the shares do
+    # too); independent of the batch size, so processes with different device counts still cover
+    # every cell exactly once.
+    own = np.arange(process_index, n, process_count)
+    todo = own[~done[own]]
+    fn, sharding = _cached_batch_fn(base, ts, settings, devices, vmap_width) if todo.size else (None, None)
+    results = {}
     t0, computed, stream = time.perf_counter(), 0, sys.stderr
-    for b, first in enumerate(range(0, n, batch)):
-        if b % process_count != process_index:
-            continue
-        need = np.arange(first, min(first + batch, n))
-        need = need[~done[need]]
-        if need.size == 0:
-            continue
+    tag = f"[process {process_index}/{process_count}] " if process_count > 1 else ""
+    for first in range(0, todo.size, batch):
+        need = todo[first:first + batch]
         idx = np.concatenate([need, np.full(batch - need.size, need[0])])  # pad: one compiled shape
         x = {k: jnp.asarray(v[idx]) for k, v in cells.items()}
         if sharding is not None:
@@ -297,27 +367,34 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
         out = {k: np.asarray(y[k])[: need.size].astype(_INT_KEYS.get(k, np.float64)) for k in METRIC_KEYS}
         if st:
             st.write(need, out)
-        for k, v in out.items():
-            results.setdefault(k, np.zeros(n, _INT_KEYS.get(k, np.float64)))[need] = v
+        else:
+            for k, v in out.items():
+                results.setdefault(k, np.zeros(n, _INT_KEYS.get(k, np.float64)))[need] = v
         done[need] = True
         computed += need.size
         if _TEST_SLEEP:  # lets the kill-and-resume test stop a sweep mid-run deterministically
             time.sleep(_TEST_SLEEP)
         if progress:
-            _progress(int(done.sum()), n, computed / (time.perf_counter() - t0), stream)
+            _progress(own.size - todo.size + computed, own.size, computed / (time.perf_counter() - t0), stream, tag)
+    if coordinated:
+        _barrier(key, barrier_timeout_s)  # every process has written its chunks
+    if st is None:
+        return results
+    done = st.done_mask()
     if not done.all():
-        if st is None or process_count == 1:
-            raise RuntimeError("sweep finished with cells missing")  # pragma: no cover
+        if process_count == 1 or coordinated:
+            raise RuntimeError(f"sweep store {st.path}: {int((~done).sum())} cells missing")  # pragma: no cover
         return None
-    return results
+    return st.gather()
 
 
 def sweep(omega, sigma, phi0, params: Params | None = None, *, extra: dict | None = None, out=None, **kw) -> dict:
     """Sweep the (omega, sigma, phi0) grid; arrays shaped (phi0, omega, sigma).
 
     ``out`` (FILE.npz): stream batches to ``FILE.chunks/`` (resumable: rerun to continue) and write the
-    assembled FILE.npz. Other keywords go to :func:`sweep_cells`. Returns the assembled dict (None
-    for a process of a multi-process run whose partners are not finished).
+    assembled FILE.npz (under ``jax.distributed``: process 0 writes it). Other keywords go to
+    :func:`sweep_cells`. Returns the assembled dict (None for an independent process of a
+    multi-process run whose partners are not finished).
     """
     base = Params() if params is None else params
     cells, shape = grid_cells(omega, sigma, phi0, extra)
@@ -326,7 +403,8 @@ def sweep(omega, sigma, phi0, params: Params | None = None, *, extra: dict | Non
     if m is None:
         return None
     settings = _settings(kw.get("t_final", 80.0), kw.get("window"), kw.get("dt", 0.01), kw.get("solver", "tsit5"),
-                         kw.get("rtol", 1e-8), kw.get("atol", 1e-9), kw.get("max_steps", 2**20))
+                         kw.get("rtol", 1e-8), kw.get("atol", 1e-9), kw.get("max_steps", 2**20),
+                         kw.get("two_phase", False))
     res = {"omega": np.atleast_1d(np.asarray(omega, float)), "sigma": np.atleast_1d(np.asarray(sigma, float)),
            "phi0": np.atleast_1d(np.asarray(phi0, float))}
     res.update({k: v.reshape(shape) for k, v in m.items()})
@@ -340,7 +418,8 @@ def sweep(omega, sigma, phi0, params: Params | None = None, *, extra: dict | Non
                                     "key": sweep_key(cells, base, settings)})
     res["mode_names"] = np.array(MODE_NAMES)
     res["cause_names"] = np.array(DIVERGENCE_CAUSES)
-    if out is not None:
+    # Under jax.distributed every process holds the result; process 0 writes the file.
+    if out is not None and (kw.get("process_count") is not None or jax.process_index() == 0):
         save_sweep(out, res)
     return res
 

@@ -33,9 +33,20 @@ def add_commands(sub, numeric_flags: set) -> None:
     p.add_argument("--atol", type=_num, default=1e-9)
     p.add_argument("--chunk", type=int, help="cells per device per call (default from --mem-budget)")
     p.add_argument("--vmap-width", type=int, help="cells vectorised together (default: 1 on CPU, all on GPU)")
+    p.add_argument("--two-phase", action="store_true", help="faster (~1.5x on the CPU): solve to the window "
+                   "start saving nothing, then the window; differs from simulate by ~the tolerance on regular "
+                   "cells (docs/sweep.md)")
     p.add_argument("--mem-budget", type=_num, default=512.0, help="device memory per device for a chunk, MB")
     p.add_argument("--devices", type=int, help="number of local devices (on the CPU: host devices to create; "
                    "default: all cores)")
+    g = p.add_argument_group("multi-process", "several processes share the cells through FILE.chunks/ "
+                             "(a file system they all see); docs/sweep.md, 'Multi-process and multi-host runs'")
+    g.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed: address of process 0's "
+                   "coordinator (needs --num-processes and --process-id); 'auto': let jax detect the cluster "
+                   "(SLURM, Open MPI, ...)")
+    g.add_argument("--num-processes", type=int, help="processes in the run")
+    g.add_argument("--process-id", type=int, help="this process, 0 .. N-1 (without --coordinator: an "
+                   "independent job that computes its share; rerun without these flags to assemble)")
     p.add_argument("--clean", action="store_true", help="remove FILE.chunks/ after the file is written")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(run=_run_sweep)
@@ -82,6 +93,19 @@ def _check(args, window):
     for flag, v in (("--chunk", args.chunk), ("--vmap-width", args.vmap_width), ("--devices", args.devices)):
         if v is not None and v < 1:
             raise UsageError(f"{flag} {v}: must be an integer >= 1")
+    n, i = args.num_processes, args.process_id
+    if args.coordinator == "auto":
+        if n is not None or i is not None:
+            raise UsageError("--coordinator auto: jax detects --num-processes and --process-id; do not give them")
+    elif (n is None) != (i is None) or (args.coordinator is not None and n is None):
+        raise UsageError("--coordinator HOST:PORT, --num-processes N and --process-id I go together "
+                         "(--num-processes and --process-id alone: independent jobs)")
+    if n is not None and not (n >= 1 and 0 <= i < n):
+        raise UsageError(f"--num-processes {n} --process-id {i}: need N >= 1 and 0 <= I < N")
+    if args.coordinator not in (None, "auto"):
+        host, _, port = args.coordinator.rpartition(":")
+        if not host or not port.isdigit():
+            raise UsageError(f"--coordinator {args.coordinator!r}: use HOST:PORT, e.g. 10.0.0.1:12345")
     if not args.mem_budget > 0:
         raise UsageError(f"--mem-budget {args.mem_budget:g}: must be > 0 MB")
     for flag, tol in (("--rtol", args.rtol), ("--atol", args.atol)):
@@ -115,6 +139,12 @@ def _run_sweep(args) -> int:
     _check(args, window)
     # Host devices must be requested before the backend starts: default one per core on the CPU.
     _sweep._local_cpu_devices(args.devices or (os.cpu_count() or 1))
+    split = {}
+    if args.coordinator is not None:  # before any device is used
+        auto = args.coordinator == "auto"
+        _sweep.distributed_init(None if auto else args.coordinator, args.num_processes, args.process_id)
+    elif args.num_processes is not None:
+        split = {"process_index": args.process_id, "process_count": args.num_processes}
     import jax
 
     devices = jax.local_devices()
@@ -130,11 +160,20 @@ def _run_sweep(args) -> int:
         res = _sweep.sweep(axes["omega"], axes["sigma"], np.asarray(grid["phi0"]), params, out=args.out,
                            t_final=float(args.t_final), window=window, rtol=args.rtol, atol=args.atol,
                            lanes=args.chunk, vmap_width=args.vmap_width, mem_budget=args.mem_budget * 1e6,
-                           devices=devices, progress=not args.quiet)
+                           devices=devices, progress=not args.quiet, two_phase=args.two_phase, **split)
     except ValueError as e:
         from .cli import UsageError
 
         raise UsageError(str(e)) from None
+    if res is None:  # an independent job whose partners have not finished
+        print(f"process {args.process_id}/{args.num_processes}: its cells are in {_sweep._chunk_dir(args.out)}; "
+              f"others are missing; rerun without --num-processes/--process-id once all jobs are done to write "
+              f"{args.out}", file=sys.stdout)
+        return 0
+    if jax.process_index() != 0:
+        print(f"process {jax.process_index()}/{jax.process_count()}: done; process 0 writes {args.out}",
+              file=sys.stdout)
+        return 0
     if args.clean:
         shutil.rmtree(_sweep._chunk_dir(args.out), ignore_errors=True)
     names = res["mode_names"]

@@ -76,6 +76,27 @@ def test_vmap_width_matches_on_regular_cells():
     np.testing.assert_allclose(a["amplitude"], b["amplitude"], atol=1e-6)
 
 
+def test_two_phase_error_bound():
+    """The opt-in two-phase solve (0 -> window start saving nothing, then the window): same modes and
+    the same metrics to 1e-6 on locked cells; a cell diverging before the window ends exactly where
+    the one-phase solve does (the steps before the window start are the same)."""
+    om, sg = np.array([-2 * PI, 0.2 * PI, PI]), np.array([-0.075, -0.03, 0.0, 0.05])
+    kw = dict(SHORT, lanes=6)
+    a = sweep(om, sg, [PI / 2], **kw)
+    b = sweep(om, sg, [PI / 2], two_phase=True, **kw)
+    assert json.loads(b["sweep_json"])["settings"]["two_phase"] is True
+    np.testing.assert_array_equal(a["mode"], b["mode"])
+    names = list(MODE_NAMES)
+    locked = np.isin(a["mode"], [names.index(n) for n in ("I", "II", "IIIa", "IIIb", "stopped")])
+    assert locked.sum() >= 4
+    assert np.max(_circ(a["phi_bar"], b["phi_bar"])[locked]) < 1e-6
+    for k in ("phi_R", "amplitude", "swing", "posture", "speed1", "speed2", "alternation"):
+        np.testing.assert_allclose(a[k][locked], b[k][locked], atol=1e-6, err_msg=k)
+    early = (a["divergence"] != 0) & (a["t_end"] < SHORT["window"][0])
+    np.testing.assert_array_equal(a["t_end"][early], b["t_end"][early])
+    np.testing.assert_array_equal(a["divergence"], b["divergence"])
+
+
 def test_extra_leaves_and_bad_leaf():
     cells, shape = grid_cells([0.2 * PI], [-0.075], [PI / 2], extra={"A": [[[0.05e6]]]})
     assert shape == (1, 1, 1) and cells["A"].shape == (1,)
@@ -103,6 +124,26 @@ def test_store_resume_identical(tmp_path):
     assert z["phi_bar"].shape == (1, 3, 3) and json.loads(z["params_json"])["tension_model"] == "linear"
     with pytest.raises(ValueError, match="different sweep"):
         sweep(om, sg, [PI / 2], out=out, **dict(kw, rtol=1e-7))
+
+
+def test_process_split_merges_to_single_run(tmp_path):
+    """The store-level split of a multi-process sweep: two shares written into one store merge to the
+    single-process arrays; the partial process returns None; the split needs a store."""
+    om, sg = np.linspace(-PI, PI, 3), np.linspace(-0.2, 0.1, 2)
+    kw = dict(SHORT, lanes=2)
+    ref = sweep(om, sg, [PI / 2], **kw)
+    out = tmp_path / "p.npz"
+    assert sweep(om, sg, [PI / 2], out=out, process_index=1, process_count=2, **kw) is None
+    assert not out.exists()
+    got = sweep(om, sg, [PI / 2], out=out, process_index=0, process_count=2, **kw)
+    for k, v in ref.items():
+        if isinstance(v, np.ndarray) and v.dtype.kind in "fbi":
+            np.testing.assert_array_equal(v, got[k], err_msg=k)
+    np.testing.assert_array_equal(load_sweep(out)["phi_bar"], ref["phi_bar"])
+    with pytest.raises(ValueError, match="needs a store"):
+        sweep(om, sg, [PI / 2], process_index=0, process_count=2, **kw)
+    with pytest.raises(ValueError, match="process_index"):
+        sweep(om, sg, [PI / 2], out=out, process_index=2, process_count=2, **kw)
 
 
 def test_mode_rule_order():

@@ -45,14 +45,33 @@ def _cli(*args):
     return [sys.executable, "-m", "mpajax.cli", "sweep", *args]
 
 
-def test_contract_and_kill_resume(tmp_path):
-    """SIGKILL mid-run loses at most the chunk in flight; the rerun resumes and matches a clean run."""
-    grid = ["--omega=-2pi:2pi:4", "--sigma=-0.2:0.2:3", "--phi0", "0,pi/2", "--t-final", "20",
-            "--devices", "1", "--chunk", "2"]
-    ref, cut = tmp_path / "ref.npz", tmp_path / "cut.npz"
-    done = subprocess.run(_cli(*grid, "--out", str(ref)), capture_output=True, text=True, timeout=120)
+RUN = ["--omega=-2pi:2pi:4", "--sigma=-0.2:0.2:3", "--phi0", "0,pi/2", "--t-final", "20", "--devices", "1",
+       "--chunk", "2"]
+
+
+@pytest.fixture(scope="module")
+def ref(tmp_path_factory):
+    """An uninterrupted single-process run of RUN."""
+    ref = tmp_path_factory.mktemp("ref") / "ref.npz"
+    done = subprocess.run(_cli(*RUN, "--out", str(ref)), capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "cells/s" in done.stderr and "ETA" in done.stderr
+    return ref
+
+
+def _same_file(ref, other):
+    with np.load(ref) as a, np.load(other) as b:
+        assert sorted(a.files) == sorted(b.files)
+        for k in a.files:
+            if k != "sweep_json":
+                np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+
+def test_contract_and_kill_resume(tmp_path, ref):
+    """SIGKILL mid-run loses at most the chunk in flight; the rerun resumes and matches a clean run."""
+    grid = RUN
+    cut = tmp_path / "cut.npz"
 
     env = dict(os.environ, MPAJAX_SWEEP_TEST_SLEEP="0.5")
     proc = subprocess.Popen(_cli(*grid, "--out", str(cut)), env=env, stderr=subprocess.DEVNULL,
@@ -67,9 +86,59 @@ def test_contract_and_kill_resume(tmp_path):
     assert 3 <= n_before < 12 and not cut.exists()
     again = subprocess.run(_cli(*grid, "--out", str(cut)), capture_output=True, text=True, timeout=120)
     assert again.returncode == 0, again.stderr
-    with np.load(ref) as a, np.load(cut) as b:
+    with np.load(ref) as a:
         assert {"omega", "sigma", "phi0", "phi_bar", "amplitude", "diverged", "mode", "params_json"} <= set(a.files)
         assert a["phi_bar"].shape == (2, 4, 3) and a["omega"].shape == (4,) and a["phi0"].shape == (2,)
-        for k in a.files:
-            if k != "sweep_json":
-                np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    _same_file(ref, cut)
+
+
+def _free_port():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_multihost_two_processes(tmp_path, ref):
+    """jax.distributed for real: two processes on 127.0.0.1 share the cells through one store; the
+    file process 0 assembles equals the single-process run."""
+    out, port = tmp_path / "mh.npz", _free_port()
+    procs = [subprocess.Popen(_cli(*RUN, "--out", str(out), "--coordinator", f"127.0.0.1:{port}",
+                                   "--num-processes", "2", "--process-id", str(i)),
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in (0, 1)]
+    logs = [p.communicate(timeout=180) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], logs
+    assert "[process 0/2] 12/12 cells" in logs[0][1] and "[process 1/2] 12/12 cells" in logs[1][1]
+    assert "wrote" in logs[0][0] and "process 0 writes" in logs[1][0]
+    chunks = [np.load(f)["index"] for f in sorted((tmp_path / "mh.chunks").glob("c*.npz"))]
+    assert sorted(np.concatenate(chunks)) == list(range(24))  # every cell once
+    assert {frozenset(c % 2) for c in chunks} == {frozenset({0}), frozenset({1})}  # each chunk from one process
+    _same_file(ref, out)
+
+
+def test_independent_jobs_then_assemble(tmp_path, ref):
+    """Without jax.distributed: --num-processes/--process-id jobs, then a plain rerun assembles."""
+    out = tmp_path / "job.npz"
+    for i in (0, 1):
+        r = subprocess.run(_cli(*RUN, "--out", str(out), "--num-processes", "2", "--process-id", str(i)),
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        assert ("others are missing" in r.stdout) == (i == 0) and out.exists() == (i == 1)
+    out.unlink()
+    r = subprocess.run(_cli(*RUN, "--out", str(out)), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "cells/s" not in r.stderr, r.stderr  # no batch left to compute
+    _same_file(ref, out)
+
+
+@pytest.mark.parametrize("extra,needle", [
+    (["--coordinator", "127.0.0.1:1234"], "go together"),
+    (["--process-id", "0"], "go together"),
+    (["--num-processes", "2", "--process-id", "2"], "0 <= I < N"),
+    (["--coordinator", "nohost", "--num-processes", "2", "--process-id", "0"], "HOST:PORT"),
+    (["--coordinator", "auto", "--num-processes", "2", "--process-id", "0"], "jax detects"),
+])
+def test_bad_multiprocess_options(tmp_path, capsys, extra, needle):
+    assert main(["sweep", *GRID, *extra, "--out", str(tmp_path / "x.npz")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err
