@@ -221,6 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Subcommands that live with their subsystem; each module has add_commands(sub, numeric_flags).
 SUBSYSTEM_CLIS: tuple[str, ...] = ("mpajax.rig._cli", "mpajax._sweep_cli", "mpajax._identify_cli",
+                                   "mpajax._reproduce_cli",
                                    "mpajax._stability_cli")
 
 

@@ -1,0 +1,129 @@
+"""Writes notebooks/*.ipynb (kept as a generator so the notebooks stay reviewable as code)."""
+from pathlib import Path
+
+import nbformat as nbf
+
+SETUP = '''import sys
+import numpy as np
+import matplotlib.pyplot as plt
+import mpajax as mp
+from mpajax import _reproduce as R
+
+OUT = R.default_out()  # results/reproduce, or results/reproduce-quick with MPAJAX_QUICK=1 (MPAJAX_OUT overrides)
+print("arrays in", OUT, "| quick mode" if R.quick_mode() else "")'''
+
+def nb(title, intro, cells):
+    n = nbf.v4.new_notebook()
+    n.cells = [nbf.v4.new_markdown_cell(f"# {title}\n\n{intro}"), nbf.v4.new_code_cell(SETUP)]
+    for kind, src in cells:
+        n.cells.append(nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src))
+    n.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    return n
+
+TS = nb("Single runs: paper Figs. 4-5, 7, 8, 9",
+        "Trajectories of the presets `fig5`, `fig7`, `fig9` with the calibrated defaults (docs/model.md), "
+        "computed by `mpajax.simulate` and cached by their parameters.", [
+    ("code", '''def panels(name, windows, t_final=80.0):
+    d = R.timeseries(name, OUT, t_final=t_final)
+    t, y = d["t"], d["y"]
+    fig, axs = plt.subplots(2, len(windows), figsize=(5.2 * len(windows), 5.5), constrained_layout=True, squeeze=False)
+    for j, (a, b) in enumerate(windows):
+        s = (t >= a) & (t <= b)
+        axs[0, j].plot(t[s], d["p1"][s] / 1e6, label="$P_1'$")
+        axs[0, j].plot(t[s], d["p2"][s] / 1e6, "--", label="$P_2'$")
+        axs[0, j].set(xlabel="time t [s]", ylabel="input pressure [MPa]", title=f"{name}: {a:g}-{b:g} s")
+        axs[0, j].legend(loc="upper right")
+        axs[1, j].plot(t[s], y[s, 0], "k")
+        axs[1, j].set(xlabel="time t [s]", ylabel=r"pendulum angle $\\theta$ [rad]")
+    return fig
+
+panels("fig5", [(0, 3), (67, 70)]);  # Figs. 4 and 5'''),
+    ("code", '''panels("fig7", [(67, 70)]);  # Fig. 7'''),
+    ("code", '''# Fig. 8: oscillator angular velocities (Eq. 6 at the samples), 67-70 s
+fig, axs = plt.subplots(1, 2, figsize=(11, 3.6), constrained_layout=True)
+for ax, name in zip(axs, ("fig5", "fig7")):
+    d = R.timeseries(name, OUT, t_final=80.0)
+    s = (d["t"] >= 67) & (d["t"] <= 70)
+    w = np.asarray(mp.vector_field(0.0, d["y"][s], d["params"]))
+    ax.plot(d["t"][s], w[:, 2], label=r"$\\dot\\phi_1$")
+    ax.plot(d["t"][s], w[:, 3], "--", label=r"$\\dot\\phi_2$")
+    ax.set(xlabel="time t [s]", ylabel="angular velocity [rad/s]",
+           title=f"sigma = {float(d['params'].controller.sigma):g}")
+    ax.legend()'''),
+    ("code", '''panels("fig9", [(0, 80)]);  # Fig. 9 (run to 80 s here; the oscillators stop)'''),
+    ("code", '''# Phase difference over the runs, and the claims C1-C4 as measured (mpajax/_claims.py)
+fig, ax = plt.subplots(figsize=(10, 3), constrained_layout=True)
+for name in ("fig5", "fig7", "fig9"):
+    d = R.timeseries(name, OUT, t_final=80.0)
+    ax.plot(d["t"], np.mod(d["y"][:, 2] - d["y"][:, 3], 2 * np.pi), ".", ms=1, label=name)
+ax.set(xlabel="time t [s]", ylabel=r"$\\phi_1-\\phi_2$ mod $2\\pi$ [rad]", ylim=(0, 2 * np.pi))
+ax.legend(markerscale=8)
+for cid, (holds, measured, why) in R.single_run_claims(OUT).items():
+    print(f"{cid}: {'holds' if holds else 'does not hold'} | {measured}" + (f" | {why}" if why else ""))'''),
+])
+
+MAPS = nb("Bifurcation maps: paper Figs. 6 and 10",
+          "Arrays of `experiments/fig6.py` and `experiments/fig10.py` (201 x 201, or 21 x 21 in quick mode), plotted "
+          "with the same drawing functions the scripts use. Mode rule: docs/sweep.md.", [
+    ("code", '''sys.path.insert(0, str(R.REPO / "experiments"))
+import fig6 as F6  # drawing helpers: draw_phi_bar, draw_amplitude, summarize
+
+f6 = R.sweep_result("fig6", OUT)
+fig, axs = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
+F6.draw_phi_bar(axs[0], f6, 0, "(a) phi_bar, phi0 = pi/2")
+F6.draw_amplitude(axs[1], f6, 0, "(b) amplitude, phi0 = pi/2")'''),
+    ("code", '''f10 = R.sweep_result("fig10", OUT)
+fig, axs = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
+for ax, k in zip(axs, range(len(f10["phi0"]))):
+    F6.draw_phi_bar(ax, f10, k, f"phi_bar, phi0 = {f10['phi0'][k]:.3g} rad")'''),
+    ("code", '''# mode counts per map, and claims C5-C8 as measured
+names = [str(x) for x in f6["mode_names"]]
+rows = [("fig6 phi0=pi/2", f6["mode"][0])]
+rows += [(f"fig10 phi0={p:.3g}", f10["mode"][k]) for k, p in enumerate(f10["phi0"])]
+print(f"{'map':<18}" + "".join(f"{n:>10}" for n in names))
+for label, m in rows:
+    print(f"{label:<18}" + "".join(f"{int((m == i).sum()):>10}" for i in range(len(names))))
+for cid, (holds, measured, why) in R.sweep_claims(f6, f10).items():
+    print(f"{cid}: {'holds' if holds else 'does not hold'} | {measured}" + (f" | {why}" if why else ""))'''),
+])
+
+STAB = nb("Stability of phi = 0 (beyond the paper)",
+          "Equilibrium eigenvalues and Floquet multipliers of the synchronous solution by autodiff "
+          "(mpajax/_stability.py, docs/stability.md), set beside the sweep's phi0 = 0 map.", [
+    ("code", '''st = R.stability_map(OUT)
+fig, ax = plt.subplots(figsize=(5.5, 4.5), constrained_layout=True)
+lim = np.nanmax(np.abs(st["rate"]))
+im = ax.pcolormesh(st["sigma"], st["omega"] / np.pi, st["rate"], cmap="RdBu_r", vmin=-lim, vmax=lim)
+fig.colorbar(im, ax=ax, label="transverse growth rate of phi = 0 [1/s]")
+ax.contour(st["sigma"], st["omega"] / np.pi, st["stable"].astype(float), levels=[0.5], colors="k")
+ax.set(xlabel="sigma [rad/(s N)]", ylabel="omega [pi rad/s]", title="phi = 0: stable (<0) / unstable (>0)")'''),
+    ("code", '''# the CLI's view of one cell (design.md section 3 contract)
+from mpajax._stability_cli import report
+print(report(mp.Params().replace(omega=0.2 * np.pi, sigma=-0.075)))'''),
+])
+
+RIG = nb("Rig runs: paper Figs. 13-16 from virtual-rig logs",
+         "The Sec. 4.2 cases run through the real bridge (`mpajax rig`) against `mpajax virtual-rig` on a pty, "
+         "then replayed against the simulation started from the same state (`mpajax replay`).", [
+    ("code", '''from mpajax.rig.replay import plot_replay, simulate_log
+from mpajax.rig.runlog import load_log
+from IPython.display import Image, display
+
+duration = 20.0 if R.quick_mode() else 70.0
+for name in ("exp13", "exp14", "exp15", "exp16"):
+    log = load_log(R.rig_log(name, OUT, duration=duration))
+    png = OUT / f"nb_rig_{name}.png"
+    plot_replay(log, simulate_log(log), png)
+    display(Image(filename=str(png)))'''),
+    ("code", '''# samples, frame counters and the phase difference at the end, rig vs model
+for name in ("exp13", "exp14", "exp15", "exp16"):
+    log = load_log(R.rig_log(name, OUT, duration=duration))
+    d = log.data
+    print(f"{name}: {len(log)} samples, missed {d['missed'][-1]}, bad {d['bad'][-1]}, "
+          f"final phi1-phi2 {d['phi1'][-1] - d['phi2'][-1]:.3f} rad, "
+          f"max |theta| {np.abs(d['theta']).max():.3f} rad")'''),
+])
+
+root = Path(__file__).resolve().parents[1] / "notebooks"
+for name, n in (("timeseries", TS), ("maps", MAPS), ("stability", STAB), ("rig", RIG)):
+    nbf.write(n, root / f"{name}.ipynb")
