@@ -47,6 +47,7 @@ def test_rerun_reuses_arrays(quick_out):
 def test_notebook_runs(path, quick_out, monkeypatch):
     monkeypatch.setenv("MPAJAX_QUICK", "1")
     monkeypatch.setenv("MPAJAX_OUT", str(quick_out))
+    monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")  # CI exports Agg
     nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
     figures = sum(1 for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
