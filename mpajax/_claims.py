@@ -73,19 +73,41 @@ def run_features(t, y, params, window=(70.0, 80.0)) -> dict:
     }
 
 
-def claim_checks(f5: dict, f7: dict, f9: dict, A: float) -> dict:
-    """Booleans for C1-C4 from the features of the fig5, fig7 and fig9 runs, with the reason."""
+def claim_conditions(f5: dict, f7: dict, f9: dict, A: float) -> dict[str, dict[str, bool]]:
+    """Each of C1-C4 as named conditions on the features of the fig5, fig7 and fig9 runs.
+
+    A claim holds when all its conditions do; the names of those that fail are the reason it does not.
+    """
     T = THRESHOLDS
+    runs = {"fig5": f5, "fig7": f7, "fig9": f9}
 
-    def periodic_anti(f):
-        return (not f["diverged"] and abs(f["phi_bar"] - np.pi) < T["anti_phase"] and f["phi_R"] > T["locked_R"]
-                and f["recurrence"] < T["periodic_rel"])
+    def check(need, conds):
+        for name in need:
+            if runs[name]["diverged"]:
+                return {f"the {name} run diverged": False}
+        return {text: bool(test()) for text, test in conds}
 
-    c1 = periodic_anti(f5)
-    c2 = periodic_anti(f7) and (not f5["diverged"]) and f7["amplitude"] > f5["amplitude"]
-    c3 = (not f5["diverged"] and not f7["diverged"] and f5["speed_cv"] < T["steady_speed_cv"]
-          and f7["alternation"] > T["alternation"] and f7["alternation_both"])
-    c4 = (not f9["diverged"] and abs(f9["speed1"]) < T["stop_speed"] and abs(f9["speed2"]) < T["stop_speed"]
-          and f9["swing"] < T["rest_swing"] and f9["p_min"] > 0.01 * A and f9["p_std"] < 1e-3 * A
-          and f9["eq9_residual"] < T["eq9"])
-    return {"C1": bool(c1), "C2": bool(c2), "C3": bool(c3), "C4": bool(c4)}
+    def anti(f):
+        return [("phi_bar within pi/4 of pi", lambda: abs(f["phi_bar"] - np.pi) < T["anti_phase"]),
+                (f"phi locked (phi_R > {T['locked_R']})", lambda: f["phi_R"] > T["locked_R"]),
+                ("periodic (recurrence < 5 %)", lambda: f["recurrence"] < T["periodic_rel"])]
+
+    return {
+        "C1": check(["fig5"], anti(f5)),
+        "C2": check(["fig5", "fig7"], anti(f7) + [("amplitude larger than C1's",
+                                                   lambda: f7["amplitude"] > f5["amplitude"])]),
+        "C3": check(["fig5", "fig7"], [
+            ("steady speeds at -0.075", lambda: f5["speed_cv"] < T["steady_speed_cv"]),
+            ("alternation at -0.170", lambda: f7["alternation"] > T["alternation"] and f7["alternation_both"])]),
+        "C4": check(["fig9"], [
+            ("oscillators stopped",
+             lambda: abs(f9["speed1"]) < T["stop_speed"] and abs(f9["speed2"]) < T["stop_speed"]),
+            ("pendulum at rest", lambda: f9["swing"] < T["rest_swing"]),
+            ("pressures constant and non-zero", lambda: f9["p_min"] > 0.01 * A and f9["p_std"] < 1e-3 * A),
+            ("Eq. 9 holds", lambda: f9["eq9_residual"] < T["eq9"])]),
+    }
+
+
+def claim_checks(f5: dict, f7: dict, f9: dict, A: float) -> dict:
+    """Booleans for C1-C4 from the features of the fig5, fig7 and fig9 runs."""
+    return {k: all(v.values()) for k, v in claim_conditions(f5, f7, f9, A).items()}

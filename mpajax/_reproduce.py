@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._claims import claim_checks, run_features
+from ._claims import claim_checks, claim_conditions, run_features
 from ._io import atomic_path
 from ._params import Params
 from ._presets import preset
@@ -212,28 +212,8 @@ def single_run_claims(out: Path) -> dict:
         "C4": f"mean speeds {g(f9, 'speed1'):.2g}, {g(f9, 'speed2'):.2g} rad/s; swing {g(f9, 'swing'):.2g} rad; "
               f"min pressure {g(f9, 'p_min') / 1e3:.1f} kPa; Eq. 9 residual {g(f9, 'eq9_residual'):.2g} rad/s",
     }
-    from ._claims import THRESHOLDS as T
-
-    def fails(f, extra=()):
-        if f.get("diverged"):
-            return ["the run diverged"]
-        r = []
-        if not abs(f["phi_bar"] - np.pi) < T["anti_phase"]:
-            r.append("phi_bar not within pi/4 of pi")
-        if not f["phi_R"] > T["locked_R"]:
-            r.append(f"phi not locked (phi_R <= {T['locked_R']})")
-        if not f["recurrence"] < T["periodic_rel"]:
-            r.append("not periodic (recurrence >= 5 %)")
-        return r + [e for e in extra]
-
-    reasons = {"C1": fails(f5),
-               "C2": fails(f7, [] if f7.get("diverged") or f5.get("diverged")
-                           or g(f7, "amplitude") > g(f5, "amplitude") else ["amplitude not larger than C1's"]),
-               "C3": ([] if g(f5, "speed_cv") < T["steady_speed_cv"] else ["speeds at -0.075 not steady"])
-               + ([] if g(f7, "alternation") > T["alternation"] and f7.get("alternation_both")
-                  else ["no alternation at -0.170"]),
-               "C4": [] if got["C4"] else ["oscillators or pendulum not at rest, or Eq. 9 residual too large"]}
-    return {k: (got[k], why[k], "; ".join(reasons[k])) for k in got}
+    conds = claim_conditions(f5, f7, f9, float(Params().controller.A))
+    return {k: (got[k], why[k], "; ".join(f"not {c}" for c, ok in conds[k].items() if not ok)) for k in got}
 
 
 def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed: float = 5.0) -> Path:

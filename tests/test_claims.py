@@ -3,7 +3,7 @@
 import numpy as np
 
 import mpajax as mp
-from mpajax._claims import _recurrence, claim_checks, run_features
+from mpajax._claims import _recurrence, claim_checks, claim_conditions, run_features
 
 
 def test_recurrence_detects_periodicity():
@@ -35,3 +35,5 @@ def test_calibrated_defaults_reproduce_documented_claims():
         feats[name] = run_features(sol.t, sol.y, p)
     got = claim_checks(feats["fig5"], feats["fig7"], feats["fig9"], float(mp.Params().controller.A))
     assert got == {"C1": True, "C2": False, "C3": True, "C4": True}
+    conds = claim_conditions(feats["fig5"], feats["fig7"], feats["fig9"], float(mp.Params().controller.A))
+    assert not conds["C2"]["phi locked (phi_R > 0.8)"] and conds["C2"]["amplitude larger than C1's"]
