@@ -225,29 +225,35 @@ def single_run_claims(out: Path) -> dict:
     return {k: (got[k], why[k], "; ".join(f"not {c}" for c, ok in conds[k].items() if not ok)) for k in got}
 
 
-def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed: float = 5.0) -> Path:
-    """A virtual-rig run of a Sec. 4.2 preset through the real bridge over a pty, cached by its settings.
+def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed: float = 5.0, seed: int = 1,
+            base: Params | None = None) -> Path:
+    """A virtual-rig run of a Sec. 4.2 preset (on ``base``) through the real bridge over a pty, cached by its
+    settings. Plant and controller share the parameters.
 
-    The sensor watchdog is relaxed to 1 s here: these runs make figures, and a loaded machine must not cut
-    them short (the watchdog's own tests use the built-in 100 ms).
+    The sensor watchdog is relaxed to 1 s here: these runs make figures and test data, and a loaded machine
+    must not cut them short (the watchdog's own tests use the built-in 100 ms).
     """
     out = default_out() if out is None else Path(out)
-    p, _ = preset(name)
-    spec = {"params": p.to_dict(), "duration": duration, "speed": speed, "seed": 1}
+    p, _ = preset(name, base)
+    spec = {"params": p.to_dict(), "duration": duration, "speed": speed, "seed": seed}
     path = out / "cache" / f"rig_{name}-{_key(spec)}.csv"
     if path.exists():
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
-    cfg = path.with_suffix(".toml")
+    cfg, pj = path.with_suffix(".toml"), path.with_suffix(".json")
     cfg.write_text("[serial]\nhello_request_after = 0.05\n[timing]\nsensor_timeout = 1.0\n")
+    pj.write_text(json.dumps((base or Params()).to_dict()))
+    common = ["--config", str(cfg), "--params", str(pj), "--preset", name]
     cli = [sys.executable, "-m", "mpajax.cli"]
-    vr = subprocess.Popen([*cli, "virtual-rig", "--speed", str(speed), "--seed", "1", "--preset", name,
-                           "--config", str(cfg)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    vr = subprocess.Popen([*cli, "virtual-rig", "--speed", str(speed), "--seed", str(seed), *common],
+                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     tmp = path.with_suffix(".partial.csv")
     try:
         port = vr.stdout.readline().strip()
-        subprocess.run([*cli, "rig", "--port", port, "--config", str(cfg), "--preset", name, "--duration",
-                        str(duration), "--log", str(tmp), "--quiet"], check=True, capture_output=True, timeout=600)
+        r = subprocess.run([*cli, "rig", "--port", port, *common, "--duration", str(duration), "--log", str(tmp),
+                            "--quiet"], capture_output=True, text=True, timeout=600)
+        if r.returncode != 0:
+            raise RuntimeError(f"rig run of {name} failed: {r.stderr.strip().splitlines()[-1:]}")
     finally:
         vr.terminate()
         vr.wait(timeout=10)

@@ -1,15 +1,13 @@
 """Static identification of the tension models (Eqs. 14, 18) and `mpajax identify`."""
 
 import json
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
 
 import mpajax as mp
 from mpajax._identify import IdentificationError, fit_conservation, fit_dynamic, fit_linear, replay_plant
+from mpajax._reproduce import rig_log
 from mpajax.cli import main
 
 TRUE = mp.MPA()
@@ -61,35 +59,11 @@ def test_bad_data_is_refused_with_the_reason():
 
 # -- from virtual-rig logs (real bridge, real pty), and the CLI round trip --------------------------------
 
-def _rig_log(tmp_path, model, seed, duration=10):
-    p, _ = mp.preset("exp16")
-    pj = tmp_path / f"{model}.json"
-    pj.write_text(json.dumps(p.replace(tension_model=model).to_dict()))
-    # The sensor watchdog has its own tests; here a loaded CI core must not end the run early.
-    cfg = tmp_path / "rig.toml"
-    cfg.write_text("[serial]\nhello_request_after = 0.05\n[timing]\nsensor_timeout = 1.0\n")
-    cli = [sys.executable, "-m", "mpajax.cli"]
-    vr = subprocess.Popen([*cli, "virtual-rig", "--speed", "5", "--seed", str(seed), "--params", str(pj),
-                           "--config", str(cfg)],
-                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    try:
-        port = vr.stdout.readline().strip()
-        log = tmp_path / f"{model}.csv"
-        r = subprocess.run([*cli, "rig", "--port", port, "--config", str(cfg), "--params", str(pj), "--preset",
-                            "exp16", "--duration",
-                            str(duration), "--log", str(log), "--quiet"], capture_output=True, text=True, timeout=120)
-        assert r.returncode == 0, r.stderr[-1000:]
-    finally:
-        vr.terminate()
-        vr.wait(timeout=10)
-    time.sleep(0.1)
-    return log
-
-
 @pytest.fixture(scope="module")
 def rig_logs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("idlogs")
-    return {"linear": _rig_log(tmp, "linear", 3), "conservation": _rig_log(tmp, "conservation", 4)}
+    return {model: rig_log("exp16", tmp, duration=10.0, seed=seed, base=mp.Params().replace(tension_model=model))
+            for model, seed in (("linear", 3), ("conservation", 4))}
 
 
 @pytest.mark.parametrize("model", ["linear", "conservation"])

@@ -108,15 +108,20 @@ def _bridge(port, log, duration, *extra, timeout=120):
                            "--log", str(log), *map(str, extra)], capture_output=True, text=True, timeout=timeout)
 
 
-# -- the exp16 case of paper Sec. 4.2, with the built-in configuration ------------------------------------
+# -- the exp16 case of paper Sec. 4.2, with the built-in configuration but a 0.5 s sensor watchdog --------
 
 @pytest.fixture(scope="module")
 def exp16(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("exp16")
+    # The watchdog is wall-clock: on CI's shared cores a 100 ms scheduling hiccup of either process tripped
+    # it now and then (seen in a clean CI run). This run checks the physics and the log; the 100 ms
+    # watchdog keeps its own test (test_stalled_rig_trips_the_fault_and_the_last_commands_are_zero).
+    cfg = tmp / "rig.toml"
+    cfg.write_text("[timing]\nsensor_timeout = 0.5\n")
     # The firmware clock starts 20 s before its 2^32 us wrap, so the wrap falls inside most runs.
     vr = VirtualRigProcess(tmp, "--preset", "exp16", "--seed", 1, "--micros-start", 2**32 - 20_000_000)
     try:
-        r = _bridge(vr.port, tmp / "exp16.csv", 10)
+        r = _bridge(vr.port, tmp / "exp16.csv", 10, "--config", cfg)
     finally:
         stats = vr.stop()
     return {"run": r, "log": load_log(tmp / "exp16.csv"), "stats": stats, "cmds": vr.commands(),
