@@ -101,3 +101,15 @@ def test_prediction_matches_direct_simulation_on_both_sides(floquet, floquet_roo
         direct = transverse_growth(p, t_final=150.0)["growth"]
         assert np.sign(direct) == np.sign(rate) == -np.sign(d)
         assert direct == pytest.approx(rate, rel=0.02)
+
+
+def test_eigen_indicator_slope_matches_finite_differences():
+    # No equilibrium of phi = 0 on the Fig. 6 plane is unstable (docs/stability.md), so the eigen indicator
+    # has no root there; its value and derivative are still pinned.
+    f = indicator_fn(BASE, "eigen")
+    v, g = f(0.1)
+    h = 1e-6
+    assert g == pytest.approx((f(0.1 + h)[0] - f(0.1 - h)[0]) / (2 * h), rel=1e-6)
+    s = st.stability(BASE.replace(sigma=0.1))
+    assert v == pytest.approx(max(float(s.rate), float(s.trivial.real)), rel=1e-12)
+    assert v < 0
