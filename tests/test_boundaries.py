@@ -110,6 +110,6 @@ def test_eigen_indicator_slope_matches_finite_differences():
     v, g = f(0.1)
     h = 1e-6
     assert g == pytest.approx((f(0.1 + h)[0] - f(0.1 - h)[0]) / (2 * h), rel=1e-6)
-    s = st.stability(BASE.replace(sigma=0.1))
-    assert v == pytest.approx(max(float(s.rate), float(s.trivial.real)), rel=1e-12)
+    _, along, _, rate, _, _ = st._equilibrium(BASE.replace(sigma=0.1))  # what stability() reports
+    assert v == pytest.approx(max(float(rate), float(along.real)), rel=1e-12)
     assert v < 0
