@@ -171,9 +171,9 @@ def slice_boundaries(omega: float, sigma, params: Params | None = None, *, tol: 
     """Every boundary of the phi = 0 solution along sigma at fixed omega.
 
     ``sigma``: increasing grid (the sweep's sigma axis). Neighbouring cells whose kind or stability
-    differ bracket a boundary, located with :func:`locate` on the matching indicator. Brackets with a
-    neutral end (sigma = 0: the oscillators decouple and every transverse multiplier is 1) are
-    skipped. Returns (boundaries, grid arrays) where the grid holds kind, stable and rate.
+    differ bracket a boundary, located with :func:`locate` on the matching indicator. Stability
+    brackets with a neutral end (sigma = 0: the oscillators decouple and every transverse multiplier
+    is 1) are skipped. Returns (boundaries, grid arrays) where the grid holds kind, stable and rate.
     """
     sigma = np.asarray(sigma, dtype=float)
     if sigma.ndim != 1 or sigma.size < 2 or np.any(np.diff(sigma) <= 0):
@@ -186,8 +186,8 @@ def slice_boundaries(omega: float, sigma, params: Params | None = None, *, tol: 
     out = []
     for i in range(sigma.size - 1):
         kind = bracket_kind(grid["kind"][i], grid["kind"][i + 1], grid["stable"][i], grid["stable"][i + 1])
-        if kind is None or sigma[i] == 0.0 or sigma[i + 1] == 0.0:
-            continue
+        if kind is None or (kind != "onset" and 0.0 in (sigma[i], sigma[i + 1])):
+            continue  # sigma = 0: decoupled oscillators, every transverse multiplier exactly 1
         if kind not in fns:
             fns[kind] = indicator_fn(base, kind, "sigma", rtol=rtol, atol=atol)
         try:

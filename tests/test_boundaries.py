@@ -87,8 +87,8 @@ def test_onset_boundary_is_the_closed_form_root_of_eq9():
     assert stops == [False, True]  # orbit below, equilibrium (the oscillators stop) above
 
 
-def test_slice_boundaries_finds_both_on_a_coarse_slice():
-    found, grid = slice_boundaries(OMEGA, np.linspace(-0.1, 0.03, 6), BASE, tol=1e-9)
+def test_slice_boundaries_finds_both_on_a_coarse_slice_through_sigma_0():
+    found, grid = slice_boundaries(OMEGA, np.linspace(-0.1, 0.02, 7), BASE, tol=1e-9)
     assert [b.kind for b in found] == ["floquet", "onset"]
     assert all(b.converged for b in found)
     assert found[0].value == pytest.approx(-0.0755650388, abs=1e-8)
