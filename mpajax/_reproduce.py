@@ -24,7 +24,8 @@ from ._params import Params
 from ._presets import preset
 from ._simulate import simulate
 
-__all__ = ["reproduce", "timeseries", "sweep_result", "stability_map", "rig_log", "quick_mode", "default_out", "CLAIMS"]
+__all__ = ["reproduce", "timeseries", "sweep_result", "stability_map", "boundaries_result", "lyapunov_map", "rig_log",
+           "quick_mode", "default_out", "CLAIMS"]
 
 REPO = Path(__file__).resolve().parents[1]
 CLAIMS = {  # design.md section 4, the paper's statements
@@ -111,6 +112,79 @@ def stability_map(out: Path | None = None, *, n: int | None = None) -> dict:
 
 
 # -- claims C5-C9 from the arrays ----------------------------------------------------------------------
+
+def _script(script: str, d: Path, args: list[str]) -> None:
+    exe = REPO / "experiments" / f"{script}.py"
+    if not exe.exists():
+        raise FileNotFoundError(f"{exe}: mpajax reproduce needs a source checkout (experiments/)")
+    subprocess.run([sys.executable, str(exe), "--out-dir", str(d), *args], check=True)
+
+
+def _sweep_paths(out: Path, quick: bool) -> list[str]:
+    n = 21 if quick else 201
+    return [str(out / f"fig6_n{n}" / "fig6.npz"), str(out / f"fig10_n{n}" / "fig10.npz")]
+
+
+def boundaries_result(out: Path | None = None, *, n: int | None = None, quick: bool | None = None) -> dict:
+    """experiments/boundaries.py on omega = 0.2 pi (n sigma points; quick: 41, else 201): arrays, json, png."""
+    out = default_out() if out is None else Path(out)
+    quick = quick_mode() if quick is None else quick
+    n = (41 if quick else 201) if n is None else n
+    d = out / f"boundaries_n{n}"
+    if not (d / "boundaries.json").exists():
+        _script("boundaries", d, ["--n", str(n), "--sweep", *_sweep_paths(out, quick)])
+    with np.load(d / "boundaries.npz") as z:
+        res = {k: z[k] for k in z.files}
+    return res | json.loads((d / "boundaries.json").read_text()) | {"png": d / "boundaries.png"}
+
+
+def lyapunov_map(out: Path | None = None, *, n: int | None = None, quick: bool | None = None) -> dict:
+    """experiments/lyapunov.py at n x n, phi0 = pi/2 (quick: 11, else 51), outlined with this OUT's Fig. 6."""
+    out = default_out() if out is None else Path(out)
+    quick = quick_mode() if quick is None else quick
+    n = (11 if quick else 51) if n is None else n
+    d = out / f"lyapunov_n{n}"
+    if not (d / "lyapunov.npz").exists():
+        _script("lyapunov", d, ["--n", str(n), "--sweep", _sweep_paths(out, quick)[0]])
+    with np.load(d / "lyapunov.npz") as z:
+        return {k: z[k] for k in z.files} | {"png": d / "lyapunov.png"}
+
+
+def beyond_paper_lines(bnd: dict, lya: dict, fig6: dict, cont: dict | None = None) -> list[str]:
+    """The report's section on the project's own results (stability boundaries, Lyapunov, continuation)."""
+    lines = ["## Beyond the paper", "",
+             f"Boundaries of phi = 0 on omega = {bnd['omega'] / np.pi:.3g} pi located by gradient "
+             "(docs/stability.md):", "", "| indicator | sigma, rad/(s N) | grid bracket | autodiff vs FD slope | "
+             "shift when tolerances tighten |", "| --- | --- | --- | --- | --- |"]
+    for b in bnd["boundaries"]:
+        lines.append(f"| {b['kind']} | {b['value']:.10f} | [{b['start'][0]:.4f}, {b['start'][1]:.4f}] | "
+                     f"rel. err. {b['slope_rel_err']:.1e} | {b['shift_tight']:.1e} |")
+    lle = np.asarray(lya["lle"], dtype=float)
+    fin = lle[np.isfinite(lle)]
+    lines += ["", f"Largest Lyapunov exponent, phi0 = pi/2, {lle.shape[0]} x {lle.shape[1]} cells (docs/lyapunov.md): "
+              f"max {fin.max():.3g} 1/s, {int((fin > 0.01).sum())} of {fin.size} finite cells above 0.01 1/s "
+              f"(the 40 s fit window cannot tell |LLE| < ~0.03 1/s from 0), {int((~np.isfinite(lle)).sum())} "
+              "diverged."]
+    io = np.abs(fig6["omega"][None, :] - lya["omega"][:, None]).argmin(1)
+    js = np.abs(fig6["sigma"][None, :] - lya["sigma"][:, None]).argmin(1)
+    if np.allclose(fig6["omega"][io], lya["omega"]) and np.allclose(fig6["sigma"][js], lya["sigma"]):
+        names = [str(x) for x in fig6["mode_names"]]
+        mode = fig6["mode"][0][np.ix_(io, js)]
+        irr = lle[(mode == names.index("irregular")) & np.isfinite(lle)]
+        if irr.size:
+            lines[-1] += (f" On the {irr.size} cells the sweep labels irregular (where the paper puts its "
+                          f"chaotic band) the exponent is at most {irr.max():.3g} 1/s (median "
+                          f"{np.median(irr):.2g}): no positive exponent marks chaos there." if irr.max() < 0.03 else
+                          f" Cells labelled irregular: max {irr.max():.3g} 1/s, median {np.median(irr):.2g}.")
+    lines.append("")
+    if cont is not None:
+        lines += cont_lines(cont)
+    return lines
+
+
+def cont_lines(cont: dict) -> list[str]:
+    return []
+
 
 def _near(x, c, tol=np.pi / 4):
     return np.abs(np.angle(np.exp(1j * (x - c)))) < tol
@@ -309,7 +383,7 @@ def fig8_speeds(out: Path, path: Path):
 
 # -- the report ---------------------------------------------------------------------------------------
 
-GALLERY = ("fig5", "fig7", "fig8", "fig9", "fig6", "fig10", "stability", "rig_exp16")
+GALLERY = ("fig5", "fig7", "fig8", "fig9", "fig6", "fig10", "stability", "boundaries", "lyapunov", "rig_exp16")
 
 
 def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = False, gallery: Path | None = None,
@@ -333,6 +407,10 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
     claims["C9"] = rig_claim(out)
     log(f"reproduce: stability map [{time.time() - t0:.0f} s]")
     extra = [stability_map(out, n=n)["png"]]
+    log(f"reproduce: boundaries by gradient, Lyapunov map [{time.time() - t0:.0f} s]")
+    bnd = boundaries_result(out, quick=quick)
+    lya = lyapunov_map(out, quick=quick)
+    extra += [bnd["png"], lya["png"]]
     log(f"reproduce: virtual-rig runs of Sec. 4.2 [{time.time() - t0:.0f} s]")
     for name in ("exp13", "exp14", "exp15", "exp16"):
         path = out / f"rig_{name}.png"
@@ -351,8 +429,9 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
         holds, measured, why = claims[cid]
         lines.append(f"| {cid} | {CLAIMS[cid]} | {measured} | {'yes' if holds else '**no**'} | {why} |")
     lines += ["", "Where a claim does not hold, the measured column says what the model does instead; "
-              "docs/model.md (C1-C4), docs/sweep.md (C5-C8) and docs/rig.md (C9) discuss why.", "",
-              "## Figures", ""]
+              "docs/model.md (C1-C4), docs/sweep.md (C5-C8) and docs/rig.md (C9) discuss why.", ""]
+    lines += beyond_paper_lines(bnd, lya, fig6)
+    lines += ["## Figures", ""]
     for p in [*figs, fig6["png"], fig10["png"], *extra]:
         rel = os.path.relpath(p, out)
         lines += [f"![{Path(rel).stem}]({rel})", ""]

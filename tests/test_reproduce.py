@@ -8,7 +8,7 @@ import nbformat
 import pytest
 from nbclient import NotebookClient
 
-from mpajax._reproduce import CLAIMS
+from mpajax._reproduce import CLAIMS, GALLERY
 from mpajax.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,7 +33,7 @@ def test_report_lists_every_claim_with_a_measurement(quick_out):
             assert cells[4], f"{cid}: a claim that does not hold needs a reason"
     for img in re.findall(r"!\[[^]]*\]\(([^)]+)\)", text):
         assert (quick_out / img).stat().st_size > 10_000, img
-    assert len(list((quick_out / "gallery").glob("*.png"))) == 8
+    assert {p.stem for p in (quick_out / "gallery").glob("*.png")} == set(GALLERY)
 
 
 def test_rerun_reuses_arrays(quick_out):

@@ -100,6 +100,39 @@ ax.set(xlabel="sigma [rad/(s N)]", ylabel="omega [pi rad/s]", title="phi = 0: st
     ("code", '''# the CLI's view of one cell (design.md section 3 contract)
 from mpajax._stability_cli import report
 print(report(mp.Params().replace(omega=0.2 * np.pi, sigma=-0.075)))'''),
+    ("md", "## Boundaries by gradient on omega = 0.2 pi\n\nSafeguarded Newton on smooth indicators, derivatives by "
+           "reverse-mode autodiff through the checkpointed variational solve (`experiments/boundaries.py`)."),
+    ("code", '''bnd = R.boundaries_result(OUT)
+fig, ax = plt.subplots(figsize=(9, 3.6), constrained_layout=True)
+per = bnd["kind"] == 1
+ax.plot(bnd["sigma"][per], bnd["rate"][per], ".-", ms=3, label="synchronous orbit: max log|mu| / T")
+ax.plot(bnd["sigma"][~per], bnd["rate"][~per], ".-", ms=3, label="equilibrium: max Re eig")
+ax.set_yscale("symlog", linthresh=1e-3)
+ax.axhline(0, color="k", lw=0.6)
+for b in bnd["boundaries"]:
+    ax.axvline(b["value"], color="tab:red", ls="--", lw=0.8)
+ax.set(xlabel="sigma [rad/(s N)]", ylabel="transverse growth rate [1/s]", title="phi = 0 along omega = 0.2 pi")
+ax.legend(fontsize=8)
+for b in bnd["boundaries"]:
+    print(f"{b['kind']:8s} sigma = {b['value']:.10f}  grid bracket {b['start']}  slope {b['slope']:.6g} "
+          f"(FD {b['slope_fd']:.6g})  shift at tight tolerances {b['shift_tight']:.1e}")'''),
+    ("md", "## Largest Lyapunov exponent of the steady state (phi0 = pi/2)\n\nTangent dynamics by JVP, "
+           "renormalised every 0.5 s, slope fitted over 70-110 s (`experiments/lyapunov.py`, docs/lyapunov.md)."),
+    ("code", '''ly = R.lyapunov_map(OUT)
+f6 = R.sweep_result("fig6", OUT)
+fig, ax = plt.subplots(figsize=(6, 4.6), constrained_layout=True)
+lim = np.nanmax(np.abs(ly["lle"]))
+im = ax.pcolormesh(ly["sigma"], ly["omega"] / np.pi, ly["lle"], cmap="RdBu_r", vmin=-lim, vmax=lim)
+fig.colorbar(im, ax=ax, label="largest Lyapunov exponent [1/s]")
+ax.set(xlabel="sigma [rad/(s N)]", ylabel="omega [pi rad/s]", title="LLE, phi0 = pi/2 (white: diverged)")
+names = [str(x) for x in f6["mode_names"]]
+io = np.abs(f6["omega"][None] - ly["omega"][:, None]).argmin(1)
+js = np.abs(f6["sigma"][None] - ly["sigma"][:, None]).argmin(1)
+mode = f6["mode"][0][np.ix_(io, js)]
+for i, nm in enumerate(names):
+    v = ly["lle"][(mode == i) & np.isfinite(ly["lle"])]
+    if v.size:
+        print(f"{nm:10s} {v.size:4d} cells: median LLE {np.median(v):+.4f}, max {v.max():+.4f} 1/s")'''),
 ])
 
 RIG = nb("Rig runs: paper Figs. 13-16 from virtual-rig logs",
