@@ -1,0 +1,168 @@
+"""Calibration at scale: the best C1-C4 parameter sets re-scored against claims C1-C8 (issue 3, item 6).
+
+    python experiments/calibrate_maps.py [--from results/cal_lin*.npz] [--top 9] [--n 15]
+                                         [--out-dir results/calibration_maps] [--quick]
+
+Stage 1 (experiments/calibrate.py) screened 1,920 sets on the fig5/fig7/fig9 runs (C1-C4). Here the
+current defaults and the ``--top`` best distinct sets of those files get the sweep claims too: for every
+set, coarse Fig. 6 (phi0 = pi/2) and Fig. 10 (phi0 = 0, pi) maps on an n x n (omega, sigma) grid, all
+sets and layers in one sweep call batched over the unknowns (braid angle, wall, C1, C2, gamma, A as
+extra leaves), resumable through a chunk store. C1-C4 are re-measured for every set in the same run,
+C5-C8 come from the maps with the same code as ``mpajax reproduce`` (mpajax._reproduce.sweep_claims).
+
+Writes calibration_maps.json (per set: values, claims C1-C8 with measured values), calibration_maps.md
+(the table) and calibration_maps.npz (the maps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+LEAVES = ("braid_deg", "A", "gamma", "wall", "C1", "C2")
+
+
+def parse(argv):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--from", dest="sources", nargs="*", default=None,
+                    help="stage-1 calibration files (default results/cal_lin*.npz)")
+    ap.add_argument("--top", type=int, default=9, help="best distinct sets to re-score (besides the defaults)")
+    ap.add_argument("--n", type=int, default=None, help="grid points per map axis (default 15; quick 5)")
+    ap.add_argument("--out-dir", type=Path, default=Path("results/calibration_maps"))
+    ap.add_argument("--quick", action="store_true", help="2 sets on a 5 x 5 grid (also MPAJAX_QUICK=1)")
+    a = ap.parse_args(argv)
+    a.quick = a.quick or os.environ.get("MPAJAX_QUICK", "0") not in ("", "0")
+    if a.n is None:
+        a.n = 5 if a.quick else 15
+    if a.quick:
+        a.top = min(a.top, 1)
+    if a.n < 2 or a.top < 0:
+        ap.error("--n must be >= 2 and --top >= 0")
+    if a.sources is None:
+        a.sources = sorted(glob.glob("results/cal_lin*.npz"))
+    return a
+
+
+def defaults_set() -> dict:
+    import mpajax as mp
+
+    p = mp.Params()
+    return {"braid_deg": math.degrees(float(p.mpa.braid_angle)), "A": float(p.controller.A),
+            "gamma": -float(p.mpa.gamma), "wall": float(p.mpa.wall), "C1": float(p.mpa.C1), "C2": float(p.mpa.C2)}
+
+
+def best_sets(sources, top: int) -> list[dict]:
+    """The ``top`` best distinct stage-1 sets by claims held (C1 then C3 breaking ties, as stage 1)."""
+    rows = []
+    for path in sources:
+        z = np.load(path)
+        claims = json.loads(str(z["claims_json"]))
+        for i, c in enumerate(claims):
+            key = sum(c.values()) + 0.5 * c["C1"] + 0.25 * c["C3"]
+            rows.append((key, {k: float(z[k][i]) for k in LEAVES}, f"{Path(path).stem}[{i}]"))
+    rows.sort(key=lambda r: -r[0])
+    out, seen = [], set()
+    for _, s, src in rows:
+        sig = tuple(round(math.log(abs(s[k])), 2) for k in LEAVES)
+        if sig in seen:
+            continue
+        seen.add(sig)
+        out.append(s | {"source": src})
+        if len(out) == top:
+            break
+    return out
+
+
+def leaf_values(s: dict) -> dict:
+    return {"braid_angle": math.radians(s["braid_deg"]), "A": s["A"], "gamma": -s["gamma"], "wall": s["wall"],
+            "C1": s["C1"], "C2": s["C2"]}
+
+
+def run_maps(sets, n, store, progress=True):
+    """One batched sweep: sets x layers (phi0 = pi/2, 0, pi) x omega x sigma."""
+    from mpajax._modes import MODE_NAMES, classify
+    from mpajax._sweep import sweep_cells
+
+    omega, sigma = np.linspace(-2 * np.pi, 2 * np.pi, n), np.linspace(-0.2, 0.2, n)
+    phi0 = np.array([np.pi / 2, 0.0, np.pi])
+    K = len(sets)
+    shape = (K, phi0.size, n, n)
+    ks, P, O, S = np.meshgrid(np.arange(K), phi0, omega, sigma, indexing="ij")
+    cells = {"phi0": P.ravel(), "omega": O.ravel(), "sigma": S.ravel()}
+    vals = [leaf_values(s) for s in sets]
+    for leaf in vals[0]:
+        cells[leaf] = np.array([v[leaf] for v in vals])[ks.ravel()]
+    m = sweep_cells(cells, store=store, progress=progress)
+    res = {k: v.reshape(shape) for k, v in m.items()}
+    res["diverged"] = res["divergence"] != 0
+    res["mode"] = classify(res)
+    res.update(omega=omega, sigma=sigma, phi0=phi0, mode_names=np.array(MODE_NAMES))
+    return res
+
+
+def layer(res, k, idx):
+    keys = ("mode", "phi_bar", "amplitude", "diverged")
+    return {key: res[key][k][idx] for key in keys} | {"omega": res["omega"], "sigma": res["sigma"],
+                                                      "phi0": res["phi0"][idx], "mode_names": res["mode_names"]}
+
+
+def main(argv=None) -> int:
+    a = parse(argv)
+    from calibrate import evaluate
+
+    import mpajax  # noqa: F401  (float64)
+    from mpajax._reproduce import sweep_claims
+
+    t0 = time.time()
+    sets = [defaults_set() | {"source": "defaults"}] + best_sets(a.sources, a.top)
+    print(f"calibrate_maps: {len(sets)} sets, C1-C4 runs", file=sys.stderr)
+    c = {k: np.array([s[k] for s in sets]) for k in LEAVES}
+    feats, c14 = evaluate(c, "linear", False, chunk=len(sets))
+    a.out_dir.mkdir(parents=True, exist_ok=True)
+    print(f"calibrate_maps: maps {a.n} x {a.n} x 3 layers x {len(sets)} sets [{time.time() - t0:.0f} s]",
+          file=sys.stderr)
+    res = run_maps(sets, a.n, a.out_dir / f"maps_n{a.n}.chunks")
+    rows = []
+    for k, s in enumerate(sets):
+        fig6 = layer(res, k, [0])
+        fig10 = layer(res, k, [1, 2])
+        c58 = sweep_claims(fig6, fig10)
+        claims = {name: bool(v) for name, v in c14[k].items()} | {name: bool(v[0]) for name, v in c58.items()}
+        rows.append({"set": s, "claims": claims, "held": int(sum(claims.values())),
+                     "measured": {name: v[1] for name, v in c58.items()},
+                     "fig5": {q: feats[k]["fig5"].get(q) for q in ("phi_bar", "phi_R", "amplitude")},
+                     "fig7": {q: feats[k]["fig7"].get(q) for q in ("phi_bar", "phi_R", "amplitude")}})
+    np.savez(a.out_dir / "calibration_maps.npz", **{k: v for k, v in res.items()},
+             sets_json=json.dumps(sets))
+    (a.out_dir / "calibration_maps.json").write_text(json.dumps(
+        {"n": a.n, "seconds": time.time() - t0, "rows": rows}, indent=1, default=float))
+    names = [f"C{i}" for i in range(1, 9)]
+    lines = [f"Claims per parameter set ({a.n} x {a.n} maps per layer; C1-C4 from the fig5/7/9 runs)", "",
+             "| set | source | braid deg | A kPa | gamma N s/m | wall mm | C1 kPa | C2 kPa | " + " | ".join(names)
+             + " | held |", "|" + "---|" * (9 + len(names))]
+    for r in rows:
+        s = r["set"]
+        lines.append(f"| {rows.index(r)} | {s['source']} | {s['braid_deg']:.1f} | {s['A'] / 1e3:.1f} | "
+                     f"{-s['gamma']:.0f} | {s['wall'] * 1e3:.2f} | {s['C1'] / 1e3:.0f} | {s['C2'] / 1e3:.1f} | "
+                     + " | ".join("yes" if r["claims"][c] else "no" for c in names) + f" | {r['held']} |")
+    per = {c: sum(r["claims"][c] for r in rows) for c in names}
+    lines += ["", "Sets holding each claim: " + ", ".join(f"{c} {v}/{len(rows)}" for c, v in per.items()),
+              f"Best: {max(r['held'] for r in rows)} of 8 (defaults: {rows[0]['held']}).",
+              f"Wall time {time.time() - t0:.0f} s."]
+    (a.out_dir / "calibration_maps.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
