@@ -88,7 +88,7 @@ def leaf_values(s: dict) -> dict:
             "C1": s["C1"], "C2": s["C2"]}
 
 
-def run_maps(sets, n, store, progress=True):
+def run_maps(sets, n, store, progress=True, **kw):
     """One batched sweep: sets x layers (phi0 = pi/2, 0, pi) x omega x sigma."""
     from mpajax._modes import MODE_NAMES, classify
     from mpajax._sweep import sweep_cells
@@ -102,7 +102,7 @@ def run_maps(sets, n, store, progress=True):
     vals = [leaf_values(s) for s in sets]
     for leaf in vals[0]:
         cells[leaf] = np.array([v[leaf] for v in vals])[ks.ravel()]
-    m = sweep_cells(cells, store=store, progress=progress)
+    m = sweep_cells(cells, store=store, progress=progress, **kw)
     res = {k: v.reshape(shape) for k, v in m.items()}
     res["diverged"] = res["divergence"] != 0
     res["mode"] = classify(res)
