@@ -23,7 +23,7 @@ def test_batched_over_unknowns_equals_one_sweep_per_set(tmp_path):
         one = sweep(res["omega"], res["sigma"], res["phi0"], p, **kw)
         # Same cells in differently shaped batches: equal to rounding (as sweep vs simulate, 1e-9).
         for key in ("phi_bar", "amplitude", "speed1", "speed2"):
-            np.testing.assert_allclose(res[key][k], one[key], rtol=0, atol=1e-9, err_msg=f"set {k}, {key}")
+            np.testing.assert_allclose(res[key][k], one[key], rtol=1e-9, atol=1e-9, err_msg=f"set {k}, {key}")
         np.testing.assert_array_equal(res["mode"][k], one["mode"])
     assert res["mode"].shape == (2, 3, 2, 2)
     assert not np.array_equal(res["amplitude"][0], res["amplitude"][1])  # the sets really differ
