@@ -12,11 +12,16 @@ import jax as _jax
 if _os.environ.get("MPAJAX_X64", "1") != "0":
     _jax.config.update("jax_enable_x64", True)
 
+from ._boundaries import Boundary as Boundary  # noqa: E402
+from ._boundaries import slice_boundaries as slice_boundaries  # noqa: E402
 from ._dynamics import initial_state as initial_state  # noqa: E402
 from ._dynamics import plant_vector_field as plant_vector_field  # noqa: E402
 from ._dynamics import signals as signals  # noqa: E402
 from ._dynamics import total_energy as total_energy  # noqa: E402
 from ._dynamics import vector_field as vector_field  # noqa: E402
+from ._lyapunov import Lyapunov as Lyapunov  # noqa: E402
+from ._lyapunov import lyapunov as lyapunov  # noqa: E402
+from ._lyapunov import lyapunov_grid as lyapunov_grid  # noqa: E402
 from ._metrics import circular_mean as circular_mean  # noqa: E402
 from ._metrics import window_metrics as window_metrics  # noqa: E402
 from ._oscillator import controller_step as controller_step  # noqa: E402
@@ -34,6 +39,7 @@ from ._pendulum import moment_arms as moment_arms  # noqa: E402
 from ._pendulum import mpa_lengths as mpa_lengths  # noqa: E402
 from ._presets import PRESETS as PRESETS  # noqa: E402
 from ._presets import preset as preset  # noqa: E402
+from ._sim2real import sim_to_real as sim_to_real  # noqa: E402
 from ._simulate import DIVERGENCE_CAUSES as DIVERGENCE_CAUSES  # noqa: E402
 from ._simulate import Solution as Solution  # noqa: E402
 from ._simulate import simulate as simulate  # noqa: E402
