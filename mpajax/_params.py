@@ -8,6 +8,7 @@ All values are SI: m, kg, s, rad, Pa, N.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -180,10 +181,8 @@ class Params(eqx.Module):
 
     def to_dict(self) -> dict:
         """Flat, JSON-ready dict of inputs and derived quantities (design.md section 3 keys)."""
-        from ._tension import linear_coefficients
-
         p, a, c = self.pendulum, self.mpa, self.controller
-        S1, S2, S3, S4 = (float(s) for s in linear_coefficients(a))
+        S1, S2, S3, S4 = _linear_coefficients_of(a)
         d = {k: float(getattr(p, k)) for k in Pendulum.__dataclass_fields__}
         d["I"] = float(p.I)
         for k in ("L0", "D0", "braid_angle", "wall", "C1", "C2", "gamma"):
@@ -202,6 +201,24 @@ class Params(eqx.Module):
             return {k: d[k] for k in mod.__dataclass_fields__ if k in d}
 
         return cls(Pendulum(**pick(Pendulum)), MPA(**pick(MPA)), Controller(**pick(Controller)))
+
+
+def _linear_coefficients_of(a: MPA) -> tuple[float, float, float, float]:
+    """S1..S4 of ``a`` as floats, memoised by the MPA's values (a pure function: the eager jax.grad behind
+    it costs ~40 ms, and to_dict runs on every sweep call for its store key)."""
+    return _coefficients_for(tuple(float(getattr(a, f)) for f in _MPA_VALUES),
+                             None if a.S_fit is None else tuple(float(x) for x in a.S_fit), a.tension_model, a.slack)
+
+
+_MPA_VALUES = ("L0", "D0", "braid_angle", "wall", "C1", "C2", "gamma")
+
+
+@functools.lru_cache(maxsize=256)
+def _coefficients_for(values, S_fit, tension_model, slack):
+    from ._tension import linear_coefficients
+
+    a = MPA(**dict(zip(_MPA_VALUES, values, strict=True)), S_fit=S_fit, tension_model=tension_model, slack=slack)
+    return tuple(float(x) for x in linear_coefficients(a))
 
 
 def _owner_of(key: str) -> str:
