@@ -37,6 +37,10 @@ from ._pendulum import angular_acceleration as angular_acceleration  # noqa: E40
 from ._pendulum import contraction_velocities as contraction_velocities  # noqa: E402
 from ._pendulum import moment_arms as moment_arms  # noqa: E402
 from ._pendulum import mpa_lengths as mpa_lengths  # noqa: E402
+from ._periodic import Orbit as Orbit  # noqa: E402
+from ._periodic import continue_orbit as continue_orbit  # noqa: E402
+from ._periodic import find_orbit as find_orbit  # noqa: E402
+from ._periodic import orbit_guess as orbit_guess  # noqa: E402
 from ._presets import PRESETS as PRESETS  # noqa: E402
 from ._presets import preset as preset  # noqa: E402
 from ._sim2real import sim_to_real as sim_to_real  # noqa: E402

@@ -24,7 +24,8 @@ from ._params import Params
 from ._presets import preset
 from ._simulate import simulate
 
-__all__ = ["reproduce", "timeseries", "sweep_result", "stability_map", "boundaries_result", "lyapunov_map", "rig_log",
+__all__ = ["reproduce", "timeseries", "sweep_result", "stability_map", "boundaries_result", "lyapunov_map",
+           "continuation_result", "rig_log",
            "quick_mode", "default_out", "CLAIMS"]
 
 REPO = Path(__file__).resolve().parents[1]
@@ -182,8 +183,29 @@ def beyond_paper_lines(bnd: dict, lya: dict, fig6: dict, cont: dict | None = Non
     return lines
 
 
+def continuation_result(out: Path | None = None, *, quick: bool | None = None) -> dict:
+    """experiments/continuation.py on omega = 0.2 pi (quick: one seed, short branches), with this OUT's sweeps."""
+    out = default_out() if out is None else Path(out)
+    quick = quick_mode() if quick is None else quick
+    d = out / ("continuation_quick" if quick else "continuation")
+    if not (d / "continuation.npz").exists():
+        _script("continuation", d, (["--quick", "--seeds", "-0.07"] if quick else [])
+                + ["--sweep", *reversed(_sweep_paths(out, quick))])
+    with np.load(d / "continuation.npz") as z:
+        return {k: z[k] for k in z.files} | {"png": d / "continuation.png", "txt": d / "continuation.txt"}
+
+
 def cont_lines(cont: dict) -> list[str]:
-    return []
+    """Detected points of the continued anti-phase orbit (docs/continuation.md)."""
+    n = len(cont["sigma"])
+    lines = [f"Continuation of the anti-phase orbit on omega = {float(cont['omega']) / np.pi:.3g} pi in sigma "
+             f"(docs/continuation.md): {n} orbits, max periodicity residual {np.max(cont['residual']):.1e}, "
+             f"{len(cont['point_sigma'])} stability changes:", ""]
+    lines += [f"- {t} at sigma = {s:+.9f} (bracket {w:.1e}), T = {T:.5g} s" for t, s, w, T in
+              zip(cont["point_type"], cont["point_sigma"], cont["point_tol"], cont["point_T"], strict=True)]
+    lines += [f"- branch end at sigma = {s:+.6f}: {r}" for s, r in
+              zip(cont["branch_end_sigma"], cont["branch_stop"], strict=True)]
+    return lines + [""]
 
 
 def _near(x, c, tol=np.pi / 4):
@@ -383,7 +405,8 @@ def fig8_speeds(out: Path, path: Path):
 
 # -- the report ---------------------------------------------------------------------------------------
 
-GALLERY = ("fig5", "fig7", "fig8", "fig9", "fig6", "fig10", "stability", "boundaries", "lyapunov", "rig_exp16")
+GALLERY = ("fig5", "fig7", "fig8", "fig9", "fig6", "fig10", "stability", "boundaries", "lyapunov", "continuation",
+           "rig_exp16")
 
 
 def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = False, gallery: Path | None = None,
@@ -410,7 +433,9 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
     log(f"reproduce: boundaries by gradient, Lyapunov map [{time.time() - t0:.0f} s]")
     bnd = boundaries_result(out, quick=quick)
     lya = lyapunov_map(out, quick=quick)
-    extra += [bnd["png"], lya["png"]]
+    log(f"reproduce: continuation of the anti-phase orbit [{time.time() - t0:.0f} s]")
+    cont = continuation_result(out, quick=quick)
+    extra += [bnd["png"], lya["png"], cont["png"]]
     log(f"reproduce: virtual-rig runs of Sec. 4.2 [{time.time() - t0:.0f} s]")
     for name in ("exp13", "exp14", "exp15", "exp16"):
         path = out / f"rig_{name}.png"
@@ -430,7 +455,7 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
         lines.append(f"| {cid} | {CLAIMS[cid]} | {measured} | {'yes' if holds else '**no**'} | {why} |")
     lines += ["", "Where a claim does not hold, the measured column says what the model does instead; "
               "docs/model.md (C1-C4), docs/sweep.md (C5-C8) and docs/rig.md (C9) discuss why.", ""]
-    lines += beyond_paper_lines(bnd, lya, fig6)
+    lines += beyond_paper_lines(bnd, lya, fig6, cont)
     lines += ["## Figures", ""]
     for p in [*figs, fig6["png"], fig10["png"], *extra]:
         rel = os.path.relpath(p, out)

@@ -34,6 +34,8 @@ def test_report_lists_every_claim_with_a_measurement(quick_out):
     beyond = text.split("## Beyond the paper", 1)[1]
     assert re.search(r"\| floquet \| -0\.07\d+ \|", beyond) and re.search(r"\| onset \| 0\.00\d+ \|", beyond)
     assert re.search(r"Largest Lyapunov exponent.*max -?\d", beyond)
+    assert re.search(r"Continuation of the anti-phase orbit.*residual \d\.\de-\d+", beyond)
+    assert re.search(r"- symmetry-breaking pitchfork at sigma = -0\.0\d+", beyond)
     for img in re.findall(r"!\[[^]]*\]\(([^)]+)\)", text):
         assert (quick_out / img).stat().st_size > 10_000, img
     assert {p.stem for p in (quick_out / "gallery").glob("*.png")} == set(GALLERY)

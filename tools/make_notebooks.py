@@ -17,6 +17,8 @@ def nb(title, intro, cells):
     n.cells = [nbf.v4.new_markdown_cell(f"# {title}\n\n{intro}"), nbf.v4.new_code_cell(SETUP)]
     for kind, src in cells:
         n.cells.append(nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src))
+    for i, c in enumerate(n.cells):  # stable ids: regenerating leaves unchanged notebooks unchanged
+        c.id = f"cell-{i:02d}"
     n.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     return n
 
@@ -133,6 +135,27 @@ for i, nm in enumerate(names):
     v = ly["lle"][(mode == i) & np.isfinite(ly["lle"])]
     if v.size:
         print(f"{nm:10s} {v.size:4d} cells: median LLE {np.median(v):+.4f}, max {v.max():+.4f} 1/s")'''),
+    ("md", "## Continuation of the anti-phase orbit in sigma (omega = 0.2 pi)\n\nShooting with optimistix, "
+           "pseudo-arclength continuation, Floquet multipliers along the branch (`experiments/continuation.py`, "
+           "docs/continuation.md)."),
+    ("code", '''co = R.continuation_result(OUT)
+fig, axs = plt.subplots(1, 2, figsize=(11, 3.8), constrained_layout=True)
+for b in np.unique(co["branch"]):
+    sel = co["branch"] == b
+    s, a, st_ = co["sigma"][sel], co["amplitude"][sel], co["stable"][sel].astype(bool)
+    axs[0].plot(s, np.where(st_, a, np.nan), "-", color=f"C{b}", label=f"branch {b}, stable")
+    axs[0].plot(s, np.where(st_, np.nan, a), "--", color=f"C{b}", label=f"branch {b}, unstable")
+    axs[1].plot(s, np.abs(co["floquet"][sel]).max(-1), ".", ms=2, color=f"C{b}")
+for x in co["point_sigma"]:
+    for ax in axs:
+        ax.axvline(x, color="k", ls=":", lw=0.8)
+axs[0].set(xlabel="sigma [rad/(s N)]", ylabel="theta amplitude [rad]", title="anti-phase orbit")
+axs[0].legend(fontsize=7)
+axs[1].axhline(1.0, color="tab:red", lw=0.8)
+axs[1].set(xlabel="sigma [rad/(s N)]", ylabel="max |nontrivial Floquet multiplier|", yscale="log",
+           title="multipliers (unit circle in red)")
+for t, x, T in zip(co["point_type"], co["point_sigma"], co["point_T"]):
+    print(f"{t}: sigma = {x:+.9f}, T = {T:.5g} s")'''),
 ])
 
 RIG = nb("Rig runs: paper Figs. 13-16 from virtual-rig logs",
