@@ -6,8 +6,9 @@ Same cells (a regular patch of the Fig. 6 grid: no chaotic or diverging cell, wh
 meaning), same model (linear tension, Eq. 18), float64. Accuracy is matched by measuring each method's
 error in the final state against a tight mpajax reference (rtol 1e-12) on the same cells; trajectories/s
 count full [0, t_final] solves. Peak memory: tracemalloc (Python heap) per method and the process RSS.
-Everything runs on one core (mpajax on one host device, numba without prange), so the ratios compare
-implementations, not core counts.
+The headline rows run on one core (mpajax on one host device, numba without prange), so their ratios
+compare implementations, not core counts; ``--devices 2`` adds both-core rows (mpajax sharded over two
+host devices, numba with ``prange`` over the cells on two threads).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ def _rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def run_mpajax(om, sg, t_final, rtol, atol):
+def run_mpajax(om, sg, t_final, rtol, atol, n_devices=1):
     """The project's engine: final state via a 3-sample window at t_final (the engine saves only its window)."""
     import jax
     import jax.numpy as jnp
@@ -43,7 +44,7 @@ def run_mpajax(om, sg, t_final, rtol, atol):
     from mpajax._sweep import sweep_cells
 
     kw = dict(t_final=t_final, window=(t_final - 0.02, t_final), rtol=rtol, atol=atol, lanes=max(1, len(om)),
-              devices=jax.local_devices()[:1])
+              devices=jax.local_devices()[:n_devices])
     sweep_cells({"omega": om[:1], "sigma": sg[:1], "phi0": np.full(1, np.pi / 2)}, **kw)  # compile (padded)
     t0 = time.perf_counter()
     sweep_cells({"omega": om, "sigma": sg, "phi0": np.full(om.size, np.pi / 2)}, **kw)
@@ -149,13 +150,20 @@ def numba_kernel():
             h *= min(5.0, max(0.2, 0.9 * (err + 1e-300) ** -0.2))
         return y
 
-    return vf, solve
+    @numba.njit(parallel=True, cache=False)
+    def solve_many(y0, ks, t1, rtol, atol):
+        out = np.empty((ks.shape[0], 4))
+        for i in numba.prange(ks.shape[0]):
+            out[i] = solve(y0, ks[i], t1, rtol, atol)
+        return out
+
+    return vf, solve, solve_many
 
 
-def run_numba(om, sg, t_final, rtol, atol, kern):
+def run_numba(om, sg, t_final, rtol, atol, kern, parallel=False):
     import mpajax
 
-    vf, solve = kern
+    vf, solve, solve_many = kern
     ks = []
     for o, s in zip(om, sg, strict=True):
         p = mpajax.Params().replace(omega=float(o), sigma=float(s), phi0=np.pi / 2)
@@ -171,6 +179,12 @@ def run_numba(om, sg, t_final, rtol, atol, kern):
     vf(y, ks[-1], out)
     assert np.allclose(out, ref, rtol=1e-12, atol=1e-12), (out, ref)
     y0 = np.array([0.0, 0.0, np.pi / 2, 0.0])
+    if parallel:
+        K = np.array(ks)
+        solve_many(y0, K[:2], 0.1, rtol, atol)  # compile
+        t0 = time.perf_counter()
+        ys = solve_many(y0, K, t_final, rtol, atol)
+        return time.perf_counter() - t0, ys
     solve(y0, ks[0], 0.1, rtol, atol)  # compile
     t0 = time.perf_counter()
     ys = np.array([solve(y0, k, t_final, rtol, atol) for k in ks])
@@ -195,7 +209,16 @@ def main(argv=None):
     ap.add_argument("--t-final", type=float, default=20.0)
     ap.add_argument("--rtol", type=float, default=1e-8)
     ap.add_argument("--atol", type=float, default=1e-9)
+    ap.add_argument("--devices", type=int, default=1, help="also run on this many host devices / numba threads")
     a = ap.parse_args(argv)
+    if a.devices > 1:  # host devices must be requested before jax is imported
+        import os
+
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                                   + f" --xla_force_host_platform_device_count={a.devices}").strip()
+        import numba
+
+        numba.set_num_threads(min(a.devices, numba.config.NUMBA_NUM_THREADS))
     import mpajax  # noqa: F401  (float64)
 
     om, sg = cells(a.cells)
@@ -211,6 +234,16 @@ def main(argv=None):
     m = res["mpajax sweep (float64)"]
     print(f"ratios: mpajax / scipy = {m / res['scipy solve_ivp RK45 loop']:.1f}x, "
           f"mpajax / numba = {m / res['numba DP5(4) kernel']:.2f}x")
+    if a.devices > 1:
+        k = a.devices
+        timed(f"mpajax sweep, {k} devices", lambda: run_mpajax(om, sg, a.t_final, a.rtol, a.atol, k), a.cells,
+              ref, res)
+        timed(f"numba kernel, prange {k} thr", lambda: run_numba(om, sg, a.t_final, a.rtol, a.atol, kern, True),
+              a.cells, ref, res)
+        m2, n2 = res[f"mpajax sweep, {k} devices"], res[f"numba kernel, prange {k} thr"]
+        print(f"{k} cores: mpajax / scipy (1 core) = {m2 / res['scipy solve_ivp RK45 loop']:.1f}x, "
+              f"mpajax / numba = {m2 / n2:.2f}x; speed-up over 1 core: mpajax {m2 / m:.2f}x, "
+              f"numba {n2 / res['numba DP5(4) kernel']:.2f}x")
 
 
 if __name__ == "__main__":
