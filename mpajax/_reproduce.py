@@ -176,7 +176,9 @@ def beyond_paper_lines(bnd: dict, lya: dict, fig6: dict, cont: dict | None = Non
             lines[-1] += (f" On the {irr.size} cells the sweep labels irregular (where the paper puts its "
                           f"chaotic band) the exponent is at most {irr.max():.3g} 1/s (median "
                           f"{np.median(irr):.2g}): no positive exponent marks chaos there." if irr.max() < 0.03 else
-                          f" Cells labelled irregular: max {irr.max():.3g} 1/s, median {np.median(irr):.2g}.")
+                          f" On the {irr.size} cells labelled irregular: max {irr.max():.3g} 1/s, median "
+                          f"{np.median(irr):.2g}, {int((irr > 0.03).sum())} above 0.03 1/s (what longer windows make "
+                          "of those: docs/lyapunov.md).")
     lines.append("")
     if cont is not None:
         lines += cont_lines(cont)
