@@ -198,6 +198,7 @@ def timed(label, fn, n, ref_rows, results):
     tracemalloc.stop()
     err = float(np.max(np.abs(ys - ref_rows[: len(ys)])))
     results[label] = n / dt
+    results[label + " err"] = err
     print(f"{label:28s} {n:5d} traj {dt:8.3f} s {n / dt:10.2f} traj/s  max |y(T) - ref| {err:.1e}  "
           f"py-heap peak {peak / 1e6:7.1f} MB  RSS so far {_rss_mb():7.1f} MB")
 
@@ -232,8 +233,32 @@ def main(argv=None):
     ns = a.scipy_cells
     timed("scipy solve_ivp RK45 loop", lambda: run_scipy(om[:ns], sg[:ns], a.t_final, a.rtol, a.atol), ns, ref, res)
     m = res["mpajax sweep (float64)"]
-    print(f"ratios: mpajax / scipy = {m / res['scipy solve_ivp RK45 loop']:.1f}x, "
+    print(f"ratios at the same rtol/atol: mpajax / scipy = {m / res['scipy solve_ivp RK45 loop']:.1f}x, "
           f"mpajax / numba = {m / res['numba DP5(4) kernel']:.2f}x")
+    # Matched accuracy (the comparison the targets are about): each baseline at the loosest tolerance (same
+    # rtol/atol ratio) whose max error on its cells is no larger than mpajax's on the same cells.
+    _, ys_m = run_mpajax(om, sg, a.t_final, a.rtol, a.atol)
+
+    def match(name, run, n, factors):
+        target = float(np.max(np.abs(ys_m[:n] - ref[:n])))
+        f = next((f for f in sorted(factors, reverse=True)  # loosest first: stop at the first that matches
+                  if float(np.max(np.abs(run(f)[1] - ref[:n]))) <= target), None)
+        if f is None:
+            print(f"{name}: no tolerance factor in {factors} matches mpajax's error {target:.1e}")
+            return None
+        label = f"{name} at {f:g} x tol"
+        timed(label, lambda: run(f), n, ref, res)
+        return label, target
+
+    got = match("numba", lambda f: run_numba(om, sg, a.t_final, a.rtol * f, a.atol * f, kern), a.cells,
+                (1.0, 0.7, 0.5, 0.35, 0.25, 0.18, 0.12, 0.08, 0.05))
+    if got:
+        print(f"matched accuracy (numba error <= mpajax's {got[1]:.1e}): mpajax / numba = {m / res[got[0]]:.2f}x")
+    got = match("scipy", lambda f: run_scipy(om[:ns], sg[:ns], a.t_final, a.rtol * f, a.atol * f), ns,
+                (4.0, 2.0, 1.0, 0.5, 0.25, 0.12, 0.06))
+    if got:
+        print(f"matched accuracy (scipy error <= mpajax's {got[1]:.1e} on its {ns} cells): "
+              f"mpajax / scipy = {m / res[got[0]]:.1f}x")
     if a.devices > 1:
         k = a.devices
         timed(f"mpajax sweep, {k} devices", lambda: run_mpajax(om, sg, a.t_final, a.rtol, a.atol, k), a.cells,
