@@ -3,9 +3,11 @@
     python benchmarks/sweep.py [--cells 16] [--scipy-cells 4] [--t-final 20]
 
 Same cells (a regular patch of the Fig. 6 grid: no chaotic or diverging cell, where "error" has no
-meaning), same model (linear tension, Eq. 18), float64. Accuracy is matched by measuring each method's
-error in the final state against a tight mpajax reference (rtol 1e-12) on the same cells; trajectories/s
-count full [0, t_final] solves. Peak memory: tracemalloc (Python heap) per method and the process RSS.
+meaning), same model (linear tension, Eq. 18), float64. Each method's error is its final state against a
+tight mpajax reference (rtol 1e-12) on the same cells; the ratios are printed at the same rtol/atol and at
+matched accuracy (each baseline rerun at the loosest tolerance whose error is no larger than mpajax's on
+its cells). Trajectories/s count full [0, t_final] solves. Peak memory: tracemalloc (Python heap) per
+method and the process RSS.
 The headline rows run on one core (mpajax on one host device, numba without prange), so their ratios
 compare implementations, not core counts; ``--devices 2`` adds both-core rows (mpajax sharded over two
 host devices, numba with ``prange`` over the cells on two threads).
