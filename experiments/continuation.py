@@ -154,23 +154,10 @@ def _assemble(branches, info, omega, sigma_range, seconds) -> dict:
 
 
 def return_factor(orb, eps=1e-3, n_returns=40, n_samples=40001):
-    """Per-return growth factor of a small kick (phi1 - phi2 changed by 2 eps) from a direct simulation
-    (mpajax.simulate, Tsit5): distance to y0 at the returns to the section phi1 = phi1(0) mod 2 pi,
-    log-linear fit after the first 5 returns. Compare with the largest |mu| of the orbit."""
-    from mpajax import simulate
+    """mpajax._periodic.return_factor (kept here for the script's callers)."""
+    from mpajax._periodic import return_factor as rf
 
-    y0 = orb.y0 + eps * np.array([0.0, 0.0, 1.0, -1.0])
-    t_final = n_returns * orb.T * 1.02
-    sol = simulate(orb.params, t_final, ts=np.linspace(0.0, t_final, n_samples), y0=y0, rtol=1e-10, atol=1e-11)
-    y = np.asarray(sol.y)
-    u = (y[:, 2] - orb.y0[2]) / (2 * np.pi)
-    k = np.floor(u)
-    idx = np.nonzero(k[1:] != k[:-1])[0]
-    frac = (np.maximum(k[idx], k[idx + 1]) - u[idx]) / (u[idx + 1] - u[idx])
-    d = y[idx] + frac[:, None] * (y[idx + 1] - y[idx]) - orb.y0
-    d[:, 2:] = np.angle(np.exp(1j * d[:, 2:]))
-    dist = np.linalg.norm(d, axis=1)
-    return float(np.exp(np.polyfit(np.arange(5, len(dist)), np.log(dist[5:]), 1)[0])), len(dist)
+    return rf(orb, eps, n_returns, n_samples)
 
 
 def verify(res, margin=3e-3, log=print) -> list[str]:

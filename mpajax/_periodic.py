@@ -63,7 +63,7 @@ from ._dynamics import vector_field
 from ._params import Params
 from ._stability import NEUTRAL
 
-__all__ = ["Orbit", "Branch", "find_orbit", "orbit_guess", "continue_orbit", "shooting_residual",
+__all__ = ["Orbit", "Branch", "find_orbit", "orbit_guess", "continue_orbit", "shooting_residual", "return_factor",
            "sweep_metrics", "swap_symmetry", "POINT_TYPES", "N_SAMPLES"]
 
 TWO_PI = 2.0 * math.pi
@@ -638,3 +638,28 @@ def _locate(start: Orbit, end: Orbit, t, ds, solve, q, typ, tol, iters, D):
     if failed:
         out["failed"] = failed
     return out
+
+
+def return_factor(orb: Orbit, eps: float = 1e-3, n_returns: int = 40, n_samples: int = 40001) -> tuple[float, int]:
+    """Per-return growth factor of a small kick, from a direct simulation (no linearisation): the check of a
+    Floquet prediction.
+
+    The phase difference of ``orb.y0`` is changed by 2 ``eps``; ``mpajax.simulate`` (Tsit5, 1e-10) runs
+    ``n_returns`` periods on a fixed grid of ``n_samples`` (one compiled solve for every call); the distance to
+    y0 at each return to the section phi1 = phi1(0) mod 2 pi is fitted log-linearly after the first 5 returns.
+    Returns (factor, number of returns); compare the factor with the orbit's largest |mu|.
+    """
+    from ._simulate import simulate
+
+    y0 = np.asarray(orb.y0) + eps * np.array([0.0, 0.0, 1.0, -1.0])
+    t_final = n_returns * float(orb.T) * 1.02
+    sol = simulate(orb.params, t_final, ts=np.linspace(0.0, t_final, n_samples), y0=y0, rtol=1e-10, atol=1e-11)
+    y = np.asarray(sol.y)
+    u = (y[:, 2] - float(orb.y0[2])) / (2 * np.pi)
+    k = np.floor(u)
+    idx = np.nonzero(k[1:] != k[:-1])[0]
+    frac = (np.maximum(k[idx], k[idx + 1]) - u[idx]) / (u[idx + 1] - u[idx])
+    d = y[idx] + frac[:, None] * (y[idx + 1] - y[idx]) - np.asarray(orb.y0)
+    d[:, 2:] = np.angle(np.exp(1j * d[:, 2:]))
+    dist = np.linalg.norm(d, axis=1)
+    return float(np.exp(np.polyfit(np.arange(5, len(dist)), np.log(dist[5:]), 1)[0])), len(dist)

@@ -12,6 +12,7 @@ import pytest
 
 from mpajax import Params, simulate
 from mpajax import _periodic as per
+from mpajax._periodic import return_factor
 
 OMEGA = 0.2 * math.pi
 BASE = Params().replace(omega=OMEGA, phi0=math.pi)
@@ -102,22 +103,9 @@ def test_pitchfork_detected_and_located(branch):
 
 
 def _return_factor(orb, eps=1e-3, n_returns=40):
-    """Per-return growth factor of a perturbation (phase difference kicked by 2 eps), from a direct simulation:
-    distance to y0 at the returns to the section phi1 = phi1(0) mod 2 pi, log-linear fit after 5 returns."""
-    y0 = orb.y0 + eps * np.array([0.0, 0.0, 1.0, -1.0])
-    t_final = n_returns * orb.T * 1.02
-    ts = np.linspace(0.0, t_final, 40001)  # one grid size for every call: one compiled solve
-    sol = simulate(orb.params, t_final, ts=ts, y0=y0, rtol=1e-10, atol=1e-11)
-    t, y = np.asarray(sol.t), np.asarray(sol.y)
-    u = (y[:, 2] - orb.y0[2]) / (2 * math.pi)
-    k = np.floor(u)
-    idx = np.nonzero(k[1:] != k[:-1])[0]
-    frac = (np.maximum(k[idx], k[idx + 1]) - u[idx]) / (u[idx + 1] - u[idx])
-    d = y[idx] + frac[:, None] * (y[idx + 1] - y[idx]) - orb.y0
-    d[:, 2:] = np.angle(np.exp(1j * d[:, 2:]))
-    dist = np.linalg.norm(d, axis=1)
-    assert len(dist) >= n_returns - 2 and t[-1] > 0
-    return math.exp(np.polyfit(np.arange(5, len(dist)), np.log(dist[5:]), 1)[0])
+    factor, returns = return_factor(orb, eps, n_returns)
+    assert returns >= n_returns - 2
+    return factor
 
 
 def test_stability_change_agrees_with_simulation(branch):
