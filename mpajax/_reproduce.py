@@ -432,11 +432,14 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
     claims["C9"] = rig_claim(out)
     log(f"reproduce: stability map [{time.time() - t0:.0f} s]")
     extra = [stability_map(out, n=n)["png"]]
-    log(f"reproduce: boundaries by gradient, Lyapunov map [{time.time() - t0:.0f} s]")
-    bnd = boundaries_result(out, quick=quick)
-    lya = lyapunov_map(out, quick=quick)
-    log(f"reproduce: continuation of the anti-phase orbit [{time.time() - t0:.0f} s]")
-    cont = continuation_result(out, quick=quick)
+    log(f"reproduce: boundaries by gradient, Lyapunov map, continuation (in parallel) [{time.time() - t0:.0f} s]")
+    from concurrent.futures import ThreadPoolExecutor
+
+    # Three independent scripts in their own processes: one core each (measured: separate processes scale
+    # on the 2-vCPU CI machine, in-process threads and host devices do not; docs/sweep.md).
+    with ThreadPoolExecutor(3) as pool:
+        jobs = [pool.submit(f, out, quick=quick) for f in (boundaries_result, lyapunov_map, continuation_result)]
+        bnd, lya, cont = (j.result() for j in jobs)
     extra += [bnd["png"], lya["png"], cont["png"]]
     log(f"reproduce: virtual-rig runs of Sec. 4.2 [{time.time() - t0:.0f} s]")
     for name in ("exp13", "exp14", "exp15", "exp16"):
