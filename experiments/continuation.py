@@ -30,11 +30,12 @@ DEFAULT_SWEEPS = [Path("results/reproduce/fig10_n201/fig10.npz"), Path("results/
 
 
 def _number(s: str) -> float:
-    s = s.strip().replace(" ", "")
-    if s.endswith("pi"):
-        head = s[:-2].rstrip("*")
-        return (float(head) if head not in ("", "+", "-") else float(head + "1")) * np.pi
-    return float(s)
+    from mpajax._numbers import parse_number
+
+    try:
+        return parse_number(s)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def parse(argv):

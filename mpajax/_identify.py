@@ -163,6 +163,16 @@ def fit_conservation(P, L, v, f, mpa: MPA | None = None) -> FitResult:
                      notes=["V_r enters Eq. 16 only as V_r C1 and V_r C2: wall held at its given value"], cov=cov)
 
 
+def fit_static(P, L, v, f, base: Params, model: str = "linear") -> FitResult:
+    """The static fit of ``model``: :func:`fit_linear` (Eq. 18) or :func:`fit_conservation` (Eq. 14), from
+    ``base``'s geometry."""
+    if model == "linear":
+        return fit_linear(P, L, v, f, L_tilde=float(base.mpa.L_tilde))
+    if model == "conservation":
+        return fit_conservation(P, L, v, f, base.mpa)
+    raise IdentificationError(f"model = {model!r}: allowed linear, conservation")
+
+
 def samples_from_log(data: dict, params: Params, *, pressure: str = "meas"):
     """(P, L, v, f) of both MPAs from a rig log's columns (t, theta, f1, f2, p{1,2}_{meas|cmd}).
 
@@ -672,14 +682,7 @@ def fit_static_dynamic(data, base: Params, *, model: str = "linear", stop: int |
     for _ in range(max(int(rounds), 1)):
         offsets.append(off)
         P, L, v, f = samples_from_log(head | {"theta": head["theta"] - off}, base, pressure=pressure)
-        if first is not None and off == 0.0:
-            fit = first
-        elif model == "linear":
-            fit = fit_linear(P, L, v, f, L_tilde=float(base.mpa.L_tilde))
-        elif model == "conservation":
-            fit = fit_conservation(P, L, v, f, base.mpa)
-        else:
-            raise IdentificationError(f"model = {model!r}: allowed linear, conservation")
+        fit = first if first is not None and off == 0.0 else fit_static(P, L, v, f, base, model)
         params = identified_params(base, fit)
         dyn = fit_dynamic(data, params, stop=dyn_stop, static=fit, init=dyn, **dynamic_kw)
         if "theta_offset" not in dyn.values:

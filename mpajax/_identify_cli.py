@@ -45,7 +45,7 @@ def add_commands(sub, numeric_flags: set[str]) -> None:
 def _run(args) -> int:
     import numpy as np
 
-    from ._identify import IdentificationError, fit_conservation, fit_linear, identified_params, samples_from_log
+    from ._identify import IdentificationError, fit_static, identified_params, samples_from_log
     from ._io import atomic_path
     from ._params import Params
     from ._sim2real import Sim2RealError, check_split, identify_split, with_log_controller
@@ -85,10 +85,7 @@ def _run(args) -> int:
             else:
                 head, n_id = log.data, len(log)
                 P, L, v, f = samples_from_log(head, base, pressure=args.pressure)
-                if args.model == "linear":
-                    fit = fit_linear(P, L, v, f, L_tilde=float(base.mpa.L_tilde))
-                else:
-                    fit = fit_conservation(P, L, v, f, base.mpa)
+                fit = fit_static(P, L, v, f, base, args.model)
                 params = identified_params(base, fit)
         except (IdentificationError, Sim2RealError) as e:
             raise UsageError(f"{args.log}: {e}") from None

@@ -102,18 +102,13 @@ def identify_split(log, before: Params, *, model: str = "linear", split: float =
     number of samples used from the start of the log (the held-out part starts at index n_id).
     Warnings of the fit (dropped NaN rows) propagate to the caller.
     """
-    from ._identify import fit_conservation, fit_linear, identified_params, samples_from_log
+    from ._identify import fit_static, identified_params, samples_from_log
 
     d = _data(log)
     n_id = split_index(d["t"], split)
     head = {k: np.asarray(v)[:n_id] for k, v in d.items()}  # the fit never sees a held-out sample
     P, L, v, f = samples_from_log(head, before, pressure=pressure)
-    if model == "linear":
-        fit = fit_linear(P, L, v, f, L_tilde=float(before.mpa.L_tilde))
-    elif model == "conservation":
-        fit = fit_conservation(P, L, v, f, before.mpa)
-    else:
-        raise Sim2RealError(f"model = {model!r}: allowed linear, conservation")
+    fit = fit_static(P, L, v, f, before, model)
     return identified_params(before, fit), fit, n_id
 
 
