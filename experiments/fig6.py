@@ -3,7 +3,8 @@
     python experiments/fig6.py [--n 201] [--out-dir results/fig6]
 
 Writes fig6.npz (the `mpajax sweep` file contract) and fig6.png: (a) phi_bar on a cyclic colormap,
-(b) amplitude with diverged cells hatched, region labels from the mode rule (docs/sweep.md).
+(b) amplitude with diverged cells hatched, region labels from the mode rule (docs/sweep.md), (c) the
+motion label (what the phase difference does: locked, bounded, multi-peak, drifting; docs/sweep.md).
 Resumable: rerun the same command after an interruption.
 """
 
@@ -70,6 +71,13 @@ def summarize(res, k, rows=(0.2, 0.5, 1.0, 1.5)) -> str:
     near0 = (np.abs(np.angle(np.exp(1j * res["phi_bar"][k]))) < np.pi / 4) & ~res["diverged"][k]
     lines.append(f"  phi_bar within pi/4 of 0 (not diverged): {int(near0.sum())} cells "
                  f"({100 * near0.mean():.1f} %); mode I {int((mode == names.index('I')).sum())}")
+    if "motion" in res:
+        mnames = [str(x) for x in res["motion_names"]]
+        irr = mode == names.index("irregular")
+        lines.append("  motion " + ", ".join(f"{n} {int((res['motion'][k] == c).sum())}" for c, n in enumerate(mnames))
+                     + "; of the irregular cells " + ", ".join(
+                         f"{n} {int((res['motion'][k][irr] == c).sum())}" for c, n in enumerate(mnames)
+                         if n in ("bounded", "multi-peak", "drifting")))
     for w in rows:
         i = int(np.argmin(np.abs(res["omega"] / np.pi - w)))
         segs, j0 = [], len(res["sigma"]) - 1
@@ -109,6 +117,27 @@ def draw_amplitude(ax, res, k, title):
     _axes(ax, title + " (grey, hatched: diverged)")
 
 
+MOTION_COLORS = {"diverged": "0.45", "stopped": "0.92", "locked": "#3b6fb6", "drifting": "#d62728",
+                 "multi-peak": "#ff9f1c", "bounded": "#5fb35f"}
+
+
+def draw_motion(ax, res, k, title):
+    """The motion label as a categorical map, with each label's share of the grid in the legend."""
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+    from matplotlib.patches import Patch
+
+    names = [str(x) for x in res["motion_names"]]
+    motion = res["motion"][k]
+    cmap = ListedColormap([MOTION_COLORS[n] for n in names])
+    ax.pcolormesh(res["sigma"], res["omega"] / np.pi, motion, cmap=cmap, shading="nearest",
+                  norm=BoundaryNorm(np.arange(len(names) + 1) - 0.5, len(names)))
+    _hatch_diverged(ax, res, k)
+    ax.legend([Patch(color=MOTION_COLORS[n]) for n in names],
+              [f"{n} {100 * (motion == c).mean():.1f} %" for c, n in enumerate(names)],
+              fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    _axes(ax, title)
+
+
 def _hatch_diverged(ax, res, k):
     if res["diverged"][k].any():
         ax.contourf(res["sigma"], res["omega"] / np.pi, res["diverged"][k].astype(float), levels=[0.5, 1.5],
@@ -129,9 +158,10 @@ def main(argv=None):
 
     args = parse(argv, "results/fig6")
     res = run_sweep([np.pi / 2], args, "fig6")
-    fig, axs = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
+    fig, axs = plt.subplots(1, 3, figsize=(17, 4.5), constrained_layout=True)
     draw_phi_bar(axs[0], res, 0, f"(a) φ̄, φ0 = π/2 ({args.n}×{args.n})")
     draw_amplitude(axs[1], res, 0, "(b) amplitude, φ0 = π/2")
+    draw_motion(axs[2], res, 0, "(c) motion of φ, φ0 = π/2")
     fig.savefig(args.out_dir / "fig6.png", dpi=130)
     print(f"wrote {args.out_dir}/fig6.npz and fig6.png\n{summarize(res, 0)}", file=sys.stderr)
 

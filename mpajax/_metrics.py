@@ -26,7 +26,7 @@ def window_metrics(t, y, window=(70.0, 80.0)):
     """Metrics of the samples with window[0] <= t <= window[1].
 
     phi_bar   circular mean of phi1 - phi2, [0, 2 pi) rad
-    phi_R     resultant length of phi (1 locked, ~0 drifting)
+    phi_R     resultant length of phi (1 locked, ~0 spread over the circle: drifting or swinging widely)
     amplitude mean of the local maxima of theta; a window with none (at rest, monotone) takes its max, rad
     n_peaks   number of those local maxima
     swing     (max - min) / 2 of theta, rad

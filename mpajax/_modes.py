@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["MODE_NAMES", "MODE_RULE", "classify", "mode_code"]
+__all__ = ["MODE_NAMES", "MODE_RULE", "MOTION_NAMES", "MOTION_RULE", "classify", "classify_motion", "mode_code"]
 
 MODE_NAMES = ("diverged", "stopped", "irregular", "I", "II", "IIIa", "IIIb")
 
@@ -26,6 +26,25 @@ MODE_RULE = (
     ("II", "locked, phi_bar within pi/4 of pi/2 or of 3 pi/2"),
     ("IIIa", f"locked, phi_bar within pi/4 of pi, alternation < {ALTERNATING} (steady speeds, Fig. 8a)"),
     ("IIIb", f"locked, phi_bar within pi/4 of pi, alternation >= {ALTERNATING} (alternating, Fig. 8b)"),
+)
+
+
+# A second, independent label of the same cells, added after the maps were seen: it splits the mode
+# rule's "irregular" (which stays as it was fixed) by what the phase difference does, so that no claim
+# check reads it. docs/sweep.md, "Motion label".
+MOTION_NAMES = ("diverged", "stopped", "locked", "drifting", "multi-peak", "bounded")
+
+DRIFT = 2.0 * np.pi  # rad: a net change of phi of a full turn over the window is a phase slip
+
+MOTION_RULE = (
+    ("diverged", "as the mode rule"),
+    ("stopped", "as the mode rule"),
+    ("locked", "the mode rule's I, II, IIIa or IIIb (phi_R >= 0.8, theta period-1)"),
+    ("drifting", "|phi(end) - phi(start)| = |speed1 - speed2| x window length >= 2 pi: phi slips a full turn"),
+    ("multi-peak", f"theta peaks not period-1 (peak_spread > {PEAK_SPREAD}, swing >= {REST_SWING} rad): "
+                   "period-n, quasi-periodic or chaotic (the Lyapunov map tells which)"),
+    ("bounded", f"phi_R < {LOCKED_R} with less than a full turn of slip and theta period-1: a periodic motion "
+                "whose phase difference swings widely about its mean"),
 )
 
 
@@ -49,4 +68,25 @@ def classify(m: dict) -> np.ndarray:
          alternating],
         [mode_code(n) for n in ("diverged", "stopped", "irregular", "I", "II", "IIIb")],
         default=mode_code("IIIa"))
+    return code.astype(np.int8)
+
+
+def classify_motion(m: dict, window_s: float) -> np.ndarray:
+    """int8 codes into MOTION_NAMES from the per-cell metrics and the window length (s).
+
+    Cells the mode rule calls irregular become drifting, multi-peak or bounded; every other cell keeps
+    its mode (I..IIIb -> locked).
+    """
+    if not (np.isfinite(window_s) and window_s > 0):
+        raise ValueError(f"window length {window_s!r} s must be a finite number > 0")
+    mode = classify(m)
+    names = MOTION_NAMES
+    with np.errstate(invalid="ignore"):
+        slip = np.abs(np.asarray(m["speed1"], dtype=float) - np.asarray(m["speed2"], dtype=float)) * window_s
+        multi = (np.asarray(m["peak_spread"]) > PEAK_SPREAD) & (np.asarray(m["swing"]) >= REST_SWING)
+    irregular = mode == mode_code("irregular")
+    code = np.select(
+        [mode == mode_code("diverged"), mode == mode_code("stopped"), ~irregular, slip >= DRIFT, multi],
+        [names.index(n) for n in ("diverged", "stopped", "locked", "drifting", "multi-peak")],
+        default=names.index("bounded"))
     return code.astype(np.int8)

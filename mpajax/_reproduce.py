@@ -23,6 +23,7 @@ from ._io import atomic_path
 from ._params import Params
 from ._presets import preset
 from ._simulate import simulate
+from ._sweep import load_sweep
 
 __all__ = ["reproduce", "timeseries", "sweep_result", "stability_map", "boundaries_result", "lyapunov_map",
            "continuation_result", "rig_log",
@@ -94,8 +95,7 @@ def sweep_result(script: str, out: Path | None = None, *, n: int | None = None) 
         if not exe.exists():
             raise FileNotFoundError(f"{exe}: mpajax reproduce needs a source checkout (experiments/)")
         subprocess.run([sys.executable, str(exe), "--n", str(n), "--out-dir", str(d)], check=True)
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files} | {"png": d / f"{script}.png"}
+    return load_sweep(path) | {"png": d / f"{script}.png"}
 
 
 def stability_map(out: Path | None = None, *, n: int | None = None) -> dict:
@@ -214,6 +214,17 @@ def _near(x, c, tol=np.pi / 4):
     return np.abs(np.angle(np.exp(1j * (x - c)))) < tol
 
 
+def _motion_of_irregular(res: dict, k: int = 0) -> str:
+    """What the motion label (not part of any claim check) makes of the mode rule's irregular cells."""
+    if "motion" not in res:
+        return ""
+    irr = res["mode"][k] == [str(x) for x in res["mode_names"]].index("irregular")
+    names = [str(x) for x in res["motion_names"]]
+    parts = [f"{nm} {int((res['motion'][k][irr] == names.index(nm)).sum())}" for nm in ("bounded", "multi-peak",
+                                                                                        "drifting")]
+    return "; motion of the irregular cells: " + ", ".join(parts)
+
+
 def sweep_claims(fig6: dict, fig10: dict) -> dict:
     """C5-C8 measured on the sweep arrays (mode rule of docs/sweep.md)."""
     names = [str(x) for x in fig6["mode_names"]]
@@ -239,7 +250,8 @@ def sweep_claims(fig6: dict, fig10: dict) -> dict:
         and counts["irregular"] > 0
     missing = [m for m in ("I", "II", "IIIa", "IIIb", "irregular") if counts[m] == 0]
     out["C6"] = (c6, "phi0 = pi/2 mode counts " + ", ".join(f"{k} {v}" for k, v in counts.items())
-                 + f"; IIIa and IIIb {'in separate' if separate else 'not in separate'} regions",
+                 + f"; IIIa and IIIb {'in separate' if separate else 'not in separate'} regions"
+                 + _motion_of_irregular(fig6),
                  "; ".join([f"no {m} cells" for m in missing] + ([] if separate else ["IIIa/IIIb not two regions"])))
     # C7 on every omega > 0 row, sigma decreasing: the paper's sequence as an ordered subsequence of the
     # row's runs of equal mode (amplitudes within 30 % of pi/3 and pi/6). Reported: the best row.

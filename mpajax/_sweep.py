@@ -26,7 +26,7 @@ import numpy as np
 from ._dynamics import initial_state
 from ._io import atomic_path
 from ._metrics import oscillator_metrics, window_metrics
-from ._modes import MODE_NAMES, classify
+from ._modes import MODE_NAMES, MOTION_NAMES, classify, classify_motion
 from ._params import Params
 from ._simulate import DIVERGENCE_CAUSES, _solve, make_solver
 
@@ -410,13 +410,16 @@ def sweep(omega, sigma, phi0, params: Params | None = None, *, extra: dict | Non
     res.update({k: v.reshape(shape) for k, v in m.items()})
     res["diverged"] = res["divergence"] != 0
     res["mode"] = classify(res)
+    res["motion"] = classify_motion(res, settings["window"][1] - settings["window"][0])
     for k in extra or {}:
         res[f"leaf_{k}"] = cells[k].reshape(shape)
     res["params_json"] = json.dumps(base.to_dict())
     res["sweep_json"] = json.dumps({"axes": list(AXES), "settings": settings, "extra": sorted(extra or {}),
-                                    "mode_names": list(MODE_NAMES), "cause_names": list(DIVERGENCE_CAUSES),
+                                    "mode_names": list(MODE_NAMES), "motion_names": list(MOTION_NAMES),
+                                    "cause_names": list(DIVERGENCE_CAUSES),
                                     "key": sweep_key(cells, base, settings)})
     res["mode_names"] = np.array(MODE_NAMES)
+    res["motion_names"] = np.array(MOTION_NAMES)
     res["cause_names"] = np.array(DIVERGENCE_CAUSES)
     # Under jax.distributed every process holds the result; process 0 writes the file.
     if out is not None and (kw.get("process_count") is not None or jax.process_index() == 0):
@@ -438,7 +441,12 @@ def save_sweep(path, res: dict) -> None:
 
 def load_sweep(path) -> dict:
     with np.load(path, allow_pickle=False) as z:
-        return {k: (str(z[k]) if z[k].dtype.kind == "U" and z[k].ndim == 0 else z[k]) for k in z.files}
+        res = {k: (str(z[k]) if z[k].dtype.kind == "U" and z[k].ndim == 0 else z[k]) for k in z.files}
+    if "motion" not in res and "sweep_json" in res:  # a file written before the motion label: derive it
+        w0, w1 = json.loads(res["sweep_json"])["settings"]["window"]
+        res["motion"] = classify_motion(res, w1 - w0)
+        res["motion_names"] = np.array(MOTION_NAMES)
+    return res
 
 
 def _local_cpu_devices(n: int | None) -> None:

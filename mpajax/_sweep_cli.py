@@ -178,5 +178,7 @@ def _run_sweep(args) -> int:
         shutil.rmtree(_sweep._chunk_dir(args.out), ignore_errors=True)
     names = res["mode_names"]
     counts = {str(names[c]): int(n) for c, n in zip(*np.unique(res["mode"], return_counts=True), strict=True)}
-    print(f"wrote {args.out}: {res['mode'].size} cells, modes {counts}", file=sys.stdout)
+    motion = {str(res["motion_names"][c]): int(n)
+              for c, n in zip(*np.unique(res["motion"], return_counts=True), strict=True)}
+    print(f"wrote {args.out}: {res['mode'].size} cells, modes {counts}, motion {motion}", file=sys.stdout)
     return 0

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import mpajax
-from mpajax._modes import MODE_NAMES, classify
+from mpajax._modes import MODE_NAMES, MOTION_NAMES, classify, classify_motion
 from mpajax._sweep import grid_cells, load_sweep, sweep, sweep_cells
 
 PI = np.pi
@@ -155,6 +155,46 @@ def test_mode_rule_order():
     assert got == ["I", "II", "IIIa", "IIIb", "irregular", "stopped", "diverged"]
     nan = dict(base, phi_bar=np.full(7, np.nan), divergence=np.zeros(7))
     assert all(MODE_NAMES[c] == "diverged" for c in classify(nan))
+
+
+def test_motion_rule_splits_irregular_only():
+    """locked = the mode rule's I..IIIb; irregular cells split by their net phase slip and theta peaks."""
+    n = 8
+    base = {"phi_bar": np.full(n, 0.1), "phi_R": np.array([1, 0.2, 0.2, 0.2, 0.2, 1, 1, 0.9]),
+            "amplitude": np.ones(n), "swing": np.ones(n), "peak_spread": np.array([0, 0, 0.3, 0, 0.3, 0, 0, 0.3]),
+            "alternation": np.zeros(n), "stopped": np.array([0, 0, 0, 0, 0, 1, 0, 0], bool),
+            "divergence": np.array([0, 0, 0, 0, 0, 0, 1, 0]), "result": np.zeros(n),
+            # net slip over a 10 s window: 0.6 rad, 0.6 rad, 7 rad (> 2 pi), 7 rad with multiple peaks
+            "speed1": np.array([1, 1.06, 1.06, 1.7, 1.7, 0, 0, 1.0]), "speed2": np.ones(n)}
+    got = [MOTION_NAMES[c] for c in classify_motion(base, 10.0)]
+    assert got == ["locked", "bounded", "multi-peak", "drifting", "drifting", "stopped", "diverged", "multi-peak"]
+    # a longer window turns the same mean slip rate into a full turn
+    assert MOTION_NAMES[classify_motion(base, 200.0)[1]] == "drifting"
+    mode = classify(base)
+    locked = np.isin(mode, [MODE_NAMES.index(m) for m in ("I", "II", "IIIa", "IIIb")])
+    assert np.array_equal(locked, classify_motion(base, 10.0) == MOTION_NAMES.index("locked"))
+    with pytest.raises(ValueError, match="window length"):
+        classify_motion(base, 0.0)
+
+
+def test_motion_derived_for_files_written_before_it(full, tmp_path):
+    from mpajax._sweep import save_sweep
+
+    save_sweep(tmp_path / "old.npz", {k: v for k, v in full.items() if k not in ("motion", "motion_names")})
+    old = load_sweep(tmp_path / "old.npz")
+    np.testing.assert_array_equal(old["motion"], full["motion"])
+    assert list(old["motion_names"]) == list(MOTION_NAMES)
+
+
+def test_wide_phase_swing_is_bounded_not_drifting():
+    """The C2 cell (omega 0.2 pi, sigma -0.170): phi_R ~ 0.2, so the mode rule says irregular, yet phi never
+    slips a turn over 160 s and theta is period-1 (docs/sweep.md, "Motion label"); the C1 cell is locked."""
+    cells = {"omega": np.full(2, 0.2 * PI), "sigma": np.array([-0.170, -0.075]), "phi0": np.full(2, PI / 2)}
+    m = sweep_cells(cells, t_final=230.0, window=(70.0, 230.0))
+    assert MODE_NAMES[classify(m)[0]] == "irregular" and m["phi_R"][0] < 0.5
+    assert abs(m["speed1"][0] - m["speed2"][0]) * 160.0 < PI  # not even half a turn in 160 s
+    assert m["alternation"][0] > 0.2
+    assert [MOTION_NAMES[c] for c in classify_motion(m, 160.0)] == ["bounded", "locked"]
 
 
 def test_two_host_devices_identical(tmp_path):

@@ -87,7 +87,8 @@ def test_contract_and_kill_resume(tmp_path, ref):
     again = subprocess.run(_cli(*grid, "--out", str(cut)), capture_output=True, text=True, timeout=120)
     assert again.returncode == 0, again.stderr
     with np.load(ref) as a:
-        assert {"omega", "sigma", "phi0", "phi_bar", "amplitude", "diverged", "mode", "params_json"} <= set(a.files)
+        assert {"omega", "sigma", "phi0", "phi_bar", "amplitude", "diverged", "mode", "motion", "motion_names",
+                "params_json"} <= set(a.files)
         assert a["phi_bar"].shape == (2, 4, 3) and a["omega"].shape == (4,) and a["phi0"].shape == (2,)
     _same_file(ref, cut)
 

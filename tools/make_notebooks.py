@@ -66,14 +66,15 @@ for cid, (holds, measured, why) in R.single_run_claims(OUT).items():
 
 MAPS = nb("Bifurcation maps: paper Figs. 6 and 10",
           "Arrays of `experiments/fig6.py` and `experiments/fig10.py` (201 x 201, or 21 x 21 in quick mode), plotted "
-          "with the same drawing functions the scripts use. Mode rule: docs/sweep.md.", [
+          "with the same drawing functions the scripts use. Mode rule and motion label: docs/sweep.md.", [
     ("code", '''sys.path.insert(0, str(R.REPO / "experiments"))
-import fig6 as F6  # drawing helpers: draw_phi_bar, draw_amplitude, summarize
+import fig6 as F6  # drawing helpers: draw_phi_bar, draw_amplitude, draw_motion, summarize
 
 f6 = R.sweep_result("fig6", OUT)
-fig, axs = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
+fig, axs = plt.subplots(1, 3, figsize=(17, 4.5), constrained_layout=True)
 F6.draw_phi_bar(axs[0], f6, 0, "(a) phi_bar, phi0 = pi/2")
-F6.draw_amplitude(axs[1], f6, 0, "(b) amplitude, phi0 = pi/2")'''),
+F6.draw_amplitude(axs[1], f6, 0, "(b) amplitude, phi0 = pi/2")
+F6.draw_motion(axs[2], f6, 0, "(c) motion of phi, phi0 = pi/2")'''),
     ("code", '''f10 = R.sweep_result("fig10", OUT)
 fig, axs = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
 for ax, k in zip(axs, range(len(f10["phi0"]))):
@@ -85,6 +86,13 @@ rows += [(f"fig10 phi0={p:.3g}", f10["mode"][k]) for k, p in enumerate(f10["phi0
 print(f"{'map':<18}" + "".join(f"{n:>10}" for n in names))
 for label, m in rows:
     print(f"{label:<18}" + "".join(f"{int((m == i).sum()):>10}" for i in range(len(names))))
+# the motion label (not read by any claim check) splits irregular by what phi does
+mnames = [str(x) for x in f6["motion_names"]]
+mrows = [("fig6 phi0=pi/2", f6["motion"][0])]
+mrows += [(f"fig10 phi0={p:.3g}", f10["motion"][k]) for k, p in enumerate(f10["phi0"])]
+print(f"{'map':<18}" + "".join(f"{n:>11}" for n in mnames))
+for label, m in mrows:
+    print(f"{label:<18}" + "".join(f"{int((m == i).sum()):>11}" for i in range(len(mnames))))
 for cid, (holds, measured, why) in R.sweep_claims(f6, f10).items():
     print(f"{cid}: {'holds' if holds else 'does not hold'} | {measured}" + (f" | {why}" if why else ""))'''),
 ])
