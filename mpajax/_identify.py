@@ -15,6 +15,7 @@ plant (diffrax, forward-mode Jacobians), with the static fit as the prior of the
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -93,21 +94,68 @@ def _check_identifiable(J, names, n):
     return cond
 
 
-def _solve(residual, y0, args, names, n, transform):
-    """LM fit, then standard errors of the reported parameters (delta method through ``transform``)."""
+# The residuals and transforms are module-level and the data travel in ``args`` as arrays, padded to a
+# power of two (``_padded``), so the jitted solve below is traced once per model and size class.
+_LINEAR_SCALE = np.array([1e-3, 1e-2, 1e4, 1e3, 1e2])  # typical S1..S4, gamma: LM works on O(1) unknowns
+
+
+def _padded(P, L, v, f):
+    """(P, L, v, f) as arrays padded with copies of the first sample, and the weights (1, then 0 on the
+    padding): logs of nearby lengths share one compile, and the padding adds exact zeros to the fit."""
+    n = P.size
+    m = max(256, 1 << max(n - 1, 0).bit_length())
+    return (*(jnp.asarray(np.concatenate([a, np.full(m - n, a[0] if n else 0.0)])) for a in (P, L, v, f)),
+            jnp.asarray(np.concatenate([np.ones(n), np.zeros(m - n)])))
+
+
+def _linear_residual(y, args):
+    Pa, La, va, fa, w = args
+    S = y * _LINEAR_SCALE
+    return w * ((S[0] * Pa + S[1] * Pa * La + S[2] * La + S[3] + S[4] * va - fa) / 10.0)
+
+
+def _linear_transform(y):
+    return y * _LINEAR_SCALE
+
+
+def _conservation_mpa(mpa, y):
+    return eqx.tree_at(lambda m: (m.braid_angle, m.C1, m.C2, m.gamma), mpa,
+                       (y[0], jnp.exp(y[1]), jnp.exp(y[2]), 100.0 * y[3]))
+
+
+def _conservation_residual(y, args):
+    Pa, La, va, fa, w, mpa = args
+    return w * ((conservation_tension(_conservation_mpa(mpa, y), Pa, La, va) - fa) / 10.0)
+
+
+def _conservation_transform(y):
+    return jnp.stack([y[0], jnp.exp(y[1]), jnp.exp(y[2]), 100.0 * y[3]])
+
+
+@eqx.filter_jit
+def _jacobian(residual, y, args):
+    return jax.jacfwd(residual)(y, args)
+
+
+@eqx.filter_jit
+def _least_squares(residual, transform, y0, args):
     sol = optx.least_squares(residual, optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10), y0, args,
                              max_steps=2000, throw=False)
-    if sol.result != optx.RESULTS.successful:
-        raise IdentificationError(f"the least-squares fit did not converge ({sol.result})")
     y = sol.value
-    r = np.asarray(residual(y, args))
-    J = np.asarray(jax.jacfwd(residual)(y, args))
+    return (sol.result, residual(y, args), jax.jacfwd(residual)(y, args), transform(y),
+            jax.jacfwd(transform)(y))
+
+
+def _solve(residual, y0, args, names, n, transform):
+    """LM fit, then standard errors of the reported parameters (delta method through ``transform``)."""
+    result, r, J, vals, T = _least_squares(residual, transform, y0, args)
+    if result != optx.RESULTS.successful:
+        raise IdentificationError(f"the least-squares fit did not converge ({result})")
+    r, J, vals, T = np.asarray(r)[:n], np.asarray(J)[:n], np.asarray(vals), np.asarray(T)  # less the padding
     cond = _check_identifiable(J, names, n)
     dof = max(n - len(names), 1)
     s2 = float(r @ r) / dof
     cov = s2 * np.linalg.inv(J.T @ J)
-    T = np.asarray(jax.jacfwd(transform)(y))  # reported = transform(fitted)
-    vals = np.asarray(transform(y))
     cov = T @ cov @ T.T
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
     return vals, se, cond, r, cov
@@ -117,18 +165,10 @@ def fit_linear(P, L, v, f, *, L_tilde: float = 0.3) -> FitResult:
     """Fit S1..S4 and gamma of Eq. 18 to samples (Pa, m, m/s, N). ``L_tilde`` is recorded only."""
     P, L, v, f = _clean(P, L, v, f)
     names = ("S1", "S2", "S3", "S4", "gamma")
-    # Typical magnitudes of S1..S4, gamma: LM then works on O(1) unknowns.
-    sc = np.array([1e-3, 1e-2, 1e4, 1e3, 1e2])
-
-    def residual(y, args):
-        Pa, La, va, fa = args
-        S = y * sc
-        return (S[0] * Pa + S[1] * Pa * La + S[2] * La + S[3] + S[4] * va - fa) / 10.0
-
-    args = tuple(jnp.asarray(a) for a in (P, L, v, f))
-    J0 = np.asarray(jax.jacfwd(residual)(jnp.zeros(5), args))
-    _check_identifiable(J0, names, P.size)
-    vals, se, cond, r, cov = _solve(residual, jnp.zeros(5), args, names, P.size, lambda y: y * sc)
+    args = _padded(P, L, v, f)
+    y0 = jnp.zeros(5)
+    _check_identifiable(np.asarray(_jacobian(_linear_residual, y0, args))[: P.size], names, P.size)
+    vals, se, cond, r, cov = _solve(_linear_residual, y0, args, names, P.size, _linear_transform)
     return FitResult("linear", names, dict(zip(names, vals.tolist(), strict=True)),
                      dict(zip(names, se.tolist(), strict=True)), cond, float(np.sqrt(np.mean((r * 10) ** 2))),
                      int(P.size), r * 10.0, fixed={"L_tilde": float(L_tilde)}, cov=cov)
@@ -141,22 +181,13 @@ def fit_conservation(P, L, v, f, mpa: MPA | None = None) -> FitResult:
     names = ("braid_angle", "C1", "C2", "gamma")
     y0 = jnp.asarray([float(mpa.braid_angle), math.log(max(float(mpa.C1), 1.0)), math.log(max(float(mpa.C2), 1.0)),
                       float(mpa.gamma) / 100.0])
-
-    def build(y):
-        return eqx.tree_at(lambda m: (m.braid_angle, m.C1, m.C2, m.gamma), mpa,
-                           (y[0], jnp.exp(y[1]), jnp.exp(y[2]), 100.0 * y[3]))
-
-    def residual(y, args):
-        Pa, La, va, fa = args
-        return (conservation_tension(build(y), Pa, La, va) - fa) / 10.0
-
-    def transform(y):
-        return jnp.stack([y[0], jnp.exp(y[1]), jnp.exp(y[2]), 100.0 * y[3]])
-
-    args = tuple(jnp.asarray(a) for a in (P, L, v, f))
-    J0 = np.asarray(jax.jacfwd(residual)(y0, args))
-    _check_identifiable(J0, names, P.size)
-    vals, se, cond, r, cov = _solve(residual, y0, args, names, P.size, transform)
+    # Eq. 14 reads neither S_fit, tension_model nor slack: dropped, and the geometry as arrays, so that
+    # MPAs differing in those or in their values share one compiled fit.
+    geom = jax.tree.map(lambda a: jnp.asarray(a, dtype=float),
+                        dataclasses.replace(mpa, S_fit=None, tension_model="conservation", slack=False))
+    args = (*_padded(P, L, v, f), geom)
+    _check_identifiable(np.asarray(_jacobian(_conservation_residual, y0, args))[: P.size], names, P.size)
+    vals, se, cond, r, cov = _solve(_conservation_residual, y0, args, names, P.size, _conservation_transform)
     return FitResult("conservation", names, dict(zip(names, vals.tolist(), strict=True)),
                      dict(zip(names, se.tolist(), strict=True)), cond, float(np.sqrt(np.mean((r * 10) ** 2))),
                      int(P.size), r * 10.0, fixed={"wall": float(mpa.wall)},

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import mpajax as mp
-from mpajax._identify import IdentificationError, fit_conservation, fit_dynamic, fit_linear, replay_plant
+from mpajax._identify import IdentificationError, fit_conservation, fit_dynamic, fit_linear, fit_static, replay_plant
 from mpajax._reproduce import rig_log
 from mpajax.cli import main
 
@@ -56,6 +56,51 @@ def test_bad_data_is_refused_with_the_reason():
     with pytest.raises(IdentificationError, match="0 usable samples"), pytest.warns(UserWarning):
         fit_linear(np.full_like(P, np.nan), L, v, f)
 
+
+
+def test_static_fits_compile_once_per_size_class():
+    """Other data, starting values and sample counts of one size class: the compiled fit is reused."""
+    import jax
+    import jax.monitoring
+
+    traces = []
+
+    def listener(event, duration, **kw):
+        if event == "/jax/core/compile/jaxpr_trace_duration":
+            traces.append(event)
+
+    def conservation(data, i):  # other starting values, and via fit_static from a linear-model base
+        if i % 2:
+            return fit_static(*data, mp.Params().replace(C1=2e5 + i), "conservation")
+        return fit_conservation(*data, mp.MPA(tension_model="conservation", braid_angle=0.45, gamma=-50.0 - i))
+
+    fits = {"linear": lambda data, i: fit_linear(*data), "conservation": conservation}
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        for model, fit in fits.items():
+            fit(synthetic(0, model), 0)  # may compile (1500 samples, as above)
+            data = [synthetic(10 + i, model, n=n) for i, n in ((1, 1500), (2, 1500), (3, 1900))]
+            traces.clear()
+            for i, d in enumerate(data, 1):
+                fit(d, i)
+            assert traces == [], (model, len(traces))
+        jax.jit(lambda x: x + 1)(np.ones(3))  # a new function does trace: the listener sees it
+        assert traces
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+
+
+@pytest.mark.parametrize("model", ["linear", "conservation"])
+def test_static_fit_repeats_exactly(model):
+    """A second call with the same data (the cached compiled fit) gives the first call's result."""
+    data = synthetic(0, model)
+    fit = fit_linear if model == "linear" else fit_conservation
+    a, b = fit(*data), fit(*data)
+    assert a.names == b.names and a.n == b.n
+    for x, y in [(list(a.values.values()), list(b.values.values())),
+                 (list(a.stderr.values()), list(b.stderr.values())), ([a.cond, a.rms], [b.cond, b.rms]),
+                 (a.residuals, b.residuals), (a.cov, b.cov)]:
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=0)
 
 # -- from virtual-rig logs (real bridge, real pty), and the CLI round trip --------------------------------
 
