@@ -1,6 +1,6 @@
 """Paper Fig. 10: the Fig. 6 grid with phi0 = 0 and phi0 = pi.
 
-    python experiments/fig10.py [--n 201] [--out-dir results/fig10]
+    python experiments/fig10.py [--n 201] [--out-dir results/fig10] [--jobs 2]
 
 Writes fig10.npz (arrays shaped (phi0, omega, sigma)) and fig10.png: phi_bar, amplitude and motion label for
 each phi0.

@@ -1,6 +1,6 @@
 """Paper Fig. 6: phi0 = pi/2 over omega in [-2pi, 2pi] rad/s and sigma in [-0.2, 0.2] rad/(s N).
 
-    python experiments/fig6.py [--n 201] [--out-dir results/fig6]
+    python experiments/fig6.py [--n 201] [--out-dir results/fig6] [--jobs 2]
 
 Writes fig6.npz (the `mpajax sweep` file contract) and fig6.png: (a) phi_bar on a cyclic colormap,
 (b) amplitude with diverged cells hatched, region labels from the mode rule (docs/sweep.md), (c) the
@@ -22,23 +22,26 @@ def parse(argv, default_out: str):
     ap.add_argument("--n", type=int, default=201, help="grid points per axis (default 201)")
     ap.add_argument("--out-dir", type=Path, default=Path(default_out))
     ap.add_argument("--t-final", type=float, default=80.0)
-    ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: all cores)")
+    ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default 1)")
+    ap.add_argument("--jobs", type=int, default=1, help="local processes sharing the chunk store (2 cores: "
+                    "--jobs 2 measured 1.41x; benchmarks/parallel.py)")
     args = ap.parse_args(argv)
     if args.n < 2:
         ap.error("--n must be >= 2")
+    if args.jobs < 1:
+        ap.error("--jobs must be >= 1")
     return args
 
 
 def run_sweep(phi0, args, name):
-    import os
-
     from mpajax import _sweep
 
-    _sweep._local_cpu_devices(args.devices or os.cpu_count())
+    _sweep._local_cpu_devices(args.devices or 1)
     omega = np.linspace(-2 * np.pi, 2 * np.pi, args.n)
     sigma = np.linspace(-0.2, 0.2, args.n)
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    return _sweep.sweep(omega, sigma, phi0, out=args.out_dir / f"{name}.npz", t_final=args.t_final, progress=True)
+    return _sweep.sweep(omega, sigma, phi0, out=args.out_dir / f"{name}.npz", t_final=args.t_final, progress=True,
+                        jobs=args.jobs)
 
 
 def label_regions(ax, res, k, min_frac=0.02):

@@ -94,7 +94,10 @@ def sweep_result(script: str, out: Path | None = None, *, n: int | None = None) 
         exe = REPO / "experiments" / f"{script}.py"
         if not exe.exists():
             raise FileNotFoundError(f"{exe}: mpajax reproduce needs a source checkout (experiments/)")
-        subprocess.run([sys.executable, str(exe), "--n", str(n), "--out-dir", str(d)], check=True)
+        # the full maps on every core as processes (--jobs); a quick map is too small to repay the extra compile
+        jobs = 1 if n < 101 else (os.cpu_count() or 1)
+        subprocess.run([sys.executable, str(exe), "--n", str(n), "--out-dir", str(d), "--jobs", str(jobs)],
+                       check=True)
     return load_sweep(path) | {"png": d / f"{script}.png"}
 
 

@@ -306,7 +306,7 @@ def _barrier(key: str, timeout_s: float) -> None:
 def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, window=None, dt=0.01, solver="tsit5",
                 rtol=1e-8, atol=1e-9, max_steps=2**20, lanes=None, vmap_width=None, mem_budget=512e6, devices=None,
                 store=None, progress=False, process_index=None, process_count=None,
-                barrier_timeout_s=7 * 24 * 3600.0, two_phase=False) -> dict | None:
+                barrier_timeout_s=7 * 24 * 3600.0, two_phase=False, jobs=None) -> dict | None:
     """Metrics of flat cells {leaf: (n,)} (any Params leaf names: omega, sigma, phi0, A, gamma, ...).
 
     Each device runs ``lanes`` cells per call, ``vmap_width`` of them vectorised at a time (default:
@@ -323,7 +323,22 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
     then only gathers the store.
 
     ``two_phase`` (opt-in, faster, not bit-equal to ``simulate``): see :func:`_cell`.
+
+    ``jobs`` (CPU hosts, needs ``store``): this process and ``jobs - 1`` spawned worker processes of one
+    device each take the shares of a ``jobs``-process run, then this one gathers the store. On the 2-core
+    machine this measured 1.41x for 2,304 cells, where two host devices in one process measured 0.90x
+    (benchmarks/parallel.py).
     """
+    if jobs is not None and int(jobs) > 1:
+        if process_index is not None or process_count is not None or jax.process_count() > 1:
+            raise ValueError("jobs starts its own processes: do not combine it with process_index/process_count "
+                             "or jax.distributed")
+        if store is None:
+            raise ValueError("jobs needs a store (out=FILE.npz): the processes share it")
+        opts = {"t_final": t_final, "window": window, "dt": dt, "solver": solver, "rtol": rtol, "atol": atol,
+                "max_steps": max_steps, "lanes": lanes, "vmap_width": vmap_width, "mem_budget": mem_budget,
+                "two_phase": two_phase}
+        return _run_jobs(cells, params, store, int(jobs), opts, progress)
     base = Params() if params is None else params
     settings = _settings(t_final, window, dt, solver, rtol, atol, max_steps, two_phase)
     cells = {k: np.asarray(v, dtype=float).ravel() for k, v in cells.items()}
@@ -386,6 +401,42 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
             raise RuntimeError(f"sweep store {st.path}: {int((~done).sum())} cells missing")  # pragma: no cover
         return None
     return st.gather()
+
+
+class SweepJobError(RuntimeError):
+    """A worker process of ``sweep(..., jobs=N)`` failed (its finished chunks are kept)."""
+
+
+def _job(cells: dict, params: dict, store: str, index: int, jobs: int, opts: dict) -> None:
+    """A spawned worker of ``jobs`` (a fresh interpreter): one host device, its share into the store."""
+    _local_cpu_devices(1)
+    sweep_cells(cells, Params.from_dict(params), store=store, process_index=index, process_count=jobs, **opts)
+
+
+def _run_jobs(cells, params, store, jobs, opts, progress):
+    import multiprocessing as mp
+
+    base = Params() if params is None else params
+    cells = {k: np.asarray(v, dtype=float).ravel() for k, v in cells.items()}
+    ctx = mp.get_context("spawn")  # fresh interpreters: jax and its device count start clean
+    procs = [ctx.Process(target=_job, args=(cells, base.to_dict(), str(store), i, jobs, opts), daemon=True)
+             for i in range(1, jobs)]
+    for p in procs:
+        p.start()
+    try:
+        sweep_cells(cells, base, store=store, process_index=0, process_count=jobs, progress=progress, **opts)
+        for p in procs:
+            p.join()
+        failed = [f"{i} (exit code {p.exitcode})" for i, p in enumerate(procs, 1) if p.exitcode != 0]
+        if failed:
+            raise SweepJobError(f"sweep job {', '.join(failed)} failed; the finished chunks are kept in {store}: "
+                               "rerun to resume")
+    finally:  # an error or Ctrl-C here stops the workers too
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+                p.join()
+    return sweep_cells(cells, base, store=store, process_index=0, process_count=1, **opts)  # only gathers
 
 
 def sweep(omega, sigma, phi0, params: Params | None = None, *, extra: dict | None = None, out=None, **kw) -> dict:

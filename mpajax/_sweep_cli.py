@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 __all__ = ["add_commands"]
@@ -37,8 +36,8 @@ def add_commands(sub, numeric_flags: set) -> None:
                    "start saving nothing, then the window; differs from simulate by ~the tolerance on regular "
                    "cells (docs/sweep.md)")
     p.add_argument("--mem-budget", type=_num, default=512.0, help="device memory per device for a chunk, MB")
-    p.add_argument("--devices", type=int, help="number of local devices (on the CPU: host devices to create; "
-                   "default: all cores)")
+    p.add_argument("--devices", type=int, help="number of local devices (on the CPU: host devices to create, "
+                   "default 1, since more measured slower than one on 2 cores: use --jobs; on GPUs: all)")
     g = p.add_argument_group("multi-process", "several processes share the cells through FILE.chunks/ "
                              "(a file system they all see); docs/sweep.md, 'Multi-process and multi-host runs'")
     g.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed: address of process 0's "
@@ -47,6 +46,9 @@ def add_commands(sub, numeric_flags: set) -> None:
     g.add_argument("--num-processes", type=int, help="processes in the run")
     g.add_argument("--process-id", type=int, help="this process, 0 .. N-1 (without --coordinator: an "
                    "independent job that computes its share; rerun without these flags to assemble)")
+    g.add_argument("--jobs", type=int, help="CPU hosts: run as N local processes of one device each sharing "
+                   "FILE.chunks/; this one shows its share's progress and writes FILE.npz (2 cores: 1.41x for "
+                   "2,304 cells; benchmarks/parallel.py measures a machine)")
     p.add_argument("--clean", action="store_true", help="remove FILE.chunks/ after the file is written")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(run=_run_sweep)
@@ -93,6 +95,14 @@ def _check(args, window):
     for flag, v in (("--chunk", args.chunk), ("--vmap-width", args.vmap_width), ("--devices", args.devices)):
         if v is not None and v < 1:
             raise UsageError(f"{flag} {v}: must be an integer >= 1")
+    if args.jobs is not None:
+        if args.jobs < 1:
+            raise UsageError(f"--jobs {args.jobs}: must be an integer >= 1")
+        if args.coordinator is not None or args.num_processes is not None or args.process_id is not None:
+            raise UsageError("--jobs N starts its own processes: do not give --coordinator, --num-processes or "
+                             "--process-id with it")
+        if args.devices not in (None, 1):
+            raise UsageError(f"--jobs {args.jobs} --devices {args.devices}: each job runs on one device")
     n, i = args.num_processes, args.process_id
     if args.coordinator == "auto":
         if n is not None or i is not None:
@@ -137,8 +147,9 @@ def _run_sweep(args) -> int:
 
     grid, window = _grid(args)
     _check(args, window)
-    # Host devices must be requested before the backend starts: default one per core on the CPU.
-    _sweep._local_cpu_devices(args.devices or (os.cpu_count() or 1))
+    # Host devices must be requested before the backend starts. One by default: on the 2-core machine two
+    # host devices in one process measured 0.80-0.90x of one, --jobs 2 processes 1.41x (benchmarks/parallel.py).
+    _sweep._local_cpu_devices(args.devices or 1)
     split = {}
     if args.coordinator is not None:  # before any device is used
         auto = args.coordinator == "auto"
@@ -160,11 +171,15 @@ def _run_sweep(args) -> int:
         res = _sweep.sweep(axes["omega"], axes["sigma"], np.asarray(grid["phi0"]), params, out=args.out,
                            t_final=float(args.t_final), window=window, rtol=args.rtol, atol=args.atol,
                            lanes=args.chunk, vmap_width=args.vmap_width, mem_budget=args.mem_budget * 1e6,
-                           devices=devices, progress=not args.quiet, two_phase=args.two_phase, **split)
+                           devices=devices, progress=not args.quiet, two_phase=args.two_phase, jobs=args.jobs,
+                           **split)
     except ValueError as e:
         from .cli import UsageError
 
         raise UsageError(str(e)) from None
+    except _sweep.SweepJobError as e:  # a worker of --jobs died: say so on one line; the chunks are kept
+        print(f"mpajax: error: {e}", file=sys.stderr)
+        return 1
     if res is None:  # an independent job whose partners have not finished
         print(f"process {args.process_id}/{args.num_processes}: its cells are in {_sweep._chunk_dir(args.out)}; "
               f"others are missing; rerun without --num-processes/--process-id once all jobs are done to write "

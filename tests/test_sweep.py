@@ -142,6 +142,10 @@ def test_process_split_merges_to_single_run(tmp_path):
     np.testing.assert_array_equal(load_sweep(out)["phi_bar"], ref["phi_bar"])
     with pytest.raises(ValueError, match="needs a store"):
         sweep(om, sg, [PI / 2], process_index=0, process_count=2, **kw)
+    with pytest.raises(ValueError, match="jobs needs a store"):
+        sweep(om, sg, [PI / 2], jobs=2, **kw)
+    with pytest.raises(ValueError, match="jobs starts its own processes"):
+        sweep(om, sg, [PI / 2], out=out, jobs=2, process_index=0, process_count=2, **kw)
     with pytest.raises(ValueError, match="process_index"):
         sweep(om, sg, [PI / 2], out=out, process_index=2, process_count=2, **kw)
 

@@ -132,8 +132,60 @@ def test_independent_jobs_then_assemble(tmp_path, ref):
     _same_file(ref, out)
 
 
+def test_local_jobs(tmp_path, ref):
+    """--jobs 2: a spawned worker and the command itself share the store; the file equals one process's."""
+    out = tmp_path / "jobs.npz"
+    r = subprocess.run(_cli(*RUN, "--out", str(out), "--jobs", "2"), capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    assert "[process 0/2] 12/12 cells" in r.stderr and "wrote" in r.stdout and "others are missing" not in r.stdout
+    chunks = [np.load(f)["index"] for f in sorted((tmp_path / "jobs.chunks").glob("c*.npz"))]
+    assert sorted(np.concatenate(chunks)) == list(range(24))
+    assert {frozenset(c % 2) for c in chunks} == {frozenset({0}), frozenset({1})}  # both processes computed
+    _same_file(ref, out)
+
+
+def _spawned_children(pid):
+    out = []
+    for d in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{d}/stat") as fh:
+                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+            with open(f"/proc/{d}/cmdline", "rb") as fh:
+                cmd = fh.read()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == pid and b"spawn_main" in cmd:
+            out.append(int(d))
+    return out
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="finds the worker through /proc")
+def test_local_jobs_worker_killed_then_resume(tmp_path, ref):
+    """A --jobs worker killed mid-run: the command fails on one line, keeps the chunks, and a rerun
+    resumes to the same file."""
+    out = tmp_path / "jk.npz"
+    env = dict(os.environ, MPAJAX_SWEEP_TEST_SLEEP="0.5")
+    proc = subprocess.Popen(_cli(*RUN, "--out", str(out), "--jobs", "2"), env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    chunks, t0 = tmp_path / "jk.chunks", time.time()
+    while not any(int(np.load(f)["index"][0]) % 2 for f in chunks.glob("c*.npz")) and time.time() - t0 < 90:
+        time.sleep(0.05)  # until the worker (odd cells) has written a chunk
+    workers = _spawned_children(proc.pid)
+    assert len(workers) == 1
+    os.kill(workers[0], signal.SIGKILL)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1 and "job 1 (exit code -9) failed" in err and "rerun to resume" in err, err
+    assert not out.exists() and len(list(chunks.glob("c*.npz"))) >= 1
+    again = subprocess.run(_cli(*RUN, "--out", str(out)), capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0, again.stderr
+    _same_file(ref, out)
+
+
 @pytest.mark.parametrize("extra,needle", [
     (["--coordinator", "127.0.0.1:1234"], "go together"),
+    (["--jobs", "0"], ">= 1"),
+    (["--jobs", "2", "--num-processes", "2", "--process-id", "0"], "starts its own processes"),
+    (["--jobs", "2", "--devices", "2"], "one device"),
     (["--process-id", "0"], "go together"),
     (["--num-processes", "2", "--process-id", "2"], "0 <= I < N"),
     (["--coordinator", "nohost", "--num-processes", "2", "--process-id", "0"], "HOST:PORT"),
