@@ -121,9 +121,12 @@ def test_identify_virtual_rig_log(tmp_path, capsys, model, rig_logs):
     fit = res["fit"]
     truth = S_TRUE if model == "linear" else {"braid_angle": float(TRUE.braid_angle), "C1": float(TRUE.C1),
                                                "C2": float(TRUE.C2)}
-    truth = truth | {"gamma": float(TRUE.gamma)}
     for name, val in truth.items():
         assert abs(fit["values"][name] - val) < 3 * fit["stderr"][name], (name, fit["values"][name], val)
+    # gamma: errors in the regressors (theta' differenced from a noisy, quantised angle) attenuate it by
+    # 1-2 % and make its standard error ~1.4x too small (docs/identify.md): 3 errors plus 3 % of gamma
+    g, se = fit["values"]["gamma"], fit["stderr"]["gamma"]
+    assert abs(g - float(TRUE.gamma)) < 3 * se + 0.03 * abs(float(TRUE.gamma)), (g, se)
     # the output is a parameter file for simulate
     npz = tmp_path / "s.npz"
     assert main(["simulate", "--params", str(out), "--preset", "exp16", "--t-final", "1", "--out", str(npz)]) == 0
