@@ -1,0 +1,246 @@
+"""Firmware in the loop: the real AVR binary on simavr's ATmega328P, spoken to with mpajax.rig.protocol.
+
+hardware/firmware/sim/rig_sim.c runs build/avr/rig_firmware.elf at 16 MHz with UART0 on its stdin/stdout and
+A0..A4 held at fixed millivolts. Every time below is simulated time (the firmware's own micros() stamps), so
+the assertions do not depend on how fast the host runs the simulation. The expectations are
+hardware/PROTOCOL.md's, not the firmware's source.
+"""
+
+import os
+import select
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from cobs import cobs
+
+from mpajax.rig.protocol import (
+    FLAG_BOOT,
+    FLAG_CLAMPED,
+    FLAG_LATE,
+    FLAG_VENTED,
+    SAMPLE_PERIOD_US,
+    WATCHDOG_MS,
+    Command,
+    Decoder,
+    Hello,
+    HelloRequest,
+    Sensor,
+    encode,
+)
+
+FIRMWARE = Path(__file__).resolve().parents[1] / "hardware" / "firmware"
+ADC_MV = (0, 1234, 2500, 3777, 5000)  # A0..A4 = lc1, lc2, pot, mon1, mon2; distinct, so a swap shows
+PERIOD = SAMPLE_PERIOD_US
+WD_US = WATCHDOG_MS * 1000
+JITTER_US = 50  # loop iteration + micros()'s 4 us steps; the measured spread is +-8 us
+
+
+def _missing():
+    if shutil.which("make") is None or shutil.which("gcc") is None:
+        return "gcc and make are needed"
+    if shutil.which("avr-gcc") is None or not Path("/usr/share/arduino/Arduino.mk").exists():
+        return "gcc-avr, avr-libc, arduino-core-avr and arduino-mk are needed for the AVR build"
+    if not Path("/usr/include/simavr/sim_avr.h").exists() and (shutil.which("pkg-config") is None or subprocess.run(
+            ["pkg-config", "--exists", "simavr"], capture_output=True).returncode != 0):
+        return "libsimavr-dev (simavr headers and library) is needed for the firmware-in-the-loop harness"
+    return None
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory):
+    """Build the firmware and the harness once; return (harness, elf)."""
+    reason = _missing()
+    if reason:
+        pytest.skip(reason)
+    build = tmp_path_factory.mktemp("fwsim")
+    r = subprocess.run(["make", "-C", str(FIRMWARE), "sim", f"BUILD={build}"], capture_output=True, text=True,
+                       timeout=180)
+    assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
+    return build / "rig_sim", build / "avr" / "rig_firmware.elf"
+
+
+class Rig:
+    """One simulated Uno behind a pipe pair. ``frames`` keeps every (seq, message) received, in order."""
+
+    def __init__(self, sim, adc=ADC_MV, ms=5000):
+        harness, elf = sim
+        self.p = subprocess.Popen([str(harness), "--adc", ",".join(map(str, adc)), "--ms", str(ms), str(elf)],
+                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, bufsize=0)
+        self.dec = Decoder()
+        self.frames = []
+        self._pos = 0  # until() searches from here
+        self._seq = 0
+
+    def send(self, msg):
+        self.p.stdin.write(encode(msg, self._seq))
+        self._seq += 1
+
+    def until(self, pred, timeout=15.0):
+        """The first frame after the last one returned that satisfies pred, reading as needed. The wall
+        timeout only guards against a hang."""
+        deadline = time.monotonic() + timeout
+        while True:
+            for i in range(self._pos, len(self.frames)):
+                if pred(self.frames[i][1]):
+                    self._pos = i + 1
+                    return self.frames[i]
+            left = deadline - time.monotonic()
+            assert left > 0, f"no matching frame; last: {self.frames[-3:]}"
+            if select.select([self.p.stdout], [], [], left)[0]:
+                data = os.read(self.p.stdout.fileno(), 65536)
+                assert data, "harness exited: " + self.p.stderr.read().decode()
+                self.frames += self.dec.feed(data)
+
+    def sensor_after(self, t_us):
+        return self.until(lambda m: isinstance(m, Sensor) and m.t_us > t_us)
+
+    def close(self):
+        """EOF on stdin (communicate closes it) ends the run; kill only a harness that does not stop."""
+        try:
+            self.p.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            self.p.communicate()
+
+
+@pytest.fixture
+def rig(sim):
+    rigs = []
+
+    def start(**kw):
+        rigs.append(Rig(sim, **kw))
+        return rigs[-1]
+
+    yield start
+    for r in rigs:
+        r.close()
+
+
+def _flip_a_bit(wire):
+    """One payload bit flipped and re-stuffed: valid COBS, bad CRC (CRC-16 detects every 1-bit error)."""
+    body = bytearray(cobs.decode(wire[:-1]))
+    body[4] ^= 0x10
+    return cobs.encode(bytes(body)) + b"\x00"
+
+
+def _sensors(frames):
+    return [(s, m) for s, m in frames if isinstance(m, Sensor)]
+
+
+def test_boot_hello_then_sensor_frames_and_hello_request(rig):
+    r = rig()
+    r.until(lambda m: isinstance(m, Sensor) and not m.flags & FLAG_BOOT)
+    seq, hello = r.frames[0]
+    assert seq == 0 and isinstance(hello, Hello)  # the first frame after reset, seq from 0
+    assert (hello.fw_version, hello.sample_period_us, hello.watchdog_ms, hello.adc_max, hello.dac_max) == (
+        0x0100, 10000, 200, 4092, 1023)
+    assert hello.reset_flags == 1  # MCUSR: power-on
+    (s1, first), (s2, second) = _sensors(r.frames)[:2]
+    assert (s1, s2) == (1, 2)
+    assert first.flags == FLAG_BOOT | FLAG_VENTED and second.flags == FLAG_VENTED  # nothing commanded yet
+    assert (first.sp1, first.sp2, first.ack, first.rx_errors) == (0, 0, 0, 0)
+    t = second.t_us
+    r.send(HelloRequest())
+    r.until(lambda m: isinstance(m, Hello))
+    r.sensor_after(t + 3 * PERIOD)
+    assert [s for s, _ in r.frames] == list(range(len(r.frames)))  # one seq space for every frame sent
+    assert [m for _, m in r.frames].count(hello) == 2 and r.dec.stats.bad == 0
+
+
+def test_sensor_frames_every_10_ms_with_the_adc_counts(sim):
+    """A scripted run: stdin at EOF at once, --linger keeps the simulation going 1 s after it."""
+    harness, elf = sim
+    t0 = time.monotonic()
+    out = subprocess.run([str(harness), "--adc", ",".join(map(str, ADC_MV)), "--linger", "1000", str(elf)],
+                         stdin=subprocess.DEVNULL, capture_output=True, timeout=60)
+    wall = time.monotonic() - t0
+    assert out.returncode == 0, out.stderr.decode()
+    dec = Decoder()
+    sensors = [m for _, m in _sensors(dec.feed(out.stdout))]
+    assert dec.stats.bad == 0
+    assert len(sensors) in (100, 101)  # 1 s of simulated time, then the run stops
+    t = [s.t_us for s in sensors]
+    assert all(abs(b - a - PERIOD) <= JITTER_US for a, b in zip(t, t[1:], strict=False))
+    assert all(abs(tk - t[1] - (k - 1) * PERIOD) <= JITTER_US for k, tk in enumerate(t[1:], 1))  # no drift
+    assert not any(s.flags & FLAG_LATE for s in sensors)
+    for s in sensors:
+        counts = (s.lc1, s.lc2, s.pot, s.mon1, s.mon2)
+        for c, mv in zip(counts, ADC_MV, strict=True):
+            assert abs(c - 4 * round(mv / 5000 * 1023)) <= 4, (counts, ADC_MV)  # sum of 4 conversions, +-1 LSB
+            assert c % 4 == 0  # a constant input converts 4 times to the same code
+    assert sensors[0].mon2 == 4092  # 5 V reads full scale, the hello's adc_max
+    print(f"1 s simulated in {wall:.2f} s wall")
+
+
+def test_commands_are_applied_clamped_and_acked(rig):
+    r = rig()
+    seq, _ = r.until(lambda m: isinstance(m, Sensor))
+    expected = []
+    for sp1, sp2, want, clamped in [(300, 700, (300, 700), False), (2000, 1023, (1023, 1023), True),
+                                    (0, 1024, (0, 1023), True), (512, 1, (512, 1), False)]:
+        r.send(Command(sp1, sp2, seq))
+        seq, s = r.until(lambda m, hb=seq: isinstance(m, Sensor) and m.ack == hb)
+        assert (s.sp1, s.sp2) == want
+        assert s.flags & (FLAG_VENTED | FLAG_CLAMPED) == (FLAG_CLAMPED if clamped else 0)
+        expected.append(s.ack)
+    sensors = _sensors(r.frames)
+    acks = [m.ack for _, m in sensors]
+    assert [a for i, a in enumerate(acks) if i == 0 or a != acks[i - 1]] == [0, *expected]  # echoes, in order
+    assert [q for q, _ in r.frames] == list(range(len(r.frames)))
+    assert all(m.rx_errors == 0 for _, m in sensors)
+
+
+def test_watchdog_vents_200_ms_after_the_last_command(rig):
+    r = rig()
+    seq, _ = r.until(lambda m: isinstance(m, Sensor))
+    r.send(Command(400, 600, seq))
+    _, applied = r.until(lambda m: isinstance(m, Sensor) and m.ack == seq)
+    _, vented = r.until(lambda m: isinstance(m, Sensor) and m.flags & FLAG_VENTED)  # the first: all after applied
+    assert WD_US - PERIOD - JITTER_US <= vented.t_us - applied.t_us <= WD_US + PERIOD + JITTER_US
+    assert (vented.sp1, vented.sp2, vented.ack) == (0, 0, seq)
+    held = [m for _, m in _sensors(r.frames) if applied.t_us <= m.t_us < vented.t_us]
+    assert len(held) >= 18 and all((m.sp1, m.sp2, m.flags) == (400, 600, 0) for m in held)
+    later = r.sensor_after(vented.t_us + 5 * PERIOD)[1]  # stays vented without commands
+    assert (later.sp1, later.sp2, later.flags & FLAG_VENTED) == (0, 0, FLAG_VENTED)
+    r.send(Command(10, 20, 77))  # the next command ends the vent
+    s = r.until(lambda m: isinstance(m, Sensor) and m.ack == 77)[1]
+    assert (s.sp1, s.sp2, s.flags) == (10, 20, 0)
+
+
+def test_garbled_frames_are_counted_not_applied_and_do_not_feed_the_watchdog(rig):
+    """A good command, then 9 bad frames spread over the next ~180 ms. The spacing is line time, not host
+    time: 200 zero bytes (empty chunks, ignored) take ~19 ms at 115200 baud, so the timing holds however
+    slowly the host runs the harness. A receiver that took any bad frame for a heartbeat would vent late."""
+    r = rig()
+    seq, _ = r.until(lambda m: isinstance(m, Sensor))
+    bad = [_flip_a_bit(encode(Command(900, 900, 4242), 0)), b"\x13\x37\xff\x01\x02\x00",  # bad CRC, garbage,
+           encode(Command(900, 900, 4243), 1)[:-4] + b"\x00"]  # and a command cut short
+    r.p.stdin.write(encode(Command(100, 200, seq), 0) + b"".join(b"\x00" * 200 + bad[i % 3] for i in range(9)))
+    _, applied = r.until(lambda m: isinstance(m, Sensor) and m.ack == seq)
+    r.until(lambda m: isinstance(m, Sensor) and m.flags & FLAG_VENTED)
+    after = [m for _, m in _sensors(r.frames) if m.t_us >= applied.t_us]
+    vented = next(m for m in after if m.flags & FLAG_VENTED)
+    assert WD_US - PERIOD - JITTER_US <= vented.t_us - applied.t_us <= WD_US + PERIOD + JITTER_US
+    held = [m for m in after if m.t_us < vented.t_us]
+    assert all((m.sp1, m.sp2, m.ack, m.flags) == (100, 200, seq, 0) for m in held)
+    errors = [m.rx_errors for m in held]
+    assert errors == sorted(errors) and set(errors) == set(range(10)) and vented.rx_errors == 9  # each once
+    r.send(Command(5, 6, 99))  # the receiver resynchronised: the next good frame is taken
+    s = r.until(lambda m: isinstance(m, Sensor) and m.ack == 99)[1]
+    assert (s.sp1, s.sp2, s.rx_errors, s.flags) == (5, 6, 9, 0)
+
+
+def test_a_burst_of_commands_arrives_without_a_lost_byte(rig):
+    """1300 bytes at once, ~120 ms of line time at 115200 baud: the harness paces them by simavr's XON/XOFF,
+    as the USB-serial chip paces the real line, and the firmware keeps up with back-to-back frames."""
+    r = rig()
+    r.until(lambda m: isinstance(m, Sensor))
+    r.p.stdin.write(b"".join(encode(Command(k, 1023 - k, 1000 + k), k) for k in range(100)))
+    _, last = r.until(lambda m: isinstance(m, Sensor) and m.ack == 1099)
+    assert (last.sp1, last.sp2, last.rx_errors, last.flags) == (99, 924, 0, 0)
+    acks = [m.ack for _, m in _sensors(r.frames) if m.ack]
+    assert acks == sorted(acks) and len(acks) >= 12  # one sample every 10 ms while the burst arrives
+    assert all((m.sp1, m.sp2) == (m.ack - 1000, 2023 - m.ack) for _, m in _sensors(r.frames) if m.ack)
