@@ -40,9 +40,9 @@ def main(argv=None):
         t0 = time.perf_counter()
         out[tp] = sweep_cells(cells, lanes=args.cells, devices=dev, two_phase=tp)
         rate[tp] = args.cells / (time.perf_counter() - t0)
-    from mpajax._modes import classify
+    from mpajax._modes import classify_mode
 
-    ma, mb = classify(out[False]), classify(out[True])
+    ma, mb = classify_mode(out[False]), classify_mode(out[True])
     locked = (ma == mb) & np.isin(ma, [MODE_NAMES.index(n) for n in ("stopped", "I", "II", "IIIa", "IIIb")])
     print(f"{platform.processor() or platform.machine()}, jax {jax.__version__}, {args.cells} Fig. 6 cells, 1 device")
     for tp in (False, True):

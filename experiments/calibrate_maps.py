@@ -90,7 +90,7 @@ def leaf_values(s: dict) -> dict:
 
 def run_maps(sets, n, store, progress=True, **kw):
     """One batched sweep: sets x layers (phi0 = pi/2, 0, pi) x omega x sigma."""
-    from mpajax._modes import MODE_NAMES, classify
+    from mpajax._modes import MODE_NAMES, classify_mode
     from mpajax._sweep import sweep_cells
 
     omega, sigma = np.linspace(-2 * np.pi, 2 * np.pi, n), np.linspace(-0.2, 0.2, n)
@@ -105,7 +105,7 @@ def run_maps(sets, n, store, progress=True, **kw):
     m = sweep_cells(cells, store=store, progress=progress, **kw)
     res = {k: v.reshape(shape) for k, v in m.items()}
     res["diverged"] = res["divergence"] != 0
-    res["mode"] = classify(res)
+    res["mode"] = classify_mode(res)
     res.update(omega=omega, sigma=sigma, phi0=phi0, mode_names=np.array(MODE_NAMES))
     return res
 

@@ -24,6 +24,10 @@ from ._lyapunov import lyapunov as lyapunov  # noqa: E402
 from ._lyapunov import lyapunov_grid as lyapunov_grid  # noqa: E402
 from ._metrics import circular_mean as circular_mean  # noqa: E402
 from ._metrics import window_metrics as window_metrics  # noqa: E402
+from ._modes import MODE_NAMES as MODE_NAMES  # noqa: E402
+from ._modes import MOTION_NAMES as MOTION_NAMES  # noqa: E402
+from ._modes import classify_mode as classify_mode  # noqa: E402
+from ._modes import classify_motion as classify_motion  # noqa: E402
 from ._oscillator import controller_step as controller_step  # noqa: E402
 from ._oscillator import phase_difference as phase_difference  # noqa: E402
 from ._oscillator import phase_velocity as phase_velocity  # noqa: E402
@@ -50,6 +54,11 @@ from ._simulate import simulate as simulate  # noqa: E402
 from ._stability import Stability as Stability  # noqa: E402
 from ._stability import stability as stability  # noqa: E402
 from ._stability import stability_grid as stability_grid  # noqa: E402
+from ._sweep import SweepJobError as SweepJobError  # noqa: E402
+from ._sweep import grid_cells as grid_cells  # noqa: E402
+from ._sweep import load_sweep as load_sweep  # noqa: E402
+from ._sweep import sweep as sweep  # noqa: E402
+from ._sweep import sweep_cells as sweep_cells  # noqa: E402
 from ._tension import G1 as G1  # noqa: E402
 from ._tension import G2 as G2  # noqa: E402
 from ._tension import conservation_tension as conservation_tension  # noqa: E402

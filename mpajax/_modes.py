@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["MODE_NAMES", "MODE_RULE", "MOTION_NAMES", "MOTION_RULE", "classify", "classify_motion", "mode_code"]
+__all__ = ["MODE_NAMES", "MODE_RULE", "MOTION_NAMES", "MOTION_RULE", "classify_mode", "classify_motion", "mode_code"]
 
 MODE_NAMES = ("diverged", "stopped", "irregular", "I", "II", "IIIa", "IIIb")
 
@@ -52,7 +52,7 @@ def mode_code(name: str) -> int:
     return MODE_NAMES.index(name)
 
 
-def classify(m: dict) -> np.ndarray:
+def classify_mode(m: dict) -> np.ndarray:
     """int8 codes into MODE_NAMES from arrays of per-cell metrics (any common shape)."""
     phi_bar = np.asarray(m["phi_bar"], dtype=float)
     keys = ("phi_bar", "phi_R", "amplitude", "swing", "alternation", "peak_spread")
@@ -79,7 +79,7 @@ def classify_motion(m: dict, window_s: float) -> np.ndarray:
     """
     if not (np.isfinite(window_s) and window_s > 0):
         raise ValueError(f"window length {window_s!r} s must be a finite number > 0")
-    mode = classify(m)
+    mode = classify_mode(m)
     names = MOTION_NAMES
     with np.errstate(invalid="ignore"):
         slip = np.abs(np.asarray(m["speed1"], dtype=float) - np.asarray(m["speed2"], dtype=float)) * window_s

@@ -415,7 +415,7 @@ def sweep_metrics(orbit: Orbit) -> dict:
     from the samples over one period (a 10 s window holds many periods; the orbit is period-1, so
     peak_spread = 0). Keys phi_bar, phi_R, amplitude, swing, alternation, mode (a MODE_NAMES code)."""
     from ._metrics import ALTERNATION_FAST, ALTERNATION_SLOW
-    from ._modes import classify
+    from ._modes import classify_mode
 
     y = orbit.samples[:-1]
     d = y[:, 2] - y[:, 3]
@@ -427,7 +427,7 @@ def sweep_metrics(orbit: Orbit) -> dict:
          "amplitude": orbit.amplitude, "swing": 0.5 * float(np.ptp(y[:, 0])),
          "alternation": float(np.mean((slow < ALTERNATION_SLOW * fast) & (fast > ALTERNATION_FAST * omega))),
          "peak_spread": 0.0}
-    m["mode"] = int(classify({**m, "divergence": 0, "result": 0, "stopped": False}))
+    m["mode"] = int(classify_mode({**m, "divergence": 0, "result": 0, "stopped": False}))
     return m
 
 

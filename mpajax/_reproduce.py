@@ -437,32 +437,42 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
     out.mkdir(parents=True, exist_ok=True)
     n = 21 if quick else 201
     t0 = time.time()
-    log(f"reproduce: time series and claims C1-C4 ({out})")
-    figs = timeseries_figures(out)
-    claims = single_run_claims(out)
-    log(f"reproduce: sweeps {n} x {n} (Fig. 6, Fig. 10) [{time.time() - t0:.0f} s]")
-    fig6 = sweep_result("fig6", out, n=n)
-    fig10 = sweep_result("fig10", out, n=n)
-    claims |= sweep_claims(fig6, fig10)
-    claims["C9"] = rig_claim(out)
-    log(f"reproduce: stability map [{time.time() - t0:.0f} s]")
-    extra = [stability_map(out, n=n)["png"]]
-    log(f"reproduce: boundaries by gradient, Lyapunov map, continuation (in parallel) [{time.time() - t0:.0f} s]")
     from concurrent.futures import ThreadPoolExecutor
 
-    # Three independent scripts in their own processes: one core each (measured: separate processes scale
-    # on the 2-vCPU CI machine, in-process threads and host devices do not; docs/sweep.md).
-    with ThreadPoolExecutor(3) as pool:
-        jobs = [pool.submit(f, out, quick=quick) for f in (boundaries_result, lyapunov_map, continuation_result)]
-        bnd, lya, cont = (j.result() for j in jobs)
-    extra += [bnd["png"], lya["png"], cont["png"]]
-    log(f"reproduce: virtual-rig runs of Sec. 4.2 [{time.time() - t0:.0f} s]")
-    for name in ("exp13", "exp14", "exp15", "exp16"):
+    # The work runs as separate processes wherever it can (measured: processes scale on the 2-vCPU CI
+    # machine, in-process threads and host devices do not; docs/sweep.md); threads here only wait on them.
+    # The virtual-rig runs (rig and bridge processes, rig-time paced) go on beside everything else; their
+    # plots are drawn at the end in this thread (pyplot is not thread-safe).
+    rig_names = ("exp13", "exp14", "exp15", "exp16")
+    rig_pool = ThreadPoolExecutor(1)
+    rig_logs = rig_pool.submit(lambda: [rig_log(nm, out, duration=20.0 if quick else 70.0) for nm in rig_names
+                                        if not (out / f"rig_{nm}.png").exists()])
+    try:
+        log(f"reproduce: time series and claims C1-C4, virtual-rig runs of Sec. 4.2 beside them ({out})")
+        figs = timeseries_figures(out)
+        claims = single_run_claims(out)
+        log(f"reproduce: sweeps {n} x {n} (Fig. 6, Fig. 10, in parallel) [{time.time() - t0:.0f} s]")
+        with ThreadPoolExecutor(2) as pool:
+            fig6, fig10 = pool.map(lambda s: sweep_result(s, out, n=n), ("fig6", "fig10"))
+        claims |= sweep_claims(fig6, fig10)
+        claims["C9"] = rig_claim(out)
+        log(f"reproduce: stability map [{time.time() - t0:.0f} s]")
+        extra = [stability_map(out, n=n)["png"]]
+        log(f"reproduce: boundaries by gradient, Lyapunov map, continuation (in parallel) [{time.time() - t0:.0f} s]")
+        with ThreadPoolExecutor(3) as pool:
+            jobs = [pool.submit(f, out, quick=quick) for f in (boundaries_result, lyapunov_map, continuation_result)]
+            bnd, lya, cont = (j.result() for j in jobs)
+        extra += [bnd["png"], lya["png"], cont["png"]]
+        log(f"reproduce: virtual-rig plots [{time.time() - t0:.0f} s]")
+        rig_logs.result()
+    finally:
+        rig_pool.shutdown(wait=True)
+    for name in rig_names:
         path = out / f"rig_{name}.png"
         if not path.exists():
             from .rig.replay import replay
 
-            replay(rig_log(name, out, duration=20.0 if quick else 70.0), plot=path)
+            replay(rig_log(name, out, duration=20.0 if quick else 70.0), plot=path)  # cached by now
         extra.append(path)
     report = out / "report.md"
     lines = [f"# mpajax reproduction report ({'quick, ' if quick else ''}{n} x {n} sweeps)", "",

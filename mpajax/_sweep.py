@@ -26,7 +26,7 @@ import numpy as np
 from ._dynamics import initial_state
 from ._io import atomic_path
 from ._metrics import oscillator_metrics, window_metrics
-from ._modes import MODE_NAMES, MOTION_NAMES, classify, classify_motion
+from ._modes import MODE_NAMES, MOTION_NAMES, classify_mode, classify_motion
 from ._params import Params
 from ._simulate import DIVERGENCE_CAUSES, _solve, make_solver
 
@@ -460,7 +460,7 @@ def sweep(omega, sigma, phi0, params: Params | None = None, *, extra: dict | Non
            "phi0": np.atleast_1d(np.asarray(phi0, float))}
     res.update({k: v.reshape(shape) for k, v in m.items()})
     res["diverged"] = res["divergence"] != 0
-    res["mode"] = classify(res)
+    res["mode"] = classify_mode(res)
     res["motion"] = classify_motion(res, settings["window"][1] - settings["window"][0])
     for k in extra or {}:
         res[f"leaf_{k}"] = cells[k].reshape(shape)

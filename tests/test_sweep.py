@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import mpajax
-from mpajax._modes import MODE_NAMES, MOTION_NAMES, classify, classify_motion
+from mpajax._modes import MODE_NAMES, MOTION_NAMES, classify_mode, classify_motion
 from mpajax._sweep import grid_cells, load_sweep, sweep, sweep_cells
 
 PI = np.pi
@@ -155,10 +155,10 @@ def test_mode_rule_order():
             "amplitude": np.ones(7), "swing": np.ones(7), "peak_spread": np.zeros(7),
             "alternation": np.array([0, 0, 0, 0.5, 0, 0, 0]), "stopped": np.array([0, 0, 0, 0, 0, 1, 0], bool),
             "divergence": np.array([0, 0, 0, 0, 0, 0, 1]), "result": np.zeros(7)}
-    got = [MODE_NAMES[c] for c in classify(base)]
+    got = [MODE_NAMES[c] for c in classify_mode(base)]
     assert got == ["I", "II", "IIIa", "IIIb", "irregular", "stopped", "diverged"]
     nan = dict(base, phi_bar=np.full(7, np.nan), divergence=np.zeros(7))
-    assert all(MODE_NAMES[c] == "diverged" for c in classify(nan))
+    assert all(MODE_NAMES[c] == "diverged" for c in classify_mode(nan))
 
 
 def test_motion_rule_splits_irregular_only():
@@ -174,11 +174,19 @@ def test_motion_rule_splits_irregular_only():
     assert got == ["locked", "bounded", "multi-peak", "drifting", "drifting", "stopped", "diverged", "multi-peak"]
     # a longer window turns the same mean slip rate into a full turn
     assert MOTION_NAMES[classify_motion(base, 200.0)[1]] == "drifting"
-    mode = classify(base)
+    mode = classify_mode(base)
     locked = np.isin(mode, [MODE_NAMES.index(m) for m in ("I", "II", "IIIa", "IIIb")])
     assert np.array_equal(locked, classify_motion(base, 10.0) == MOTION_NAMES.index("locked"))
     with pytest.raises(ValueError, match="window length"):
         classify_motion(base, 0.0)
+
+
+def test_public_api():
+    """The sweep is reachable from the package (importing it does not start a backend: host devices can
+    still be chosen afterwards, which test_two_host_devices_identical relies on in its subprocess)."""
+    assert mpajax.sweep is sweep and mpajax.sweep_cells is sweep_cells and mpajax.load_sweep is load_sweep
+    assert mpajax.classify_mode is classify_mode and mpajax.classify_motion is classify_motion
+    assert mpajax.MODE_NAMES == MODE_NAMES and mpajax.MOTION_NAMES == MOTION_NAMES
 
 
 def test_motion_derived_for_files_written_before_it(full, tmp_path):
@@ -195,7 +203,7 @@ def test_wide_phase_swing_is_bounded_not_drifting():
     slips a turn over 160 s and theta is period-1 (docs/sweep.md, "Motion label"); the C1 cell is locked."""
     cells = {"omega": np.full(2, 0.2 * PI), "sigma": np.array([-0.170, -0.075]), "phi0": np.full(2, PI / 2)}
     m = sweep_cells(cells, t_final=230.0, window=(70.0, 230.0))
-    assert MODE_NAMES[classify(m)[0]] == "irregular" and m["phi_R"][0] < 0.5
+    assert MODE_NAMES[classify_mode(m)[0]] == "irregular" and m["phi_R"][0] < 0.5
     assert abs(m["speed1"][0] - m["speed2"][0]) * 160.0 < PI  # not even half a turn in 160 s
     assert m["alternation"][0] > 0.2
     assert [MOTION_NAMES[c] for c in classify_motion(m, 160.0)] == ["bounded", "locked"]
