@@ -335,6 +335,8 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
                              "or jax.distributed")
         if store is None:
             raise ValueError("jobs needs a store (out=FILE.npz): the processes share it")
+        if jax.default_backend() != "cpu":  # every worker would see every accelerator
+            raise ValueError(f"jobs is for CPU hosts; on {jax.default_backend()} use the devices (--devices)")
         opts = {"t_final": t_final, "window": window, "dt": dt, "solver": solver, "rtol": rtol, "atol": atol,
                 "max_steps": max_steps, "lanes": lanes, "vmap_width": vmap_width, "mem_budget": mem_budget,
                 "two_phase": two_phase}

@@ -126,7 +126,7 @@ def test_store_resume_identical(tmp_path):
         sweep(om, sg, [PI / 2], out=out, **dict(kw, rtol=1e-7))
 
 
-def test_process_split_merges_to_single_run(tmp_path):
+def test_process_split_merges_to_single_run(tmp_path, monkeypatch):
     """The store-level split of a multi-process sweep: two shares written into one store merge to the
     single-process arrays; the partial process returns None; the split needs a store."""
     om, sg = np.linspace(-PI, PI, 3), np.linspace(-0.2, 0.1, 2)
@@ -146,6 +146,11 @@ def test_process_split_merges_to_single_run(tmp_path):
         sweep(om, sg, [PI / 2], jobs=2, **kw)
     with pytest.raises(ValueError, match="jobs starts its own processes"):
         sweep(om, sg, [PI / 2], out=out, jobs=2, process_index=0, process_count=2, **kw)
+    import jax
+
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    with pytest.raises(ValueError, match="jobs is for CPU hosts"):
+        sweep(om, sg, [PI / 2], out=out, jobs=2, **kw)
     with pytest.raises(ValueError, match="process_index"):
         sweep(om, sg, [PI / 2], out=out, process_index=2, process_count=2, **kw)
 
