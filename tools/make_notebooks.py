@@ -79,20 +79,14 @@ F6.draw_motion(axs[2], f6, 0, "(c) motion of phi, phi0 = pi/2")'''),
 fig, axs = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
 for ax, k in zip(axs, range(len(f10["phi0"]))):
     F6.draw_phi_bar(ax, f10, k, f"phi_bar, phi0 = {f10['phi0'][k]:.3g} rad")'''),
-    ("code", '''# mode counts per map, and claims C5-C8 as measured
-names = [str(x) for x in f6["mode_names"]]
-rows = [("fig6 phi0=pi/2", f6["mode"][0])]
-rows += [(f"fig10 phi0={p:.3g}", f10["mode"][k]) for k, p in enumerate(f10["phi0"])]
-print(f"{'map':<18}" + "".join(f"{n:>10}" for n in names))
-for label, m in rows:
-    print(f"{label:<18}" + "".join(f"{int((m == i).sum()):>10}" for i in range(len(names))))
-# the motion label (not read by any claim check) splits irregular by what phi does
-mnames = [str(x) for x in f6["motion_names"]]
-mrows = [("fig6 phi0=pi/2", f6["motion"][0])]
-mrows += [(f"fig10 phi0={p:.3g}", f10["motion"][k]) for k, p in enumerate(f10["phi0"])]
-print(f"{'map':<18}" + "".join(f"{n:>11}" for n in mnames))
-for label, m in mrows:
-    print(f"{label:<18}" + "".join(f"{int((m == i).sum()):>11}" for i in range(len(mnames))))
+    ("code", '''# cells per mode and per motion label (the motion label, read by no claim check, splits irregular by
+# what phi does), and claims C5-C8 as measured
+for key in ("mode", "motion"):
+    names = [str(x) for x in f6[f"{key}_names"]]
+    rows = [("fig6 phi0=pi/2", f6[key][0])] + [(f"fig10 phi0={p:.3g}", f10[key][k]) for k, p in enumerate(f10["phi0"])]
+    print(f"{key:<18}" + "".join(f"{n:>11}" for n in names))
+    for label, m in rows:
+        print(f"{label:<18}" + "".join(f"{int((m == i).sum()):>11}" for i in range(len(names))))
 for cid, (holds, measured, why) in R.sweep_claims(f6, f10).items():
     print(f"{cid}: {'holds' if holds else 'does not hold'} | {measured}" + (f" | {why}" if why else ""))'''),
 ])
