@@ -75,12 +75,12 @@ def summarize(res, k, rows=(0.2, 0.5, 1.0, 1.5)) -> str:
     lines.append(f"  phi_bar within pi/4 of 0 (not diverged): {int(near0.sum())} cells "
                  f"({100 * near0.mean():.1f} %); mode I {int((mode == names.index('I')).sum())}")
     if "motion" in res:
+        from mpajax._modes import motion_of_irregular
+
         mnames = [str(x) for x in res["motion_names"]]
-        irr = mode == names.index("irregular")
+        irr = motion_of_irregular(mode, res["motion"][k])
         lines.append("  motion " + ", ".join(f"{n} {int((res['motion'][k] == c).sum())}" for c, n in enumerate(mnames))
-                     + "; of the irregular cells " + ", ".join(
-                         f"{n} {int((res['motion'][k][irr] == c).sum())}" for c, n in enumerate(mnames)
-                         if n in ("bounded", "multi-peak", "drifting")))
+                     + "; of the irregular cells " + ", ".join(f"{n} {c}" for n, c in irr.items()))
     for w in rows:
         i = int(np.argmin(np.abs(res["omega"] / np.pi - w)))
         segs, j0 = [], len(res["sigma"]) - 1

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["MODE_NAMES", "MODE_RULE", "MOTION_NAMES", "MOTION_RULE", "classify_mode", "classify_motion", "mode_code"]
+__all__ = ["MODE_NAMES", "MODE_RULE", "MOTION_NAMES", "MOTION_RULE", "classify_mode", "classify_motion", "mode_code",
+           "motion_of_irregular"]
 
 MODE_NAMES = ("diverged", "stopped", "irregular", "I", "II", "IIIa", "IIIb")
 
@@ -90,3 +91,10 @@ def classify_motion(m: dict, window_s: float) -> np.ndarray:
         [names.index(n) for n in ("diverged", "stopped", "locked", "drifting", "multi-peak")],
         default=names.index("bounded"))
     return code.astype(np.int8)
+
+
+def motion_of_irregular(mode, motion) -> dict[str, int]:
+    """How many of the mode rule's irregular cells the motion label calls bounded, multi-peak, drifting."""
+    irr = np.asarray(mode) == mode_code("irregular")
+    return {n: int((np.asarray(motion)[irr] == MOTION_NAMES.index(n)).sum()) for n in ("bounded", "multi-peak",
+                                                                                         "drifting")}

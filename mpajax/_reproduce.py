@@ -20,6 +20,7 @@ import numpy as np
 
 from ._claims import claim_checks, claim_conditions, run_features
 from ._io import atomic_path
+from ._modes import motion_of_irregular
 from ._params import Params
 from ._presets import preset
 from ._simulate import simulate
@@ -221,11 +222,8 @@ def _motion_of_irregular(res: dict, k: int = 0) -> str:
     """What the motion label (not part of any claim check) makes of the mode rule's irregular cells."""
     if "motion" not in res:
         return ""
-    irr = res["mode"][k] == [str(x) for x in res["mode_names"]].index("irregular")
-    names = [str(x) for x in res["motion_names"]]
-    parts = [f"{nm} {int((res['motion'][k][irr] == names.index(nm)).sum())}" for nm in ("bounded", "multi-peak",
-                                                                                        "drifting")]
-    return "; motion of the irregular cells: " + ", ".join(parts)
+    counts = motion_of_irregular(res["mode"][k], res["motion"][k])
+    return "; motion of the irregular cells: " + ", ".join(f"{n} {c}" for n, c in counts.items())
 
 
 def sweep_claims(fig6: dict, fig10: dict) -> dict:
@@ -443,11 +441,10 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
     # machine, in-process threads and host devices do not; docs/sweep.md); threads here only wait on them.
     # The virtual-rig runs (rig and bridge processes, rig-time paced) go on beside everything else; their
     # plots are drawn at the end in this thread (pyplot is not thread-safe).
-    rig_names = ("exp13", "exp14", "exp15", "exp16")
-    rig_pool = ThreadPoolExecutor(1)
-    rig_logs = rig_pool.submit(lambda: [rig_log(nm, out, duration=20.0 if quick else 70.0) for nm in rig_names
-                                        if not (out / f"rig_{nm}.png").exists()])
-    try:
+    rig_names, rig_duration = ("exp13", "exp14", "exp15", "exp16"), 20.0 if quick else 70.0
+    with ThreadPoolExecutor(1) as rig_pool:
+        rig_logs = rig_pool.submit(lambda: [rig_log(nm, out, duration=rig_duration) for nm in rig_names
+                                            if not (out / f"rig_{nm}.png").exists()])
         log(f"reproduce: time series and claims C1-C4, virtual-rig runs of Sec. 4.2 beside them ({out})")
         figs = timeseries_figures(out)
         claims = single_run_claims(out)
@@ -465,14 +462,12 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
         extra += [bnd["png"], lya["png"], cont["png"]]
         log(f"reproduce: virtual-rig plots [{time.time() - t0:.0f} s]")
         rig_logs.result()
-    finally:
-        rig_pool.shutdown(wait=True)
     for name in rig_names:
         path = out / f"rig_{name}.png"
         if not path.exists():
             from .rig.replay import replay
 
-            replay(rig_log(name, out, duration=20.0 if quick else 70.0), plot=path)  # cached by now
+            replay(rig_log(name, out, duration=rig_duration), plot=path)  # cached by now
         extra.append(path)
     report = out / "report.md"
     lines = [f"# mpajax reproduction report ({'quick, ' if quick else ''}{n} x {n} sweeps)", "",

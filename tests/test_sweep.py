@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import mpajax
-from mpajax._modes import MODE_NAMES, MOTION_NAMES, classify_mode, classify_motion
+from mpajax._modes import MODE_NAMES, MOTION_NAMES, classify_mode, classify_motion, motion_of_irregular
 from mpajax._sweep import grid_cells, load_sweep, sweep, sweep_cells
 
 PI = np.pi
@@ -182,6 +182,7 @@ def test_motion_rule_splits_irregular_only():
     mode = classify_mode(base)
     locked = np.isin(mode, [MODE_NAMES.index(m) for m in ("I", "II", "IIIa", "IIIb")])
     assert np.array_equal(locked, classify_motion(base, 10.0) == MOTION_NAMES.index("locked"))
+    assert motion_of_irregular(mode, classify_motion(base, 10.0)) == {"bounded": 1, "multi-peak": 2, "drifting": 2}
     with pytest.raises(ValueError, match="window length"):
         classify_motion(base, 0.0)
 
