@@ -15,10 +15,11 @@ TWO_PI = 2.0 * jnp.pi
 
 def circular_mean(phi, mask=None):
     """Circular mean in [0, 2 pi) and resultant length R in [0, 1] (R = 1: perfectly locked)."""
-    w = jnp.ones_like(phi) if mask is None else mask.astype(phi.dtype)
-    n = jnp.maximum(w.sum(-1), 1.0)
-    c = (w * jnp.cos(phi)).sum(-1) / n
-    s = (w * jnp.sin(phi)).sum(-1) / n
+    mask = jnp.ones(jnp.shape(phi), bool) if mask is None else mask
+    n = jnp.maximum(mask.sum(-1).astype(phi.dtype), 1.0)
+    # where, not a 0/1 weight: a masked-out NaN (samples after a divergence) times 0 is still NaN
+    c = jnp.where(mask, jnp.cos(phi), 0.0).sum(-1) / n
+    s = jnp.where(mask, jnp.sin(phi), 0.0).sum(-1) / n
     return jnp.mod(jnp.arctan2(s, c), TWO_PI), jnp.hypot(c, s)
 
 

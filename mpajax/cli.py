@@ -203,8 +203,10 @@ def _run_simulate(args) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        state = f"diverged ({sol.cause}) at t = {float(sol.t_end):.3f} s" if sol.diverged else "steady"
-        print(f"simulated {float(sol.t_end):.2f} s in {int(sol.num_steps)} steps: {state}; "
+        # a divergence can stop the solve within milliseconds: show enough digits to see where
+        t_end = f"{float(sol.t_end):.3g}" if sol.diverged else f"{float(sol.t_end):.2f}"
+        state = f"diverged ({sol.cause})" if sol.diverged else "steady"
+        print(f"simulated {t_end} s in {int(sol.num_steps)} steps: {state}; "
               f"window {window[0]:g}-{window[1]:g} s: phi_bar = {met['phi_bar']:.4f} rad, "
               f"amplitude = {met['amplitude']:.4f} rad")
     return 0

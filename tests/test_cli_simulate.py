@@ -31,6 +31,25 @@ def test_npz_contract_and_plot(tmp_path, capsys):
     assert "simulated 2.00 s" in capsys.readouterr().out
 
 
+def test_diverging_run_is_reported_with_cause_and_time(tmp_path, capsys):
+    """(2 pi, -0.056) at phi0 pi/2 swings over the top after ~4 s: exit 0, the cause and the time it stopped."""
+    out = tmp_path / "div.npz"
+    assert main(["simulate", "--omega", "2pi", "--sigma", "-0.056", "--phi0", "pi/2", "--t-final", "10",
+                 "--out", str(out)]) == 0
+    line = capsys.readouterr().out
+    assert "diverged (over_the_top)" in line, line
+    t_end = float(line.split("simulated ", 1)[1].split(" s", 1)[0])
+    assert 1.0 < t_end < 10.0 and np.load(out)["t"][-1] <= 10.0
+    # the 0-10 s window holds the samples before the divergence: its metrics are theirs, not NaN
+    z = np.load(out)
+    summary = json.loads(str(z["summary_json"]))
+    d = z["phi1"] - z["phi2"]
+    want = np.mod(np.arctan2(np.sin(d).mean(), np.cos(d).mean()), 2 * np.pi)
+    assert summary["phi_bar"] == pytest.approx(want, abs=1e-12)
+    assert summary["amplitude"] == pytest.approx(np.mean(
+        [z["theta"][i] for i in range(1, z["t"].size - 1) if z["theta"][i - 1] < z["theta"][i] >= z["theta"][i + 1]]))
+
+
 def test_flags_override_preset_and_negative_values(tmp_path, capsys):
     for argv in (["--omega", "-0.2pi", "--sigma", "-0.075"], ["--omega=-0.2pi", "--sigma=-0.075"]):
         out = tmp_path / "neg.npz"
