@@ -244,3 +244,36 @@ def test_a_burst_of_commands_arrives_without_a_lost_byte(rig):
     acks = [m.ack for _, m in _sensors(r.frames) if m.ack]
     assert acks == sorted(acks) and len(acks) >= 12  # one sample every 10 ms while the burst arrives
     assert all((m.sp1, m.sp2) == (m.ack - 1000, 2023 - m.ack) for _, m in _sensors(r.frames) if m.ack)
+
+
+def test_a_hung_loop_is_reset_by_the_hardware_watchdog_and_boots_vented(sim):
+    """--hang-at sends the CPU into a jump-to-self 150 ms in, with set-points (400, 600) applied (the 200 ms
+    command watchdog has not vented yet). The AVR watchdog (WDTO_250MS: 256 ms on its 128 kHz clock) must
+    reset the MCU, which boots with MCUSR = watchdog, set-points 0 and VENTED, and then keeps running (after a
+    watchdog reset the part restarts the watchdog at 16 ms: a slow start-up would reset again and again)."""
+    harness, elf = sim
+    out = subprocess.run([str(harness), "--adc", ",".join(map(str, ADC_MV)), "--linger", "1500", "--hang-at",
+                          "150", str(elf)], input=encode(Command(400, 600, 31), 0), capture_output=True, timeout=60)
+    assert out.returncode == 0, out.stderr.decode()
+    log = out.stderr.decode()
+    assert "rig_sim: reset at" in log, "the hardware watchdog never reset the hung CPU:\n" + log
+    hang, reset = (float(log.split(f"rig_sim: {w} at ", 1)[1].split(" ms", 1)[0]) for w in ("hang", "reset"))
+    assert 250.0 <= reset - hang <= 260.0, log
+    dec = Decoder()
+    frames = dec.feed(out.stdout)
+    assert dec.stats.bad == 0
+    hellos = [i for i, (_, m) in enumerate(frames) if isinstance(m, Hello)]
+    assert len(hellos) == 2, "one boot at power-on, one after the watchdog reset, no reset loop"
+    first, second = frames[hellos[0]][1], frames[hellos[1]][1]
+    assert (first.reset_flags, second.reset_flags) == (1, 8)  # MCUSR: power-on, then watchdog (WDRF)
+    before = [m for _, m in _sensors(frames[:hellos[1]])]
+    assert before[-1].t_us < 150_000 and (before[-1].sp1, before[-1].sp2, before[-1].ack) == (400, 600, 31)
+    assert before[-1].flags == 0  # held, not yet vented by the command watchdog
+    after = _sensors(frames[hellos[1]:])
+    assert frames[hellos[1]][0] == 0 and [s for s, _ in after[:3]] == [1, 2, 3]  # a fresh seq space
+    s0 = after[0][1]
+    assert s0.flags == FLAG_BOOT | FLAG_VENTED and (s0.sp1, s0.sp2, s0.ack) == (0, 0, 0)
+    assert all((m.sp1, m.sp2) == (0, 0) and m.flags & FLAG_VENTED for _, m in after)
+    t = [m.t_us for _, m in after]
+    assert t[-1] > (1500.0 - reset) * 1000 - 2 * PERIOD  # ran on to the end of the linger (1.5 s after EOF)
+    assert all(abs(b - a - PERIOD) <= JITTER_US for a, b in zip(t, t[1:], strict=False))

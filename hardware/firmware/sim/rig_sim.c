@@ -1,6 +1,6 @@
 /* Firmware-in-the-loop harness: runs the real rig firmware ELF on simavr's ATmega328P.
  *
- *   rig_sim [--adc MV0,MV1,MV2,MV3,MV4] [--ms N] [--linger MS] rig_firmware.elf
+ *   rig_sim [--adc MV0,MV1,MV2,MV3,MV4] [--ms N] [--linger MS] [--hang-at MS] rig_firmware.elf
  *
  * UART0 is bridged to stdin/stdout as raw bytes, so anything that speaks hardware/PROTOCOL.md over a byte
  * stream (tests/test_rig_firmware_sim.py with mpajax.rig.protocol) can talk to the unmodified binary. A0..A4
@@ -8,6 +8,11 @@
  * stdin once every byte read has been handed to the UART (plus --linger MS of simulated time). Simulated
  * time is decoupled from the wall clock: the firmware's micros() follows CPU cycles, so timing assertions
  * hold however fast or slow the host is. A summary goes to stderr at the end.
+ *
+ * --hang-at MS models a firmware hang: at MS ms of simulated time the CPU is sent into a jump-to-self placed
+ * past the end of the program (interrupts stay as they were, so the ISRs still run but loop() and its
+ * wdt_reset() never do). Only the AVR hardware watchdog gets it out; the harness reports on stderr when the
+ * hang began and when the CPU passed the reset vector.
  */
 #include <errno.h>
 #include <poll.h>
@@ -91,13 +96,14 @@ static void poll_stdin(void) {
 }
 
 static void usage(void) {
-    fprintf(stderr, "usage: rig_sim [--adc MV0,MV1,MV2,MV3,MV4] [--ms N] [--linger MS] rig_firmware.elf\n");
+    fprintf(stderr, "usage: rig_sim [--adc MV0,MV1,MV2,MV3,MV4] [--ms N] [--linger MS] [--hang-at MS] "
+                    "rig_firmware.elf\n");
     exit(2);
 }
 
 int main(int argc, char **argv) {
     unsigned mv[N_ADC] = {0};
-    double run_ms = -1, linger_ms = 0;
+    double run_ms = -1, linger_ms = 0, hang_ms = -1;
     const char *elf = NULL;
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--adc") && i + 1 < argc) {
@@ -113,6 +119,8 @@ int main(int argc, char **argv) {
             run_ms = atof(argv[++i]);
         } else if (!strcmp(argv[i], "--linger") && i + 1 < argc) {
             linger_ms = atof(argv[++i]);
+        } else if (!strcmp(argv[i], "--hang-at") && i + 1 < argc) {
+            hang_ms = atof(argv[++i]);
         } else if (argv[i][0] != '-' && !elf) {
             elf = argv[i];
         } else {
@@ -154,10 +162,24 @@ int main(int argc, char **argv) {
     const avr_cycle_count_t io_cycles = (avr_cycle_count_t)F_CPU / 1000000u * IO_PERIOD_US;
     avr_cycle_count_t end = run_ms >= 0 ? (avr_cycle_count_t)(run_ms * (F_CPU / 1000u)) : (avr_cycle_count_t)-1;
     avr_cycle_count_t next_io = 0;
+    /* The hang's jump-to-self: the last word of flash (the bootloader's place on an Uno; this build has none). */
+    const avr_flashaddr_t hang_pc = (avr->flashend - 1) & ~(avr_flashaddr_t)1;
+    if (hang_ms >= 0 && fw.flashsize > hang_pc) return fprintf(stderr, "rig_sim: no room for --hang-at\n"), 1;
+    avr_cycle_count_t hang_at = hang_ms >= 0 ? (avr_cycle_count_t)(hang_ms * (F_CPU / 1000u)) : (avr_cycle_count_t)-1;
+    int hung = 0;
     int state = cpu_Running, ended_at_eof = 0;
     while (avr->cycle < end) {
         state = avr_run(avr);
         if (state == cpu_Done || state == cpu_Crashed) break;
+        if (!hung && avr->cycle >= hang_at) {
+            hung = 1;
+            avr->flash[hang_pc] = 0xff, avr->flash[hang_pc + 1] = 0xcf; /* rjmp .-2 */
+            avr->pc = hang_pc;
+            fprintf(stderr, "rig_sim: hang at %.3f ms\n", avr->cycle / (F_CPU / 1000.0));
+        } else if (hung == 1 && avr->pc == 0) {
+            hung = 2;
+            fprintf(stderr, "rig_sim: reset at %.3f ms\n", avr->cycle / (F_CPU / 1000.0));
+        }
         if (avr->cycle < next_io) continue;
         next_io = avr->cycle + io_cycles;
         flush_out();
