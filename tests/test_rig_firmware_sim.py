@@ -13,9 +13,12 @@ import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from cobs import cobs
 
+from mpajax.cli import main
+from mpajax.rig.config import make_config
 from mpajax.rig.protocol import (
     FLAG_BOOT,
     FLAG_CLAMPED,
@@ -30,6 +33,8 @@ from mpajax.rig.protocol import (
     Sensor,
     encode,
 )
+from mpajax.rig.runlog import load_log
+from mpajax.rig.virtual import open_pty
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "hardware" / "firmware"
 ADC_MV = (0, 1234, 2500, 3777, 5000)  # A0..A4 = lc1, lc2, pot, mon1, mon2; distinct, so a swap shows
@@ -277,3 +282,65 @@ def test_a_hung_loop_is_reset_by_the_hardware_watchdog_and_boots_vented(sim):
     t = [m.t_us for _, m in after]
     assert t[-1] > (1500.0 - reset) * 1000 - 2 * PERIOD  # ran on to the end of the linger (1.5 s after EOF)
     assert all(abs(b - a - PERIOD) <= JITTER_US for a, b in zip(t, t[1:], strict=False))
+
+
+def test_the_bridge_runs_the_real_firmware_on_a_pty(sim, tmp_path):
+    """`mpajax rig` against the firmware binary instead of the virtual rig: the harness, paced to the wall
+    clock (--realtime), serves the pty the bridge opens. No plant: the sensors read fixed voltages, so this is
+    the protocol and timing path with the real firmware, and the controller sees constant inputs."""
+    harness, elf = sim
+    adc = (2700, 2600, 2500, 1000, 1000)  # ~96 N and ~54 N, theta ~0, both regulators at 0 MPa
+    master, slave, port = open_pty()
+    p = subprocess.Popen([str(harness), "--adc", ",".join(map(str, adc)), "--realtime", "--ms", "60000",
+                          "--linger", "50", str(elf)], stdin=master, stdout=master, stderr=subprocess.PIPE)
+    os.close(master)
+    try:
+        log_path = tmp_path / "fw.csv"
+        cfg_path = tmp_path / "rig.toml"  # a 0.5 s sensor watchdog, as in test_rig_e2e's exp16 run: on shared CI
+        cfg_path.write_text("[timing]\nsensor_timeout = 0.5\n")  # cores 100 ms of wall time can pass unscheduled
+        assert main(["rig", "--port", port, "--preset", "exp16", "--duration", "2", "--log", str(log_path),
+                     "--config", str(cfg_path), "--quiet"]) == 0
+        # What the firmware does after the bridge let go: zero set-points, vented 200 ms after the last command.
+        dec, after = Decoder(), []
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not any(m.flags & FLAG_VENTED for m in after):
+            if select.select([slave], [], [], 0.5)[0]:
+                after += [m for _, m in dec.feed(os.read(slave, 4096)) if isinstance(m, Sensor)]
+    finally:
+        os.close(slave)  # the harness reads EOF (EIO) on its master and stops after --linger
+        try:
+            _, err = p.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            _, err = p.communicate()
+    assert p.returncode == 0, err.decode()[-2000:]
+    log = load_log(log_path)
+    d = log.data
+    assert log.complete and log.end["reason"] == "completed" and log.meta["hello"]["fw_version"] == 0x0100
+    assert 200 <= len(d["seq"]) <= 202 and d["t"][-1] >= 2.0
+    assert np.all(np.diff(d["seq"]) % 65536 == 1) and d["missed"][-1] == 0 and d["bad"][-1] == 0
+    # dt is the firmware's own clock. A frame is late by the commands the loop handled first (measured up to
+    # 120 us; more if a slow host let several queue up), and the schedule does not drift.
+    late_us = (d["t"] - d["t"][0]) * 1e6 - np.arange(len(d["t"])) * PERIOD
+    print(f"frame times against the 10 ms schedule: {late_us.min():+.0f} .. {late_us.max():+.0f} us")
+    assert np.all(np.abs(late_us) <= 500)
+    cfg = make_config()
+    counts = [4 * (mv * 1023 // 5000) for mv in adc]  # simavr's conversion (docs/rig.md)
+    np.testing.assert_array_equal(d["lc1"], counts[0])
+    np.testing.assert_array_equal(d["pot"], counts[2])
+    assert d["f1"][0] == pytest.approx(cfg.tension(1, counts[0])) and d["theta"][0] == pytest.approx(
+        cfg.angle(counts[2]))
+    assert np.all((d["code1"] >= 0) & (d["code1"] <= cfg.code_for(cfg.p_max_pa)))
+    assert d["code1"].max() > 0 and d["code2"].max() > 0  # the controller did command pressure
+    # The firmware applied what was sent: the set-points it reports are the bridge's codes of the frame
+    # before, or a few frames back when the host was slow to schedule the bridge.
+    lag = [next((j for j in range(1, 11) if (d["fw_sp1"][k], d["fw_sp2"][k]) == (d["code1"][k - j], d["code2"][k - j])),
+                None) for k in range(10, len(d["seq"]))]
+    assert None not in lag and np.mean([j == 1 for j in lag]) > 0.5, lag
+    # VENTED from boot until the first command lands (a frame or a few in), then never: the command
+    # watchdog did not fire during the run
+    vented_rows = np.flatnonzero(d["fw_flags"] & FLAG_VENTED)
+    assert vented_rows[0] == 0 and np.array_equal(vented_rows, np.arange(vented_rows.size)) and vented_rows.size <= 10
+    assert after and (after[0].sp1, after[0].sp2) == (0, 0), after[:3]
+    vented = next(m for m in after if m.flags & FLAG_VENTED)
+    assert all(not m.flags & FLAG_VENTED for m in after if m.t_us < vented.t_us)

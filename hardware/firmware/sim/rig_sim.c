@@ -1,6 +1,6 @@
 /* Firmware-in-the-loop harness: runs the real rig firmware ELF on simavr's ATmega328P.
  *
- *   rig_sim [--adc MV0,MV1,MV2,MV3,MV4] [--ms N] [--linger MS] [--hang-at MS] rig_firmware.elf
+ *   rig_sim [--adc MV0,MV1,MV2,MV3,MV4] [--ms N] [--linger MS] [--hang-at MS] [--realtime] rig_firmware.elf
  *
  * UART0 is bridged to stdin/stdout as raw bytes, so anything that speaks hardware/PROTOCOL.md over a byte
  * stream (tests/test_rig_firmware_sim.py with mpajax.rig.protocol) can talk to the unmodified binary. A0..A4
@@ -8,6 +8,10 @@
  * stdin once every byte read has been handed to the UART (plus --linger MS of simulated time). Simulated
  * time is decoupled from the wall clock: the firmware's micros() follows CPU cycles, so timing assertions
  * hold however fast or slow the host is. A summary goes to stderr at the end.
+ *
+ * --realtime holds simulated time back to the wall clock (it never runs ahead), so that a program with
+ * wall-clock timeouts, such as `mpajax rig` on a pseudo-terminal given to the harness as stdin/stdout, sees the
+ * firmware at its real pace.
  *
  * --hang-at MS models a firmware hang: at MS ms of simulated time the CPU is sent into a jump-to-self placed
  * past the end of the program (interrupts stay as they were, so the ISRs still run but loop() and its
@@ -19,6 +23,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 #include <unistd.h>
 
 #include <avr_adc.h>
@@ -97,7 +102,7 @@ static void poll_stdin(void) {
 
 static void usage(void) {
     fprintf(stderr, "usage: rig_sim [--adc MV0,MV1,MV2,MV3,MV4] [--ms N] [--linger MS] [--hang-at MS] "
-                    "rig_firmware.elf\n");
+                    "[--realtime] rig_firmware.elf\n");
     exit(2);
 }
 
@@ -105,6 +110,7 @@ int main(int argc, char **argv) {
     unsigned mv[N_ADC] = {0};
     double run_ms = -1, linger_ms = 0, hang_ms = -1;
     const char *elf = NULL;
+    int realtime = 0;
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--adc") && i + 1 < argc) {
             char *s = argv[++i];
@@ -119,6 +125,8 @@ int main(int argc, char **argv) {
             run_ms = atof(argv[++i]);
         } else if (!strcmp(argv[i], "--linger") && i + 1 < argc) {
             linger_ms = atof(argv[++i]);
+        } else if (!strcmp(argv[i], "--realtime")) {
+            realtime = 1;
         } else if (!strcmp(argv[i], "--hang-at") && i + 1 < argc) {
             hang_ms = atof(argv[++i]);
         } else if (argv[i][0] != '-' && !elf) {
@@ -167,6 +175,8 @@ int main(int argc, char **argv) {
     if (hang_ms >= 0 && fw.flashsize > hang_pc) return fprintf(stderr, "rig_sim: no room for --hang-at\n"), 1;
     avr_cycle_count_t hang_at = hang_ms >= 0 ? (avr_cycle_count_t)(hang_ms * (F_CPU / 1000u)) : (avr_cycle_count_t)-1;
     int hung = 0;
+    struct timespec t0;
+    clock_gettime(CLOCK_MONOTONIC, &t0);
     int state = cpu_Running, ended_at_eof = 0;
     while (avr->cycle < end) {
         state = avr_run(avr);
@@ -183,6 +193,13 @@ int main(int argc, char **argv) {
         if (avr->cycle < next_io) continue;
         next_io = avr->cycle + io_cycles;
         flush_out();
+        if (realtime) {
+            struct timespec now;
+            clock_gettime(CLOCK_MONOTONIC, &now);
+            double wall_us = (now.tv_sec - t0.tv_sec) * 1e6 + (now.tv_nsec - t0.tv_nsec) / 1e3;
+            double ahead_us = avr->cycle / (F_CPU / 1e6) - wall_us;
+            if (ahead_us > 0) usleep((useconds_t)ahead_us);
+        }
         poll_stdin();
         feed_uart();
         if (in_eof && in_head == in_len && !ended_at_eof) {
