@@ -251,6 +251,41 @@ def test_a_burst_of_commands_arrives_without_a_lost_byte(rig):
     assert all((m.sp1, m.sp2) == (m.ack - 1000, 2023 - m.ack) for _, m in _sensors(r.frames) if m.ack)
 
 
+def _timer1_reports(log):
+    """(ms, registers) of each `rig_sim: timer1` line."""
+    out = []
+    for line in log.splitlines():
+        if line.startswith("rig_sim: timer1 "):
+            head, regs = line[len("rig_sim: timer1 "):].split(": ", 1)
+            f = regs.split()
+            out.append((float(head), {f[i]: int(f[i + 1], 0) for i in range(0, len(f), 2)}))
+    return out
+
+
+def test_set_points_drive_timer1_pwm_as_wiring_md_says(sim):
+    """The PWM behind the regulators' 0-5 V (hardware/WIRING.md): Timer1 in mode 3 (10-bit phase-correct,
+    TOP 1023), non-inverting on OC1A (D9) and OC1B (D10), no prescaler, both pins outputs, OCR1x = the
+    set-points. simavr does not drive the OC1x pins in this mode, so the registers are read, and the waveform
+    follows from the datasheet: duty OCR1x / 1023 at 16 MHz / (2 x 1023) = 7.82 kHz, WIRING.md's 7.8 kHz."""
+    harness, elf = sim
+    script = encode(Command(300, 700, 1), 0) + b"\x00" * 1200 + encode(Command(1023, 0, 2), 1)  # 2nd at ~105 ms
+    out = subprocess.run([str(harness), "--adc", ",".join(map(str, ADC_MV)), "--timer1", "--linger", "450",
+                          str(elf)], input=script, capture_output=True, timeout=60)
+    assert out.returncode == 0, out.stderr.decode()
+    reports = _timer1_reports(out.stderr.decode())
+    assert [ms for ms, _ in reports] == [100.0, 200.0, 300.0, 400.0, 500.0]  # linger: 450 ms after the input
+    for _, r in reports:
+        wgm = (r["TCCR1B"] >> 3 & 3) << 2 | r["TCCR1A"] & 3
+        assert wgm == 3, f"Timer1 mode {wgm}, not 3 (phase-correct 10 bit)"
+        assert (r["TCCR1A"] >> 6, r["TCCR1A"] >> 4 & 3) == (2, 2), "OC1A/OC1B not non-inverting"
+        assert r["TCCR1B"] & 7 == 1, "Timer1 prescaler is not 1"
+        assert r["DDRB"] & 0b110 == 0b110, "D9/D10 (PB1/PB2) are not outputs"
+    assert 16e6 / (2 * 1023) == pytest.approx(7.8e3, rel=3e-3)
+    # 100 ms: the first command; 200 and 300 ms: the second (1023 = constant high); 400 ms: vented by the
+    # command watchdog 200 ms after it (constant low)
+    assert [(r["OCR1A"], r["OCR1B"]) for _, r in reports] == [(300, 700), (1023, 0), (1023, 0), (0, 0), (0, 0)]
+
+
 def test_a_hung_loop_is_reset_by_the_hardware_watchdog_and_boots_vented(sim):
     """--hang-at sends the CPU into a jump-to-self 150 ms in, with set-points (400, 600) applied (the 200 ms
     command watchdog has not vented yet). The AVR watchdog (WDTO_250MS: 256 ms on its 128 kHz clock) must

@@ -1,6 +1,7 @@
 /* Firmware-in-the-loop harness: runs the real rig firmware ELF on simavr's ATmega328P.
  *
- *   rig_sim [--adc MV0,MV1,MV2,MV3,MV4] [--ms N] [--linger MS] [--hang-at MS] [--realtime] rig_firmware.elf
+ *   rig_sim [--adc MV0,MV1,MV2,MV3,MV4] [--ms N] [--linger MS] [--hang-at MS] [--realtime] [--timer1]
+ *           rig_firmware.elf
  *
  * UART0 is bridged to stdin/stdout as raw bytes, so anything that speaks hardware/PROTOCOL.md over a byte
  * stream (tests/test_rig_firmware_sim.py with mpajax.rig.protocol) can talk to the unmodified binary. A0..A4
@@ -12,6 +13,11 @@
  * --realtime holds simulated time back to the wall clock (it never runs ahead), so that a program with
  * wall-clock timeouts, such as `mpajax rig` on a pseudo-terminal given to the harness as stdin/stdout, sees the
  * firmware at its real pace.
+ *
+ * --timer1 writes, every 100 ms of simulated time, the registers that make the set-point PWM on D9 (OC1A) and
+ * D10 (OC1B) as the firmware left them: "rig_sim: timer1 <ms>: TCCR1A <hex> TCCR1B <hex> DDRB <hex> OCR1A <n>
+ * OCR1B <n>". simavr 1.6 does not drive the OC1x pins in phase-correct PWM (no pin edges were seen), so the
+ * waveform follows from these registers and the datasheet, not from the pins.
  *
  * --hang-at MS models a firmware hang: at MS ms of simulated time the CPU is sent into a jump-to-self placed
  * past the end of the program (interrupts stay as they were, so the ISRs still run but loop() and its
@@ -110,7 +116,7 @@ int main(int argc, char **argv) {
     unsigned mv[N_ADC] = {0};
     double run_ms = -1, linger_ms = 0, hang_ms = -1;
     const char *elf = NULL;
-    int realtime = 0;
+    int realtime = 0, timer1 = 0;
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--adc") && i + 1 < argc) {
             char *s = argv[++i];
@@ -125,6 +131,8 @@ int main(int argc, char **argv) {
             run_ms = atof(argv[++i]);
         } else if (!strcmp(argv[i], "--linger") && i + 1 < argc) {
             linger_ms = atof(argv[++i]);
+        } else if (!strcmp(argv[i], "--timer1")) {
+            timer1 = 1;
         } else if (!strcmp(argv[i], "--realtime")) {
             realtime = 1;
         } else if (!strcmp(argv[i], "--hang-at") && i + 1 < argc) {
@@ -175,12 +183,21 @@ int main(int argc, char **argv) {
     if (hang_ms >= 0 && fw.flashsize > hang_pc) return fprintf(stderr, "rig_sim: no room for --hang-at\n"), 1;
     avr_cycle_count_t hang_at = hang_ms >= 0 ? (avr_cycle_count_t)(hang_ms * (F_CPU / 1000u)) : (avr_cycle_count_t)-1;
     int hung = 0;
+    const avr_cycle_count_t report_cycles = F_CPU / 10u; /* --timer1: every 100 ms */
+    avr_cycle_count_t next_report = report_cycles;
     struct timespec t0;
     clock_gettime(CLOCK_MONOTONIC, &t0);
     int state = cpu_Running, ended_at_eof = 0;
     while (avr->cycle < end) {
         state = avr_run(avr);
         if (state == cpu_Done || state == cpu_Crashed) break;
+        if (timer1 && avr->cycle >= next_report) {
+            next_report += report_cycles;
+            const uint8_t *d = avr->data; /* ATmega328P data-space addresses */
+            fprintf(stderr, "rig_sim: timer1 %.1f: TCCR1A 0x%02x TCCR1B 0x%02x DDRB 0x%02x OCR1A %u OCR1B %u\n",
+                    avr->cycle / (F_CPU / 1000.0), d[0x80], d[0x81], d[0x24], d[0x88] | d[0x89] << 8,
+                    d[0x8a] | d[0x8b] << 8);
+        }
         if (!hung && avr->cycle >= hang_at) {
             hung = 1;
             avr->flash[hang_pc] = 0xff, avr->flash[hang_pc + 1] = 0xcf; /* rjmp .-2 */
