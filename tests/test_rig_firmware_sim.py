@@ -319,28 +319,30 @@ def test_a_hung_loop_is_reset_by_the_hardware_watchdog_and_boots_vented(sim):
     assert all(abs(b - a - PERIOD) <= JITTER_US for a, b in zip(t, t[1:], strict=False))
 
 
-def test_the_bridge_runs_the_real_firmware_on_a_pty(sim, tmp_path):
-    """`mpajax rig` against the firmware binary instead of the virtual rig: the harness, paced to the wall
-    clock (--realtime), serves the pty the bridge opens. No plant: the sensors read fixed voltages, so this is
-    the protocol and timing path with the real firmware, and the controller sees constant inputs."""
+FW_ADC = (2700, 2600, 2500, 1000, 1000)  # ~96 N and ~54 N, theta ~0, both regulators at 0 MPa
+
+
+def _bridge_on_firmware(sim, tmp_path, duration, *harness_args, until=lambda msgs: False):
+    """`mpajax rig` (in-process) on a pty whose other end is the harness, paced to the wall clock. Returns
+    the bridge's exit code, its log, every message the firmware sent after the bridge let go (read until
+    ``until(messages)`` or 5 s), and the harness's stderr."""
     harness, elf = sim
-    adc = (2700, 2600, 2500, 1000, 1000)  # ~96 N and ~54 N, theta ~0, both regulators at 0 MPa
     master, slave, port = open_pty()
-    p = subprocess.Popen([str(harness), "--adc", ",".join(map(str, adc)), "--realtime", "--ms", "60000",
-                          "--linger", "50", str(elf)], stdin=master, stdout=master, stderr=subprocess.PIPE)
+    p = subprocess.Popen([str(harness), "--adc", ",".join(map(str, FW_ADC)), "--realtime", "--ms", "60000",
+                          "--linger", "50", *harness_args, str(elf)], stdin=master, stdout=master,
+                         stderr=subprocess.PIPE)
     os.close(master)
     try:
         log_path = tmp_path / "fw.csv"
         cfg_path = tmp_path / "rig.toml"  # a 0.5 s sensor watchdog, as in test_rig_e2e's exp16 run: on shared CI
         cfg_path.write_text("[timing]\nsensor_timeout = 0.5\n")  # cores 100 ms of wall time can pass unscheduled
-        assert main(["rig", "--port", port, "--preset", "exp16", "--duration", "2", "--log", str(log_path),
-                     "--config", str(cfg_path), "--quiet"]) == 0
-        # What the firmware does after the bridge let go: zero set-points, vented 200 ms after the last command.
+        rc = main(["rig", "--port", port, "--preset", "exp16", "--duration", str(duration), "--log", str(log_path),
+                   "--config", str(cfg_path), "--quiet"])
         dec, after = Decoder(), []
         deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and not any(m.flags & FLAG_VENTED for m in after):
+        while time.monotonic() < deadline and not until(after):
             if select.select([slave], [], [], 0.5)[0]:
-                after += [m for _, m in dec.feed(os.read(slave, 4096)) if isinstance(m, Sensor)]
+                after += [m for _, m in dec.feed(os.read(slave, 4096))]
     finally:
         os.close(slave)  # the harness reads EOF (EIO) on its master and stops after --linger
         try:
@@ -349,7 +351,17 @@ def test_the_bridge_runs_the_real_firmware_on_a_pty(sim, tmp_path):
             p.kill()
             _, err = p.communicate()
     assert p.returncode == 0, err.decode()[-2000:]
-    log = load_log(log_path)
+    return rc, load_log(log_path), after, err.decode()
+
+
+def test_the_bridge_runs_the_real_firmware_on_a_pty(sim, tmp_path):
+    """`mpajax rig` against the firmware binary instead of the virtual rig: the harness, paced to the wall
+    clock (--realtime), serves the pty the bridge opens. No plant: the sensors read fixed voltages, so this is
+    the protocol and timing path with the real firmware, and the controller sees constant inputs."""
+    rc, log, after, _ = _bridge_on_firmware(sim, tmp_path, 2, until=lambda msgs: any(
+        isinstance(m, Sensor) and m.flags & FLAG_VENTED for m in msgs))
+    assert rc == 0
+    after = [m for m in after if isinstance(m, Sensor)]
     d = log.data
     assert log.complete and log.end["reason"] == "completed" and log.meta["hello"]["fw_version"] == 0x0100
     assert 200 <= len(d["seq"]) <= 202 and d["t"][-1] >= 2.0
@@ -360,7 +372,7 @@ def test_the_bridge_runs_the_real_firmware_on_a_pty(sim, tmp_path):
     print(f"frame times against the 10 ms schedule: {late_us.min():+.0f} .. {late_us.max():+.0f} us")
     assert np.all(np.abs(late_us) <= 500)
     cfg = make_config()
-    counts = [4 * (mv * 1023 // 5000) for mv in adc]  # simavr's conversion (docs/rig.md)
+    counts = [4 * (mv * 1023 // 5000) for mv in FW_ADC]  # simavr's conversion (docs/rig.md)
     np.testing.assert_array_equal(d["lc1"], counts[0])
     np.testing.assert_array_equal(d["pot"], counts[2])
     assert d["f1"][0] == pytest.approx(cfg.tension(1, counts[0])) and d["theta"][0] == pytest.approx(
@@ -379,3 +391,26 @@ def test_the_bridge_runs_the_real_firmware_on_a_pty(sim, tmp_path):
     assert after and (after[0].sp1, after[0].sp2) == (0, 0), after[:3]
     vented = next(m for m in after if m.flags & FLAG_VENTED)
     assert all(not m.flags & FLAG_VENTED for m in after if m.t_us < vented.t_us)
+
+
+def test_a_firmware_hang_mid_run_ends_the_run_and_the_watchdog_zeroes_the_valves(sim, tmp_path):
+    """Both safety layers against the real binary: the firmware hangs 5 s in (simulated = wall time here)
+    while the bridge is commanding pressure. The AVR watchdog resets it 256 ms later, to 0 V on both
+    set-points; the bridge ends the run as a fault, on the restart's BOOT flag or on the silence (0.5 s
+    here), and commands zero. No frame after the bridge let go shows a non-zero set-point."""
+    rc, log, after, err = _bridge_on_firmware(sim, tmp_path, 30, "--hang-at", "5000", until=lambda msgs: sum(
+        isinstance(m, Sensor) for m in msgs) >= 30)
+    hang, reset = (float(err.split(f"rig_sim: {w} at ", 1)[1].split(" ms", 1)[0]) for w in ("hang", "reset"))
+    assert 250.0 <= reset - hang <= 260.0, err
+    assert rc == 1 and log.complete and log.end["reason"] == "fault", log.end
+    fault = next(e for e in log.events if e["kind"] == "fault")["message"]
+    print(f"bridge fault: {fault}")
+    assert "restarted" in fault or "no sensor frame" in fault, fault
+    d = log.data
+    pre = d["t_us"] < hang * 1000  # the firmware's clock: rows from before the hang (a BOOT row may follow)
+    assert pre.sum() >= 50 and np.all(pre[:-1])  # the bridge ran until the hang; at most one row after it
+    assert d["fw_sp1"][pre].max() > 0  # pressure was commanded when the firmware hung
+    if not pre[-1]:
+        assert d["fw_flags"][-1] & FLAG_BOOT and (d["fw_sp1"][-1], d["fw_sp2"][-1]) == (0, 0)
+    sensors = [m for m in after if isinstance(m, Sensor)]
+    assert len(sensors) >= 30 and all((m.sp1, m.sp2) == (0, 0) for m in sensors)
