@@ -121,8 +121,10 @@ def test_identify_virtual_rig_log(tmp_path, capsys, model, rig_logs):
     fit = res["fit"]
     truth = S_TRUE if model == "linear" else {"braid_angle": float(TRUE.braid_angle), "C1": float(TRUE.C1),
                                                "C2": float(TRUE.C2)}
+    # Over fresh logs the fits scatter up to 1.45x their reported errors (C1/C2; 12 seeds per model,
+    # docs/identify.md): 4 errors, 2.8 of the measured scatter, so a fresh log's pty timing rarely fails it
     for name, val in truth.items():
-        assert abs(fit["values"][name] - val) < 3 * fit["stderr"][name], (name, fit["values"][name], val)
+        assert abs(fit["values"][name] - val) < 4 * fit["stderr"][name], (name, fit["values"][name], val)
     # gamma: errors in the regressors (theta' differenced from a noisy, quantised angle) attenuate it by
     # 1-2 % and make its standard error ~1.4x too small (docs/identify.md): 3 errors plus 3 % of gamma
     g, se = fit["values"]["gamma"], fit["stderr"]["gamma"]
