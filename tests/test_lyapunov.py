@@ -7,6 +7,7 @@ and the 51 x 51 stability map (docs/stability.md); each is hard-coded with the r
 
 from __future__ import annotations
 
+import io
 import math
 
 import equinox as eqx
@@ -124,3 +125,46 @@ def test_grid_equals_cells_and_failure_is_data():
     assert int(g.result[1, 1]) != 0 and float(g.t_end[1, 1]) < 10.0
     with pytest.raises(ValueError, match="multiples of renorm"):
         ly.lyapunov(Params(), t_transient=70.2)
+
+
+def _lyapunov_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "lyapunov.py"
+    spec = importlib.util.spec_from_file_location("lyapunov_script", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_map_resumes_from_finished_blocks(tmp_path):
+    """experiments/lyapunov.py keeps each finished row block: a run stopped after the first block, rerun,
+    computes only the rest and gives the uninterrupted run's arrays; another map refuses the same store."""
+    script = _lyapunov_script()
+    kw = {"n": 3, "chunks": 3, "t_transient": 2.0, "t_total": 4.0}
+    whole = script.compute(**kw, stream=io.StringIO())
+
+    class Stop(Exception):
+        pass
+
+    class StopAfterFirstBlock:  # the progress line follows each computed block: stop there, like a kill
+        def write(self, s):
+            if s.startswith("lyapunov:"):
+                raise Stop
+
+        def flush(self):
+            pass
+
+    store = tmp_path / "lyapunov.chunks"
+    with pytest.raises(Stop):
+        script.compute(**kw, store=store, stream=StopAfterFirstBlock())
+    assert [p.name for p in sorted(store.glob("rows_*.npz"))] == ["rows_00000.npz"]
+    out = io.StringIO()
+    resumed = script.compute(**kw, store=store, stream=out)
+    progress = out.getvalue().splitlines()
+    assert len(progress) == 2 and progress[0].startswith("lyapunov: 6/9 cells")  # block 1 was loaded
+    for k in script.PART_FIELDS:
+        np.testing.assert_array_equal(resumed[k], whole[k])
+    with pytest.raises(SystemExit, match="holds a different map"):
+        script.compute(**(kw | {"t_total": 6.0}), store=store, stream=io.StringIO())
