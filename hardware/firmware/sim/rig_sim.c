@@ -108,7 +108,7 @@ static void poll_stdin(void) {
 
 static void usage(void) {
     fprintf(stderr, "usage: rig_sim [--adc MV0,MV1,MV2,MV3,MV4] [--ms N] [--linger MS] [--hang-at MS] "
-                    "[--realtime] rig_firmware.elf\n");
+                    "[--realtime] [--timer1] rig_firmware.elf\n");
     exit(2);
 }
 
