@@ -286,6 +286,12 @@ def test_set_points_drive_timer1_pwm_as_wiring_md_says(sim):
     assert [(r["OCR1A"], r["OCR1B"]) for _, r in reports] == [(300, 700), (1023, 0), (1023, 0), (0, 0), (0, 0)]
 
 
+def _hang_and_reset(log):
+    """The simulated ms of the harness's --hang-at and of the reset that ended it, from its stderr."""
+    assert "rig_sim: reset at" in log, "the hardware watchdog never reset the hung CPU:\n" + log
+    return tuple(float(log.split(f"rig_sim: {w} at ", 1)[1].split(" ms", 1)[0]) for w in ("hang", "reset"))
+
+
 def test_a_hung_loop_is_reset_by_the_hardware_watchdog_and_boots_vented(sim):
     """--hang-at sends the CPU into a jump-to-self 150 ms in, with set-points (400, 600) applied (the 200 ms
     command watchdog has not vented yet). The AVR watchdog (WDTO_250MS: 256 ms on its 128 kHz clock) must
@@ -296,8 +302,7 @@ def test_a_hung_loop_is_reset_by_the_hardware_watchdog_and_boots_vented(sim):
                           "150", str(elf)], input=encode(Command(400, 600, 31), 0), capture_output=True, timeout=60)
     assert out.returncode == 0, out.stderr.decode()
     log = out.stderr.decode()
-    assert "rig_sim: reset at" in log, "the hardware watchdog never reset the hung CPU:\n" + log
-    hang, reset = (float(log.split(f"rig_sim: {w} at ", 1)[1].split(" ms", 1)[0]) for w in ("hang", "reset"))
+    hang, reset = _hang_and_reset(log)
     assert 250.0 <= reset - hang <= 260.0, log
     dec = Decoder()
     frames = dec.feed(out.stdout)
@@ -400,7 +405,7 @@ def test_a_firmware_hang_mid_run_ends_the_run_and_the_watchdog_zeroes_the_valves
     here), and commands zero. No frame after the bridge let go shows a non-zero set-point."""
     rc, log, after, err = _bridge_on_firmware(sim, tmp_path, 30, "--hang-at", "5000", until=lambda msgs: sum(
         isinstance(m, Sensor) for m in msgs) >= 30)
-    hang, reset = (float(err.split(f"rig_sim: {w} at ", 1)[1].split(" ms", 1)[0]) for w in ("hang", "reset"))
+    hang, reset = _hang_and_reset(err)
     assert 250.0 <= reset - hang <= 260.0, err
     assert rc == 1 and log.complete and log.end["reason"] == "fault", log.end
     fault = next(e for e in log.events if e["kind"] == "fault")["message"]
