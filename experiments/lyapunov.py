@@ -63,18 +63,7 @@ def parse(argv):
 
 
 PART_FIELDS = ("lle", "lle_mean", "spread", "result", "divergence", "num_steps")
-
-
-def _parts_store(store: Path, spec: dict) -> Path:
-    """``store`` made (or found) for ``spec``: a folder of finished row blocks beside the spec they belong to."""
-    store.mkdir(parents=True, exist_ok=True)
-    key = store / "spec.json"
-    text = json.dumps(spec, sort_keys=True)
-    if key.exists() and key.read_text() != text:
-        raise SystemExit(f"lyapunov: {store} holds a different map (grid, phi0, settings or parameters differ): "
-                         "remove it or use another --out-dir")
-    key.write_text(text)
-    return store
+_PART_DTYPES = {"result": np.int16, "divergence": np.int8, "num_steps": np.int64}
 
 
 def compute(n: int = 51, phi0: float = math.pi / 2, *, chunks: int = 8, stream=sys.stderr, store: Path | None = None,
@@ -82,43 +71,46 @@ def compute(n: int = 51, phi0: float = math.pi / 2, *, chunks: int = 8, stream=s
     """LLE over omega in [-2pi, 2pi] x sigma in [-0.2, 0.2], ``n`` points each, from ``phi0``.
 
     The grid runs as ``chunks`` compiled calls of equal row blocks (one compile; the last block padded),
-    printing cells done, rate and ETA after each. With ``store`` (a folder), each finished block is saved
-    there at once and a rerun with the same settings loads it instead of recomputing: a killed run loses
-    at most the block in flight. Keywords go to ``lyapunov`` (t_transient, t_total, ...).
+    printing cells done, rate and ETA after each. With ``store`` (a folder; the sweep's chunk store), each
+    finished block is saved there at once and a rerun with the same settings loads it instead of
+    recomputing: a killed run loses at most the block in flight. Keywords go to ``lyapunov``
+    (t_transient, t_total, ...).
     """
     import jax
 
     import mpajax
     from mpajax import _lyapunov as ly
-    from mpajax._io import atomic_path
+    from mpajax._sweep import _Store
 
     omega = np.linspace(-2 * np.pi, 2 * np.pi, n)
     sigma = np.linspace(-0.2, 0.2, n)
     kw = {k: v for k, v in kw.items() if v is not None}
     rows = max(1, math.ceil(n / max(1, min(chunks, n))))
-    if store is not None:
-        store = _parts_store(Path(store), {"n": n, "phi0": float(phi0), "rows": rows, "kw": kw,
-                                           "params": mpajax.Params().to_dict()})
-    parts, t0, computed = [], time.time(), 0
+    spec = {"n": n, "phi0": float(phi0), "rows": rows, "kw": kw, "params": mpajax.Params().to_dict()}
+    st = None if store is None else _Store(Path(store), json.dumps(spec, sort_keys=True), n * n, {},
+                                           keys=PART_FIELDS, dtypes=_PART_DTYPES, what="Lyapunov map")
+    done_cells = np.zeros(n * n, bool) if st is None else st.done_mask()
+    parts, t0, computed = {}, time.time(), 0
     for start in range(0, n, rows):
         om = omega[start:start + rows]
-        path = None if store is None else store / f"rows_{start:05d}.npz"
-        if path is not None and path.exists():
-            with np.load(path) as z:
-                parts.append({k: z[k] for k in PART_FIELDS})
+        index = np.arange(start * n, (start + om.size) * n)
+        if done_cells[index].all():
             continue
         pad = np.concatenate([om, np.full(rows - om.size, om[-1])])  # same shape: no recompile
         r = jax.device_get(ly.lyapunov_grid(pad, sigma, phi0, **kw))
-        parts.append({k: np.asarray(getattr(r, k))[:om.size] for k in PART_FIELDS})
-        if path is not None:
-            with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-                np.savez(fh, **parts[-1])
+        parts[start] = {k: np.asarray(getattr(r, k))[:om.size].astype(_PART_DTYPES.get(k, np.float64))
+                        for k in PART_FIELDS}
+        if st is not None:
+            st.write(index, {k: v.reshape(-1) for k, v in parts[start].items()})
         computed += om.size * n
         done, el = (start + om.size) * n, time.time() - t0
         rate = computed / el
         print(f"lyapunov: {done}/{n * n} cells ({100 * done / (n * n):.0f}%), {rate:.2f} cells/s (incl. compile), "
               f"ETA {(n * n - done) / rate:.0f} s", file=stream, flush=True)
-    r = {k: np.concatenate([p[k] for p in parts], 0) for k in PART_FIELDS}
+    if st is not None:
+        r = {k: v.reshape(n, n) for k, v in st.gather().items()}
+    else:
+        r = {k: np.concatenate([parts[s][k] for s in sorted(parts)], 0) for k in PART_FIELDS}
     return {"omega": omega, "sigma": sigma, "phi0": float(phi0), **r, "seconds": time.time() - t0,
             "t_transient": float(kw.get("t_transient", ly.T_TRANSIENT)),
             "t_total": float(kw.get("t_total", ly.T_TOTAL))}
@@ -237,8 +229,12 @@ def main(argv=None) -> int:
     args = parse(argv)
     import mpajax  # noqa: F401  (float64)
 
-    res = compute(args.n, args.phi0, chunks=args.chunks, t_transient=args.t_transient, t_total=args.t_total,
-                  store=args.out_dir / "lyapunov.chunks")
+    try:
+        res = compute(args.n, args.phi0, chunks=args.chunks, t_transient=args.t_transient, t_total=args.t_total,
+                      store=args.out_dir / "lyapunov.chunks")
+    except ValueError as e:  # a store left by another map
+        print(f"lyapunov: error: {e}", file=sys.stderr)
+        return 2
     layer = load_layer(args.sweep, args.phi0) if args.sweep is not None else None
     if args.sweep is not None and layer is None:
         print(f"{args.sweep}: no layer at phi0 = {args.phi0:g}; no outlines", file=sys.stderr)

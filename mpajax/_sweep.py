@@ -223,28 +223,35 @@ def sweep_key(cells: dict, base: Params, settings: dict) -> str:
 
 
 class _Store:
-    """Directory of chunk files ``c<first>-<last>.npz`` (cell indices + metrics) and a manifest."""
+    """Directory of chunk files ``c<first>-<last>.npz`` (cell indices + per-cell arrays) and a manifest.
 
-    def __init__(self, path: Path, key: str, n_cells: int, meta: dict):
+    ``keys`` are the per-cell arrays (the sweep's metrics unless given), ``dtypes`` those not float64;
+    ``what`` names the computation in the error for a store made by another one.
+    """
+
+    def __init__(self, path: Path, key: str, n_cells: int, meta: dict, *, keys=METRIC_KEYS, dtypes=None,
+                 what: str = "sweep"):
         self.path = Path(path)
         self.path.mkdir(parents=True, exist_ok=True)
         man = self.path / "manifest.json"
         if man.exists():
             old = json.loads(man.read_text())
             if old.get("key") != key:
-                raise ValueError(f"{self.path} holds a different sweep (grid, parameters or solver settings "
+                raise ValueError(f"{self.path} holds a different {what} (grid, parameters or solver settings "
                                  f"differ): remove it or write elsewhere")
         else:
             with atomic_path(man) as tmp:
                 Path(tmp).write_text(json.dumps({"key": key, "n_cells": n_cells, **meta}, indent=1))
         self.n_cells = n_cells
+        self.keys = tuple(keys)
+        self.dtypes = _INT_KEYS if dtypes is None else dtypes
 
     def _chunks(self):
         """Readable chunk files; a torn or foreign file is skipped and its cells are recomputed."""
         for f in sorted(self.path.glob("c*.npz")):
             try:
                 with np.load(f, allow_pickle=False) as z:
-                    data = {k: z[k] for k in ("index", *METRIC_KEYS)}
+                    data = {k: z[k] for k in ("index", *self.keys)}
             except Exception:  # noqa: BLE001 - any unreadable file means "not done"
                 continue
             yield data
@@ -260,9 +267,9 @@ class _Store:
             np.savez(fh, index=index, **out)
 
     def gather(self) -> dict:
-        res = {k: np.zeros(self.n_cells, _INT_KEYS.get(k, np.float64)) for k in METRIC_KEYS}
+        res = {k: np.zeros(self.n_cells, self.dtypes.get(k, np.float64)) for k in self.keys}
         for z in self._chunks():
-            for k in METRIC_KEYS:
+            for k in self.keys:
                 res[k][z["index"]] = z[k]
         return res
 

@@ -159,12 +159,12 @@ def test_map_resumes_from_finished_blocks(tmp_path):
     store = tmp_path / "lyapunov.chunks"
     with pytest.raises(Stop):
         script.compute(**kw, store=store, stream=StopAfterFirstBlock())
-    assert [p.name for p in sorted(store.glob("rows_*.npz"))] == ["rows_00000.npz"]
+    assert [p.name for p in sorted(store.glob("c*.npz"))] == ["c000000000-000000002.npz"]  # cells 0-2: row 0
     out = io.StringIO()
     resumed = script.compute(**kw, store=store, stream=out)
     progress = out.getvalue().splitlines()
     assert len(progress) == 2 and progress[0].startswith("lyapunov: 6/9 cells")  # block 1 was loaded
     for k in script.PART_FIELDS:
         np.testing.assert_array_equal(resumed[k], whole[k])
-    with pytest.raises(SystemExit, match="holds a different map"):
+    with pytest.raises(ValueError, match="holds a different Lyapunov map"):
         script.compute(**(kw | {"t_total": 6.0}), store=store, stream=io.StringIO())
