@@ -7,11 +7,15 @@ and stability.png: (a) equilibrium / periodic x stable / unstable, (b) the trans
 (max Re eigenvalue, or max log|mu| / T), (c) max |transverse multiplier| of the orbits (log scale),
 and one panel per sweep layer found (mode map with the phi = 0 stability boundary drawn on it).
 A grid whose points are a subset of the sweep's (n = 51 on the 201 grid) is compared cell by cell.
+The grid runs in --chunks row blocks with a progress line after each; finished blocks are kept in
+OUT_DIR/stability.chunks, so a killed run, rerun with the same arguments, resumes from them.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -29,30 +33,67 @@ def parse(argv):
                                                               Path("results/fig10/fig10.npz"),
                                                               Path("results/fig10_n21/fig10.npz")],
                     help="sweep files to compare with (skipped when missing)")
+    ap.add_argument("--chunks", type=int, default=8, help="calls the grid is split into, for progress and resume")
     args = ap.parse_args(argv)
     if args.n < 2:
         ap.error("--n must be >= 2")
+    if args.chunks < 1:
+        ap.error("--chunks must be >= 1")
     return args
 
 
-def compute(n: int) -> dict:
+FIELDS = ("kind", "stable", "period", "rate", "multipliers", "result")
+_DTYPES = {"kind": np.int32, "stable": np.bool_, "multipliers": np.complex128, "result": np.int32}
+
+
+def compute(n: int, *, chunks: int = 8, stream=sys.stderr, store: Path | None = None) -> dict:
+    """The phi = 0 solution's stability over omega in [-2pi, 2pi] x sigma in [-0.2, 0.2], ``n`` points each.
+
+    The grid runs as ``chunks`` compiled calls of equal row blocks (one compile; the last block padded),
+    printing cells done, rate and ETA after each. With ``store`` (a folder; the sweep's chunk store), each
+    finished block is saved there at once and a rerun loads it instead of recomputing.
+    """
     import jax
 
+    import mpajax
     from mpajax import _stability as st
+    from mpajax._sweep import _Store
 
     omega = np.linspace(-2 * np.pi, 2 * np.pi, n)
     sigma = np.linspace(-0.2, 0.2, n)
-    t0 = time.time()
-    r = jax.block_until_ready(st.stability_grid(omega, sigma))
-    mult = np.asarray(r.multipliers)
-    periodic = np.asarray(r.kind) == 1
+    rows = max(1, math.ceil(n / max(1, min(chunks, n))))
+    spec = {"n": n, "rows": rows, "params": mpajax.Params().to_dict()}
+    store = None if store is None else _Store(Path(store), json.dumps(spec, sort_keys=True), n * n, {},
+                                              keys=FIELDS, dtypes=_DTYPES, what="stability map")
+    done_cells = np.zeros(n * n, bool) if store is None else store.done_mask()
+    parts, t0, computed = {}, time.time(), 0
+    for start in range(0, n, rows):
+        om = omega[start:start + rows]
+        index = np.arange(start * n, (start + om.size) * n)
+        if done_cells[index].all():
+            continue
+        pad = np.concatenate([om, np.full(rows - om.size, om[-1])])  # same shape: no recompile
+        r = jax.device_get(st.stability_grid(pad, sigma))
+        parts[start] = {k: np.asarray(getattr(r, k))[:om.size].astype(_DTYPES.get(k, np.float64)) for k in FIELDS}
+        if store is not None:
+            store.write(index, {k: v.reshape(index.size, *v.shape[2:]) for k, v in parts[start].items()})
+        computed += om.size * n
+        done, el = (start + om.size) * n, time.time() - t0
+        rate = computed / el
+        print(f"stability: {done}/{n * n} cells ({100 * done / (n * n):.0f}%), {rate:.2f} cells/s (incl. compile), "
+              f"ETA {(n * n - done) / rate:.0f} s", file=stream, flush=True)
+    if store is not None:
+        r = {k: v.reshape(n, n, *v.shape[1:]) for k, v in store.gather().items()}
+    else:
+        r = {k: np.concatenate([parts[s][k] for s in sorted(parts)], 0) for k in FIELDS}
+    mult = r["multipliers"]
+    periodic = r["kind"] == 1
     tr = mult[..., 1:]
-    res = {"omega": omega, "sigma": sigma, "kind": np.asarray(r.kind), "stable": np.asarray(r.stable),
-           "period": np.asarray(r.period), "rate": np.asarray(r.rate), "multipliers": mult,
+    res = {"omega": omega, "sigma": sigma, **r,
            "max_mu": np.where(periodic, np.abs(tr).max(-1), np.nan),
            "max_re": np.where(periodic, np.nan, tr.real.max(-1)),
            "trivial_err": np.where(periodic, np.abs(mult[..., 0] - 1.0), np.nan),
-           "result": np.asarray(r.result), "seconds": time.time() - t0}
+           "seconds": time.time() - t0}
     res["category"] = 2 * periodic + ~res["stable"]
     return res
 
@@ -136,7 +177,11 @@ def main(argv=None) -> int:
     args = parse(argv)
     import mpajax  # noqa: F401  (float64)
 
-    res = compute(args.n)
+    try:
+        res = compute(args.n, chunks=args.chunks, store=args.out_dir / "stability.chunks")
+    except ValueError as e:  # a store left by another map
+        print(f"stability: error: {e}", file=sys.stderr)
+        return 2
     lines = summarise(res)
     layers = {}
     for path in args.sweep:

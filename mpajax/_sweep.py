@@ -225,8 +225,9 @@ def sweep_key(cells: dict, base: Params, settings: dict) -> str:
 class _Store:
     """Directory of chunk files ``c<first>-<last>.npz`` (cell indices + per-cell arrays) and a manifest.
 
-    ``keys`` are the per-cell arrays (the sweep's metrics unless given), ``dtypes`` those not float64;
-    ``what`` names the computation in the error for a store made by another one.
+    ``keys`` are the per-cell arrays (the sweep's metrics unless given; a cell's entry may itself be an
+    array, e.g. its Floquet multipliers), ``dtypes`` those not float64; ``what`` names the computation in
+    the error for a store made by another one.
     """
 
     def __init__(self, path: Path, key: str, n_cells: int, meta: dict, *, keys=METRIC_KEYS, dtypes=None,
@@ -267,11 +268,13 @@ class _Store:
             np.savez(fh, index=index, **out)
 
     def gather(self) -> dict:
-        res = {k: np.zeros(self.n_cells, self.dtypes.get(k, np.float64)) for k in self.keys}
+        res = {}
         for z in self._chunks():
             for k in self.keys:
+                if k not in res:  # a cell's trailing shape is the chunks'
+                    res[k] = np.zeros((self.n_cells, *z[k].shape[1:]), self.dtypes.get(k, np.float64))
                 res[k][z["index"]] = z[k]
-        return res
+        return {k: res.get(k, np.zeros(self.n_cells, self.dtypes.get(k, np.float64))) for k in self.keys}
 
 
 def _progress(done, total, rate, stream, tag=""):

@@ -127,21 +127,10 @@ def test_grid_equals_cells_and_failure_is_data():
         ly.lyapunov(Params(), t_transient=70.2)
 
 
-def _lyapunov_script():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "experiments" / "lyapunov.py"
-    spec = importlib.util.spec_from_file_location("lyapunov_script", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_map_resumes_from_finished_blocks(tmp_path):
+def test_map_resumes_from_finished_blocks(tmp_path, experiment):
     """experiments/lyapunov.py keeps each finished row block: a run stopped after the first block, rerun,
     computes only the rest and gives the uninterrupted run's arrays; another map refuses the same store."""
-    script = _lyapunov_script()
+    script = experiment("lyapunov")
     kw = {"n": 3, "chunks": 3, "t_transient": 2.0, "t_total": 4.0}
     whole = script.compute(**kw, stream=io.StringIO())
 

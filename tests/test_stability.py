@@ -3,6 +3,7 @@ trivial multiplier, the period, and prediction vs direct simulation."""
 
 from __future__ import annotations
 
+import io
 import math
 
 import jax
@@ -180,3 +181,35 @@ def test_growth_rate_matches_simulation():
     phi = np.asarray(sol.phi)
     measured = phi[7:] / phi[6:-1]  # after the transient of the decaying pair (|mu| = 0.116)
     np.testing.assert_allclose(measured, np.abs(np.asarray(r.transverse)).max(), rtol=1e-4)  # measured 1e-5
+
+
+def test_map_resumes_from_finished_blocks(tmp_path, experiment):
+    """experiments/stability.py keeps each finished row block: a run stopped after the first block, rerun,
+    computes only the rest and gives the uninterrupted run's arrays; another map refuses the same store."""
+    script = experiment("stability")
+
+    class Stop(Exception):
+        pass
+
+    class StopAfterFirstBlock:  # the progress line follows each computed block: stop there, like a kill
+        def write(self, s):
+            if s.startswith("stability:"):
+                raise Stop
+
+        def flush(self):
+            pass
+
+    whole = script.compute(3, chunks=3, stream=io.StringIO())
+    store = tmp_path / "stability.chunks"
+    with pytest.raises(Stop):
+        script.compute(3, chunks=3, store=store, stream=StopAfterFirstBlock())
+    assert [p.name for p in sorted(store.glob("c*.npz"))] == ["c000000000-000000002.npz"]  # cells 0-2: row 0
+    out = io.StringIO()
+    resumed = script.compute(3, chunks=3, store=store, stream=out)
+    progress = out.getvalue().splitlines()
+    assert len(progress) == 2 and progress[0].startswith("stability: 6/9 cells")  # block 1 was loaded
+    for k in (*script.FIELDS, "max_mu", "max_re", "category"):
+        np.testing.assert_array_equal(resumed[k], whole[k])
+    assert resumed["multipliers"].shape == (3, 3, 4) and np.iscomplexobj(resumed["multipliers"])
+    with pytest.raises(ValueError, match="holds a different stability map"):
+        script.compute(3, chunks=1, store=store, stream=io.StringIO())
