@@ -17,7 +17,6 @@ resumes from the blocks it had finished.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -71,46 +70,20 @@ def compute(n: int = 51, phi0: float = math.pi / 2, *, chunks: int = 8, stream=s
     """LLE over omega in [-2pi, 2pi] x sigma in [-0.2, 0.2], ``n`` points each, from ``phi0``.
 
     The grid runs as ``chunks`` compiled calls of equal row blocks (one compile; the last block padded),
-    printing cells done, rate and ETA after each. With ``store`` (a folder; the sweep's chunk store), each
-    finished block is saved there at once and a rerun with the same settings loads it instead of
-    recomputing: a killed run loses at most the block in flight. Keywords go to ``lyapunov``
-    (t_transient, t_total, ...).
+    printing cells done, rate and ETA after each; with ``store`` (a folder) a killed run resumes from the
+    blocks it finished (``mpajax._sweep.map_rows``). Keywords go to ``lyapunov`` (t_transient, t_total, ...).
     """
-    import jax
-
     import mpajax
     from mpajax import _lyapunov as ly
-    from mpajax._sweep import _Store
+    from mpajax._sweep import map_rows
 
     omega = np.linspace(-2 * np.pi, 2 * np.pi, n)
     sigma = np.linspace(-0.2, 0.2, n)
     kw = {k: v for k, v in kw.items() if v is not None}
-    rows = max(1, math.ceil(n / max(1, min(chunks, n))))
-    spec = {"n": n, "phi0": float(phi0), "rows": rows, "kw": kw, "params": mpajax.Params().to_dict()}
-    st = None if store is None else _Store(Path(store), json.dumps(spec, sort_keys=True), n * n, {},
-                                           keys=PART_FIELDS, dtypes=_PART_DTYPES, what="Lyapunov map")
-    done_cells = np.zeros(n * n, bool) if st is None else st.done_mask()
-    parts, t0, computed = {}, time.time(), 0
-    for start in range(0, n, rows):
-        om = omega[start:start + rows]
-        index = np.arange(start * n, (start + om.size) * n)
-        if done_cells[index].all():
-            continue
-        pad = np.concatenate([om, np.full(rows - om.size, om[-1])])  # same shape: no recompile
-        r = jax.device_get(ly.lyapunov_grid(pad, sigma, phi0, **kw))
-        parts[start] = {k: np.asarray(getattr(r, k))[:om.size].astype(_PART_DTYPES.get(k, np.float64))
-                        for k in PART_FIELDS}
-        if st is not None:
-            st.write(index, {k: v.reshape(-1) for k, v in parts[start].items()})
-        computed += om.size * n
-        done, el = (start + om.size) * n, time.time() - t0
-        rate = computed / el
-        print(f"lyapunov: {done}/{n * n} cells ({100 * done / (n * n):.0f}%), {rate:.2f} cells/s (incl. compile), "
-              f"ETA {(n * n - done) / rate:.0f} s", file=stream, flush=True)
-    if st is not None:
-        r = {k: v.reshape(n, n) for k, v in st.gather().items()}
-    else:
-        r = {k: np.concatenate([parts[s][k] for s in sorted(parts)], 0) for k in PART_FIELDS}
+    t0 = time.time()
+    r = map_rows(lambda om, sg: ly.lyapunov_grid(om, sg, phi0, **kw), omega, sigma, PART_FIELDS,
+                 dtypes=_PART_DTYPES, chunks=chunks, store=store, what="Lyapunov map", tag="lyapunov", stream=stream,
+                 spec={"phi0": float(phi0), "kw": kw, "params": mpajax.Params().to_dict()})
     return {"omega": omega, "sigma": sigma, "phi0": float(phi0), **r, "seconds": time.time() - t0,
             "t_transient": float(kw.get("t_transient", ly.T_TRANSIENT)),
             "t_total": float(kw.get("t_total", ly.T_TOTAL))}

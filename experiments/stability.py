@@ -14,8 +14,6 @@ OUT_DIR/stability.chunks, so a killed run, rerun with the same arguments, resume
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -50,42 +48,18 @@ def compute(n: int, *, chunks: int = 8, stream=sys.stderr, store: Path | None = 
     """The phi = 0 solution's stability over omega in [-2pi, 2pi] x sigma in [-0.2, 0.2], ``n`` points each.
 
     The grid runs as ``chunks`` compiled calls of equal row blocks (one compile; the last block padded),
-    printing cells done, rate and ETA after each. With ``store`` (a folder; the sweep's chunk store), each
-    finished block is saved there at once and a rerun loads it instead of recomputing.
+    printing cells done, rate and ETA after each; with ``store`` (a folder) a killed run resumes from the
+    blocks it finished (``mpajax._sweep.map_rows``).
     """
-    import jax
-
     import mpajax
     from mpajax import _stability as st
-    from mpajax._sweep import _Store
+    from mpajax._sweep import map_rows
 
     omega = np.linspace(-2 * np.pi, 2 * np.pi, n)
     sigma = np.linspace(-0.2, 0.2, n)
-    rows = max(1, math.ceil(n / max(1, min(chunks, n))))
-    spec = {"n": n, "rows": rows, "params": mpajax.Params().to_dict()}
-    store = None if store is None else _Store(Path(store), json.dumps(spec, sort_keys=True), n * n, {},
-                                              keys=FIELDS, dtypes=_DTYPES, what="stability map")
-    done_cells = np.zeros(n * n, bool) if store is None else store.done_mask()
-    parts, t0, computed = {}, time.time(), 0
-    for start in range(0, n, rows):
-        om = omega[start:start + rows]
-        index = np.arange(start * n, (start + om.size) * n)
-        if done_cells[index].all():
-            continue
-        pad = np.concatenate([om, np.full(rows - om.size, om[-1])])  # same shape: no recompile
-        r = jax.device_get(st.stability_grid(pad, sigma))
-        parts[start] = {k: np.asarray(getattr(r, k))[:om.size].astype(_DTYPES.get(k, np.float64)) for k in FIELDS}
-        if store is not None:
-            store.write(index, {k: v.reshape(index.size, *v.shape[2:]) for k, v in parts[start].items()})
-        computed += om.size * n
-        done, el = (start + om.size) * n, time.time() - t0
-        rate = computed / el
-        print(f"stability: {done}/{n * n} cells ({100 * done / (n * n):.0f}%), {rate:.2f} cells/s (incl. compile), "
-              f"ETA {(n * n - done) / rate:.0f} s", file=stream, flush=True)
-    if store is not None:
-        r = {k: v.reshape(n, n, *v.shape[1:]) for k, v in store.gather().items()}
-    else:
-        r = {k: np.concatenate([parts[s][k] for s in sorted(parts)], 0) for k in FIELDS}
+    t0 = time.time()
+    r = map_rows(st.stability_grid, omega, sigma, FIELDS, dtypes=_DTYPES, chunks=chunks, store=store,
+                 what="stability map", tag="stability", stream=stream, spec={"params": mpajax.Params().to_dict()})
     mult = r["multipliers"]
     periodic = r["kind"] == 1
     tr = mult[..., 1:]

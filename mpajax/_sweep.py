@@ -277,6 +277,45 @@ class _Store:
         return {k: res.get(k, np.zeros(self.n_cells, self.dtypes.get(k, np.float64))) for k in self.keys}
 
 
+def map_rows(grid_fn, omega, sigma, fields, *, dtypes=None, chunks: int = 8, store=None, spec: dict | None = None,
+             what: str = "map", tag: str = "map", stream=sys.stderr) -> dict:
+    """``grid_fn(omega_block, sigma)`` over all of ``omega`` in ``chunks`` equal row blocks (one compile; the
+    last block padded), with a progress line (cells done, rate, ETA) after each block.
+
+    ``grid_fn`` returns an object whose attributes ``fields`` are shaped (rows, len(sigma), ...) (e.g.
+    ``stability_grid``, ``lyapunov_grid``). With ``store`` (a folder), each finished block goes at once into
+    a chunk store keyed by ``spec`` (what the results depend on), and a rerun loads the blocks found there:
+    a killed run loses at most the block in flight. Returns {field: (len(omega), len(sigma), ...) array}.
+    """
+    omega, sigma = np.asarray(omega, float), np.asarray(sigma, float)
+    n_om, n_sg = omega.size, sigma.size
+    dtypes = {} if dtypes is None else dtypes
+    rows = max(1, math.ceil(n_om / max(1, min(chunks, n_om))))
+    key = json.dumps({**(spec or {}), "omega": omega.tolist(), "sigma": sigma.tolist(), "rows": rows},
+                     sort_keys=True)
+    st = None if store is None else _Store(Path(store), key, n_om * n_sg, {}, keys=fields, dtypes=dtypes, what=what)
+    done_cells = np.zeros(n_om * n_sg, bool) if st is None else st.done_mask()
+    parts, t0, computed, total = {}, time.time(), 0, n_om * n_sg
+    for start in range(0, n_om, rows):
+        om = omega[start:start + rows]
+        index = np.arange(start * n_sg, (start + om.size) * n_sg)
+        if done_cells[index].all():
+            continue
+        pad = np.concatenate([om, np.full(rows - om.size, om[-1])])  # same shape: no recompile
+        r = jax.device_get(grid_fn(pad, sigma))
+        parts[start] = {k: np.asarray(getattr(r, k))[:om.size].astype(dtypes.get(k, np.float64)) for k in fields}
+        if st is not None:
+            st.write(index, {k: v.reshape(index.size, *v.shape[2:]) for k, v in parts[start].items()})
+        computed += index.size
+        done = index[-1] + 1
+        rate = computed / (time.time() - t0)
+        print(f"{tag}: {done}/{total} cells ({100 * done / total:.0f}%), {rate:.2f} cells/s (incl. compile), "
+              f"ETA {(total - done) / rate:.0f} s", file=stream, flush=True)
+    if st is not None:
+        return {k: v.reshape(n_om, n_sg, *v.shape[1:]) for k, v in st.gather().items()}
+    return {k: np.concatenate([parts[s][k] for s in sorted(parts)], 0) for k in fields}
+
+
 def _progress(done, total, rate, stream, tag=""):
     eta = (total - done) / rate if rate > 0 else float("inf")
     eta_s = "?" if not math.isfinite(eta) else time.strftime("%H:%M:%S", time.gmtime(eta))
