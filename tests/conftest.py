@@ -22,3 +22,23 @@ def experiment():
         return mod
 
     return load
+
+
+class RunStopped(Exception):
+    """Raised by the ``stop_at_first_progress`` stream."""
+
+
+class _StopAtFirstProgress:
+    def write(self, s):
+        if s.strip():
+            raise RunStopped(s)
+
+    def flush(self):
+        pass
+
+
+@pytest.fixture
+def stop_at_first_progress():
+    """(stream, exception): a progress stream that raises at the first line it is given. Long runs print
+    progress after each finished (and saved) block, so this stops a run there, as a kill would."""
+    return _StopAtFirstProgress(), RunStopped

@@ -127,27 +127,16 @@ def test_grid_equals_cells_and_failure_is_data():
         ly.lyapunov(Params(), t_transient=70.2)
 
 
-def test_map_resumes_from_finished_blocks(tmp_path, experiment):
+def test_map_resumes_from_finished_blocks(tmp_path, experiment, stop_at_first_progress):
     """experiments/lyapunov.py keeps each finished row block: a run stopped after the first block, rerun,
     computes only the rest and gives the uninterrupted run's arrays; another map refuses the same store."""
     script = experiment("lyapunov")
     kw = {"n": 3, "chunks": 3, "t_transient": 2.0, "t_total": 4.0}
     whole = script.compute(**kw, stream=io.StringIO())
-
-    class Stop(Exception):
-        pass
-
-    class StopAfterFirstBlock:  # the progress line follows each computed block: stop there, like a kill
-        def write(self, s):
-            if s.startswith("lyapunov:"):
-                raise Stop
-
-        def flush(self):
-            pass
-
     store = tmp_path / "lyapunov.chunks"
-    with pytest.raises(Stop):
-        script.compute(**kw, store=store, stream=StopAfterFirstBlock())
+    stream, stopped = stop_at_first_progress
+    with pytest.raises(stopped):
+        script.compute(**kw, store=store, stream=stream)
     assert [p.name for p in sorted(store.glob("c*.npz"))] == ["c000000000-000000002.npz"]  # cells 0-2: row 0
     out = io.StringIO()
     resumed = script.compute(**kw, store=store, stream=out)

@@ -183,26 +183,15 @@ def test_growth_rate_matches_simulation():
     np.testing.assert_allclose(measured, np.abs(np.asarray(r.transverse)).max(), rtol=1e-4)  # measured 1e-5
 
 
-def test_map_resumes_from_finished_blocks(tmp_path, experiment):
+def test_map_resumes_from_finished_blocks(tmp_path, experiment, stop_at_first_progress):
     """experiments/stability.py keeps each finished row block: a run stopped after the first block, rerun,
     computes only the rest and gives the uninterrupted run's arrays; another map refuses the same store."""
     script = experiment("stability")
-
-    class Stop(Exception):
-        pass
-
-    class StopAfterFirstBlock:  # the progress line follows each computed block: stop there, like a kill
-        def write(self, s):
-            if s.startswith("stability:"):
-                raise Stop
-
-        def flush(self):
-            pass
-
     whole = script.compute(3, chunks=3, stream=io.StringIO())
     store = tmp_path / "stability.chunks"
-    with pytest.raises(Stop):
-        script.compute(3, chunks=3, store=store, stream=StopAfterFirstBlock())
+    stream, stopped = stop_at_first_progress
+    with pytest.raises(stopped):
+        script.compute(3, chunks=3, store=store, stream=stream)
     assert [p.name for p in sorted(store.glob("c*.npz"))] == ["c000000000-000000002.npz"]  # cells 0-2: row 0
     out = io.StringIO()
     resumed = script.compute(3, chunks=3, store=store, stream=out)
