@@ -280,7 +280,8 @@ class _Store:
 def map_rows(grid_fn, omega, sigma, fields, *, dtypes=None, chunks: int = 8, store=None, spec: dict | None = None,
              what: str = "map", tag: str = "map", stream=sys.stderr) -> dict:
     """``grid_fn(omega_block, sigma)`` over all of ``omega`` in ``chunks`` equal row blocks (one compile; the
-    last block padded), with a progress line (cells done, rate, ETA) after each block.
+    last block padded), with the sweep's progress line (cells done, rate including the compile, ETA) after
+    each block.
 
     ``grid_fn`` returns an object whose attributes ``fields`` are shaped (rows, len(sigma), ...) (e.g.
     ``stability_grid``, ``lyapunov_grid``). With ``store`` (a folder), each finished block goes at once into
@@ -303,23 +304,22 @@ def map_rows(grid_fn, omega, sigma, fields, *, dtypes=None, chunks: int = 8, sto
             continue
         pad = np.concatenate([om, np.full(rows - om.size, om[-1])])  # same shape: no recompile
         r = jax.device_get(grid_fn(pad, sigma))
-        parts[start] = {k: np.asarray(getattr(r, k))[:om.size].astype(dtypes.get(k, np.float64)) for k in fields}
-        if st is not None:
-            st.write(index, {k: v.reshape(index.size, *v.shape[2:]) for k, v in parts[start].items()})
+        out = {k: np.asarray(getattr(r, k))[:om.size].astype(dtypes.get(k, np.float64)) for k in fields}
+        if st is None:
+            parts[start] = out
+        else:  # kept on disk only: gathered from the store at the end
+            st.write(index, {k: v.reshape(index.size, *v.shape[2:]) for k, v in out.items()})
         computed += index.size
-        done = index[-1] + 1
-        rate = computed / (time.time() - t0)
-        print(f"{tag}: {done}/{total} cells ({100 * done / total:.0f}%), {rate:.2f} cells/s (incl. compile), "
-              f"ETA {(total - done) / rate:.0f} s", file=stream, flush=True)
+        _progress(int(index[-1]) + 1, total, computed / (time.time() - t0), stream, name=tag)
     if st is not None:
         return {k: v.reshape(n_om, n_sg, *v.shape[1:]) for k, v in st.gather().items()}
     return {k: np.concatenate([parts[s][k] for s in sorted(parts)], 0) for k in fields}
 
 
-def _progress(done, total, rate, stream, tag=""):
+def _progress(done, total, rate, stream, tag="", name="sweep"):
     eta = (total - done) / rate if rate > 0 else float("inf")
     eta_s = "?" if not math.isfinite(eta) else time.strftime("%H:%M:%S", time.gmtime(eta))
-    print(f"sweep: {tag}{done}/{total} cells ({100 * done / max(total, 1):.1f}%), {rate:.2f} cells/s, ETA {eta_s}",
+    print(f"{name}: {tag}{done}/{total} cells ({100 * done / max(total, 1):.1f}%), {rate:.2f} cells/s, ETA {eta_s}",
           file=stream, flush=True)
 
 
