@@ -68,4 +68,15 @@ from ._tension import linear_tension as linear_tension  # noqa: E402
 from ._tension import strain_energy_density as strain_energy_density  # noqa: E402
 from ._tension import tension as tension  # noqa: E402
 
-__version__ = "0.1.0"
+
+def _version() -> str:
+    # The version lives in pyproject.toml only; a source tree that was never installed has no metadata.
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("mpajax")
+    except PackageNotFoundError:
+        return "0+unknown"
+
+
+__version__: str = _version()

@@ -71,7 +71,7 @@ class Lyapunov(eqx.Module):
     num_steps: jax.Array  # accepted + rejected steps over all intervals
 
     @property
-    def ok(self):
+    def ok(self) -> jax.Array:
         return (self.result == 0) & (self.divergence == 0) & jnp.isfinite(self.lle)
 
 

@@ -6,6 +6,7 @@ functions give for the same samples.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 __all__ = ["window_metrics", "circular_mean", "oscillator_metrics"]
@@ -13,7 +14,7 @@ __all__ = ["window_metrics", "circular_mean", "oscillator_metrics"]
 TWO_PI = 2.0 * jnp.pi
 
 
-def circular_mean(phi, mask=None):
+def circular_mean(phi, mask=None) -> tuple[jax.Array, jax.Array]:
     """Circular mean in [0, 2 pi) and resultant length R in [0, 1] (R = 1: perfectly locked)."""
     mask = jnp.ones(jnp.shape(phi), bool) if mask is None else mask
     n = jnp.maximum(mask.sum(-1).astype(phi.dtype), 1.0)
@@ -23,7 +24,7 @@ def circular_mean(phi, mask=None):
     return jnp.mod(jnp.arctan2(s, c), TWO_PI), jnp.hypot(c, s)
 
 
-def window_metrics(t, y, window=(70.0, 80.0)):
+def window_metrics(t, y, window=(70.0, 80.0)) -> dict[str, jax.Array]:
     """Metrics of the samples with window[0] <= t <= window[1].
 
     phi_bar   circular mean of phi1 - phi2, [0, 2 pi) rad
@@ -73,7 +74,7 @@ STOP_SPEED = 1e-2  # rad/s: Eq. 9, |phi_i'| below this counts as stopped
 REST_SWING = 1e-3  # rad: pendulum swing below this counts as at rest
 
 
-def oscillator_metrics(t, y, params, window=(70.0, 80.0)):
+def oscillator_metrics(t, y, params, window=(70.0, 80.0)) -> dict[str, jax.Array]:
     """Oscillator-speed metrics of the window samples (paper Sec. 3.3, Figs. 8-9).
 
     The phase velocities w_i = phi_i' are Eq. 6 evaluated at the samples (the vector field, not a

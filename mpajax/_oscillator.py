@@ -7,29 +7,29 @@ rig in float64 NumPy, so the two cannot drift apart.
 from __future__ import annotations
 
 from ._params import Controller
-from ._xp import namespace
+from ._xp import Array, namespace
 
 __all__ = ["phase_velocity", "pressure", "phase_difference", "controller_step"]
 
 
-def phase_velocity(ctrl: Controller, f, theta):
+def phase_velocity(ctrl: Controller, f, theta) -> Array:
     """Eq. 6: phi_i' = omega - sigma f_mi cos(theta), rad/s."""
     xp = namespace(f, theta)
     return ctrl.omega - ctrl.sigma * f * xp.cos(theta)
 
 
-def pressure(ctrl: Controller, phi):
+def pressure(ctrl: Controller, phi) -> Array:
     """Eq. 7: P_i = A (1 - sin(phi_i)), Pa, in [0, 2A]."""
     xp = namespace(phi)
     return ctrl.A * (1.0 - xp.sin(phi))
 
 
-def phase_difference(phi1, phi2):
+def phase_difference(phi1, phi2) -> Array:
     """Eq. 8: phi = phi1 - phi2, rad (unwrapped)."""
     return phi1 - phi2
 
 
-def controller_step(ctrl: Controller, phi1, phi2, f1, f2, theta, dt):
+def controller_step(ctrl: Controller, phi1, phi2, f1, f2, theta, dt) -> tuple[Array, Array, Array, Array]:
     """One sample of the rig's controller: advance Eq. 6 over ``dt`` and return the new phases and
     the pressure commands of Eq. 7.
 

@@ -77,7 +77,7 @@ class Pendulum(eqx.Module):
                     f"lw{i}={float(np.max(lw)):g} m)")
 
     @property
-    def I(self):  # noqa: E743 - the paper's symbol
+    def I(self) -> Any:  # noqa: E743 - the paper's symbol
         """Moment of inertia of a uniform rod about its end, m l0^2 / 3 (paper: constant density)."""
         return self.m * self.l0**2 / 3.0
 
@@ -127,22 +127,22 @@ class MPA(eqx.Module):
                why="v is the contraction velocity; damping lowers tension while contracting, so gamma <= 0")
 
     @property
-    def b(self):
+    def b(self) -> Any:
         """Braid thread length, m: L0 = b cos(braid_angle)."""
         return self.L0 / _cos(self.braid_angle)
 
     @property
-    def n(self):
+    def n(self) -> Any:
         """Number of braid turns: n pi D0 = b sin(braid_angle)."""
         return self.L0 * _tan(self.braid_angle) / (math.pi * self.D0)
 
     @property
-    def Vr(self):
+    def Vr(self) -> Any:
         """Rubber volume, m^3: a tube of outer diameter D0 and wall thickness `wall`."""
         return math.pi * self.L0 * self.wall * (self.D0 - self.wall)
 
     @property
-    def L_tilde(self):
+    def L_tilde(self) -> Any:
         """Expansion length of the linear model; the paper takes the natural length L0."""
         return self.L0
 

@@ -8,13 +8,13 @@ Elementwise, JAX or NumPy (namespace follows the arguments).
 from __future__ import annotations
 
 from ._params import Pendulum
-from ._xp import namespace
+from ._xp import Array, namespace
 
 __all__ = ["attachment_distances", "mpa_lengths", "contraction_velocities", "moment_arms",
            "angular_acceleration", "pendulum_energy"]
 
 
-def attachment_distances(pend: Pendulum, theta):
+def attachment_distances(pend: Pendulum, theta) -> tuple[Array, Array]:
     """Eq. 3 (corrected): d_i = L_mi + l_wi, the straight-line distance of each MPA + wire, m."""
     xp = namespace(theta)
     s = xp.sin(theta)
@@ -23,13 +23,13 @@ def attachment_distances(pend: Pendulum, theta):
     return d1, d2
 
 
-def mpa_lengths(pend: Pendulum, theta):
+def mpa_lengths(pend: Pendulum, theta) -> tuple[Array, Array]:
     """Eq. 3: L_mi = d_i - l_wi, m."""
     d1, d2 = attachment_distances(pend, theta)
     return d1 - pend.lw1, d2 - pend.lw2
 
 
-def contraction_velocities(pend: Pendulum, theta, theta_dot):
+def contraction_velocities(pend: Pendulum, theta, theta_dot) -> tuple[Array, Array]:
     """Eq. 4: v_i = -dL_mi/dt (positive while MPA i shortens), m/s."""
     xp = namespace(theta, theta_dot)
     d1, d2 = attachment_distances(pend, theta)
@@ -37,7 +37,7 @@ def contraction_velocities(pend: Pendulum, theta, theta_dot):
     return pend.l1 * pend.l3 * c / d1, -pend.l2 * pend.l3 * c / d2
 
 
-def moment_arms(pend: Pendulum, theta):
+def moment_arms(pend: Pendulum, theta) -> tuple[Array, Array]:
     """Eq. 2 times l3: l3 cos(alpha), l3 cos(beta) with cos(alpha) = l1 cos(theta)/d1, m."""
     xp = namespace(theta)
     d1, d2 = attachment_distances(pend, theta)
@@ -45,7 +45,7 @@ def moment_arms(pend: Pendulum, theta):
     return pend.l3 * pend.l1 * c / d1, pend.l3 * pend.l2 * c / d2
 
 
-def angular_acceleration(pend: Pendulum, theta, f1, f2):
+def angular_acceleration(pend: Pendulum, theta, f1, f2) -> Array:
     """Eq. 1: theta'' = (f1 l3 cos(alpha) - f2 l3 cos(beta) - m g l0 sin(theta) / 2) / I, rad/s^2."""
     xp = namespace(theta, f1, f2)
     r1, r2 = moment_arms(pend, theta)
@@ -56,7 +56,7 @@ def angular_acceleration(pend: Pendulum, theta, f1, f2):
     return (drive - 0.5 * pend.m * pend.g * pend.l0 * xp.sin(theta)) / pend.I
 
 
-def pendulum_energy(pend: Pendulum, theta, theta_dot):
+def pendulum_energy(pend: Pendulum, theta, theta_dot) -> Array:
     """Kinetic plus gravitational energy of the rod, I theta'^2 / 2 - m g l0 cos(theta) / 2, J."""
     xp = namespace(theta, theta_dot)
     return 0.5 * pend.I * theta_dot**2 - 0.5 * pend.m * pend.g * pend.l0 * xp.cos(theta)

@@ -376,7 +376,8 @@ def find_orbit(params: Params, y_guess, T_guess, *, winding=(1, 1), param: str =
 
 
 def orbit_guess(params: Params, *, t_transient: float = 100.0, t_window: float = 40.0, n_periods: int = 4,
-                y0=None, section: int = 2, level: float = 0.0, dt: float = 2e-3):
+                y0=None, section: int = 2, level: float = 0.0,
+                dt: float = 2e-3) -> tuple[np.ndarray, float, tuple[int, int]]:
     """Initial guess for :func:`find_orbit` from a direct simulation (``mpajax.simulate``).
 
     Integrates to t_transient + t_window s and takes the states where y[section] crosses level + 2 pi m

@@ -32,28 +32,28 @@ class Solution(eqx.Module):
     num_steps: jax.Array
 
     @property
-    def theta(self):
+    def theta(self) -> jax.Array:
         return self.y[..., 0]
 
     @property
-    def theta_dot(self):
+    def theta_dot(self) -> jax.Array:
         return self.y[..., 1]
 
     @property
-    def phi1(self):
+    def phi1(self) -> jax.Array:
         return self.y[..., 2]
 
     @property
-    def phi2(self):
+    def phi2(self) -> jax.Array:
         return self.y[..., 3]
 
     @property
-    def phi(self):
+    def phi(self) -> jax.Array:
         """Phase difference phi1 - phi2 (Eq. 8), unwrapped, rad."""
         return self.y[..., 2] - self.y[..., 3]
 
     @property
-    def diverged(self):
+    def diverged(self) -> jax.Array:
         return self.divergence != 0
 
     @property

@@ -60,7 +60,7 @@ class Stability(eqx.Module):
     result: jax.Array  # diffrax RESULTS code of the period solve (0 = successful; 0 for an equilibrium)
 
     @property
-    def multipliers(self):
+    def multipliers(self) -> jax.Array:
         """(4,) complex: trivial (or phase) entry first, then the transverse ones."""
         return jnp.concatenate([self.trivial[..., None], self.transverse], axis=-1)
 

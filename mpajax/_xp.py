@@ -2,10 +2,22 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any, TypeAlias
+
 import numpy as np
 
+# What the physics functions return: a JAX array under jit/vmap/grad, a NumPy array or a float on
+# the rig's NumPy path (the namespace follows the arguments). Spelled out for type checkers only, so
+# importing this module does not import jax.
+if TYPE_CHECKING:
+    import jax
 
-def namespace(*xs):
+    Array: TypeAlias = jax.Array | np.ndarray | float
+else:
+    Array = Any
+
+
+def namespace(*xs):  # -> the jax.numpy or numpy module
     """Return ``jax.numpy`` if any argument is a JAX array or tracer, else ``numpy``.
 
     Python scalars and NumPy arrays select NumPy, so the rig's float64 path never

@@ -1,0 +1,73 @@
+"""The closed-loop vector field on y = (theta, theta_dot, phi1, phi2): Eqs. 1-8 together.
+
+One pure function of (t, y, params), generic over JAX and NumPy, so the virtual rig's plant is
+this same code in float64 NumPy.
+"""
+
+from __future__ import annotations
+
+from ._oscillator import phase_velocity, pressure
+from ._params import Params
+from ._pendulum import angular_acceleration, contraction_velocities, mpa_lengths, pendulum_energy
+from ._tension import elastic_energy, tension
+from ._xp import Array, namespace
+
+__all__ = ["signals", "vector_field", "initial_state", "total_energy", "plant_vector_field"]
+
+
+def initial_state(params: Params, xp=None) -> Array:
+    """theta = 0, theta_dot = 0, phi1 = phi0, phi2 = 0 (so phi = phi1 - phi2 starts at phi0)."""
+    phi0 = params.controller.phi0
+    xp = xp or namespace(phi0)
+    z = xp.zeros_like(xp.asarray(phi0, dtype=float))
+    return xp.stack([z, z, z + phi0, z], axis=-1)
+
+
+def signals(y, params: Params, coeffs=None) -> dict[str, Array]:
+    """Derived signals at state(s) y (last axis = 4): pressures (Eq. 7), MPA lengths (Eq. 3),
+    contraction velocities (Eq. 4) and tensions (Eq. 5 or 14)."""
+    theta, theta_dot, phi1, phi2 = (y[..., i] for i in range(4))
+    P1 = pressure(params.controller, phi1)
+    P2 = pressure(params.controller, phi2)
+    return _plant_signals(params, theta, theta_dot, P1, P2, coeffs) | {"p1": P1, "p2": P2}
+
+
+def _plant_signals(params, theta, theta_dot, P1, P2, coeffs=None) -> dict[str, Array]:
+    L1, L2 = mpa_lengths(params.pendulum, theta)
+    v1, v2 = contraction_velocities(params.pendulum, theta, theta_dot)
+    f1 = tension(params.mpa, P1, L1, v1, coeffs)
+    f2 = tension(params.mpa, P2, L2, v2, coeffs)
+    return {"L1": L1, "L2": L2, "v1": v1, "v2": v2, "f1": f1, "f2": f2}
+
+
+def vector_field(t, y, params: Params, coeffs=None) -> Array:
+    """dy/dt for the closed loop. ``t`` is unused (autonomous); kept for diffrax's signature."""
+    del t
+    xp = namespace(y)
+    s = signals(y, params, coeffs)
+    theta, theta_dot = y[..., 0], y[..., 1]
+    return xp.stack([
+        theta_dot,
+        angular_acceleration(params.pendulum, theta, s["f1"], s["f2"]),  # Eq. 1
+        phase_velocity(params.controller, s["f1"], theta),  # Eq. 6
+        phase_velocity(params.controller, s["f2"], theta),
+    ], axis=-1)
+
+
+def plant_vector_field(theta, theta_dot, P1, P2, params: Params,
+                       coeffs=None) -> tuple[Array, Array, Array, Array]:
+    """Mechanics alone with the MPA pressures as inputs: (theta', theta'', f1, f2).
+
+    The virtual rig integrates this with the regulator dynamics in between; the controller
+    runs on the other side of the serial line.
+    """
+    s = _plant_signals(params, theta, theta_dot, P1, P2, coeffs)
+    return theta_dot, angular_acceleration(params.pendulum, theta, s["f1"], s["f2"]), s["f1"], s["f2"]
+
+
+def total_energy(y, params: Params, coeffs=None) -> Array:
+    """Kinetic + gravity + rubber elastic energy, J. Conserved when A = 0 and gamma = 0."""
+    theta, theta_dot = y[..., 0], y[..., 1]
+    L1, L2 = mpa_lengths(params.pendulum, theta)
+    return (pendulum_energy(params.pendulum, theta, theta_dot)
+            + elastic_energy(params.mpa, L1, coeffs) + elastic_energy(params.mpa, L2, coeffs))

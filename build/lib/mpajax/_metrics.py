@@ -1,0 +1,129 @@
+"""Steady-state metrics of a trajectory window (paper Sec. 3.2; definitions in docs/model.md).
+
+Pure jax.numpy on a sampled window, so the sweep computes exactly what ``simulate`` + these
+functions give for the same samples.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["window_metrics", "circular_mean", "oscillator_metrics"]
+
+TWO_PI = 2.0 * jnp.pi
+
+
+def circular_mean(phi, mask=None) -> tuple[jax.Array, jax.Array]:
+    """Circular mean in [0, 2 pi) and resultant length R in [0, 1] (R = 1: perfectly locked)."""
+    mask = jnp.ones(jnp.shape(phi), bool) if mask is None else mask
+    n = jnp.maximum(mask.sum(-1).astype(phi.dtype), 1.0)
+    # where, not a 0/1 weight: a masked-out NaN (samples after a divergence) times 0 is still NaN
+    c = jnp.where(mask, jnp.cos(phi), 0.0).sum(-1) / n
+    s = jnp.where(mask, jnp.sin(phi), 0.0).sum(-1) / n
+    return jnp.mod(jnp.arctan2(s, c), TWO_PI), jnp.hypot(c, s)
+
+
+def window_metrics(t, y, window=(70.0, 80.0)) -> dict[str, jax.Array]:
+    """Metrics of the samples with window[0] <= t <= window[1].
+
+    phi_bar   circular mean of phi1 - phi2, [0, 2 pi) rad
+    phi_R     resultant length of phi (1 locked, ~0 spread over the circle: drifting or swinging widely)
+    amplitude mean of the local maxima of theta; a window with none (at rest, monotone) takes its max, rad
+    n_peaks   number of those local maxima
+    swing     (max - min) / 2 of theta, rad
+    posture   mean theta, rad
+    speed1/2  mean oscillator speeds (phi_i(end) - phi_i(start)) / duration, rad/s
+    """
+    theta, phi1, phi2 = y[..., 0], y[..., 2], y[..., 3]
+    inw = (t >= window[0]) & (t <= window[1]) & jnp.isfinite(theta)
+    phi_bar, phi_R = circular_mean(phi1 - phi2, inw)
+    inner = inw[..., 1:-1] & inw[..., :-2] & inw[..., 2:]
+    c, left, right = theta[..., 1:-1], theta[..., :-2], theta[..., 2:]
+    peak = inner & (c > left) & (c >= right)
+    n_peaks = peak.sum(-1).astype(theta.dtype)
+    big = jnp.finfo(theta.dtype).max
+    tmax = jnp.where(inw, theta, -big).max(-1)
+    tmin = jnp.where(inw, theta, big).min(-1)
+    amp = jnp.where(n_peaks > 0, jnp.where(peak, c, 0.0).sum(-1) / jnp.maximum(n_peaks, 1.0), tmax)
+    empty = ~jnp.any(inw, axis=-1)  # window never reached (diverged earlier): every metric is NaN
+    nan = jnp.nan
+    nw = jnp.maximum(inw.sum(-1).astype(theta.dtype), 1.0)
+    posture = jnp.where(inw, theta, 0.0).sum(-1) / nw
+    first = jnp.argmax(inw, axis=-1)
+    last = inw.shape[-1] - 1 - jnp.argmax(inw[..., ::-1], axis=-1)
+    dur = jnp.maximum(jnp.take_along_axis(t, last[..., None], -1)[..., 0]
+                      - jnp.take_along_axis(t, first[..., None], -1)[..., 0], 1e-300)
+
+    def speed(p):
+        return (jnp.take_along_axis(p, last[..., None], -1)[..., 0]
+                - jnp.take_along_axis(p, first[..., None], -1)[..., 0]) / dur
+
+    out = {"phi_bar": phi_bar, "phi_R": phi_R, "amplitude": amp, "swing": 0.5 * (tmax - tmin),
+           "posture": posture, "speed1": speed(phi1), "speed2": speed(phi2)}
+    out = {k: jnp.where(empty, nan, v) for k, v in out.items()}
+    out["n_peaks"] = n_peaks
+    return out
+
+
+# Thresholds shared with the single-run claim checks (mpajax/_claims.py THRESHOLDS), so a sweep
+# cell and a claim check call the same thing "alternating" or "stopped".
+ALTERNATION_SLOW = 0.2  # the slower oscillator runs below this fraction of the faster one
+ALTERNATION_FAST = 0.5  # ... while the faster one runs above this fraction of |omega|
+STOP_SPEED = 1e-2  # rad/s: Eq. 9, |phi_i'| below this counts as stopped
+REST_SWING = 1e-3  # rad: pendulum swing below this counts as at rest
+
+
+def oscillator_metrics(t, y, params, window=(70.0, 80.0)) -> dict[str, jax.Array]:
+    """Oscillator-speed metrics of the window samples (paper Sec. 3.3, Figs. 8-9).
+
+    The phase velocities w_i = phi_i' are Eq. 6 evaluated at the samples (the vector field, not a
+    finite difference), so they are exact for the sampled states.
+
+    alternation   fraction of window samples where one oscillator nearly stops while the other runs:
+                  min(|w1|, |w2|) < 0.2 max(|w1|, |w2|) and max(|w1|, |w2|) > 0.5 |omega| (Fig. 8b)
+    speed_cv      max_i std(w_i) / |mean(w_i)|: 0 for constant speeds (Fig. 8a)
+    eq9_residual  max over the window and i of |omega - sigma f_mi cos(theta)| = |w_i|, rad/s (Eq. 9)
+    peak_spread   (max - min) of the theta peaks / (2 swing): 0 for a period-1 swing
+    stopped       Eq. 9 holds over the whole window (eq9_residual < 1e-2 rad/s) and the pendulum is at
+                  rest (swing < 1e-3 rad): the oscillators stopped at an equilibrium (Fig. 9)
+    """
+    from ._dynamics import vector_field
+
+    theta = y[..., 0]
+    inw = (t >= window[0]) & (t <= window[1]) & jnp.isfinite(theta)
+    ysafe = jnp.where(inw[..., None], y, 0.0)
+    w = vector_field(0.0, ysafe, params)
+    w1, w2 = jnp.abs(w[..., 2]), jnp.abs(w[..., 3])
+    fast, slow = jnp.maximum(w1, w2), jnp.minimum(w1, w2)
+    n = jnp.maximum(inw.sum(-1).astype(theta.dtype), 1.0)
+
+    def mean(x):
+        return jnp.where(inw, x, 0.0).sum(-1) / n
+
+    alt = mean(((slow < ALTERNATION_SLOW * fast) & (fast > ALTERNATION_FAST * jnp.abs(params.controller.omega)))
+               .astype(theta.dtype))
+
+    def cv(x):
+        m = mean(x)
+        sd = jnp.sqrt(jnp.maximum(mean((x - m) ** 2), 0.0))
+        return sd / jnp.maximum(jnp.abs(m), 1e-12)
+
+    speed_cv = jnp.maximum(cv(w[..., 2]), cv(w[..., 3]))
+    eq9 = jnp.where(inw, fast, 0.0).max(-1)
+    big = jnp.finfo(theta.dtype).max
+    tmax = jnp.where(inw, theta, -big).max(-1)
+    tmin = jnp.where(inw, theta, big).min(-1)
+    swing = 0.5 * (tmax - tmin)
+    inner = inw[..., 1:-1] & inw[..., :-2] & inw[..., 2:]
+    c = theta[..., 1:-1]
+    peak = inner & (c > theta[..., :-2]) & (c >= theta[..., 2:])
+    pmax = jnp.where(peak, c, -big).max(-1)
+    pmin = jnp.where(peak, c, big).min(-1)
+    spread = jnp.where(jnp.any(peak, -1), (pmax - pmin) / jnp.maximum(2.0 * swing, 1e-300), 0.0)
+    stopped = (eq9 < STOP_SPEED) & (swing < REST_SWING)
+    empty = ~jnp.any(inw, axis=-1)
+    out = {"alternation": alt, "speed_cv": speed_cv, "eq9_residual": eq9, "peak_spread": spread}
+    out = {k: jnp.where(empty, jnp.nan, v) for k, v in out.items()}
+    out["stopped"] = stopped & ~empty
+    return out

@@ -1,0 +1,100 @@
+"""The written mode rule of a sweep cell (docs/sweep.md, "Mode rule").
+
+A pure NumPy function of the stored per-cell metrics, applied in this order; the first rule that
+matches labels the cell. Thresholds are fixed here, once, and were not tuned to the paper's maps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["MODE_NAMES", "MODE_RULE", "MOTION_NAMES", "MOTION_RULE", "classify_mode", "classify_motion", "mode_code",
+           "motion_of_irregular"]
+
+MODE_NAMES = ("diverged", "stopped", "irregular", "I", "II", "IIIa", "IIIb")
+
+LOCKED_R = 0.8  # resultant length of phi over the window: locked above (as in the claim checks)
+PEAK_SPREAD = 0.1  # theta peaks differing by more than this fraction of the swing: not period-1
+ALTERNATING = 0.2  # alternation index at or above this: the oscillators alternate (Fig. 8b)
+REST_SWING = 1e-3  # rad: below it the peak test is noise
+
+MODE_RULE = (
+    ("diverged", "divergence cause != none, or the solver failed, or a window metric is not finite"),
+    ("stopped", "Eq. 9 over the whole window: max |phi_i'| < 1e-2 rad/s and theta swing < 1e-3 rad"),
+    ("irregular", f"phi not locked (phi_R < {LOCKED_R}) or theta peaks not period-1 "
+                  f"(peak_spread > {PEAK_SPREAD} with swing >= {REST_SWING} rad)"),
+    ("I", "locked, phi_bar within pi/4 of 0 (or 2 pi)"),
+    ("II", "locked, phi_bar within pi/4 of pi/2 or of 3 pi/2"),
+    ("IIIa", f"locked, phi_bar within pi/4 of pi, alternation < {ALTERNATING} (steady speeds, Fig. 8a)"),
+    ("IIIb", f"locked, phi_bar within pi/4 of pi, alternation >= {ALTERNATING} (alternating, Fig. 8b)"),
+)
+
+
+# A second, independent label of the same cells, added after the maps were seen: it splits the mode
+# rule's "irregular" (which stays as it was fixed) by what the phase difference does, so that no claim
+# check reads it. docs/sweep.md, "Motion label".
+MOTION_NAMES = ("diverged", "stopped", "locked", "drifting", "multi-peak", "bounded")
+
+DRIFT = 2.0 * np.pi  # rad: a net change of phi of a full turn over the window is a phase slip
+
+MOTION_RULE = (
+    ("diverged", "as the mode rule"),
+    ("stopped", "as the mode rule"),
+    ("locked", "the mode rule's I, II, IIIa or IIIb (phi_R >= 0.8, theta period-1)"),
+    ("drifting", "|phi(end) - phi(start)| = |speed1 - speed2| x window length >= 2 pi: phi slips a full turn"),
+    ("multi-peak", f"theta peaks not period-1 (peak_spread > {PEAK_SPREAD}, swing >= {REST_SWING} rad): "
+                   "period-n, quasi-periodic or chaotic (the Lyapunov map tells which)"),
+    ("bounded", f"phi_R < {LOCKED_R} with less than a full turn of slip and theta period-1: a periodic motion "
+                "whose phase difference swings widely about its mean"),
+)
+
+
+def mode_code(name: str) -> int:
+    return MODE_NAMES.index(name)
+
+
+def classify_mode(m: dict) -> np.ndarray:
+    """int8 codes into MODE_NAMES from arrays of per-cell metrics (any common shape)."""
+    phi_bar = np.asarray(m["phi_bar"], dtype=float)
+    keys = ("phi_bar", "phi_R", "amplitude", "swing", "alternation", "peak_spread")
+    finite = np.all([np.isfinite(np.asarray(m[k], dtype=float)) for k in keys], axis=0)
+    diverged = (np.asarray(m["divergence"]) != 0) | (np.asarray(m["result"]) != 0) | ~finite
+    with np.errstate(invalid="ignore"):
+        irregular = (np.asarray(m["phi_R"]) < LOCKED_R) | (
+            (np.asarray(m["peak_spread"]) > PEAK_SPREAD) & (np.asarray(m["swing"]) >= REST_SWING))
+        quarter = np.mod(np.rint(np.nan_to_num(phi_bar) / (np.pi / 2)), 4).astype(int)  # nearest k pi/2
+        alternating = np.asarray(m["alternation"]) >= ALTERNATING
+    code = np.select(
+        [diverged, np.asarray(m["stopped"], dtype=bool), irregular, quarter == 0, (quarter == 1) | (quarter == 3),
+         alternating],
+        [mode_code(n) for n in ("diverged", "stopped", "irregular", "I", "II", "IIIb")],
+        default=mode_code("IIIa"))
+    return code.astype(np.int8)
+
+
+def classify_motion(m: dict, window_s: float) -> np.ndarray:
+    """int8 codes into MOTION_NAMES from the per-cell metrics and the window length (s).
+
+    Cells the mode rule calls irregular become drifting, multi-peak or bounded; every other cell keeps
+    its mode (I..IIIb -> locked).
+    """
+    if not (np.isfinite(window_s) and window_s > 0):
+        raise ValueError(f"window length {window_s!r} s must be a finite number > 0")
+    mode = classify_mode(m)
+    names = MOTION_NAMES
+    with np.errstate(invalid="ignore"):
+        slip = np.abs(np.asarray(m["speed1"], dtype=float) - np.asarray(m["speed2"], dtype=float)) * window_s
+        multi = (np.asarray(m["peak_spread"]) > PEAK_SPREAD) & (np.asarray(m["swing"]) >= REST_SWING)
+    irregular = mode == mode_code("irregular")
+    code = np.select(
+        [mode == mode_code("diverged"), mode == mode_code("stopped"), ~irregular, slip >= DRIFT, multi],
+        [names.index(n) for n in ("diverged", "stopped", "locked", "drifting", "multi-peak")],
+        default=names.index("bounded"))
+    return code.astype(np.int8)
+
+
+def motion_of_irregular(mode, motion) -> dict[str, int]:
+    """How many of the mode rule's irregular cells the motion label calls bounded, multi-peak, drifting."""
+    irr = np.asarray(mode) == mode_code("irregular")
+    return {n: int((np.asarray(motion)[irr] == MOTION_NAMES.index(n)).sum()) for n in ("bounded", "multi-peak",
+                                                                                         "drifting")}

@@ -1,0 +1,60 @@
+"""Parsing of user-typed numbers with pi: ``0.2pi``, ``pi/2``, ``-3pi/4``, ``2*pi``, ``-0.075``."""
+
+from __future__ import annotations
+
+import math
+import re
+
+__all__ = ["parse_number", "parse_range", "parse_list"]
+
+_NUM = r"(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?"
+_EXPR = re.compile(rf"^\s*([+-]?)\s*({_NUM})?\s*(\*?\s*pi)?\s*(?:/\s*({_NUM}))?\s*$", re.IGNORECASE)
+
+
+def parse_number(text: str) -> float:
+    """A finite float from ``[sign][number][pi][/number]``; raises ValueError naming the input."""
+    m = _EXPR.match(str(text))
+    if not m or (m.group(2) is None and m.group(3) is None):
+        raise ValueError(f"{text!r} is not a number: use e.g. -0.075, 1e-3, 0.2pi, pi/2, -3pi/4")
+    sign, coef, has_pi, div = m.groups()
+    if has_pi and has_pi.startswith("*") and coef is None:
+        raise ValueError(f"{text!r} is not a number: use e.g. -0.075, 1e-3, 0.2pi, pi/2, -3pi/4")
+    val = float(coef) if coef is not None else 1.0
+    if has_pi:
+        val *= math.pi
+    if div is not None:
+        d = float(div)
+        if d == 0:
+            raise ValueError(f"{text!r} divides by zero")
+        val /= d
+    val = -val if sign == "-" else val
+    if not math.isfinite(val):
+        raise ValueError(f"{text!r} is not a finite number")
+    return val
+
+
+def parse_range(text: str) -> tuple[float, float, int]:
+    """``LO:HI:N`` -> (lo, hi, n), n >= 1 points; n = 1 needs lo == hi; lo < hi otherwise."""
+    parts = str(text).split(":")
+    if len(parts) != 3:
+        raise ValueError(f"{text!r} is not a range: use LO:HI:N, e.g. -2pi:2pi:201")
+    lo, hi = parse_number(parts[0]), parse_number(parts[1])
+    try:
+        n = int(parts[2])
+    except ValueError:
+        raise ValueError(f"{text!r}: N = {parts[2]!r} must be an integer >= 1") from None
+    if n < 1:
+        raise ValueError(f"{text!r}: N = {n} must be an integer >= 1")
+    if n == 1 and lo != hi:
+        raise ValueError(f"{text!r}: a 1-point range needs LO == HI")
+    if n > 1 and not lo < hi:
+        raise ValueError(f"{text!r}: LO must be below HI for N > 1 (empty range)")
+    return lo, hi, n
+
+
+def parse_list(text: str) -> list[float]:
+    """``P[,P...]`` -> list of floats."""
+    items = [s for s in str(text).split(",")]
+    if not items or any(not s.strip() for s in items):
+        raise ValueError(f"{text!r} is not a list: use P[,P...], e.g. 0,pi/2,pi")
+    return [parse_number(s) for s in items]

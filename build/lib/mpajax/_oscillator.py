@@ -1,0 +1,42 @@
+"""Tension-feedback phase oscillators, paper Eqs. 6-8, and the rig's discrete controller step.
+
+Written once against the array namespace of its inputs: the simulator runs it in JAX, the serial
+rig in float64 NumPy, so the two cannot drift apart.
+"""
+
+from __future__ import annotations
+
+from ._params import Controller
+from ._xp import Array, namespace
+
+__all__ = ["phase_velocity", "pressure", "phase_difference", "controller_step"]
+
+
+def phase_velocity(ctrl: Controller, f, theta) -> Array:
+    """Eq. 6: phi_i' = omega - sigma f_mi cos(theta), rad/s."""
+    xp = namespace(f, theta)
+    return ctrl.omega - ctrl.sigma * f * xp.cos(theta)
+
+
+def pressure(ctrl: Controller, phi) -> Array:
+    """Eq. 7: P_i = A (1 - sin(phi_i)), Pa, in [0, 2A]."""
+    xp = namespace(phi)
+    return ctrl.A * (1.0 - xp.sin(phi))
+
+
+def phase_difference(phi1, phi2) -> Array:
+    """Eq. 8: phi = phi1 - phi2, rad (unwrapped)."""
+    return phi1 - phi2
+
+
+def controller_step(ctrl: Controller, phi1, phi2, f1, f2, theta, dt) -> tuple[Array, Array, Array, Array]:
+    """One sample of the rig's controller: advance Eq. 6 over ``dt`` and return the new phases and
+    the pressure commands of Eq. 7.
+
+    The sensors are sampled and held (zero-order hold) over each interval, so Eq. 6's right-hand
+    side is constant there and the forward step phi + dt phi' is its exact solution.
+    Returns (phi1, phi2, P1, P2).
+    """
+    phi1 = phi1 + dt * phase_velocity(ctrl, f1, theta)
+    phi2 = phi2 + dt * phase_velocity(ctrl, f2, theta)
+    return phi1, phi2, pressure(ctrl, phi1), pressure(ctrl, phi2)

@@ -1,0 +1,498 @@
+"""`mpajax reproduce`: every figure of the paper and a report of claims C1-C9 (design.md section 4).
+
+Each product is cached under OUT by a key of what it depends on (parameters, grid, solver settings), so a
+rerun reuses it; ``force`` recomputes. Sweeps run through the experiment scripts (experiments/fig6.py,
+fig10.py), whose chunk stores resume; the time series and claim measurements are computed here.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from ._claims import claim_checks, claim_conditions, run_features
+from ._io import atomic_path
+from ._modes import motion_of_irregular
+from ._params import Params
+from ._presets import preset
+from ._simulate import simulate
+from ._sweep import load_sweep
+
+__all__ = ["reproduce", "timeseries", "sweep_result", "stability_map", "boundaries_result", "lyapunov_map",
+           "continuation_result", "rig_log",
+           "quick_mode", "default_out", "CLAIMS"]
+
+REPO = Path(__file__).resolve().parents[1]
+CLAIMS = {  # design.md section 4, the paper's statements
+    "C1": "omega 0.2pi, sigma -0.075, phi0 pi/2: phi moves from pi/2 to near pi; pressures periodic, roughly "
+          "anti-phase; pendulum periodic by 67-70 s (Figs. 4-5)",
+    "C2": "sigma -0.170: anti-phase, stable periodic, amplitude larger than C1's (Fig. 7)",
+    "C3": "at -0.075 both oscillator speeds stay nearly constant; at -0.170 they alternate (Fig. 8)",
+    "C4": "sigma 0.050: oscillators stop, pressures constant and non-zero, pendulum at rest, Eq. 9 holds (Fig. 9)",
+    "C5": "phi0 = 0: phi stays 0 for every (omega, sigma) (Fig. 10a)",
+    "C6": "phi0 pi/2: region II (phi_bar stays pi/2) where feedback is weak; region III (phi_bar near pi) in two "
+          "disconnected parts IIIa, IIIb with a chaotic band between; region I (phi_bar 0 or 2pi) (Fig. 6a)",
+    "C7": "omega > 0, sigma decreasing: amplitude about pi/3, then 0 (region I), then about pi/6 (region II), "
+          "then a diverging band, then steady again (Fig. 6b)",
+    "C8": "phi0 = pi: the phi_bar = 0/2pi region is smaller than with phi0 = pi/2 (Fig. 10b)",
+    "C9": "omega 0.8pi: phi0 0 (A 0.05 MPa, sigma +-0.01): amplitude ~0, phi stays 0; phi0 pi/2 (A 0.075 MPa): "
+          "sigma +0.01 -> phi decreases, small swing; sigma -0.01 -> phi increases, alternating, periodic swing",
+}
+
+
+def quick_mode() -> bool:
+    return os.environ.get("MPAJAX_QUICK", "0") not in ("", "0")
+
+
+def default_out(quick: bool | None = None) -> Path:
+    """MPAJAX_OUT if set, else results/reproduce (quick: results/reproduce-quick)."""
+    if os.environ.get("MPAJAX_OUT"):
+        return Path(os.environ["MPAJAX_OUT"])
+    quick = quick_mode() if quick is None else quick
+    return Path("results") / ("reproduce-quick" if quick else "reproduce")
+
+
+def _key(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def timeseries(name: str, out: Path | None = None, *, base: Params | None = None, t_final: float | None = None):
+    """A preset's trajectory (dict of arrays + params), cached in OUT/cache by its parameters."""
+    out = default_out() if out is None else Path(out)
+    p, tf = preset(name, base)
+    tf = tf if t_final is None else t_final
+    spec = {"params": p.to_dict(), "t_final": tf, "dt": 0.01, "rtol": 1e-8, "atol": 1e-9}
+    path = out / "cache" / f"{name}-{_key(spec)}.npz"
+    if not path.exists():
+        sol = simulate(p, tf)
+        sig = sol.signals()
+        arrays = {"t": np.asarray(sol.t), "y": np.asarray(sol.y), "p1": np.asarray(sig["p1"]),
+                  "p2": np.asarray(sig["p2"]), "f1": np.asarray(sig["f1"]), "f2": np.asarray(sig["f2"])}
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays, params_json=json.dumps(spec["params"]), cause=sol.cause)
+    with np.load(path) as z:
+        d = {k: z[k] for k in z.files}
+    d["params"] = Params.from_dict(json.loads(str(d.pop("params_json"))))
+    d["cause"] = str(d["cause"])
+    return d
+
+
+def sweep_result(script: str, out: Path | None = None, *, n: int | None = None) -> dict:
+    """Arrays of experiments/<script>.py at n x n (quick: 21, else 201), running it if needed."""
+    out = default_out() if out is None else Path(out)
+    n = (21 if quick_mode() else 201) if n is None else n
+    d = out / f"{script}_n{n}"
+    path = d / f"{script}.npz"
+    if not path.exists():
+        exe = REPO / "experiments" / f"{script}.py"
+        if not exe.exists():
+            raise FileNotFoundError(f"{exe}: mpajax reproduce needs a source checkout (experiments/)")
+        # the full maps on every core as processes (--jobs); a quick map is too small to repay the extra compile
+        jobs = 1 if n < 101 else (os.cpu_count() or 1)
+        subprocess.run([sys.executable, str(exe), "--n", str(n), "--out-dir", str(d), "--jobs", str(jobs)],
+                       check=True)
+    return load_sweep(path) | {"png": d / f"{script}.png"}
+
+
+def stability_map(out: Path | None = None, *, n: int | None = None) -> dict:
+    """Arrays of experiments/stability.py at n x n (quick: 21, else 201), compared with this OUT's sweeps."""
+    out = default_out() if out is None else Path(out)
+    n = (21 if quick_mode() else 201) if n is None else n
+    d = out / f"stability_n{n}"
+    path = d / "stability.npz"
+    if not path.exists():
+        sweeps = [str(out / f"fig6_n{n}" / "fig6.npz"), str(out / f"fig10_n{n}" / "fig10.npz")]
+        subprocess.run([sys.executable, str(REPO / "experiments" / "stability.py"), "--n", str(n), "--out-dir",
+                        str(d), "--sweep", *sweeps], check=True)
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files} | {"png": d / "stability.png"}
+
+
+# -- claims C5-C9 from the arrays ----------------------------------------------------------------------
+
+def _script(script: str, d: Path, args: list[str]) -> None:
+    exe = REPO / "experiments" / f"{script}.py"
+    if not exe.exists():
+        raise FileNotFoundError(f"{exe}: mpajax reproduce needs a source checkout (experiments/)")
+    subprocess.run([sys.executable, str(exe), "--out-dir", str(d), *args], check=True)
+
+
+def _sweep_paths(out: Path, quick: bool) -> list[str]:
+    n = 21 if quick else 201
+    return [str(out / f"fig6_n{n}" / "fig6.npz"), str(out / f"fig10_n{n}" / "fig10.npz")]
+
+
+def boundaries_result(out: Path | None = None, *, n: int | None = None, quick: bool | None = None) -> dict:
+    """experiments/boundaries.py on omega = 0.2 pi (n sigma points; quick: 41, else 201): arrays, json, png."""
+    out = default_out() if out is None else Path(out)
+    quick = quick_mode() if quick is None else quick
+    n = (41 if quick else 201) if n is None else n
+    d = out / f"boundaries_n{n}"
+    if not (d / "boundaries.json").exists():
+        _script("boundaries", d, ["--n", str(n), "--sweep", *_sweep_paths(out, quick)])
+    with np.load(d / "boundaries.npz") as z:
+        res = {k: z[k] for k in z.files}
+    return res | json.loads((d / "boundaries.json").read_text()) | {"png": d / "boundaries.png"}
+
+
+def lyapunov_map(out: Path | None = None, *, n: int | None = None, quick: bool | None = None) -> dict:
+    """experiments/lyapunov.py at n x n, phi0 = pi/2 (quick: 11, else 51), outlined with this OUT's Fig. 6."""
+    out = default_out() if out is None else Path(out)
+    quick = quick_mode() if quick is None else quick
+    n = (11 if quick else 51) if n is None else n
+    d = out / f"lyapunov_n{n}"
+    if not (d / "lyapunov.npz").exists():
+        _script("lyapunov", d, ["--n", str(n), "--sweep", _sweep_paths(out, quick)[0]])
+    with np.load(d / "lyapunov.npz") as z:
+        return {k: z[k] for k in z.files} | {"png": d / "lyapunov.png"}
+
+
+def beyond_paper_lines(bnd: dict, lya: dict, fig6: dict, cont: dict | None = None) -> list[str]:
+    """The report's section on the project's own results (stability boundaries, Lyapunov, continuation)."""
+    lines = ["## Beyond the paper", "",
+             f"Boundaries of phi = 0 on omega = {bnd['omega'] / np.pi:.3g} pi located by gradient "
+             "(docs/stability.md):", "", "| indicator | sigma, rad/(s N) | grid bracket | autodiff vs FD slope | "
+             "shift when tolerances tighten |", "| --- | --- | --- | --- | --- |"]
+    for b in bnd["boundaries"]:
+        lines.append(f"| {b['kind']} | {b['value']:.10f} | [{b['start'][0]:.4f}, {b['start'][1]:.4f}] | "
+                     f"rel. err. {b['slope_rel_err']:.1e} | {b['shift_tight']:.1e} |")
+    lle = np.asarray(lya["lle"], dtype=float)
+    fin = lle[np.isfinite(lle)]
+    lines += ["", f"Largest Lyapunov exponent, phi0 = pi/2, {lle.shape[0]} x {lle.shape[1]} cells (docs/lyapunov.md): "
+              f"max {fin.max():.3g} 1/s, {int((fin > 0.01).sum())} of {fin.size} finite cells above 0.01 1/s "
+              f"(the 40 s fit window cannot tell |LLE| < ~0.03 1/s from 0), {int((~np.isfinite(lle)).sum())} "
+              "diverged."]
+    io = np.abs(fig6["omega"][None, :] - lya["omega"][:, None]).argmin(1)
+    js = np.abs(fig6["sigma"][None, :] - lya["sigma"][:, None]).argmin(1)
+    if np.allclose(fig6["omega"][io], lya["omega"]) and np.allclose(fig6["sigma"][js], lya["sigma"]):
+        names = [str(x) for x in fig6["mode_names"]]
+        mode = fig6["mode"][0][np.ix_(io, js)]
+        irr = lle[(mode == names.index("irregular")) & np.isfinite(lle)]
+        if irr.size:
+            lines[-1] += (f" On the {irr.size} cells the sweep labels irregular (where the paper puts its "
+                          f"chaotic band) the exponent is at most {irr.max():.3g} 1/s (median "
+                          f"{np.median(irr):.2g}): no positive exponent marks chaos there." if irr.max() < 0.03 else
+                          f" On the {irr.size} cells labelled irregular: max {irr.max():.3g} 1/s, median "
+                          f"{np.median(irr):.2g}, {int((irr > 0.03).sum())} above 0.03 1/s (what longer windows make "
+                          "of those: docs/lyapunov.md).")
+    lines.append("")
+    if cont is not None:
+        lines += cont_lines(cont)
+    return lines
+
+
+def continuation_result(out: Path | None = None, *, quick: bool | None = None) -> dict:
+    """experiments/continuation.py on omega = 0.2 pi (quick: one seed, short branches), with this OUT's sweeps."""
+    out = default_out() if out is None else Path(out)
+    quick = quick_mode() if quick is None else quick
+    d = out / ("continuation_quick" if quick else "continuation")
+    if not (d / "continuation.npz").exists():
+        _script("continuation", d, (["--quick", "--seeds", "-0.07"] if quick else [])
+                + ["--sweep", *reversed(_sweep_paths(out, quick))])
+    with np.load(d / "continuation.npz") as z:
+        return {k: z[k] for k in z.files} | {"png": d / "continuation.png", "txt": d / "continuation.txt"}
+
+
+def cont_lines(cont: dict) -> list[str]:
+    """Detected points of the continued anti-phase orbit (docs/continuation.md)."""
+    n = len(cont["sigma"])
+    lines = [f"Continuation of the anti-phase orbit on omega = {float(cont['omega']) / np.pi:.3g} pi in sigma "
+             f"(docs/continuation.md): {n} orbits, max periodicity residual {np.max(cont['residual']):.1e}, "
+             f"{len(cont['point_sigma'])} stability changes:", ""]
+    lines += [f"- {t} at sigma = {s:+.9f} (bracket {w:.1e}), T = {T:.5g} s" for t, s, w, T in
+              zip(cont["point_type"], cont["point_sigma"], cont["point_tol"], cont["point_T"], strict=True)]
+    lines += [f"- branch end at sigma = {s:+.6f}: {r}" for s, r in
+              zip(cont["branch_end_sigma"], cont["branch_stop"], strict=True)]
+    return lines + [""]
+
+
+def _near(x, c, tol=np.pi / 4):
+    return np.abs(np.angle(np.exp(1j * (x - c)))) < tol
+
+
+def _motion_of_irregular(res: dict, k: int = 0) -> str:
+    """What the motion label (not part of any claim check) makes of the mode rule's irregular cells."""
+    if "motion" not in res:
+        return ""
+    counts = motion_of_irregular(res["mode"][k], res["motion"][k])
+    return "; motion of the irregular cells: " + ", ".join(f"{n} {c}" for n, c in counts.items())
+
+
+def sweep_claims(fig6: dict, fig10: dict) -> dict:
+    """C5-C8 measured on the sweep arrays (mode rule of docs/sweep.md)."""
+    names = [str(x) for x in fig6["mode_names"]]
+    out = {}
+    k0 = int(np.argmin(np.abs(fig10["phi0"])))
+    kpi = int(np.argmin(np.abs(fig10["phi0"] - np.pi)))
+    ok = ~fig10["diverged"][k0]
+    dev = float(np.nanmax(np.abs(np.angle(np.exp(1j * fig10["phi_bar"][k0][ok])))))
+    amp = float(np.nanmax(np.abs(fig10["amplitude"][k0][ok])))
+    c5 = dev < 1e-9 and amp < 1e-9 and not fig10["diverged"][k0].any()
+    out["C5"] = (c5, f"phi0 = 0, {ok.size} cells: max abs(phi_bar) = {dev:.2g} rad, max amplitude = {amp:.2g} rad, "
+                 f"{int((~ok).sum())} diverged", "" if c5 else "phi left 0 or the pendulum moved in some cells")
+    mode = fig6["mode"][0]
+    counts = {nm: int((mode == i).sum()) for i, nm in enumerate(names)}
+    from scipy import ndimage
+
+    iii = np.isin(mode, [names.index("IIIa"), names.index("IIIb")])
+    lab, ncomp = ndimage.label(iii)
+    a_comp = set(np.unique(lab[mode == names.index("IIIa")])) - {0}
+    b_comp = set(np.unique(lab[mode == names.index("IIIb")])) - {0}
+    separate = bool(a_comp) and bool(b_comp) and not (a_comp & b_comp)
+    c6 = counts["II"] > 0 and counts["I"] > 0 and counts["IIIa"] > 0 and counts["IIIb"] > 0 and separate \
+        and counts["irregular"] > 0
+    missing = [m for m in ("I", "II", "IIIa", "IIIb", "irregular") if counts[m] == 0]
+    out["C6"] = (c6, "phi0 = pi/2 mode counts " + ", ".join(f"{k} {v}" for k, v in counts.items())
+                 + f"; IIIa and IIIb {'in separate' if separate else 'not in separate'} regions"
+                 + _motion_of_irregular(fig6),
+                 "; ".join([f"no {m} cells" for m in missing] + ([] if separate else ["IIIa/IIIb not two regions"])))
+    # C7 on every omega > 0 row, sigma decreasing: the paper's sequence as an ordered subsequence of the
+    # row's runs of equal mode (amplitudes within 30 % of pi/3 and pi/6). Reported: the best row.
+    want = [lambda r: abs(r[1] - np.pi / 3) < 0.3 * np.pi / 3, lambda r: r[0] in ("I", "stopped") and r[1] < 0.02,
+            lambda r: r[0] == "II" and abs(r[1] - np.pi / 6) < 0.3 * np.pi / 6, lambda r: r[0] == "diverged",
+            lambda r: r[0] != "diverged"]
+    steps = ["amplitude ~pi/3", "amplitude 0 (I)", "amplitude ~pi/6 (II)", "a diverging band", "steady again"]
+    best = (-1, 0, [])
+    for i in np.flatnonzero(fig6["omega"] > 0):
+        runs, j0 = [], len(fig6["sigma"]) - 1
+        for j in range(len(fig6["sigma"]) - 1, -1, -1):
+            if j == 0 or mode[i, j - 1] != mode[i, j]:
+                with warnings.catch_warnings():  # a diverged run has no amplitude: NaN, not a warning
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    amp = float(np.nanmedian(fig6["amplitude"][0, i, j:j0 + 1]))
+                runs.append((names[mode[i, j]], amp))
+                j0 = j - 1
+        it, found = iter(runs), 0
+        for w in want:
+            if not any(w(r) for r in it):
+                break
+            found += 1
+        if found > best[0]:
+            best = (found, i, runs)
+    found, i, runs = best
+    c7 = found == len(want)
+    shown = "; ".join(f"{m} (amp {a:.2f})" for m, a in runs[:12]) + (" ..." if len(runs) > 12 else "")
+    out["C7"] = (c7, f"best omega > 0 row, omega = {fig6['omega'][i] / np.pi:.2f}pi, sigma decreasing: {shown}",
+                 "" if c7 else f"no omega > 0 row has the sequence past step {found} of 5; missing: {steps[found]}")
+    f_half = float((_near(fig6["phi_bar"][0], 0.0) & ~fig6["diverged"][0]).mean())
+    f_pi = float((_near(fig10["phi_bar"][kpi], 0.0) & ~fig10["diverged"][kpi]).mean())
+    out["C8"] = (f_pi < f_half, f"phi_bar within pi/4 of 0: {100 * f_pi:.1f} % of cells with phi0 = pi, "
+                 f"{100 * f_half:.1f} % with phi0 = pi/2", "" if f_pi < f_half else "the region is not smaller")
+    return out
+
+
+def rig_claim(out: Path) -> tuple[bool, str]:
+    """C9 on the model: exp13-16 simulated, phase difference and swing over 60-70 s."""
+    res = {}
+    for name in ("exp13", "exp14", "exp15", "exp16"):
+        d = timeseries(name, out)
+        t, y = d["t"], d["y"]
+        sel = (t >= 60) & (t <= 70)
+        phi = y[sel, 2] - y[sel, 3]
+        f = run_features(t, y, d["params"], window=(60.0, 70.0))
+        res[name] = (float(np.mean(phi)), float(f.get("swing", np.nan)), float(f.get("alternation", np.nan)))
+    h = np.pi / 2
+    ok = (abs(res["exp13"][0]) < 0.01 and abs(res["exp14"][0]) < 0.01 and res["exp13"][1] < 0.01
+          and res["exp14"][1] < 0.01 and res["exp15"][0] < h and res["exp16"][0] > h and res["exp16"][2] > 0.2)
+    txt = "; ".join(f"{k}: mean phi {v[0]:.3f} rad, swing {v[1]:.3f} rad, alternation {v[2]:.2f}"
+                    for k, v in res.items())
+    why = ([] if res["exp15"][0] < h else ["exp15: phi did not decrease"]) \
+        + ([] if res["exp16"][0] > h else ["exp16: phi back below pi/2 by 60-70 s"]) \
+        + ([] if res["exp16"][2] > 0.2 else ["exp16: no alternation (feedback weak against omega: region II)"]) \
+        + ([] if abs(res["exp13"][0]) < 0.01 and abs(res["exp14"][0]) < 0.01 else ["phi0 = 0 cases left 0"])
+    return ok, txt + " (60-70 s)", "; ".join(why)
+
+
+def single_run_claims(out: Path) -> dict:
+    feats = {}
+    for name in ("fig5", "fig7", "fig9"):
+        d = timeseries(name, out, t_final=80.0)
+        feats[name] = run_features(d["t"], d["y"], d["params"]) | {"cause": d["cause"]}
+    got = claim_checks(feats["fig5"], feats["fig7"], feats["fig9"], float(Params().controller.A))
+    f5, f7, f9 = feats["fig5"], feats["fig7"], feats["fig9"]
+
+    def g(f, k):
+        return f.get(k, float("nan"))
+
+    why = {
+        "C1": f"phi_bar {g(f5, 'phi_bar'):.3f} rad, phi_R {g(f5, 'phi_R'):.2f}, recurrence {g(f5, 'recurrence'):.3f}, "
+              f"amplitude {g(f5, 'amplitude'):.3f} rad",
+        "C2": f"phi_bar {g(f7, 'phi_bar'):.3f} rad, phi_R {g(f7, 'phi_R'):.2f}, recurrence {g(f7, 'recurrence'):.3f}, "
+              f"amplitude {g(f7, 'amplitude'):.3f} rad vs C1's {g(f5, 'amplitude'):.3f}",
+        "C3": f"speed std/mean at -0.075: {g(f5, 'speed_cv'):.2f}; alternation at -0.170: "
+              f"{g(f7, 'alternation'):.2f} of the window",
+        "C4": f"mean speeds {g(f9, 'speed1'):.2g}, {g(f9, 'speed2'):.2g} rad/s; swing {g(f9, 'swing'):.2g} rad; "
+              f"min pressure {g(f9, 'p_min') / 1e3:.1f} kPa; Eq. 9 residual {g(f9, 'eq9_residual'):.2g} rad/s",
+    }
+    conds = claim_conditions(f5, f7, f9, float(Params().controller.A))
+    return {k: (got[k], why[k], "; ".join(f"not {c}" for c, ok in conds[k].items() if not ok)) for k in got}
+
+
+def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed: float = 5.0, seed: int = 1,
+            base: Params | None = None) -> Path:
+    """A virtual-rig run of a Sec. 4.2 preset (on ``base``) through the real bridge over a pty, cached by its
+    settings. Plant and controller share the parameters.
+
+    The sensor watchdog is relaxed to 1 s here: these runs make figures and test data, and a loaded machine
+    must not cut them short (the watchdog's own tests use the built-in 100 ms).
+    """
+    out = default_out() if out is None else Path(out)
+    p, _ = preset(name, base)
+    spec = {"params": p.to_dict(), "duration": duration, "speed": speed, "seed": seed}
+    path = out / "cache" / f"rig_{name}-{_key(spec)}.csv"
+    if path.exists():
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cfg, pj = path.with_suffix(".toml"), path.with_suffix(".json")
+    cfg.write_text("[serial]\nhello_request_after = 0.05\n[timing]\nsensor_timeout = 1.0\n")
+    pj.write_text(json.dumps((base or Params()).to_dict()))
+    common = ["--config", str(cfg), "--params", str(pj), "--preset", name]
+    cli = [sys.executable, "-m", "mpajax.cli"]
+    vr = subprocess.Popen([*cli, "virtual-rig", "--speed", str(speed), "--seed", str(seed), *common],
+                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    tmp = path.with_suffix(".partial.csv")
+    try:
+        port = vr.stdout.readline().strip()
+        r = subprocess.run([*cli, "rig", "--port", port, *common, "--duration", str(duration), "--log", str(tmp),
+                            "--quiet"], capture_output=True, text=True, timeout=600)
+        if r.returncode != 0:
+            raise RuntimeError(f"rig run of {name} failed: {r.stderr.strip().splitlines()[-1:]}")
+    finally:
+        vr.terminate()
+        vr.wait(timeout=10)
+    os.replace(tmp, path)
+    return path
+
+
+# -- figures ------------------------------------------------------------------------------------------
+
+def timeseries_figures(out: Path) -> list[Path]:
+    from ._plot import plot_timeseries
+
+    figs = []
+    for name in ("fig5", "fig7", "fig9", "exp13", "exp14", "exp15", "exp16"):
+        d = timeseries(name, out, t_final=80.0 if name.startswith("fig") else None)
+        path = out / f"{name}.png"
+        if not path.exists():
+            c = d["params"].controller
+            plot_timeseries(d["t"], d["y"][:, 0], d["y"][:, 2] - d["y"][:, 3], d["p1"], d["p2"], path,
+                            title=f"{name}: omega {float(c.omega) / np.pi:.2g}pi rad/s, sigma {float(c.sigma):g}, "
+                                  f"phi0 {float(c.phi0) / np.pi:.2g}pi, A {float(c.A) / 1e6:.3g} MPa")
+        figs.append(path)
+    path = out / "fig8.png"
+    if not path.exists():
+        fig8_speeds(out, path)
+    figs.append(path)
+    return figs
+
+
+def fig8_speeds(out: Path, path: Path):
+    """Paper Fig. 8: the oscillators' angular velocities (Eq. 6) over 67-70 s at sigma -0.075 and -0.170."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ._dynamics import vector_field
+
+    fig, axs = plt.subplots(1, 2, figsize=(11, 3.8), constrained_layout=True, sharey=False)
+    for ax, name in zip(axs, ("fig5", "fig7"), strict=True):
+        d = timeseries(name, out, t_final=80.0)
+        sel = (d["t"] >= 67) & (d["t"] <= 70)
+        w = np.asarray(vector_field(0.0, d["y"][sel], d["params"]))
+        ax.plot(d["t"][sel], w[:, 2], label=r"$\dot\phi_1$", color="tab:blue")
+        ax.plot(d["t"][sel], w[:, 3], label=r"$\dot\phi_2$", color="tab:red", ls="--")
+        ax.set(xlabel="time t [s]", ylabel="oscillator angular velocity [rad/s]",
+               title=f"sigma = {float(d['params'].controller.sigma):g}")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# -- the report ---------------------------------------------------------------------------------------
+
+GALLERY = ("fig5", "fig7", "fig8", "fig9", "fig6", "fig10", "stability", "boundaries", "lyapunov", "continuation",
+           "rig_exp16")
+
+
+def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = False, gallery: Path | None = None,
+              log=print) -> Path:
+    """Run everything (cached), write OUT/report.md, return its path; copy the key figures to ``gallery``."""
+    import shutil
+
+    out = default_out(quick) if out is None else Path(out)
+    if force and out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    n = 21 if quick else 201
+    t0 = time.time()
+    from concurrent.futures import ThreadPoolExecutor
+
+    # The work runs as separate processes wherever it can (measured: processes scale on the 2-vCPU CI
+    # machine, in-process threads and host devices do not; docs/sweep.md); threads here only wait on them.
+    # The virtual-rig runs (rig and bridge processes, rig-time paced) go on beside everything else; their
+    # plots are drawn at the end in this thread (pyplot is not thread-safe).
+    rig_names, rig_duration = ("exp13", "exp14", "exp15", "exp16"), 20.0 if quick else 70.0
+    with ThreadPoolExecutor(1) as rig_pool:
+        rig_logs = rig_pool.submit(lambda: [rig_log(nm, out, duration=rig_duration) for nm in rig_names
+                                            if not (out / f"rig_{nm}.png").exists()])
+        log(f"reproduce: time series and claims C1-C4, virtual-rig runs of Sec. 4.2 beside them ({out})")
+        figs = timeseries_figures(out)
+        claims = single_run_claims(out)
+        log(f"reproduce: sweeps {n} x {n} (Fig. 6, Fig. 10, in parallel) [{time.time() - t0:.0f} s]")
+        with ThreadPoolExecutor(2) as pool:
+            fig6, fig10 = pool.map(lambda s: sweep_result(s, out, n=n), ("fig6", "fig10"))
+        claims |= sweep_claims(fig6, fig10)
+        claims["C9"] = rig_claim(out)
+        log(f"reproduce: stability map [{time.time() - t0:.0f} s]")
+        extra = [stability_map(out, n=n)["png"]]
+        log(f"reproduce: boundaries by gradient, Lyapunov map, continuation (in parallel) [{time.time() - t0:.0f} s]")
+        with ThreadPoolExecutor(3) as pool:
+            jobs = [pool.submit(f, out, quick=quick) for f in (boundaries_result, lyapunov_map, continuation_result)]
+            bnd, lya, cont = (j.result() for j in jobs)
+        extra += [bnd["png"], lya["png"], cont["png"]]
+        log(f"reproduce: virtual-rig plots [{time.time() - t0:.0f} s]")
+        rig_logs.result()
+    for name in rig_names:
+        path = out / f"rig_{name}.png"
+        if not path.exists():
+            from .rig.replay import replay
+
+            replay(rig_log(name, out, duration=rig_duration), plot=path)  # cached by now
+        extra.append(path)
+    report = out / "report.md"
+    lines = [f"# mpajax reproduction report ({'quick, ' if quick else ''}{n} x {n} sweeps)", "",
+             f"Generated {time.strftime('%Y-%m-%d %H:%M')} by `mpajax reproduce{' --quick' if quick else ''}`. "
+             "Claim tests are defined in mpajax/_claims.py and mpajax/_reproduce.py; thresholds in docs/model.md "
+             "and docs/sweep.md.", "", "| claim | paper | measured | holds | why not |",
+             "| --- | --- | --- | --- | --- |"]
+    for cid in sorted(CLAIMS):
+        holds, measured, why = claims[cid]
+        lines.append(f"| {cid} | {CLAIMS[cid]} | {measured} | {'yes' if holds else '**no**'} | {why} |")
+    lines += ["", "Where a claim does not hold, the measured column says what the model does instead; "
+              "docs/model.md (C1-C4), docs/sweep.md (C5-C8) and docs/rig.md (C9) discuss why.", ""]
+    lines += beyond_paper_lines(bnd, lya, fig6, cont)
+    lines += ["## Figures", ""]
+    for p in [*figs, fig6["png"], fig10["png"], *extra]:
+        rel = os.path.relpath(p, out)
+        lines += [f"![{Path(rel).stem}]({rel})", ""]
+    with atomic_path(report) as tmp:
+        Path(tmp).write_text("\n".join(lines) + "\n")
+    if gallery is not None:
+        import shutil
+
+        gallery.mkdir(parents=True, exist_ok=True)
+        by_stem = {Path(p).stem: Path(p) for p in [*figs, fig6["png"], fig10["png"], *extra]}
+        for stem in GALLERY:
+            shutil.copyfile(by_stem[stem], gallery / f"{stem}.png")
+    log(f"reproduce: wrote {report} [{time.time() - t0:.0f} s]")
+    return report

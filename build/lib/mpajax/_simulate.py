@@ -1,0 +1,141 @@
+"""One trajectory of the closed loop, integrated with diffrax and sampled on a time grid."""
+
+from __future__ import annotations
+
+import math
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._dynamics import initial_state, signals, vector_field
+from ._params import Params
+from ._pendulum import mpa_lengths
+
+__all__ = ["Solution", "simulate", "DIVERGENCE_CAUSES", "make_solver"]
+
+# Index = the code stored in Solution.divergence.
+DIVERGENCE_CAUSES = ("none", "over_the_top", "overstretched", "non_finite", "solver_failure")
+
+
+class Solution(eqx.Module):
+    """A sampled trajectory on the grid ``t``; samples after a terminating event hold inf."""
+
+    params: Params
+    t: jax.Array  # (T,)
+    y: jax.Array  # (T, 4): theta, theta_dot, phi1, phi2
+    t_end: jax.Array  # time reached (t_final unless a divergence event stopped the solve)
+    divergence: jax.Array  # int code into DIVERGENCE_CAUSES
+    result: dfx.RESULTS
+    num_steps: jax.Array
+
+    @property
+    def theta(self) -> jax.Array:
+        return self.y[..., 0]
+
+    @property
+    def theta_dot(self) -> jax.Array:
+        return self.y[..., 1]
+
+    @property
+    def phi1(self) -> jax.Array:
+        return self.y[..., 2]
+
+    @property
+    def phi2(self) -> jax.Array:
+        return self.y[..., 3]
+
+    @property
+    def phi(self) -> jax.Array:
+        """Phase difference phi1 - phi2 (Eq. 8), unwrapped, rad."""
+        return self.y[..., 2] - self.y[..., 3]
+
+    @property
+    def diverged(self) -> jax.Array:
+        return self.divergence != 0
+
+    @property
+    def cause(self) -> str:
+        return DIVERGENCE_CAUSES[int(self.divergence)]
+
+    def signals(self) -> dict:
+        """Pressures, lengths, contraction velocities and tensions on the sample grid."""
+        return signals(self.y, self.params)
+
+
+def _diverging(t, y, args, **kw):
+    """Event: leave the model's domain. Over the top (|theta| > pi), an MPA stretched to its braid
+    length (L >= b, where Eq. 16 is singular), or a non-finite state."""
+    params = args
+    L1, L2 = mpa_lengths(params.pendulum, y[0])
+    return ((jnp.abs(y[0]) > jnp.pi) | (jnp.maximum(L1, L2) >= params.mpa.b)
+            | ~jnp.all(jnp.isfinite(y)))
+
+
+def _classify(y_end, result, params: Params):
+    L1, L2 = mpa_lengths(params.pendulum, y_end[0])
+    event = result == dfx.RESULTS.event_occurred
+    code = jnp.where(~jnp.all(jnp.isfinite(y_end)), 3,
+           jnp.where(jnp.abs(y_end[0]) > jnp.pi, 1,
+           jnp.where(jnp.maximum(L1, L2) >= params.mpa.b, 2, 0)))
+    failed = (result != dfx.RESULTS.successful) & ~event
+    return jnp.where(failed & (code == 0), 4, code)
+
+
+def make_solver(name: str = "tsit5"):
+    solvers = {"tsit5": dfx.Tsit5, "dopri5": dfx.Dopri5, "dopri8": dfx.Dopri8, "kvaerno5": dfx.Kvaerno5}
+    try:
+        return solvers[name.lower()]()
+    except KeyError:
+        raise ValueError(f"unknown solver {name!r}: allowed {', '.join(solvers)}") from None
+
+
+@eqx.filter_jit
+def _solve(params: Params, y0, ts, t0, t1, solver, rtol, atol, dt0, max_steps):
+    term = dfx.ODETerm(vector_field)
+    sol = dfx.diffeqsolve(
+        term, solver, t0=t0, t1=t1, dt0=dt0, y0=y0, args=params,
+        saveat=dfx.SaveAt(ts=ts, t1=True),
+        stepsize_controller=dfx.PIDController(rtol=rtol, atol=atol),
+        event=dfx.Event(_diverging), max_steps=max_steps, throw=False,
+    )
+    # diffrax compacts the output: after a terminating event the final state sits in the slot after
+    # the last grid time reached, and every later slot is inf.
+    k = jnp.sum(jnp.isfinite(sol.ts)) - 1
+    t_end, y_end = sol.ts[k], sol.ys[k]
+    on_grid = sol.ts[:-1] == ts
+    ys = jnp.where(on_grid[:, None], sol.ys[:-1], jnp.inf)
+    return ts, ys, t_end, _classify(y_end, sol.result, params), sol.result, sol.stats["num_steps"]
+
+
+def simulate(params: Params, t_final: float = 80.0, *, dt: float = 0.01, ts=None, y0=None,
+             solver: str | dfx.AbstractSolver = "tsit5", rtol: float = 1e-8, atol: float = 1e-9,
+             max_steps: int = 2**20) -> Solution:
+    """Integrate Eqs. 1-8 from the paper's initial state over [0, t_final] s.
+
+    Samples every ``dt`` seconds (or at ``ts``). Adaptive step (Tsit5, PID controller) in float64.
+    A solve that leaves the model's domain stops there and is reported in ``Solution.divergence``;
+    nothing raises inside the solve.
+    """
+    if not (isinstance(t_final, int | float) and math.isfinite(t_final) and t_final > 0):
+        raise ValueError(f"t_final = {t_final!r} must be a finite number of seconds > 0")
+    if ts is None:
+        if not (isinstance(dt, int | float) and 0 < dt <= t_final):
+            raise ValueError(f"dt = {dt!r} must be in (0, t_final] seconds")
+        n = int(round(t_final / dt))
+        ts = np.linspace(0.0, n * dt, n + 1)
+        ts = np.minimum(ts[ts <= t_final * (1 + 1e-12)], t_final)  # n dt may overshoot t_final by an ulp
+    ts = jnp.asarray(ts, dtype=float)
+    if ts.ndim != 1 or ts.size == 0 or bool(jnp.any(jnp.diff(ts) <= 0)) or float(ts[-1]) > t_final \
+            or float(ts[0]) < 0:
+        raise ValueError("ts must be a non-empty, strictly increasing 1-D grid within [0, t_final]")
+    if y0 is None:
+        y0 = initial_state(params, jnp)
+    y0 = jnp.asarray(y0, dtype=float)
+    if isinstance(solver, str):
+        solver = make_solver(solver)
+    t, y, t_end, div, res, nsteps = _solve(params, y0, ts, jnp.asarray(0.0), jnp.asarray(float(t_final)),
+                                           solver, rtol, atol, jnp.asarray(1e-3), max_steps)
+    return Solution(params, t, y, t_end, div, res, nsteps)

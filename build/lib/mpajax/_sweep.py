@@ -1,0 +1,560 @@
+"""The bifurcation sweep: every cell of an (omega, sigma, phi0) grid in one compiled, vmapped, sharded call.
+
+Each cell is the single-run solve of ``mpajax.simulate`` (the same ``_solve``, so the same adaptive
+steps) saving only the metric window's samples, reduced on the device to the per-cell metrics of
+``_metrics.window_metrics`` and ``_metrics.oscillator_metrics``. Cells are flattened in
+(phi0, omega, sigma) order, run in batches of ``lanes`` cells per device (vmap inside one jit; a
+``shard_map`` over a Mesh of the local devices splits each batch), and every batch is written to a
+chunk store as soon as it is done, so an interrupted sweep resumes where it stopped. Design and file
+format: docs/sweep.md.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._dynamics import initial_state
+from ._io import atomic_path
+from ._metrics import oscillator_metrics, window_metrics
+from ._modes import MODE_NAMES, MOTION_NAMES, classify_mode, classify_motion
+from ._params import Params
+from ._simulate import DIVERGENCE_CAUSES, _solve, make_solver
+
+__all__ = ["sweep", "sweep_cells", "distributed_init", "grid_cells", "window_times", "chunk_lanes",
+           "default_vmap_width", "save_sweep", "load_sweep", "METRIC_KEYS", "STORE_VERSION"]
+
+AXES = ("phi0", "omega", "sigma")  # array layout of the sweep file
+STORE_VERSION = 1
+# Per-cell outputs, in the order they are stored.
+METRIC_KEYS = ("phi_bar", "phi_R", "amplitude", "n_peaks", "swing", "posture", "speed1", "speed2",
+               "alternation", "speed_cv", "eq9_residual", "peak_spread", "stopped", "t_end", "divergence",
+               "result", "num_steps")
+_INT_KEYS = {"divergence": np.int8, "result": np.int16, "num_steps": np.int64, "stopped": np.bool_}
+# Rough device bytes per cell and window sample: the (T, 4) saved states plus the vector field and
+# metric temporaries over them (measured peak / cell on CPU is below this).
+_BYTES_PER_SAMPLE = 4 * 8 * 12
+_TEST_SLEEP = float(os.environ.get("MPAJAX_SWEEP_TEST_SLEEP", "0") or 0)
+
+
+def window_times(t_final: float, window: tuple[float, float], dt: float = 0.01) -> np.ndarray:
+    """The samples of ``simulate(t_final, dt=dt)`` that fall in the window: the identical floats."""
+    n = int(round(t_final / dt))
+    ts = np.linspace(0.0, n * dt, n + 1)
+    ts = ts[ts <= t_final * (1 + 1e-12)]
+    ts = ts[(ts >= window[0]) & (ts <= window[1])]
+    if ts.size < 3:
+        raise ValueError(f"window {window} holds {ts.size} samples at dt = {dt:g} s: need at least 3")
+    return ts
+
+
+def grid_cells(omega, sigma, phi0, extra: dict | None = None) -> tuple[dict[str, np.ndarray], tuple[int, ...]]:
+    """Flatten the grid to cells in (phi0, omega, sigma) C order.
+
+    ``extra`` maps other parameter leaves (``A``, ``gamma``, ``braid_angle``, ...) to scalars or arrays
+    broadcastable to the grid shape (phi0, omega, sigma). Returns ({leaf: (n_cells,)}, grid shape).
+    """
+    axes = {"omega": omega, "sigma": sigma, "phi0": phi0}
+    for k, v in axes.items():
+        a = np.atleast_1d(np.asarray(v, dtype=float))
+        if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)):
+            raise ValueError(f"{k}: need a non-empty 1-D array of finite numbers")
+        axes[k] = a
+    shape = (axes["phi0"].size, axes["omega"].size, axes["sigma"].size)
+    P, O, S = np.meshgrid(axes["phi0"], axes["omega"], axes["sigma"], indexing="ij")
+    cells = {"phi0": P.ravel(), "omega": O.ravel(), "sigma": S.ravel()}
+    for k, v in (extra or {}).items():
+        if k in cells:
+            raise ValueError(f"extra leaf {k!r} is a grid axis")
+        try:
+            cells[k] = np.broadcast_to(np.asarray(v, dtype=float), shape).ravel().copy()
+        except ValueError:
+            raise ValueError(f"extra leaf {k!r}: shape {np.shape(v)} does not broadcast to the grid {shape}") from None
+    return cells, shape
+
+
+def _cell(cell: dict, base: Params, ts, t_final, solver, rtol, atol, max_steps, window, two_phase=False):
+    """One cell: Params with the cell's leaves, the simulate solve, the window metrics.
+
+    ``two_phase``: solve 0 -> window start saving nothing but the end state, then window start ->
+    t_final saving the window samples. Saving the window's samples costs on every step of an
+    adaptive solve that carries them (measured: about half the per-cell time for an 80 s cell), so
+    this is ~1.5-2x faster per cell, but the restart at the window start (a step clipped to land on
+    it, a fresh initial step) makes it differ from ``simulate`` by about the solver tolerance on
+    regular cells, and by anything on chaotic ones. Opt-in; its error bound is tested."""
+    p = base.replace(**cell)
+    y0 = initial_state(p, jnp)
+    dt0, t_end_all = jnp.asarray(1e-3), jnp.asarray(float(t_final))
+    if not two_phase:
+        _, ys, t_end, div, res, nsteps = _solve(p, y0, ts, jnp.asarray(0.0), t_end_all, solver, rtol, atol, dt0,
+                                                max_steps)
+    else:
+        w0 = ts[:1]
+        _, y1, t1, div1, res1, n1 = _solve(p, y0, w0, jnp.asarray(0.0), w0[0], solver, rtol, atol, dt0, max_steps)
+        ok = (div1 == 0) & (res1._value == 0)
+        _, ys2, t2, div2, res2, n2 = _solve(p, jnp.where(ok, y1[0], y0), ts, w0[0], t_end_all, solver, rtol, atol,
+                                            dt0, max_steps)
+        ys = jnp.where(ok, ys2, jnp.inf)
+        t_end, div, nsteps = jnp.where(ok, t2, t1), jnp.where(ok, div2, div1), n1 + jnp.where(ok, n2, 0)
+        res = jnp.where(ok, res2._value, res1._value)
+    out = window_metrics(ts, ys, window) | oscillator_metrics(ts, ys, p, window)
+    out.update(t_end=t_end, divergence=div, result=res if two_phase else res._value, num_steps=nsteps)
+    return out
+
+
+def default_vmap_width(devices, lanes: int) -> int:
+    """Cells vectorised together per device: all lanes on an accelerator; 1 on the CPU, where a
+    vmapped adaptive solve measured 3x slower per cell (every lane steps until the slowest is done,
+    and branches become selects) and rounds differently from the single-run solve (docs/sweep.md)."""
+    return 1 if devices[0].platform == "cpu" else lanes
+
+
+def _batch_fn(base, ts, settings, devices, vmap_width):
+    """jit(shard_map(lax.map(vmap(cell)))) over the devices; one compile per sweep.
+
+    ``lax.map`` with ``batch_size`` runs ``vmap_width`` cells at a time vectorised, the groups in a
+    loop; width 1 is the scalar solve of ``simulate`` itself."""
+    solver = make_solver(settings["solver"])
+    window = tuple(settings["window"])
+
+    def one(c):
+        return _cell(c, base, jnp.asarray(ts), settings["t_final"], solver, settings["rtol"], settings["atol"],
+                     settings["max_steps"], window, settings.get("two_phase", False))
+
+    def local(cells):
+        return jax.lax.map(one, cells, batch_size=vmap_width if vmap_width > 1 else None)
+
+    if len(devices) == 1:
+        return jax.jit(local), None
+    mode = os.environ.get("MPAJAX_SWEEP_SHARDING", "dispatch")
+    if mode == "dispatch":
+        # The single-device program on each device's slice, dispatched asynchronously so the devices
+        # run at once. shard_map and pmap compile a different program whose rounding differs at the
+        # ulp level, which ill-conditioned (stopped, chaotic) cells amplify; this path gives the
+        # 1-device arrays bit for bit.
+        fn = jax.jit(local)
+
+        def run(cells):
+            n = len(devices)
+            parts = [jax.device_put(jax.tree.map(lambda a, i=i: a[i::n], cells), d) for i, d in enumerate(devices)]
+            outs = jax.device_get([fn(p) for p in parts])
+            return jax.tree.map(lambda *a: np.stack(a, 1).reshape(-1, *a[0].shape[1:]), *outs)
+
+        return run, None
+    if mode == "pmap":
+        # pmap compiles the single-device program once per device: the same rounding as 1 device.
+        pm = jax.pmap(local, devices=devices)
+
+        def run(cells):
+            n = len(devices)
+            x = jax.tree.map(lambda a: a.reshape(n, -1, *a.shape[1:]), cells)
+            return jax.tree.map(lambda a: a.reshape(-1, *a.shape[2:]), pm(x))
+
+        return run, None
+    from jax.sharding import Mesh, NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    mesh = Mesh(np.asarray(devices), ("cells",))
+    # check_vma off: diffrax's while loops carry unbatched counters next to per-cell state.
+    f = jax.shard_map(local, mesh=mesh, in_specs=P("cells"), out_specs=P("cells"), check_vma=False)
+    return jax.jit(f), NamedSharding(mesh, P("cells"))
+
+
+_FN_CACHE: dict = {}
+
+
+def _cached_batch_fn(base, ts, settings, devices, vmap_width):
+    """Reuse the compiled batch function across calls with the same base, settings and devices."""
+    key = (json.dumps(base.to_dict(), sort_keys=True), json.dumps(settings, sort_keys=True), ts.size,
+           tuple(d.id for d in devices), vmap_width)
+    if key not in _FN_CACHE:
+        if len(_FN_CACHE) > 8:
+            _FN_CACHE.clear()
+        _FN_CACHE[key] = _batch_fn(base, ts, settings, devices, vmap_width)
+    return _FN_CACHE[key]
+
+
+def chunk_lanes(n_window: int, mem_budget: float = 512e6, cap: int = 256) -> int:
+    """Cells per device per call from a device-memory budget (bytes), capped: a vmapped adaptive
+    solve runs until its slowest lane finishes, so small batches waste less on stragglers."""
+    per_cell = n_window * _BYTES_PER_SAMPLE
+    return int(max(1, min(cap, mem_budget // per_cell)))
+
+
+def _settings(t_final, window, dt, solver, rtol, atol, max_steps, two_phase=False) -> dict:
+    if not (math.isfinite(t_final) and t_final > 0):
+        raise ValueError(f"t_final = {t_final!r} must be a finite number of seconds > 0")
+    if window is None:
+        window = (70.0, 80.0) if t_final >= 80 else (max(0.0, t_final - 10.0), float(t_final))
+    w0, w1 = (float(x) for x in window)
+    if not 0 <= w0 < w1 <= t_final:
+        raise ValueError(f"window {w0:g}-{w1:g} s must satisfy 0 <= start < end <= t_final = {t_final:g} s")
+    for name, tol in (("rtol", rtol), ("atol", atol)):
+        if not 0 < tol < 1:
+            raise ValueError(f"{name} = {tol:g} must be in (0, 1)")
+    make_solver(solver)
+    out = {"t_final": float(t_final), "window": [w0, w1], "dt": float(dt), "solver": str(solver).lower(),
+           "rtol": float(rtol), "atol": float(atol), "max_steps": int(max_steps)}
+    if two_phase and w0 > 0:  # only when set, so the default settings (and store keys) are unchanged
+        out["two_phase"] = True
+    return out
+
+
+def sweep_key(cells: dict, base: Params, settings: dict) -> str:
+    """Hash of everything that determines the per-cell values (not the batching or devices)."""
+    h = hashlib.sha256()
+    # A parameter set to None is "not set": leaving it out keeps stores written before an optional
+    # parameter existed (e.g. MPA.S_fit) valid, since None reproduces the earlier behaviour.
+    params = {k: v for k, v in base.to_dict().items() if v is not None}
+    h.update(json.dumps({"v": STORE_VERSION, "params": params, "settings": settings}, sort_keys=True).encode())
+    for k in sorted(cells):
+        h.update(k.encode())
+        h.update(np.ascontiguousarray(cells[k], dtype="<f8").tobytes())
+    return h.hexdigest()[:32]
+
+
+class _Store:
+    """Directory of chunk files ``c<first>-<last>.npz`` (cell indices + per-cell arrays) and a manifest.
+
+    ``keys`` are the per-cell arrays (the sweep's metrics unless given; a cell's entry may itself be an
+    array, e.g. its Floquet multipliers), ``dtypes`` those not float64; ``what`` names the computation in
+    the error for a store made by another one.
+    """
+
+    def __init__(self, path: Path, key: str, n_cells: int, meta: dict, *, keys=METRIC_KEYS, dtypes=None,
+                 what: str = "sweep"):
+        self.path = Path(path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        man = self.path / "manifest.json"
+        if man.exists():
+            old = json.loads(man.read_text())
+            if old.get("key") != key:
+                raise ValueError(f"{self.path} holds a different {what} (grid, parameters or solver settings "
+                                 f"differ): remove it or write elsewhere")
+        else:
+            with atomic_path(man) as tmp:
+                Path(tmp).write_text(json.dumps({"key": key, "n_cells": n_cells, **meta}, indent=1))
+        self.n_cells = n_cells
+        self.keys = tuple(keys)
+        self.dtypes = _INT_KEYS if dtypes is None else dtypes
+
+    def _chunks(self):
+        """Readable chunk files; a torn or foreign file is skipped and its cells are recomputed."""
+        for f in sorted(self.path.glob("c*.npz")):
+            try:
+                with np.load(f, allow_pickle=False) as z:
+                    data = {k: z[k] for k in ("index", *self.keys)}
+            except Exception:  # noqa: BLE001 - any unreadable file means "not done"
+                continue
+            yield data
+
+    def done_mask(self) -> np.ndarray:
+        done = np.zeros(self.n_cells, bool)
+        for z in self._chunks():
+            done[z["index"]] = True
+        return done
+
+    def write(self, index: np.ndarray, out: dict):
+        with atomic_path(self.path / f"c{index[0]:09d}-{index[-1]:09d}.npz") as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, index=index, **out)
+
+    def gather(self) -> dict:
+        res = {}
+        for z in self._chunks():
+            for k in self.keys:
+                if k not in res:  # a cell's trailing shape is the chunks'
+                    res[k] = np.zeros((self.n_cells, *z[k].shape[1:]), self.dtypes.get(k, np.float64))
+                res[k][z["index"]] = z[k]
+        return {k: res.get(k, np.zeros(self.n_cells, self.dtypes.get(k, np.float64))) for k in self.keys}
+
+
+def map_rows(grid_fn, omega, sigma, fields, *, dtypes=None, chunks: int = 8, store=None, spec: dict | None = None,
+             what: str = "map", tag: str = "map", stream=sys.stderr) -> dict:
+    """``grid_fn(omega_block, sigma)`` over all of ``omega`` in ``chunks`` equal row blocks (one compile; the
+    last block padded), with the sweep's progress line (cells done, rate including the compile, ETA) after
+    each block.
+
+    ``grid_fn`` returns an object whose attributes ``fields`` are shaped (rows, len(sigma), ...) (e.g.
+    ``stability_grid``, ``lyapunov_grid``). With ``store`` (a folder), each finished block goes at once into
+    a chunk store keyed by ``spec`` (what the results depend on), and a rerun loads the blocks found there:
+    a killed run loses at most the block in flight. Returns {field: (len(omega), len(sigma), ...) array}.
+    """
+    omega, sigma = np.asarray(omega, float), np.asarray(sigma, float)
+    n_om, n_sg = omega.size, sigma.size
+    dtypes = {} if dtypes is None else dtypes
+    rows = max(1, math.ceil(n_om / max(1, min(chunks, n_om))))
+    key = json.dumps({**(spec or {}), "omega": omega.tolist(), "sigma": sigma.tolist(), "rows": rows},
+                     sort_keys=True)
+    st = None if store is None else _Store(Path(store), key, n_om * n_sg, {}, keys=fields, dtypes=dtypes, what=what)
+    done_cells = np.zeros(n_om * n_sg, bool) if st is None else st.done_mask()
+    parts, t0, computed, total = {}, time.time(), 0, n_om * n_sg
+    for start in range(0, n_om, rows):
+        om = omega[start:start + rows]
+        index = np.arange(start * n_sg, (start + om.size) * n_sg)
+        if done_cells[index].all():
+            continue
+        pad = np.concatenate([om, np.full(rows - om.size, om[-1])])  # same shape: no recompile
+        r = jax.device_get(grid_fn(pad, sigma))
+        out = {k: np.asarray(getattr(r, k))[:om.size].astype(dtypes.get(k, np.float64)) for k in fields}
+        if st is None:
+            parts[start] = out
+        else:  # kept on disk only: gathered from the store at the end
+            st.write(index, {k: v.reshape(index.size, *v.shape[2:]) for k, v in out.items()})
+        computed += index.size
+        _progress(int(index[-1]) + 1, total, computed / (time.time() - t0), stream, name=tag)
+    if st is not None:
+        return {k: v.reshape(n_om, n_sg, *v.shape[1:]) for k, v in st.gather().items()}
+    return {k: np.concatenate([parts[s][k] for s in sorted(parts)], 0) for k in fields}
+
+
+def _progress(done, total, rate, stream, tag="", name="sweep"):
+    eta = (total - done) / rate if rate > 0 else float("inf")
+    eta_s = "?" if not math.isfinite(eta) else time.strftime("%H:%M:%S", time.gmtime(eta))
+    print(f"{name}: {tag}{done}/{total} cells ({100 * done / max(total, 1):.1f}%), {rate:.2f} cells/s, ETA {eta_s}",
+          file=stream, flush=True)
+
+
+def distributed_init(coordinator: str | None = None, num_processes: int | None = None,
+                     process_id: int | None = None, timeout_s: int = 300) -> None:
+    """``jax.distributed.initialize`` for a multi-process sweep; call before any device is used.
+
+    With all three arguments None, jax detects the cluster (SLURM, Open MPI, ...; see the jax docs);
+    ``coordinator`` is HOST:PORT of process 0 (jax also reads ``JAX_COORDINATOR_ADDRESS``).
+    """
+    jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
+                               process_id=process_id, initialization_timeout=int(timeout_s))
+
+
+def _distributed_client():
+    """The coordination-service client when ``jax.distributed`` is initialised, else None."""
+    try:
+        from jax._src import distributed
+    except ImportError:  # pragma: no cover - layout of a future jax
+        return None
+    return getattr(distributed.global_state, "client", None)
+
+
+_BARRIERS = [0]
+
+
+def _barrier(key: str, timeout_s: float) -> None:
+    """Wait until every process of the ``jax.distributed`` job has reached this point."""
+    _BARRIERS[0] += 1
+    _distributed_client().wait_at_barrier(f"mpajax-sweep-{key}-{_BARRIERS[0]}", int(timeout_s * 1000))
+
+
+def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, window=None, dt=0.01, solver="tsit5",
+                rtol=1e-8, atol=1e-9, max_steps=2**20, lanes=None, vmap_width=None, mem_budget=512e6, devices=None,
+                store=None, progress=False, process_index=None, process_count=None,
+                barrier_timeout_s=7 * 24 * 3600.0, two_phase=False, jobs=None) -> dict | None:
+    """Metrics of flat cells {leaf: (n,)} (any Params leaf names: omega, sigma, phi0, A, gamma, ...).
+
+    Each device runs ``lanes`` cells per call, ``vmap_width`` of them vectorised at a time (default:
+    see :func:`default_vmap_width`); ``mem_budget`` (bytes per device) sizes ``lanes`` when not given.
+    Returns {metric: (n,)} (METRIC_KEYS). With ``store`` (a directory), finished batches are read
+    from it and new ones written to it.
+
+    Several processes share the cells through one ``store`` (on a file system they all see): process
+    ``i`` of ``n`` computes the cells with ``index % n == i`` not yet in the store. Defaults:
+    ``jax.process_index()`` / ``jax.process_count()``, so under ``jax.distributed`` every process takes
+    its share, waits at a barrier for the others and returns the whole result. Without
+    ``jax.distributed`` (explicit ``process_index``/``process_count``, independent jobs) a process
+    returns None while other processes' cells are still missing; rerunning with ``process_count=1``
+    then only gathers the store.
+
+    ``two_phase`` (opt-in, faster, not bit-equal to ``simulate``): see :func:`_cell`.
+
+    ``jobs`` (CPU hosts, needs ``store``): this process and ``jobs - 1`` spawned worker processes of one
+    device each take the shares of a ``jobs``-process run, then this one gathers the store. On the 2-core
+    machine this measured 1.41x for 2,304 cells, where two host devices in one process measured 0.90x
+    (benchmarks/parallel.py).
+    """
+    if jobs is not None and int(jobs) > 1:
+        if process_index is not None or process_count is not None or jax.process_count() > 1:
+            raise ValueError("jobs starts its own processes: do not combine it with process_index/process_count "
+                             "or jax.distributed")
+        if store is None:
+            raise ValueError("jobs needs a store (out=FILE.npz): the processes share it")
+        if jax.default_backend() != "cpu":  # every worker would see every accelerator
+            raise ValueError(f"jobs is for CPU hosts; on {jax.default_backend()} use the devices (--devices)")
+        opts = {"t_final": t_final, "window": window, "dt": dt, "solver": solver, "rtol": rtol, "atol": atol,
+                "max_steps": max_steps, "lanes": lanes, "vmap_width": vmap_width, "mem_budget": mem_budget,
+                "two_phase": two_phase}
+        return _run_jobs(cells, params, store, int(jobs), opts, progress)
+    base = Params() if params is None else params
+    settings = _settings(t_final, window, dt, solver, rtol, atol, max_steps, two_phase)
+    cells = {k: np.asarray(v, dtype=float).ravel() for k, v in cells.items()}
+    n = {v.size for v in cells.values()}
+    if len(n) != 1 or 0 in n:
+        raise ValueError(f"cells: every leaf needs the same non-zero length, got {sorted(n)}")
+    n = n.pop()
+    for k in cells:  # fail fast on a bad leaf name, and on concrete values out of range
+        base.replace(**{k: cells[k][:1].copy()})
+    coordinated = process_count is None and jax.process_count() > 1
+    process_count = jax.process_count() if process_count is None else int(process_count)
+    process_index = jax.process_index() if process_index is None else int(process_index)
+    if not 0 <= process_index < process_count:
+        raise ValueError(f"process_index {process_index} must be in [0, process_count = {process_count})")
+    if process_count > 1 and store is None:
+        raise ValueError("a multi-process sweep needs a store (out=FILE.npz) that every process can see")
+    ts = window_times(settings["t_final"], settings["window"], settings["dt"])
+    devices = list(devices or jax.local_devices())
+    lanes = lanes or chunk_lanes(ts.size, mem_budget)  # per device, so 1 and N devices batch alike
+    vmap_width = min(vmap_width or default_vmap_width(devices, lanes), lanes)
+    batch = lanes * len(devices)
+    key = sweep_key(cells, base, settings)
+    st = _Store(store, key, n, {"settings": settings}) if store else None
+    done = st.done_mask() if st else np.zeros(n, bool)
+    # This process's share, strided over the cells (neighbouring cells cost alike, so the shares do
+    # too); independent of the batch size, so processes with different device counts still cover
+    # every cell exactly once.
+    own = np.arange(process_index, n, process_count)
+    todo = own[~done[own]]
+    fn, sharding = _cached_batch_fn(base, ts, settings, devices, vmap_width) if todo.size else (None, None)
+    results = {}
+    t0, computed, stream = time.perf_counter(), 0, sys.stderr
+    tag = f"[process {process_index}/{process_count}] " if process_count > 1 else ""
+    for first in range(0, todo.size, batch):
+        need = todo[first:first + batch]
+        idx = np.concatenate([need, np.full(batch - need.size, need[0])])  # pad: one compiled shape
+        x = {k: jnp.asarray(v[idx]) for k, v in cells.items()}
+        if sharding is not None:
+            x = jax.device_put(x, sharding)
+        y = jax.device_get(fn(x))
+        out = {k: np.asarray(y[k])[: need.size].astype(_INT_KEYS.get(k, np.float64)) for k in METRIC_KEYS}
+        if st:
+            st.write(need, out)
+        else:
+            for k, v in out.items():
+                results.setdefault(k, np.zeros(n, _INT_KEYS.get(k, np.float64)))[need] = v
+        done[need] = True
+        computed += need.size
+        if _TEST_SLEEP:  # lets the kill-and-resume test stop a sweep mid-run deterministically
+            time.sleep(_TEST_SLEEP)
+        if progress:
+            _progress(own.size - todo.size + computed, own.size, computed / (time.perf_counter() - t0), stream, tag)
+    if coordinated:
+        _barrier(key, barrier_timeout_s)  # every process has written its chunks
+    if st is None:
+        return results
+    done = st.done_mask()
+    if not done.all():
+        if process_count == 1 or coordinated:
+            raise RuntimeError(f"sweep store {st.path}: {int((~done).sum())} cells missing")  # pragma: no cover
+        return None
+    return st.gather()
+
+
+class SweepJobError(RuntimeError):
+    """A worker process of ``sweep(..., jobs=N)`` failed (its finished chunks are kept)."""
+
+
+def _job(cells: dict, params: dict, store: str, index: int, jobs: int, opts: dict) -> None:
+    """A spawned worker of ``jobs`` (a fresh interpreter): one host device, its share into the store."""
+    _local_cpu_devices(1)
+    sweep_cells(cells, Params.from_dict(params), store=store, process_index=index, process_count=jobs, **opts)
+
+
+def _run_jobs(cells, params, store, jobs, opts, progress):
+    import multiprocessing as mp
+
+    base = Params() if params is None else params
+    cells = {k: np.asarray(v, dtype=float).ravel() for k, v in cells.items()}
+    ctx = mp.get_context("spawn")  # fresh interpreters: jax and its device count start clean
+    procs = [ctx.Process(target=_job, args=(cells, base.to_dict(), str(store), i, jobs, opts), daemon=True)
+             for i in range(1, jobs)]
+    for p in procs:
+        p.start()
+    try:
+        sweep_cells(cells, base, store=store, process_index=0, process_count=jobs, progress=progress, **opts)
+        for p in procs:
+            p.join()
+        failed = [f"{i} (exit code {p.exitcode})" for i, p in enumerate(procs, 1) if p.exitcode != 0]
+        if failed:
+            raise SweepJobError(f"sweep job {', '.join(failed)} failed; the finished chunks are kept in {store}: "
+                               "rerun to resume")
+    finally:  # an error or Ctrl-C here stops the workers too
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+                p.join()
+    return sweep_cells(cells, base, store=store, process_index=0, process_count=1, **opts)  # only gathers
+
+
+def sweep(omega, sigma, phi0, params: Params | None = None, *, extra: dict | None = None, out=None, **kw) -> dict:
+    """Sweep the (omega, sigma, phi0) grid; arrays shaped (phi0, omega, sigma).
+
+    ``out`` (FILE.npz): stream batches to ``FILE.chunks/`` (resumable: rerun to continue) and write the
+    assembled FILE.npz (under ``jax.distributed``: process 0 writes it). Other keywords go to
+    :func:`sweep_cells`. Returns the assembled dict (None for an independent process of a
+    multi-process run whose partners are not finished).
+    """
+    base = Params() if params is None else params
+    cells, shape = grid_cells(omega, sigma, phi0, extra)
+    store = kw.pop("store", None) or (_chunk_dir(out) if out is not None else None)
+    m = sweep_cells(cells, base, store=store, **kw)
+    if m is None:
+        return None
+    settings = _settings(kw.get("t_final", 80.0), kw.get("window"), kw.get("dt", 0.01), kw.get("solver", "tsit5"),
+                         kw.get("rtol", 1e-8), kw.get("atol", 1e-9), kw.get("max_steps", 2**20),
+                         kw.get("two_phase", False))
+    res = {"omega": np.atleast_1d(np.asarray(omega, float)), "sigma": np.atleast_1d(np.asarray(sigma, float)),
+           "phi0": np.atleast_1d(np.asarray(phi0, float))}
+    res.update({k: v.reshape(shape) for k, v in m.items()})
+    res["diverged"] = res["divergence"] != 0
+    res["mode"] = classify_mode(res)
+    res["motion"] = classify_motion(res, settings["window"][1] - settings["window"][0])
+    for k in extra or {}:
+        res[f"leaf_{k}"] = cells[k].reshape(shape)
+    res["params_json"] = json.dumps(base.to_dict())
+    res["sweep_json"] = json.dumps({"axes": list(AXES), "settings": settings, "extra": sorted(extra or {}),
+                                    "mode_names": list(MODE_NAMES), "motion_names": list(MOTION_NAMES),
+                                    "cause_names": list(DIVERGENCE_CAUSES),
+                                    "key": sweep_key(cells, base, settings)})
+    res["mode_names"] = np.array(MODE_NAMES)
+    res["motion_names"] = np.array(MOTION_NAMES)
+    res["cause_names"] = np.array(DIVERGENCE_CAUSES)
+    # Under jax.distributed every process holds the result; process 0 writes the file.
+    if out is not None and (kw.get("process_count") is not None or jax.process_index() == 0):
+        save_sweep(out, res)
+    return res
+
+
+def _chunk_dir(out) -> Path:
+    out = Path(out)
+    return out.with_name(out.name[:-4] + ".chunks" if out.name.endswith(".npz") else out.name + ".chunks")
+
+
+def save_sweep(path, res: dict) -> None:
+    """Write the assembled sweep atomically (it appears whole or not at all)."""
+    arrays = {k: (np.asarray(v) if not isinstance(v, str) else np.asarray(v)) for k, v in res.items()}
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def load_sweep(path) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        res = {k: (str(z[k]) if z[k].dtype.kind == "U" and z[k].ndim == 0 else z[k]) for k in z.files}
+    if "motion" not in res and "sweep_json" in res:  # a file written before the motion label: derive it
+        w0, w1 = json.loads(res["sweep_json"])["settings"]["window"]
+        res["motion"] = classify_motion(res, w1 - w0)
+        res["motion_names"] = np.array(MOTION_NAMES)
+    return res
+
+
+def _local_cpu_devices(n: int | None) -> None:
+    """Ask for ``n`` host devices before the backend starts (CPU only; a no-op once it has started)."""
+    from jax._src import xla_bridge
+
+    if n is not None and not xla_bridge.backends_are_initialized():
+        jax.config.update("jax_num_cpu_devices", int(n))
+

@@ -1,0 +1,199 @@
+"""``mpajax sweep``: the (omega, sigma, phi0) grid to FILE.npz (design.md section 3; docs/sweep.md)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+__all__ = ["add_commands"]
+
+
+def _num(text):
+    from .cli import _num as num
+
+    return num(text)
+
+
+def add_commands(sub, numeric_flags: set) -> None:
+    p = sub.add_parser("sweep", help="sweep an (omega, sigma, phi0) grid and write the window metrics")
+    p.add_argument("--omega", required=True, help="LO:HI:N, rad/s (e.g. -2pi:2pi:201)")
+    p.add_argument("--sigma", required=True, help="LO:HI:M, rad/(s N) (e.g. -0.2:0.2:201)")
+    p.add_argument("--phi0", required=True, help="P[,P...], rad (e.g. pi/2 or 0,pi)")
+    p.add_argument("--out", type=Path, default=Path("sweep.npz"), help="result FILE.npz (default sweep.npz); "
+                   "chunks stream to FILE.chunks/ and a rerun resumes from them")
+    p.add_argument("--params", type=Path, help="JSON parameter file (params_json of an .npz)")
+    p.add_argument("--A", type=_num, help="pressure amplitude, Pa")
+    p.add_argument("--gamma", type=_num, help="MPA velocity coefficient, N s/m (<= 0)")
+    p.add_argument("--tension-model", choices=["linear", "conservation"])
+    p.add_argument("--slack", action=argparse.BooleanOptionalAction, default=None)
+    p.add_argument("--t-final", type=_num, default=80.0, help="duration, s (default 80)")
+    p.add_argument("--window", help="metric window LO:HI, s (default 70:80, or the last 10 s)")
+    p.add_argument("--rtol", type=_num, default=1e-8)
+    p.add_argument("--atol", type=_num, default=1e-9)
+    p.add_argument("--chunk", type=int, help="cells per device per call (default from --mem-budget)")
+    p.add_argument("--vmap-width", type=int, help="cells vectorised together (default: 1 on CPU, all on GPU)")
+    p.add_argument("--two-phase", action="store_true", help="faster (~1.5x on the CPU): solve to the window "
+                   "start saving nothing, then the window; differs from simulate by ~the tolerance on regular "
+                   "cells (docs/sweep.md)")
+    p.add_argument("--mem-budget", type=_num, default=512.0, help="device memory per device for a chunk, MB")
+    p.add_argument("--devices", type=int, help="number of local devices (on the CPU: host devices to create, "
+                   "default 1, since more measured slower than one on 2 cores: use --jobs; on GPUs: all)")
+    g = p.add_argument_group("multi-process", "several processes share the cells through FILE.chunks/ "
+                             "(a file system they all see); docs/sweep.md, 'Multi-process and multi-host runs'")
+    g.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed: address of process 0's "
+                   "coordinator (needs --num-processes and --process-id); 'auto': let jax detect the cluster "
+                   "(SLURM, Open MPI, ...)")
+    g.add_argument("--num-processes", type=int, help="processes in the run")
+    g.add_argument("--process-id", type=int, help="this process, 0 .. N-1 (without --coordinator: an "
+                   "independent job that computes its share; rerun without these flags to assemble)")
+    g.add_argument("--jobs", type=int, help="CPU hosts: run as N local processes of one device each sharing "
+                   "FILE.chunks/; this one shows its share's progress and writes FILE.npz (2 cores: 1.41x for "
+                   "2,304 cells; benchmarks/parallel.py measures a machine)")
+    p.add_argument("--clean", action="store_true", help="remove FILE.chunks/ after the file is written")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.set_defaults(run=_run_sweep)
+    numeric_flags.update({"--omega", "--sigma", "--phi0", "--A", "--gamma", "--t-final", "--rtol", "--atol",
+                          "--window"})
+
+
+def _grid(args):
+    from ._numbers import parse_list, parse_number, parse_range
+    from .cli import UsageError
+
+    out = {}
+    for flag in ("omega", "sigma"):
+        try:
+            lo, hi, n = parse_range(getattr(args, flag))
+        except ValueError as e:
+            raise UsageError(f"--{flag} {e}") from None
+        out[flag] = (lo, hi, n)
+    try:
+        out["phi0"] = parse_list(args.phi0)
+    except ValueError as e:
+        raise UsageError(f"--phi0 {e}") from None
+    window = None
+    if args.window is not None:
+        parts = args.window.split(":")
+        try:
+            if len(parts) != 2:
+                raise ValueError("use LO:HI, e.g. 70:80")
+            window = (parse_number(parts[0]), parse_number(parts[1]))
+        except ValueError as e:
+            raise UsageError(f"--window {args.window!r}: {e}") from None
+    return out, window
+
+
+def _check(args, window):
+    from .cli import UsageError
+
+    if args.out.suffix.lower() != ".npz":
+        raise UsageError(f"--out {args.out}: the file name must end in .npz")
+    if args.out.is_dir():
+        raise UsageError(f"--out {args.out}: is a directory")
+    if not args.t_final > 0:
+        raise UsageError(f"--t-final {args.t_final:g}: must be > 0 s")
+    for flag, v in (("--chunk", args.chunk), ("--vmap-width", args.vmap_width), ("--devices", args.devices)):
+        if v is not None and v < 1:
+            raise UsageError(f"{flag} {v}: must be an integer >= 1")
+    if args.jobs is not None:
+        if args.jobs < 1:
+            raise UsageError(f"--jobs {args.jobs}: must be an integer >= 1")
+        if args.coordinator is not None or args.num_processes is not None or args.process_id is not None:
+            raise UsageError("--jobs N starts its own processes: do not give --coordinator, --num-processes or "
+                             "--process-id with it")
+        if args.devices not in (None, 1):
+            raise UsageError(f"--jobs {args.jobs} --devices {args.devices}: each job runs on one device")
+    n, i = args.num_processes, args.process_id
+    if args.coordinator == "auto":
+        if n is not None or i is not None:
+            raise UsageError("--coordinator auto: jax detects --num-processes and --process-id; do not give them")
+    elif (n is None) != (i is None) or (args.coordinator is not None and n is None):
+        raise UsageError("--coordinator HOST:PORT, --num-processes N and --process-id I go together "
+                         "(--num-processes and --process-id alone: independent jobs)")
+    if n is not None and not (n >= 1 and 0 <= i < n):
+        raise UsageError(f"--num-processes {n} --process-id {i}: need N >= 1 and 0 <= I < N")
+    if args.coordinator not in (None, "auto"):
+        host, _, port = args.coordinator.rpartition(":")
+        if not host or not port.isdigit():
+            raise UsageError(f"--coordinator {args.coordinator!r}: use HOST:PORT, e.g. 10.0.0.1:12345")
+    if not args.mem_budget > 0:
+        raise UsageError(f"--mem-budget {args.mem_budget:g}: must be > 0 MB")
+    for flag, tol in (("--rtol", args.rtol), ("--atol", args.atol)):
+        if not 0 < tol < 1:
+            raise UsageError(f"{flag} {tol:g}: must be in (0, 1)")
+    if window is not None and not 0 <= window[0] < window[1] <= args.t_final:
+        raise UsageError(f"--window {args.window}: need 0 <= LO < HI <= t_final = {args.t_final:g} s")
+
+
+def _params(args):
+    from .cli import base_params
+
+    base = base_params(args)
+    over = {k: getattr(args, k) for k in ("A", "gamma") if getattr(args, k) is not None}
+    if args.tension_model:
+        over["tension_model"] = args.tension_model
+    if args.slack is not None:
+        over["slack"] = args.slack
+    return base.replace(**over)
+
+
+def _run_sweep(args) -> int:
+    import shutil
+    import sys
+
+    import numpy as np
+
+    from . import _sweep
+
+    grid, window = _grid(args)
+    _check(args, window)
+    # Host devices must be requested before the backend starts. One by default: on the 2-core machine two
+    # host devices in one process measured 0.80-0.90x of one, --jobs 2 processes 1.41x (benchmarks/parallel.py).
+    _sweep._local_cpu_devices(args.devices or 1)
+    split = {}
+    if args.coordinator is not None:  # before any device is used
+        auto = args.coordinator == "auto"
+        _sweep.distributed_init(None if auto else args.coordinator, args.num_processes, args.process_id)
+    elif args.num_processes is not None:
+        split = {"process_index": args.process_id, "process_count": args.num_processes}
+    import jax
+
+    devices = jax.local_devices()
+    if args.devices is not None:
+        if args.devices > len(devices):
+            from .cli import UsageError
+
+            raise UsageError(f"--devices {args.devices}: only {len(devices)} local devices")
+        devices = devices[: args.devices]
+    params = _params(args)
+    axes = {k: np.linspace(*grid[k]) for k in ("omega", "sigma")}
+    try:
+        res = _sweep.sweep(axes["omega"], axes["sigma"], np.asarray(grid["phi0"]), params, out=args.out,
+                           t_final=float(args.t_final), window=window, rtol=args.rtol, atol=args.atol,
+                           lanes=args.chunk, vmap_width=args.vmap_width, mem_budget=args.mem_budget * 1e6,
+                           devices=devices, progress=not args.quiet, two_phase=args.two_phase, jobs=args.jobs,
+                           **split)
+    except ValueError as e:
+        from .cli import UsageError
+
+        raise UsageError(str(e)) from None
+    except _sweep.SweepJobError as e:  # a worker of --jobs died: say so on one line; the chunks are kept
+        print(f"mpajax: error: {e}", file=sys.stderr)
+        return 1
+    if res is None:  # an independent job whose partners have not finished
+        print(f"process {args.process_id}/{args.num_processes}: its cells are in {_sweep._chunk_dir(args.out)}; "
+              f"others are missing; rerun without --num-processes/--process-id once all jobs are done to write "
+              f"{args.out}", file=sys.stdout)
+        return 0
+    if jax.process_index() != 0:
+        print(f"process {jax.process_index()}/{jax.process_count()}: done; process 0 writes {args.out}",
+              file=sys.stdout)
+        return 0
+    if args.clean:
+        shutil.rmtree(_sweep._chunk_dir(args.out), ignore_errors=True)
+    names = res["mode_names"]
+    counts = {str(names[c]): int(n) for c, n in zip(*np.unique(res["mode"], return_counts=True), strict=True)}
+    motion = {str(res["motion_names"][c]): int(n)
+              for c, n in zip(*np.unique(res["motion"], return_counts=True), strict=True)}
+    print(f"wrote {args.out}: {res['mode'].size} cells, modes {counts}, motion {motion}", file=sys.stdout)
+    return 0

@@ -1,0 +1,184 @@
+"""``mpajax virtual-rig``, ``mpajax rig`` and ``mpajax replay`` (contracts in design.md section 3)."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+
+from ..cli import UsageError, _num, add_run_args
+
+__all__ = ["add_commands"]
+
+_FLAGS = {"--speed", "--garbage", "--truncate", "--drop", "--stall-after", "--duration", "--micros-start",
+          "--seed", "--omega", "--sigma", "--phi0", "--A"}
+
+
+def add_commands(sub, numeric_flags: set[str]) -> None:
+    from .._presets import PRESETS
+
+    numeric_flags |= _FLAGS
+    v = sub.add_parser("virtual-rig", help="play the Arduino and the pendulum on a pseudo-terminal")
+    v.add_argument("--preset", choices=sorted(PRESETS), help="parameters of the simulated plant")
+    v.add_argument("--params", type=Path, help="JSON parameter file for the plant")
+    v.add_argument("--config", type=Path, help="rig config TOML (default: built-in = hardware/rig.toml)")
+    v.add_argument("--speed", type=_num, default=1.0, help="rig seconds per wall second (default 1)")
+    v.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and fault injection")
+    v.add_argument("--garbage", type=_num, default=0.0, help="probability per frame of a garbage burst")
+    v.add_argument("--truncate", type=_num, default=0.0, help="probability per frame of a truncated copy")
+    v.add_argument("--drop", type=_num, default=0.0, help="probability per frame that it is not sent")
+    v.add_argument("--stall-after", type=_num, help="stop sending frames after S s of rig time")
+    v.add_argument("--micros-start", type=int, default=0, help="firmware clock at start, us (test wraparound)")
+    v.add_argument("--record", type=Path, help="write every command received to FILE (CSV)")
+    v.set_defaults(run=_run_virtual)
+
+    r = sub.add_parser("rig", help="run the serial bridge to the pendulum rig (or the virtual rig)")
+    r.add_argument("--port", required=True, help="serial port, e.g. /dev/ttyACM0 or the path virtual-rig printed")
+    r.add_argument("--config", type=Path, help="rig config TOML (default: built-in = hardware/rig.toml)")
+    add_run_args(r, preset_help="controller parameters (default exp16)")
+    r.add_argument("--duration", type=_num, help="run length, s of rig time (default: the preset's t_final)")
+    r.add_argument("--log", type=Path, help="run log, CSV (default rig-YYYYmmdd-HHMMSS.csv)")
+    r.add_argument("--quiet", action="store_true", help="no live status line")
+    r.set_defaults(run=_run_rig)
+
+    p = sub.add_parser("replay", help="plot a logged rig run over the simulation from the same state")
+    p.add_argument("file", type=Path, help="run log written by `mpajax rig --log`")
+    p.add_argument("--plot", type=Path, help="figure, .png (default: the log's name with .png)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(run=_run_replay)
+
+
+def _config(path):
+    from .config import ConfigError, load_config
+
+    try:
+        return load_config(path)
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+
+
+def _rate(name: str, x: float) -> float:
+    if not 0.0 <= x <= 1.0:
+        raise UsageError(f"{name} {x:g}: must be a probability in [0, 1]")
+    return x
+
+
+def _plant_params(args):
+    from .._presets import preset
+    from ..cli import base_params
+
+    base = base_params(args)
+    return preset(args.preset, base)[0] if args.preset else base
+
+
+def _run_virtual(args) -> int:
+    from .virtual import FaultPlan, VirtualRig, open_pty
+
+    cfg = _config(args.config)
+    if not (math.isfinite(args.speed) and 0.01 <= args.speed <= 100):
+        raise UsageError(f"--speed {args.speed:g}: must be in [0.01, 100] rig seconds per wall second")
+    if args.stall_after is not None and args.stall_after < 0:
+        raise UsageError(f"--stall-after {args.stall_after:g}: must be >= 0 s")
+    if not 0 <= args.micros_start < 2**32:
+        raise UsageError(f"--micros-start {args.micros_start}: must be in [0, 2^32) us")
+    faults = FaultPlan(_rate("--garbage", args.garbage), _rate("--truncate", args.truncate),
+                       _rate("--drop", args.drop), args.stall_after)
+    params = _plant_params(args)
+    record = open(args.record, "w", buffering=1) if args.record else None  # noqa: SIM115
+    if record:
+        record.write("t,seq,sp1,sp2,heartbeat\n")
+    rig = VirtualRig(params, cfg, speed=args.speed, seed=args.seed, faults=faults, record=record,
+                     micros_start=args.micros_start)
+    master, slave, path = open_pty()
+    print(path, flush=True)  # the contract: the port is the first line of output
+    print(f"virtual-rig: serving on {path} at {args.speed:g}x (Ctrl-C to stop)", file=sys.stderr, flush=True)
+
+    def _term(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _term)
+    signal.signal(signal.SIGINT, _term)  # also when started in the background, where SIGINT is ignored
+    try:
+        stats = rig.serve(master)
+    finally:
+        if record:
+            record.close()
+    print("virtual-rig: stats " + json.dumps(vars(stats)), file=sys.stderr, flush=True)
+    return 0
+
+
+def _run_rig(args) -> int:
+    import serial
+
+    from ..cli import resolve_params
+    from .bridge import BridgeError, open_port, run_bridge, wait_for_hello
+    from .runlog import RunLog
+
+    cfg = _config(args.config)
+    if args.preset is None and args.omega is None and args.sigma is None and args.phi0 is None:
+        args.preset = "exp16"
+    params, t_final = resolve_params(args)
+    duration = t_final if args.duration is None else args.duration
+    if not (math.isfinite(duration) and duration > 0):
+        raise UsageError(f"--duration {duration:g}: must be > 0 s")
+    log_path = args.log or Path(time.strftime("rig-%Y%m%d-%H%M%S.csv"))
+    if log_path.is_dir():
+        raise UsageError(f"--log {log_path}: is a directory; give a file name")
+    peak = 2 * float(params.controller.A)
+    if peak > cfg.p_max_pa:
+        print(f"mpajax: warning: 2A = {peak / 1e6:g} MPa exceeds safety.p_max = {cfg.p_max_pa / 1e6:g} MPa; "
+              "set-points will be clamped", file=sys.stderr)
+    try:
+        ser = open_port(args.port, cfg)
+    except (serial.SerialException, OSError, ValueError) as e:
+        raise UsageError(f"--port {args.port}: cannot open it ({e}); give the Uno's port, e.g. /dev/ttyACM0, "
+                         "or the path virtual-rig printed") from None
+    # Everything slow (params.to_dict dispatches JAX) happens before the hello: after it the input is
+    # flushed and the loop must start at once, or it begins with a backlog of stale frames.
+    meta = {"params": params.to_dict(), "preset": args.preset, "duration": duration, "port": args.port,
+            "config": cfg.to_dict(), "config_source": cfg.source}
+    try:
+        try:
+            hello = wait_for_hello(ser, cfg)
+        except BridgeError as e:
+            print(f"mpajax: error: {e}", file=sys.stderr)
+            return 1
+        log = RunLog(log_path, {**meta, "hello": vars(hello), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+        res = None
+        try:
+            res = run_bridge(ser, cfg, params, duration, log, hello=hello, status=None if args.quiet else sys.stderr)
+        finally:
+            log.close({"reason": res.reason, "fault": res.fault, **res.counters} if res else {"reason": "error"})
+    finally:
+        ser.close()
+    c = res.counters
+    print(f"rig: {res.reason}{': ' + res.fault if res.fault else ''}; {res.samples} samples, {c['missed']} missed, "
+          f"{c['bad']} bad frames; zero pressure {'confirmed' if res.zero_confirmed else 'sent'}; log {log_path}",
+          file=sys.stderr)
+    return res.exit_code
+
+
+def _run_replay(args) -> int:
+    from .replay import replay
+
+    if not args.file.is_file():
+        raise UsageError(f"{args.file}: no such log file")
+    plot = args.plot or args.file.with_suffix(".png")
+    if plot.suffix.lower() != ".png":
+        raise UsageError(f"--plot {plot}: the file name must end in .png")
+    try:
+        summary = replay(args.file, plot)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    summary["plot"] = str(plot)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{args.file}: {summary['samples']} samples over {summary['duration']:.2f} s "
+              f"({'complete' if summary['complete'] else 'cut off'}; {summary['missed']} missed, "
+              f"{summary['bad']} bad frames); last {summary['window'][1] - summary['window'][0]:.1f} s: "
+              f"phi_bar rig {summary['phi_bar_rig']:.3f} vs simulation {summary['phi_bar_sim']:.3f} rad; plot {plot}")
+    return 0

@@ -1,0 +1,121 @@
+"""Replay a logged rig run beside the simulation started from the same state (paper Figs. 13-16 style).
+
+The simulation uses the parameters recorded in the log and starts from the first sample:
+theta and phi1, phi2 as logged, theta' from a least-squares slope over the first samples.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .._params import Params
+from .runlog import LoadedLog, load_log
+
+__all__ = ["initial_state_of", "simulate_log", "replay", "plot_replay"]
+
+
+def initial_state_of(log: LoadedLog, n_fit: int = 5) -> np.ndarray:
+    """y0 = [theta, theta', phi1, phi2] at the first logged sample."""
+    d = log.data
+    if len(log) == 0:
+        raise ValueError("the log has no samples")
+    k = min(n_fit, len(log))
+    theta_dot = float(np.polyfit(d["t"][:k], d["theta"][:k], 1)[0]) if k >= 2 else 0.0
+    return np.array([d["theta"][0], theta_dot, d["phi1"][0], d["phi2"][0]])
+
+
+def simulate_log(log: LoadedLog, dt: float = 0.01):
+    """``mpajax.simulate`` with the log's parameters from its first state over its duration (rig time)."""
+    from .._simulate import simulate
+
+    t_end = float(log.data["t"][-1])
+    if not t_end > 0:
+        raise ValueError("the log spans no time: nothing to simulate")
+    ts = np.arange(0.0, t_end, dt)
+    ts = np.append(ts, t_end) if t_end - ts[-1] > 1e-9 else ts
+    return simulate(Params.from_dict(log.meta["params"]), t_end, ts=ts, y0=initial_state_of(log))
+
+
+def replay(path: str | Path, plot: str | Path | None = None, window: float = 10.0) -> dict:
+    """Load a run log, simulate the same run, optionally plot both; return a summary dict."""
+    from .._metrics import circular_mean
+
+    log = load_log(path)
+    if len(log) < 2:
+        raise ValueError(f"{path}: the log has {len(log)} sample(s); at least 2 are needed to replay it")
+    d = log.data
+    t_end = float(d["t"][-1])
+    sol = simulate_log(log)
+    t_sim = np.asarray(sol.t)
+    phi_sim = np.asarray(sol.phi)
+    lo = max(0.0, t_end - window)
+    rig_w, sim_w = d["t"] >= lo, t_sim >= lo
+    summary = {
+        "samples": len(log), "duration": t_end, "complete": log.complete,
+        "missed": int(d["missed"][-1]), "bad": int(d["bad"][-1]),
+        "fault": next((e["message"] for e in log.events if e.get("kind") == "fault"), None),
+        "window": [lo, t_end],
+        "phi_bar_rig": float(circular_mean(d["phi1"][rig_w] - d["phi2"][rig_w])[0]),
+        "phi_bar_sim": float(circular_mean(phi_sim[sim_w])[0]),
+        "swing_rig": float(np.ptp(d["theta"][rig_w]) / 2),
+        "swing_sim": float(np.ptp(np.asarray(sol.theta)[sim_w]) / 2),
+        "sim_diverged": bool(sol.diverged),
+    }
+    if plot is not None:
+        plot_replay(log, sol, plot)
+    return summary
+
+
+def plot_replay(log: LoadedLog, sol, path, span: float = 3.0) -> None:
+    """Pressures (commanded, measured, simulated) and angle over the first and last ``span`` s; phase
+    difference over the whole run, rig against simulation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .._io import atomic_path
+
+    d = log.data
+    sig = sol.signals()
+    ts, th_s = np.asarray(sol.t), np.asarray(sol.theta)
+    p1_s, p2_s = np.asarray(sig["p1"]), np.asarray(sig["p2"])
+    t = d["t"]
+    t_end = float(t[-1])
+    windows = [(0.0, min(span, t_end))] + ([(t_end - span, t_end)] if t_end > 2 * span else [])
+    fig = plt.figure(figsize=(11, 8), constrained_layout=True)
+    gs = fig.add_gridspec(3, len(windows))
+    for j, (a, b) in enumerate(windows):
+        r, s = (t >= a) & (t <= b), (ts >= a) & (ts <= b)
+        ax = fig.add_subplot(gs[0, j])
+        ax.plot(t[r], d["p1_cmd"][r] / 1e6, color="tab:blue", label="$P_1$ command")
+        ax.plot(t[r], d["p2_cmd"][r] / 1e6, color="tab:red", label="$P_2$ command")
+        ax.plot(t[r], d["p1_meas"][r] / 1e6, color="tab:blue", ls=":", label="$P_1$ measured")
+        ax.plot(t[r], d["p2_meas"][r] / 1e6, color="tab:red", ls=":", label="$P_2$ measured")
+        ax.plot(ts[s], p1_s[s] / 1e6, color="k", lw=0.8, alpha=0.5, label="simulation")
+        ax.plot(ts[s], p2_s[s] / 1e6, color="k", lw=0.8, alpha=0.5, ls="--")
+        ax.set(xlabel="time t [s]", ylabel="input pressure [MPa]", title=f"{a:.0f}-{b:.0f} s")
+        ax.legend(loc="upper right", fontsize=7)
+        ax.grid(alpha=0.3)
+        ax = fig.add_subplot(gs[1, j])
+        ax.plot(t[r], d["theta"][r], color="tab:green", label="rig")
+        ax.plot(ts[s], th_s[s], color="k", lw=0.8, alpha=0.6, label="simulation")
+        ax.set(xlabel="time t [s]", ylabel=r"pendulum angle $\theta$ [rad]")
+        ax.legend(loc="upper right", fontsize=7)
+        ax.grid(alpha=0.3)
+    ax = fig.add_subplot(gs[2, :])
+    ax.plot(t, np.mod(d["phi1"] - d["phi2"], 2 * np.pi), ".", ms=1.5, color="tab:purple", label="rig")
+    ax.plot(ts, np.mod(np.asarray(sol.phi), 2 * np.pi), ".", ms=1.0, color="k", alpha=0.5, label="simulation")
+    ax.set(xlabel="time t [s]", ylabel=r"$\phi_1-\phi_2$ mod $2\pi$ [rad]", ylim=(0, 2 * np.pi),
+           yticks=np.linspace(0, 2 * np.pi, 5), yticklabels=["0", r"$\pi/2$", r"$\pi$", r"$3\pi/2$", r"$2\pi$"])
+    ax.legend(loc="upper right", fontsize=7)
+    ax.grid(alpha=0.3)
+    c = log.meta.get("params", {})
+    fig.suptitle(f"rig run {log.meta.get('preset') or ''}: omega = {c.get('omega', float('nan')) / np.pi:.3g}pi, "
+                 f"sigma = {c.get('sigma', float('nan')):g}, A = {c.get('A', float('nan')) / 1e6:.3g} MPa, "
+                 f"phi0 = {c.get('phi0', float('nan')) / np.pi:.3g}pi")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
