@@ -71,11 +71,11 @@ def compute(n: int = 51, phi0: float = math.pi / 2, *, chunks: int = 8, stream=s
 
     The grid runs as ``chunks`` compiled calls of equal row blocks (one compile; the last block padded),
     printing cells done, rate and ETA after each; with ``store`` (a folder) a killed run resumes from the
-    blocks it finished (``mpajax._sweep.map_rows``). Keywords go to ``lyapunov`` (t_transient, t_total, ...).
+    blocks it finished (``mpajax._store.map_rows``). Keywords go to ``lyapunov`` (t_transient, t_total, ...).
     """
     import mpajax
     from mpajax import _lyapunov as ly
-    from mpajax._sweep import map_rows
+    from mpajax._store import map_rows
 
     omega = np.linspace(-2 * np.pi, 2 * np.pi, n)
     sigma = np.linspace(-0.2, 0.2, n)

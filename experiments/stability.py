@@ -49,11 +49,11 @@ def compute(n: int, *, chunks: int = 8, stream=sys.stderr, store: Path | None = 
 
     The grid runs as ``chunks`` compiled calls of equal row blocks (one compile; the last block padded),
     printing cells done, rate and ETA after each; with ``store`` (a folder) a killed run resumes from the
-    blocks it finished (``mpajax._sweep.map_rows``).
+    blocks it finished (``mpajax._store.map_rows``).
     """
     import mpajax
     from mpajax import _stability as st
-    from mpajax._sweep import map_rows
+    from mpajax._store import map_rows
 
     omega = np.linspace(-2 * np.pi, 2 * np.pi, n)
     sigma = np.linspace(-0.2, 0.2, n)

@@ -29,6 +29,7 @@ from ._metrics import oscillator_metrics, window_metrics
 from ._modes import MODE_NAMES, MOTION_NAMES, classify_mode, classify_motion
 from ._params import Params
 from ._simulate import DIVERGENCE_CAUSES, _solve, make_solver
+from ._store import _progress, _Store, map_rows  # noqa: F401 - map_rows: re-exported
 
 __all__ = ["sweep", "sweep_cells", "distributed_init", "grid_cells", "window_times", "chunk_lanes",
            "default_vmap_width", "save_sweep", "load_sweep", "METRIC_KEYS", "STORE_VERSION"]
@@ -222,105 +223,15 @@ def sweep_key(cells: dict, base: Params, settings: dict) -> str:
     return h.hexdigest()[:32]
 
 
-class _Store:
-    """Directory of chunk files ``c<first>-<last>.npz`` (cell indices + per-cell arrays) and a manifest.
-
-    ``keys`` are the per-cell arrays (the sweep's metrics unless given; a cell's entry may itself be an
-    array, e.g. its Floquet multipliers), ``dtypes`` those not float64; ``what`` names the computation in
-    the error for a store made by another one.
-    """
-
-    def __init__(self, path: Path, key: str, n_cells: int, meta: dict, *, keys=METRIC_KEYS, dtypes=None,
-                 what: str = "sweep"):
-        self.path = Path(path)
-        self.path.mkdir(parents=True, exist_ok=True)
-        man = self.path / "manifest.json"
-        if man.exists():
-            old = json.loads(man.read_text())
-            if old.get("key") != key:
-                raise ValueError(f"{self.path} holds a different {what} (grid, parameters or solver settings "
-                                 f"differ): remove it or write elsewhere")
-        else:
-            with atomic_path(man) as tmp:
-                Path(tmp).write_text(json.dumps({"key": key, "n_cells": n_cells, **meta}, indent=1))
-        self.n_cells = n_cells
-        self.keys = tuple(keys)
-        self.dtypes = _INT_KEYS if dtypes is None else dtypes
-
-    def _chunks(self):
-        """Readable chunk files; a torn or foreign file is skipped and its cells are recomputed."""
-        for f in sorted(self.path.glob("c*.npz")):
-            try:
-                with np.load(f, allow_pickle=False) as z:
-                    data = {k: z[k] for k in ("index", *self.keys)}
-            except Exception:  # noqa: BLE001 - any unreadable file means "not done"
-                continue
-            yield data
-
-    def done_mask(self) -> np.ndarray:
-        done = np.zeros(self.n_cells, bool)
-        for z in self._chunks():
-            done[z["index"]] = True
-        return done
-
-    def write(self, index: np.ndarray, out: dict):
-        with atomic_path(self.path / f"c{index[0]:09d}-{index[-1]:09d}.npz") as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, index=index, **out)
-
-    def gather(self) -> dict:
-        res = {}
-        for z in self._chunks():
-            for k in self.keys:
-                if k not in res:  # a cell's trailing shape is the chunks'
-                    res[k] = np.zeros((self.n_cells, *z[k].shape[1:]), self.dtypes.get(k, np.float64))
-                res[k][z["index"]] = z[k]
-        return {k: res.get(k, np.zeros(self.n_cells, self.dtypes.get(k, np.float64))) for k in self.keys}
-
-
-def map_rows(grid_fn, omega, sigma, fields, *, dtypes=None, chunks: int = 8, store=None, spec: dict | None = None,
-             what: str = "map", tag: str = "map", stream=sys.stderr) -> dict:
-    """``grid_fn(omega_block, sigma)`` over all of ``omega`` in ``chunks`` equal row blocks (one compile; the
-    last block padded), with the sweep's progress line (cells done, rate including the compile, ETA) after
-    each block.
-
-    ``grid_fn`` returns an object whose attributes ``fields`` are shaped (rows, len(sigma), ...) (e.g.
-    ``stability_grid``, ``lyapunov_grid``). With ``store`` (a folder), each finished block goes at once into
-    a chunk store keyed by ``spec`` (what the results depend on), and a rerun loads the blocks found there:
-    a killed run loses at most the block in flight. Returns {field: (len(omega), len(sigma), ...) array}.
-    """
-    omega, sigma = np.asarray(omega, float), np.asarray(sigma, float)
-    n_om, n_sg = omega.size, sigma.size
-    dtypes = {} if dtypes is None else dtypes
-    rows = max(1, math.ceil(n_om / max(1, min(chunks, n_om))))
-    key = json.dumps({**(spec or {}), "omega": omega.tolist(), "sigma": sigma.tolist(), "rows": rows},
-                     sort_keys=True)
-    st = None if store is None else _Store(Path(store), key, n_om * n_sg, {}, keys=fields, dtypes=dtypes, what=what)
-    done_cells = np.zeros(n_om * n_sg, bool) if st is None else st.done_mask()
-    parts, t0, computed, total = {}, time.time(), 0, n_om * n_sg
-    for start in range(0, n_om, rows):
-        om = omega[start:start + rows]
-        index = np.arange(start * n_sg, (start + om.size) * n_sg)
-        if done_cells[index].all():
-            continue
-        pad = np.concatenate([om, np.full(rows - om.size, om[-1])])  # same shape: no recompile
-        r = jax.device_get(grid_fn(pad, sigma))
-        out = {k: np.asarray(getattr(r, k))[:om.size].astype(dtypes.get(k, np.float64)) for k in fields}
-        if st is None:
-            parts[start] = out
-        else:  # kept on disk only: gathered from the store at the end
-            st.write(index, {k: v.reshape(index.size, *v.shape[2:]) for k, v in out.items()})
-        computed += index.size
-        _progress(int(index[-1]) + 1, total, computed / (time.time() - t0), stream, name=tag)
-    if st is not None:
-        return {k: v.reshape(n_om, n_sg, *v.shape[1:]) for k, v in st.gather().items()}
-    return {k: np.concatenate([parts[s][k] for s in sorted(parts)], 0) for k in fields}
-
-
-def _progress(done, total, rate, stream, tag="", name="sweep"):
-    eta = (total - done) / rate if rate > 0 else float("inf")
-    eta_s = "?" if not math.isfinite(eta) else time.strftime("%H:%M:%S", time.gmtime(eta))
-    print(f"{name}: {tag}{done}/{total} cells ({100 * done / max(total, 1):.1f}%), {rate:.2f} cells/s, ETA {eta_s}",
-          file=stream, flush=True)
+def _store_spec(cells: dict, base: Params, settings: dict, key: str) -> dict:
+    """What a sweep's chunk store records: the key, the grid (each leaf's values, or their range when
+    there are many), the parameters and the solver settings."""
+    grid = {}
+    for k, v in sorted(cells.items()):
+        u = np.unique(v)
+        grid[k] = u.tolist() if u.size <= 2000 else {"n_unique": int(u.size), "min": float(u[0]), "max": float(u[-1])}
+    return {"key": key, "grid": grid, "params": {k: v for k, v in base.to_dict().items() if v is not None},
+            "settings": settings}
 
 
 def distributed_init(coordinator: str | None = None, num_processes: int | None = None,
@@ -412,7 +323,8 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
     vmap_width = min(vmap_width or default_vmap_width(devices, lanes), lanes)
     batch = lanes * len(devices)
     key = sweep_key(cells, base, settings)
-    st = _Store(store, key, n, {"settings": settings}) if store else None
+    st = _Store(store, _store_spec(cells, base, settings, key), n, keys=METRIC_KEYS, dtypes=_INT_KEYS,
+                what="sweep") if store else None
     done = st.done_mask() if st else np.zeros(n, bool)
     # This process's share, strided over the cells (neighbouring cells cost alike, so the shares do
     # too); independent of the batch size, so processes with different device counts still cover

@@ -124,6 +124,9 @@ def test_store_resume_identical(tmp_path):
     assert z["phi_bar"].shape == (1, 3, 3) and json.loads(z["params_json"])["tension_model"] == "linear"
     with pytest.raises(ValueError, match="different sweep"):
         sweep(om, sg, [PI / 2], out=out, **dict(kw, rtol=1e-7))
+    (tmp_path / "s.chunks" / "manifest.json").unlink()  # lost: another grid is refused, not served old cells
+    with pytest.raises(ValueError, match="no manifest.json .* different sweep .*grid.omega"):
+        sweep(om + 0.1, sg, [PI / 2], out=out, **kw)
 
 
 def test_process_split_merges_to_single_run(tmp_path, monkeypatch):
