@@ -22,6 +22,12 @@ TENSION_MODELS = ("linear", "conservation")
 # Braid angle at which dV_b/dL = 0: above it an MPA extends under pressure instead of contracting.
 MAGIC_ANGLE = math.atan(math.sqrt(2.0))
 P_REGULATOR_MAX = 0.9e6  # Pa, SMC ITV1050 full scale
+# Bounds on the controller that keep a run meaningful: a drive period 2pi/|omega| of a few ms is below
+# what the regulators follow and near the solver's first step (1 ms); |sigma| f stays a phase rate the
+# solver resolves for tensions of ~100 N; a phase beyond ~1000 rad loses its digits to rounding.
+OMEGA_MAX = 1000.0  # rad/s: period 6.3 ms
+SIGMA_MAX = 10.0  # rad/(s N)
+PHI0_MAX = 1000.0  # rad
 
 
 class ParameterError(ValueError):
@@ -156,9 +162,12 @@ class Controller(eqx.Module):
     phi0: Any = math.pi / 2  # initial phase difference phi1 - phi2, rad
 
     def __check_init__(self):
-        _check("Controller", "omega", self.omega, unit="rad/s")
-        _check("Controller", "sigma", self.sigma, unit="rad/(s N)")
-        _check("Controller", "phi0", self.phi0, unit="rad")
+        _check("Controller", "omega", self.omega, -OMEGA_MAX, OMEGA_MAX, unit="rad/s",
+               why="a drive period 2pi/|omega| below 6.3 ms is beyond the regulators and the solver's step")
+        _check("Controller", "sigma", self.sigma, -SIGMA_MAX, SIGMA_MAX, unit="rad/(s N)",
+               why="sigma f is a phase rate; the paper's range is |sigma| <= 0.2")
+        _check("Controller", "phi0", self.phi0, -PHI0_MAX, PHI0_MAX, unit="rad",
+               why="a phase; give it within a few turns")
         _check("Controller", "A", self.A, 0.0, P_REGULATOR_MAX / 2, unit="Pa",
                why="the peak pressure 2A must stay within the 0.9 MPa regulator range")
 

@@ -17,7 +17,7 @@ import mpajax as mp
     (lambda: mp.MPA(C1=-1.0), "MPA.C1", "[0, inf]"),
     (lambda: mp.MPA(gamma=50.0), "MPA.gamma", "gamma <= 0"),
     (lambda: mp.Controller(A=0.6e6), "Controller.A", "0.9 MPa"),
-    (lambda: mp.Controller(omega=float("inf")), "Controller.omega", "[-inf, inf]"),
+    (lambda: mp.Controller(omega=float("inf")), "Controller.omega", "[-1000, 1000]"),
 ])
 def test_out_of_range_names_field_and_range(make, field, allowed):
     with pytest.raises(mp.ParameterError) as e:
