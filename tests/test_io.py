@@ -70,3 +70,22 @@ def test_strict_json():
 def test_write_json(tmp_path):
     write_json(tmp_path / "o.json", {"v": math.nan})
     assert json.loads((tmp_path / "o.json").read_text()) == {"v": None}
+
+
+def test_crash_report_one_line_and_full_trace(tmp_path, monkeypatch):
+    import io
+
+    from mpajax._crash import crash_report
+
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    import tempfile
+    monkeypatch.setattr(tempfile, "tempdir", None)  # re-read TMPDIR
+    try:
+        raise RuntimeError("boom\nsecond line")
+    except RuntimeError as e:
+        err = io.StringIO()
+        path = crash_report(e, ["simulate", "--preset", "fig5"], stream=err)
+    lines = err.getvalue().splitlines()
+    assert len(lines) == 1 and "RuntimeError: boom" in lines[0] and path in lines[0]
+    text = open(path).read()
+    assert path.startswith(str(tmp_path)) and "Traceback" in text and "simulate --preset fig5" in text

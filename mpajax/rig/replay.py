@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._params import Params
+from .._paramfile import params_of_log
 from .runlog import LoadedLog, load_log
 
 __all__ = ["initial_state_of", "simulate_log", "replay", "plot_replay"]
@@ -22,7 +22,14 @@ def initial_state_of(log: LoadedLog, n_fit: int = 5) -> np.ndarray:
     if len(log) == 0:
         raise ValueError("the log has no samples")
     k = min(n_fit, len(log))
+    first = {c: float(d[c][0]) for c in ("t", "theta", "phi1", "phi2")}
+    bad = [c for c, v in first.items() if not np.isfinite(v)]
+    if bad:  # a NaN start would give a NaN simulation reported as a result
+        raise ValueError(f"the log's first sample has non-finite {', '.join(bad)}: the simulation cannot start "
+                         "from it")
     theta_dot = float(np.polyfit(d["t"][:k], d["theta"][:k], 1)[0]) if k >= 2 else 0.0
+    if not np.isfinite(theta_dot):
+        raise ValueError(f"the log's first {k} samples give a non-finite angular velocity")
     return np.array([d["theta"][0], theta_dot, d["phi1"][0], d["phi2"][0]])
 
 
@@ -35,7 +42,7 @@ def simulate_log(log: LoadedLog, dt: float = 0.01):
         raise ValueError("the log spans no time: nothing to simulate")
     ts = np.arange(0.0, t_end, dt)
     ts = np.append(ts, t_end) if t_end - ts[-1] > 1e-9 else ts
-    return simulate(Params.from_dict(log.meta["params"]), t_end, ts=ts, y0=initial_state_of(log))
+    return simulate(params_of_log(log.meta, "the log"), t_end, ts=ts, y0=initial_state_of(log))
 
 
 def replay(path: str | Path, plot: str | Path | None = None, window: float = 10.0) -> dict:
