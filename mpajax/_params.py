@@ -236,7 +236,11 @@ def _owner_of(key: str) -> str:
             return owner
     allowed = sorted(set(Pendulum.__dataclass_fields__) | set(MPA.__dataclass_fields__)
                      | set(Controller.__dataclass_fields__))
-    raise ParameterError(f"unknown parameter {key!r}: allowed {', '.join(allowed)}")
+    import difflib
+
+    close = difflib.get_close_matches(str(key), allowed, n=1, cutoff=0.6)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    raise ParameterError(f"unknown parameter {key!r}{hint}: allowed {', '.join(allowed)}")
 
 
 def _cos(x):
