@@ -93,7 +93,9 @@ def compare(res, path: Path) -> tuple[list[str], dict]:
     d = np.load(path)
     io, js = _sub_index(res["omega"], d["omega"]), _sub_index(res["sigma"], d["sigma"])
     names = [str(x) for x in d["mode_names"]]
-    layers = {f"{path.stem} phi0 = {p0 / np.pi:.3g}pi": (d["omega"], d["sigma"], d["mode"][k], names)
+    from mpajax._style import pi_fraction
+
+    layers = {f"{path.stem}, φ₀ = {pi_fraction(p0)}": (d["omega"], d["sigma"], d["mode"][k], names)
               for k, p0 in enumerate(d["phi0"])}
     if io is None or js is None:
         return [f"{path}: grid not a superset of the stability grid; plotted, no cell table"], layers
@@ -108,42 +110,60 @@ def compare(res, path: Path) -> tuple[list[str], dict]:
 
 
 def plot(res, layers: dict, path: Path):
+    """Top row: phi = 0 kind and stability, growth rate, multipliers; below, the sweep layers' modes, three to a
+    row, every panel in the house style (mpajax._style) so each reads at 100 %."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm, SymLogNorm
+    from matplotlib.colors import LogNorm, SymLogNorm
+
+    from mpajax import _style as sty
 
     S, O = res["sigma"], res["omega"] / np.pi
-    npan = 3 + len(layers)
-    fig, axes = plt.subplots(1, npan, figsize=(4.6 * npan, 4.4), constrained_layout=True)
-    cmap = ListedColormap(["#2b83ba", "#abdda4", "#1a9641", "#d7191c"])
-    im = axes[0].pcolormesh(S, O, res["category"], cmap=cmap, norm=BoundaryNorm(np.arange(5) - 0.5, 4))
-    cb = fig.colorbar(im, ax=axes[0], ticks=range(4))
-    cb.ax.set_yticklabels([c.replace(" ", "\n") for c in CATS], fontsize=7)
-    axes[0].set_title("(a) phi = 0: kind and stability")
+    ncol = 3
+    nrow = 1 + -(-len(layers) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 4.1 * nrow + 0.4), layout="constrained", squeeze=False)
+    ax = axes[0, 0]
+    cmap, norm = sty.category_cmap(CATS)
+    ax.pcolormesh(S, O, res["category"], cmap=cmap, norm=norm, shading="nearest")
+    sty.mode_legend(ax, CATS, res["category"], outside=False, loc="lower right", fontsize=7, framealpha=0.85)
+    ax.set_title("(a) φ = 0: kind and stability", fontsize=10)
+    ax = axes[0, 1]
     lim = np.nanmax(np.abs(res["rate"]))
-    im = axes[1].pcolormesh(S, O, res["rate"], cmap="RdBu_r", norm=SymLogNorm(1e-3, vmin=-lim, vmax=lim))
-    fig.colorbar(im, ax=axes[1], label="transverse growth rate, 1/s")
-    axes[1].set_title("(b) max Re(eig) or max log|mu| / T")
+    im = ax.pcolormesh(S, O, res["rate"], cmap=sty.RATE_CMAP, norm=SymLogNorm(1e-3, vmin=-lim, vmax=lim),
+                       shading="nearest")
+    fig.colorbar(im, ax=ax, label="growth rate (1/s)", shrink=0.9)
+    ax.set_title("(b) transverse growth rate:\nmax Re(eig) or max log|μ| / T", fontsize=10)
+    ax = axes[0, 2]
     mu = np.ma.masked_invalid(res["max_mu"])
-    im = axes[2].pcolormesh(S, O, mu, cmap="viridis", norm=LogNorm(vmin=max(mu.min(), 1e-12), vmax=mu.max()))
-    fig.colorbar(im, ax=axes[2], label="max |transverse multiplier| (orbits)")
-    axes[2].set_title("(c) Floquet multipliers; grey: equilibrium")
-    axes[2].set_facecolor("0.85")
-    for ax, (title, (om, sg, mode, names)) in zip(axes[3:], layers.items(), strict=True):
-        im = ax.pcolormesh(sg, om / np.pi, mode, cmap="tab10", norm=BoundaryNorm(np.arange(len(names) + 1) - 0.5,
-                                                                                     len(names)))
-        cb = fig.colorbar(im, ax=ax, ticks=range(len(names)))
-        cb.ax.set_yticklabels(names, fontsize=7)
-        ax.set_title(f"sweep: {title}\n(black: phi = 0 stable / unstable boundary)", fontsize=9)
-    for ax in axes:
-        ax.contour(S, O, res["stable"].astype(float), levels=[0.5], colors="k", linewidths=0.8)
-        ax.contour(S, O, res["kind"].astype(float), levels=[0.5], colors="w", linewidths=0.8, linestyles="--")
-        ax.set_xlabel("sigma, rad/(s N)")
-        ax.set_ylabel("omega / pi, rad/s")
-    fig.suptitle("Stability of the synchronous solution phi = 0 (white dashed: equilibrium / orbit boundary)")
-    fig.savefig(path, dpi=110)
+    im = ax.pcolormesh(S, O, mu, cmap="viridis", norm=LogNorm(vmin=max(mu.min(), 1e-12), vmax=mu.max()),
+                       shading="nearest")
+    fig.colorbar(im, ax=ax, label="max |μ| (orbits)", shrink=0.9)
+    ax.set_title("(c) largest transverse Floquet multiplier\n(grey: equilibrium, none)", fontsize=10)
+    ax.set_facecolor(sty.MODE_COLORS["stopped"])
+    mode_names = None
+    for i, (title, (om, sg, mode, names)) in enumerate(layers.items()):
+        ax = axes[1 + i // ncol, i % ncol]
+        cmap, norm = sty.category_cmap(names)
+        ax.pcolormesh(sg, om / np.pi, mode, cmap=cmap, norm=norm, shading="nearest")
+        ax.set_title(f"({chr(ord('d') + i)}) sweep modes, {title}", fontsize=10)
+        mode_names = names
+    for ax in axes.flat[3 + len(layers):]:
+        ax.set_visible(False)
+    for ax in axes.flat[:3 + len(layers)]:
+        ax.contour(S, O, res["stable"].astype(float), levels=[0.5], colors="k", linewidths=0.9)
+        ax.contour(S, O, res["kind"].astype(float), levels=[0.5], colors="w", linewidths=0.9, linestyles="--")
+        sty.sigma_axis(ax)
+        sty.omega_axis(ax)
+    if mode_names is not None:  # one legend for every mode panel, under the figure (no panel loses width)
+        from matplotlib.patches import Patch
+
+        fig.legend([Patch(color=sty.color_of(n)) for n in mode_names], [f"mode {n}" for n in mode_names],
+                   loc="outside lower center", ncol=len(mode_names), fontsize=9)
+    fig.suptitle("Stability of the synchronous solution φ = 0 (black: stable / unstable boundary; "
+                 "white dashed: equilibrium / orbit boundary)", fontsize=11)
+    fig.savefig(path, dpi=sty.DPI)
     plt.close(fig)
 
 

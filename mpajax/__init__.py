@@ -14,6 +14,8 @@ if _os.environ.get("MPAJAX_X64", "1") != "0":
 
 from ._boundaries import Boundary as Boundary  # noqa: E402
 from ._boundaries import slice_boundaries as slice_boundaries  # noqa: E402
+from ._dataset import SweepData as SweepData  # noqa: E402
+from ._dataset import load_sweep as load_sweep  # noqa: E402
 from ._dynamics import initial_state as initial_state  # noqa: E402
 from ._dynamics import plant_vector_field as plant_vector_field  # noqa: E402
 from ._dynamics import signals as signals  # noqa: E402
@@ -56,7 +58,6 @@ from ._stability import stability as stability  # noqa: E402
 from ._stability import stability_grid as stability_grid  # noqa: E402
 from ._sweep import SweepJobError as SweepJobError  # noqa: E402
 from ._sweep import grid_cells as grid_cells  # noqa: E402
-from ._sweep import load_sweep as load_sweep  # noqa: E402
 from ._sweep import sweep as sweep  # noqa: E402
 from ._sweep import sweep_cells as sweep_cells  # noqa: E402
 from ._tension import G1 as G1  # noqa: E402

@@ -374,18 +374,31 @@ def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed
 
 # -- figures ------------------------------------------------------------------------------------------
 
+# The paper figure each single-run figure stands for, and the windows it shows (mpajax._style.PAPER_WINDOWS).
+TIMESERIES_FIGURES = {
+    "fig5": ("Figs. 4/5", [(0.0, 3.0), (67.0, 70.0)]),
+    "fig7": ("Fig. 7", [(0.0, 3.0), (67.0, 70.0)]),
+    "fig9": ("Fig. 9", [(0.0, 100.0)]),
+    "exp13": ("Fig. 13 (simulated)", [(0.0, 3.0), (60.0, 70.0)]),
+    "exp14": ("Fig. 14 (simulated)", [(0.0, 3.0), (60.0, 70.0)]),
+    "exp15": ("Fig. 15 (simulated)", [(0.0, 3.0), (60.0, 70.0)]),
+    "exp16": ("Fig. 16 (simulated)", [(0.0, 3.0), (60.0, 70.0)]),
+}
+
+
 def timeseries_figures(out: Path) -> list[Path]:
+    from . import _style as st
     from ._plot import plot_timeseries
 
     figs = []
-    for name in ("fig5", "fig7", "fig9", "exp13", "exp14", "exp15", "exp16"):
-        d = timeseries(name, out, t_final=80.0 if name.startswith("fig") else None)
+    for name, (paper, windows) in TIMESERIES_FIGURES.items():
+        # fig5/fig7 run the 80 s protocol the claims use; fig9 its preset's 100 s, the span of the paper's Fig. 9
+        d = timeseries(name, out, t_final=80.0 if name in ("fig5", "fig7") else None)
         path = out / f"{name}.png"
         if not path.exists():
-            c = d["params"].controller
             plot_timeseries(d["t"], d["y"][:, 0], d["y"][:, 2] - d["y"][:, 3], d["p1"], d["p2"], path,
-                            title=f"{name}: omega {float(c.omega) / np.pi:.2g}pi rad/s, sigma {float(c.sigma):g}, "
-                                  f"phi0 {float(c.phi0) / np.pi:.2g}pi, A {float(c.A) / 1e6:.3g} MPa")
+                            title=st.run_title(d["params"].controller, name=f"{name} (paper {paper})"),
+                            windows=windows)
         figs.append(path)
     path = out / "fig8.png"
     if not path.exists():
@@ -401,20 +414,25 @@ def fig8_speeds(out: Path, path: Path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from . import _style as st
     from ._dynamics import vector_field
 
-    fig, axs = plt.subplots(1, 2, figsize=(11, 3.8), constrained_layout=True, sharey=False)
-    for ax, name in zip(axs, ("fig5", "fig7"), strict=True):
+    a, b = st.PAPER_WINDOWS["fig8"]
+    fig, axs = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained", sharey=True)
+    for ax, name, tag in zip(axs, ("fig5", "fig7"), "ab", strict=True):
         d = timeseries(name, out, t_final=80.0)
-        sel = (d["t"] >= 67) & (d["t"] <= 70)
+        sel = (d["t"] >= a) & (d["t"] <= b)
         w = np.asarray(vector_field(0.0, d["y"][sel], d["params"]))
-        ax.plot(d["t"][sel], w[:, 2], label=r"$\dot\phi_1$", color="tab:blue")
-        ax.plot(d["t"][sel], w[:, 3], label=r"$\dot\phi_2$", color="tab:red", ls="--")
-        ax.set(xlabel="time t [s]", ylabel="oscillator angular velocity [rad/s]",
-               title=f"sigma = {float(d['params'].controller.sigma):g}")
-        ax.grid(alpha=0.3)
-        ax.legend()
-    fig.savefig(path, dpi=120)
+        ax.plot(d["t"][sel], w[:, 2], label=r"$\dot\phi_1$ (MPA1)", color=st.CHANNEL_COLORS[1])
+        ax.plot(d["t"][sel], w[:, 3], label=r"$\dot\phi_2$ (MPA2)", color=st.CHANNEL_COLORS[2], ls="--")
+        ax.set(xlabel=st.LABELS["t"], xlim=(a, b))
+        sigma = f"{float(d['params'].controller.sigma):.3f}".replace("-", "−")
+        ax.set_title(f"({tag}) σ = {sigma}, {a:.0f}-{b:.0f} s", fontsize=10)
+        st.style_axes(ax)
+    axs[0].set_ylabel(st.LABELS["speed"])
+    fig.legend(*axs[0].get_legend_handles_labels(), loc="outside lower center", ncol=2, fontsize=9)
+    fig.suptitle("fig8 (paper Fig. 8): oscillator speeds, ω = 0.2π rad/s, φ₀ = π/2")
+    fig.savefig(path, dpi=st.DPI)
     plt.close(fig)
 
 

@@ -193,7 +193,8 @@ def test_motion_rule_splits_irregular_only():
 def test_public_api():
     """The sweep is reachable from the package (importing it does not start a backend: host devices can
     still be chosen afterwards, which test_two_host_devices_identical relies on in its subprocess)."""
-    assert mpajax.sweep is sweep and mpajax.sweep_cells is sweep_cells and mpajax.load_sweep is load_sweep
+    assert mpajax.sweep is sweep and mpajax.sweep_cells is sweep_cells
+    assert mpajax.load_sweep is mpajax._dataset.load_sweep  # the labelled wrapper of _sweep.load_sweep
     assert mpajax.classify_mode is classify_mode and mpajax.classify_motion is classify_motion
     assert mpajax.MODE_NAMES == MODE_NAMES and mpajax.MOTION_NAMES == MOTION_NAMES
 

@@ -83,6 +83,7 @@ def plot_replay(log: LoadedLog, sol, path, span: float = 3.0) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .. import _style as st
     from .._io import atomic_path
 
     d = log.data
@@ -91,38 +92,48 @@ def plot_replay(log: LoadedLog, sol, path, span: float = 3.0) -> None:
     p1_s, p2_s = np.asarray(sig["p1"]), np.asarray(sig["p2"])
     t = d["t"]
     t_end = float(t[-1])
-    windows = [(0.0, min(span, t_end))] + ([(t_end - span, t_end)] if t_end > 2 * span else [])
+    # the paper's rig figures (13-16) show 60-70 s
+    late = st.PAPER_WINDOWS["rig"] if t_end >= st.PAPER_WINDOWS["rig"][1] else (t_end - span, t_end)
+    windows = [(0.0, min(span, t_end))] + ([late] if t_end > 2 * span else [])
+    c1, c2 = st.CHANNEL_COLORS[1], st.CHANNEL_COLORS[2]
     fig = plt.figure(figsize=(11, 8), constrained_layout=True)
     gs = fig.add_gridspec(3, len(windows))
     for j, (a, b) in enumerate(windows):
         r, s = (t >= a) & (t <= b), (ts >= a) & (ts <= b)
         ax = fig.add_subplot(gs[0, j])
-        ax.plot(t[r], d["p1_cmd"][r] / 1e6, color="tab:blue", label="$P_1$ command")
-        ax.plot(t[r], d["p2_cmd"][r] / 1e6, color="tab:red", label="$P_2$ command")
-        ax.plot(t[r], d["p1_meas"][r] / 1e6, color="tab:blue", ls=":", label="$P_1$ measured")
-        ax.plot(t[r], d["p2_meas"][r] / 1e6, color="tab:red", ls=":", label="$P_2$ measured")
-        ax.plot(ts[s], p1_s[s] / 1e6, color="k", lw=0.8, alpha=0.5, label="simulation")
-        ax.plot(ts[s], p2_s[s] / 1e6, color="k", lw=0.8, alpha=0.5, ls="--")
-        ax.set(xlabel="time t [s]", ylabel="input pressure [MPa]", title=f"{a:.0f}-{b:.0f} s")
-        ax.legend(loc="upper right", fontsize=7)
-        ax.grid(alpha=0.3)
+        # rig: command solid, measured dotted; simulation: a broad pale band per MPA, so the two simulated
+        # pressures are told apart by colour (and from the rig's curves by width)
+        ax.plot(ts[s], p1_s[s] / 1e6, color=c1, lw=4, alpha=0.25, label="$P_1$ simulation")
+        ax.plot(ts[s], p2_s[s] / 1e6, color=c2, lw=4, alpha=0.25, label="$P_2$ simulation")
+        ax.plot(t[r], d["p1_cmd"][r] / 1e6, color=c1, lw=1.2, label="$P_1$ command")
+        ax.plot(t[r], d["p2_cmd"][r] / 1e6, color=c2, lw=1.2, label="$P_2$ command")
+        ax.plot(t[r], d["p1_meas"][r] / 1e6, color=c1, ls=":", label="$P_1$ measured")
+        ax.plot(t[r], d["p2_meas"][r] / 1e6, color=c2, ls=":", label="$P_2$ measured")
+        ax.set(xlabel=st.LABELS["t"], ylabel=st.LABELS["pressure"], xlim=(a, b))
+        ax.set_title(f"(a) input pressures, {a:.0f}-{b:.0f} s", fontsize=10)
+        if j == 0:
+            ax.legend(loc="best", fontsize=7, ncol=3)
+        st.style_axes(ax)
         ax = fig.add_subplot(gs[1, j])
-        ax.plot(t[r], d["theta"][r], color="tab:green", label="rig")
-        ax.plot(ts[s], th_s[s], color="k", lw=0.8, alpha=0.6, label="simulation")
-        ax.set(xlabel="time t [s]", ylabel=r"pendulum angle $\theta$ [rad]")
-        ax.legend(loc="upper right", fontsize=7)
-        ax.grid(alpha=0.3)
+        ax.plot(ts[s], th_s[s], color="k", lw=4, alpha=0.2, label="simulation")
+        ax.plot(t[r], d["theta"][r], color="k", lw=1.2, label="rig")
+        ax.set(xlabel=st.LABELS["t"], ylabel=st.LABELS["theta"], xlim=(a, b))
+        ax.set_title(f"(b) pendulum angle, {a:.0f}-{b:.0f} s", fontsize=10)
+        if j == 0:
+            ax.legend(loc="best", fontsize=7)
+        st.style_axes(ax)
     ax = fig.add_subplot(gs[2, :])
-    ax.plot(t, np.mod(d["phi1"] - d["phi2"], 2 * np.pi), ".", ms=1.5, color="tab:purple", label="rig")
-    ax.plot(ts, np.mod(np.asarray(sol.phi), 2 * np.pi), ".", ms=1.0, color="k", alpha=0.5, label="simulation")
-    ax.set(xlabel="time t [s]", ylabel=r"$\phi_1-\phi_2$ mod $2\pi$ [rad]", ylim=(0, 2 * np.pi),
-           yticks=np.linspace(0, 2 * np.pi, 5), yticklabels=["0", r"$\pi/2$", r"$\pi$", r"$3\pi/2$", r"$2\pi$"])
+    ax.plot(*st.broken_phase(ts, np.asarray(sol.phi)), color="k", lw=4, alpha=0.2, label="simulation")
+    ax.plot(*st.broken_phase(t, d["phi1"] - d["phi2"]), color="#6a3d9a", lw=1.0, label="rig")
+    st.phase_axis(ax, label=st.LABELS["phi_wrapped"])
+    ax.set(xlabel=st.LABELS["t"], xlim=(0, t_end))
     ax.legend(loc="upper right", fontsize=7)
-    ax.grid(alpha=0.3)
+    st.style_axes(ax)
     c = log.meta.get("params", {})
-    fig.suptitle(f"rig run {log.meta.get('preset') or ''}: omega = {c.get('omega', float('nan')) / np.pi:.3g}pi, "
-                 f"sigma = {c.get('sigma', float('nan')):g}, A = {c.get('A', float('nan')) / 1e6:.3g} MPa, "
-                 f"phi0 = {c.get('phi0', float('nan')) / np.pi:.3g}pi")
+    nan = float("nan")
+    fig.suptitle(f"rig run {log.meta.get('preset') or ''}: ω = {c.get('omega', nan) / np.pi:.3g}π rad/s, "
+                 f"σ = {c.get('sigma', nan):g}, A = {c.get('A', nan) / 1e6:.3g} MPa, "
+                 f"φ₀ = {st.pi_fraction(c.get('phi0', nan))}; simulated from the same start")
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
+        fig.savefig(tmp, dpi=st.DPI)
     plt.close(fig)

@@ -1,9 +1,11 @@
 """The bridge's run log: CSV that is usable after a crash.
 
-Line 1: ``# mpajax-rig-log 1 {json}`` (params, config, preset, port, firmware hello, start time).
-Line 2: the column names. Then one row per sensor sample, each written and flushed before the next
-sample is handled, so a killed bridge leaves every sample up to the kill. ``# event {json}`` lines
-mark faults and stops; ``# end {json}`` (counters, reason) closes a run that ended normally.
+Line 1: the column names; line 2: ``# mpajax-rig-log 1 {json}`` (params, config, preset, port, firmware hello,
+start time). In that order ``np.genfromtxt(path, names=True, comments="#", delimiter=",")`` and
+``pandas.read_csv(path, comment="#")`` read the columns by name (with the comment first, genfromtxt takes it for
+the header); logs written with the metadata line first still load. Then one row per sensor sample, each
+written and flushed before the next sample is handled, so a killed bridge leaves every sample up to the kill.
+``# event {json}`` lines mark faults and stops; ``# end {json}`` (counters, reason) closes a run that ended normally.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ class RunLog:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = open(self.path, "w", buffering=1)  # open for the whole run
-        self._write(MAGIC + json.dumps(meta) + "\n" + ",".join(COLUMNS) + "\n")
+        self._write(",".join(COLUMNS) + "\n" + MAGIC + json.dumps(meta) + "\n")
         # Onto the disk about once a second (power loss), from a thread: an fsync can block for long
         # enough on a busy disk to hold up the control loop.
         self._closed = threading.Event()
@@ -96,14 +98,20 @@ def load_log(path: str | Path) -> LoadedLog:
     """
     path = Path(path)
     lines = path.read_text().split("\n")
-    if not lines or not lines[0].startswith(MAGIC):
-        raise ValueError(f"{path}: not an mpajax rig log (first line must start with {MAGIC.strip()!r})")
+    # the header then the metadata line; logs before 2026-12-16 have them the other way round
+    if len(lines) >= 2 and lines[0].startswith(MAGIC):
+        meta_line, header = lines[0], lines[1]
+    elif len(lines) >= 2 and lines[1].startswith(MAGIC):
+        header, meta_line = lines[0], lines[1]
+    else:
+        raise ValueError(f"{path}: not an mpajax rig log (the column header and a line starting with "
+                         f"{MAGIC.strip()!r} must open it)")
     try:
-        meta = json.loads(lines[0][len(MAGIC):])
+        meta = json.loads(meta_line[len(MAGIC):])
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: metadata line is not valid JSON ({e})") from None
-    if len(lines) < 2 or tuple(lines[1].split(",")) != COLUMNS:
-        raise ValueError(f"{path}: second line must be the column header {','.join(COLUMNS)}")
+    if tuple(header.split(",")) != COLUMNS:
+        raise ValueError(f"{path}: the column header must be {','.join(COLUMNS)}")
     body = lines[2:]
     if body and body[-1] != "":  # no newline at the end: the writer died mid-line
         body = body[:-1]

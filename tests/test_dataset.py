@@ -1,0 +1,102 @@
+"""load_sweep as a labelled data set (dict access, xarray, pandas) and `mpajax plot` on sweep and simulate files."""
+
+import math
+
+import numpy as np
+import pytest
+
+import mpajax
+from mpajax._plotcmd import PlotError, plot_file
+
+PI = math.pi
+
+
+@pytest.fixture(scope="module")
+def sweep_file(tmp_path_factory):
+    """2 phi0 x 2 omega x 3 sigma cells over 6 s (window: the last 10 s, here the whole run)."""
+    out = tmp_path_factory.mktemp("sweep") / "small.npz"
+    mpajax.sweep([0.2 * PI, 1.0 * PI], [-0.1, 0.0, 0.05], [0.0, PI / 2], t_final=6.0, out=out)
+    return out
+
+
+def test_load_sweep_keeps_dict_access_and_labels(sweep_file):
+    ds = mpajax.load_sweep(sweep_file)
+    raw = np.load(sweep_file)
+    assert isinstance(ds, mpajax.SweepData)
+    assert ds.shape == (2, 2, 3) and ds["mode"].shape == (2, 2, 3) and "motion" in ds
+    np.testing.assert_array_equal(ds["phi_bar"], raw["phi_bar"])
+    np.testing.assert_array_equal(ds.amplitude, raw["amplitude"])
+    np.testing.assert_array_equal(ds.coords["sigma"], [-0.1, 0.0, 0.05])
+    assert ds.categories["mode"] == list(mpajax.MODE_NAMES)
+    assert ds.units["omega"] == "rad/s" and ds.units["amplitude"] == "rad"
+    assert ds.params["sigma"] == pytest.approx(mpajax.Params().controller.sigma)
+    assert ds.settings["t_final"] == 6.0
+    # phi0 = 0 keeps phi = 0 (paper Sec. 3.4): every such cell is labelled I or stopped
+    names = ds.labels("mode")
+    assert set(names[0].ravel()) <= {"I", "stopped"}
+    merged = ds | {"png": "x.png"}
+    assert isinstance(merged, dict) and merged["png"] == "x.png" and "mode" in merged
+
+
+def test_load_sweep_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no such sweep file"):
+        mpajax.load_sweep(tmp_path / "missing.npz")
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, t=np.arange(3.0))
+    with pytest.raises(ValueError, match="not a sweep file: no coordinate phi0, omega, sigma"):
+        mpajax.load_sweep(bad)
+
+
+def test_to_xarray_selects_and_plots(sweep_file):
+    xr = pytest.importorskip("xarray", reason="xarray not installed (pip install 'mpajax[data]')")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    ds = mpajax.load_sweep(sweep_file)
+    x = ds.to_xarray()
+    assert isinstance(x, xr.Dataset)
+    assert x.phi_bar.dims == ("phi0", "omega", "sigma")
+    assert x.omega.attrs["units"] == "rad/s" and x.phi_bar.attrs["units"] == "rad"
+    assert x["mode"].attrs["flag_meanings"].split() == list(mpajax.MODE_NAMES)
+    layer = x.amplitude.sel(phi0=PI / 2 + 1e-9, method="nearest")
+    np.testing.assert_array_equal(layer.values, ds["amplitude"][1])
+    np.testing.assert_array_equal(x.phi_bar.sel(omega=PI, sigma=0.05).values, ds["phi_bar"][:, 1, 2])
+    layer.plot()  # xarray's own 2-D plot of one layer
+    matplotlib.pyplot.close("all")
+
+
+def test_to_dataframe_one_row_per_cell(sweep_file):
+    pytest.importorskip("pandas", reason="pandas not installed (pip install 'mpajax[data]')")
+    ds = mpajax.load_sweep(sweep_file)
+    df = ds.to_dataframe()
+    assert len(df) == 12
+    row = df[(df.phi0 == PI / 2) & (df.omega == PI) & (df.sigma == 0.05)].iloc[0]
+    assert row["amplitude"] == ds["amplitude"][1, 1, 2]
+    assert row["mode"] == mpajax.MODE_NAMES[ds["mode"][1, 1, 2]]
+
+
+def test_plot_sweep_file(sweep_file, tmp_path):
+    png = tmp_path / "map.png"
+    plot_file(sweep_file, png, var="amplitude", phi0=PI / 2)
+    assert png.stat().st_size > 5_000
+    plot_file(sweep_file, tmp_path / "modes.png", var="mode")
+    with pytest.raises(PlotError, match="--var 'nope' is not an array of this sweep: allowed .*amplitude"):
+        plot_file(sweep_file, tmp_path / "x.png", var="nope")
+    with pytest.raises(PlotError, match="--phi0 1 is not a layer of this sweep: allowed 0, π/2"):
+        plot_file(sweep_file, tmp_path / "x.png", phi0=1.0)
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_plot_simulate_file(tmp_path):
+    from mpajax.cli import main
+
+    run = tmp_path / "run.npz"
+    assert main(["simulate", "--preset", "fig9", "--t-final", "3", "--out", str(run)]) == 0
+    png = tmp_path / "run.png"
+    plot_file(run, png)
+    assert png.stat().st_size > 10_000
+    with pytest.raises(PlotError, match="--var and --phi0 apply to sweep files"):
+        plot_file(run, tmp_path / "y.png", var="phi_bar")
+    with pytest.raises(PlotError, match="not a sweep or simulate file"):
+        np.savez(tmp_path / "other.npz", a=np.zeros(2))
+        plot_file(tmp_path / "other.npz", tmp_path / "z.png")
