@@ -1,4 +1,7 @@
+import contextlib
 import importlib.util
+import io
+import subprocess
 from pathlib import Path
 
 import jax
@@ -8,6 +11,80 @@ jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 import mpajax  # noqa: E402,F401  (after the config, as a user script would)
+
+# -- running under pytest-xdist (`-n auto --dist loadgroup` in pyproject.toml) ---------------------------------
+#
+# A module- or session-scoped fixture is computed once per worker that runs a test using it. So that the
+# expensive ones (the quick reproduce, a reference sweep, a virtual-rig run, a firmware build) are computed
+# once, every test that uses a non-function-scoped fixture defined under tests/ is put in an xdist group:
+# one group per module for module-scoped fixtures, and modules that share a session-scoped fixture of this
+# file join one group. A test with its own `xdist_group` mark keeps it. Tests using none stay free, one
+# scheduling unit each. Fixtures named in _UNGROUPED are cheap helpers and group nothing.
+_UNGROUPED = {"cli_run"}
+
+
+def _shared_fixtures(item):
+    """(module-scoped, session-scoped) names of the fixtures under tests/ that `item` uses."""
+    info = getattr(item, "_fixtureinfo", None)
+    mods, sess = set(), set()
+    if info is None:
+        return mods, sess
+    for name in item.fixturenames:
+        defs = info.name2fixturedefs.get(name)
+        if not defs or name in _UNGROUPED:
+            continue
+        fd = defs[-1]
+        if fd.scope == "function" or not str(fd.baseid).startswith("tests"):
+            continue
+        (sess if fd.scope == "session" else mods).add(name)
+    return mods, sess
+
+
+def pytest_collection_modifyitems(config, items):
+    parent = {}  # union-find over "module:<path>" and "fixture:<name>"
+
+    def find(x):
+        parent.setdefault(x, x)
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    shared = []
+    for item in items:
+        mods, sess = _shared_fixtures(item)
+        if not (mods or sess) or item.get_closest_marker("xdist_group"):
+            continue
+        module = f"module:{item.nodeid.split('::', 1)[0]}"
+        for s in sess:
+            parent[find(f"fixture:{s}")] = find(module)
+        find(module)
+        shared.append((item, module))
+    for item, module in shared:
+        root = find(module)
+        item.add_marker(pytest.mark.xdist_group(root.split(":", 1)[1].replace("/", ".")))
+
+
+# -- in-process CLI calls --------------------------------------------------------------------------------------
+
+def _cli_run(argv):
+    """`mpajax ARGV` in this process, as subprocess.run(..., capture_output=True, text=True) reports it.
+
+    For tests of what a command computes or prints, not of the process itself: it saves the interpreter
+    start, the JAX import and the compile (compiled functions are reused within a worker). Every subcommand
+    keeps at least one real subprocess test (test_sweep_cli, test_rig_e2e, ...)."""
+    from mpajax.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main([str(a) for a in argv])
+    return subprocess.CompletedProcess(["mpajax", *map(str, argv)], rc, out.getvalue(), err.getvalue())
+
+
+@pytest.fixture(scope="session")
+def cli_run():
+    """A function: cli_run([subcommand, *args]) -> CompletedProcess (returncode, stdout, stderr)."""
+    return _cli_run
 
 
 @pytest.fixture

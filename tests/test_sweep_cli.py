@@ -50,10 +50,10 @@ RUN = ["--omega=-2pi:2pi:4", "--sigma=-0.2:0.2:3", "--phi0", "0,pi/2", "--t-fina
 
 
 @pytest.fixture(scope="module")
-def ref(tmp_path_factory):
+def ref(tmp_path_factory, cli_run):
     """An uninterrupted single-process run of RUN."""
     ref = tmp_path_factory.mktemp("ref") / "ref.npz"
-    done = subprocess.run(_cli(*RUN, "--out", str(ref)), capture_output=True, text=True, timeout=120)
+    done = cli_run(["sweep", *RUN, "--out", ref])  # in-process: the tests below run the subprocesses
     assert done.returncode == 0, done.stderr
     assert "cells/s" in done.stderr and "ETA" in done.stderr
     return ref
@@ -68,7 +68,7 @@ def _same_file(ref, other):
 
 
 
-def test_contract_and_kill_resume(tmp_path, ref):
+def test_contract_and_kill_resume(tmp_path, ref, cli_run):
     """SIGKILL mid-run loses at most the chunk in flight; the rerun resumes and matches a clean run."""
     grid = RUN
     cut = tmp_path / "cut.npz"
@@ -84,7 +84,7 @@ def test_contract_and_kill_resume(tmp_path, ref):
     proc.wait()
     n_before = len(list(chunks.glob("c*.npz")))
     assert 3 <= n_before < 12 and not cut.exists()
-    again = subprocess.run(_cli(*grid, "--out", str(cut)), capture_output=True, text=True, timeout=120)
+    again = cli_run(["sweep", *grid, "--out", cut])  # the resume reads the killed process's chunks
     assert again.returncode == 0, again.stderr
     with np.load(ref) as a:
         assert {"omega", "sigma", "phi0", "phi_bar", "amplitude", "diverged", "mode", "motion", "motion_names",
@@ -118,16 +118,16 @@ def test_multihost_two_processes(tmp_path, ref):
     _same_file(ref, out)
 
 
-def test_independent_jobs_then_assemble(tmp_path, ref):
-    """Without jax.distributed: --num-processes/--process-id jobs, then a plain rerun assembles."""
+def test_independent_jobs_then_assemble(tmp_path, ref, cli_run):
+    """Without jax.distributed: --num-processes/--process-id jobs, then a plain rerun assembles (in-process:
+    the jobs share nothing but the store)."""
     out = tmp_path / "job.npz"
     for i in (0, 1):
-        r = subprocess.run(_cli(*RUN, "--out", str(out), "--num-processes", "2", "--process-id", str(i)),
-                           capture_output=True, text=True, timeout=120)
+        r = cli_run(["sweep", *RUN, "--out", out, "--num-processes", "2", "--process-id", i])
         assert r.returncode == 0, r.stderr
         assert ("others are missing" in r.stdout) == (i == 0) and out.exists() == (i == 1)
     out.unlink()
-    r = subprocess.run(_cli(*RUN, "--out", str(out)), capture_output=True, text=True, timeout=120)
+    r = cli_run(["sweep", *RUN, "--out", out])
     assert r.returncode == 0 and "cells/s" not in r.stderr, r.stderr  # no batch left to compute
     _same_file(ref, out)
 
@@ -160,7 +160,7 @@ def _spawned_children(pid):
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="finds the worker through /proc")
-def test_local_jobs_worker_killed_then_resume(tmp_path, ref):
+def test_local_jobs_worker_killed_then_resume(tmp_path, ref, cli_run):
     """A --jobs worker killed mid-run: the command fails on one line, keeps the chunks, and a rerun
     resumes to the same file."""
     out = tmp_path / "jk.npz"
@@ -176,7 +176,7 @@ def test_local_jobs_worker_killed_then_resume(tmp_path, ref):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 1 and "job 1 (exit code -9) failed" in err and "rerun to resume" in err, err
     assert not out.exists() and len(list(chunks.glob("c*.npz"))) >= 1
-    again = subprocess.run(_cli(*RUN, "--out", str(out)), capture_output=True, text=True, timeout=120)
+    again = cli_run(["sweep", *RUN, "--out", out])
     assert again.returncode == 0, again.stderr
     _same_file(ref, out)
 
