@@ -101,6 +101,12 @@ def _writable_folder(folder: Path, what: str):
         raise OutputError(f"{what}: {probe} is not a folder")
     if not os.access(probe, os.W_OK | os.X_OK):
         raise OutputError(f"{what}: cannot write in {probe} (permission denied)")
+    try:  # the test that also holds for root and for special file systems (/proc): make a file there
+        fd, tmp = tempfile.mkstemp(prefix=".mpajax-probe-", dir=probe)
+    except OSError as e:
+        raise OutputError(f"{what}: cannot write in {probe} ({e.strerror})") from None
+    os.close(fd)
+    os.unlink(tmp)
 
 
 def check_output(path, flag: str, suffixes: tuple[str, ...] | str | None = None, *, plot: bool = False) -> None:

@@ -99,5 +99,5 @@ def check_duration(flag: str, value: float, *, allow_zero: bool = False) -> floa
     v = float(value)
     ok = math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
     if not ok:
-        raise LimitError(f"{flag} {value!r}: must be a finite number of seconds {'>=' if allow_zero else '>'} 0")
+        raise LimitError(f"{flag} {value:g}: must be a finite number of seconds {'>=' if allow_zero else '>'} 0")
     return v

@@ -66,13 +66,15 @@ def check_mapping(d, source: str) -> dict:
     """The validated {field: value} of a flat parameter object (derived keys checked later, dropped)."""
     if not isinstance(d, dict):
         raise ParamFileError(f"{source}: expected a JSON object of parameters, got {_kind(d)}")
+    unknown = [k for k in d if k not in FIELDS and k not in DERIVED]
+    if unknown:
+        named = ", ".join(f"{k!r}{_suggest(str(k))}" for k in unknown)
+        raise ParamFileError(f"{source}: unknown parameter{'s' if len(unknown) > 1 else ''} {named}; allowed: "
+                             f"{', '.join(FIELDS)} (SI units)")
     out = {}
     for key, v in d.items():
         if key in DERIVED:
             continue
-        if key not in FIELDS:
-            raise ParamFileError(f"{source}: unknown parameter {key!r}{_suggest(str(key))}; allowed: "
-                                 f"{', '.join(FIELDS)} (SI units)")
         if key == "tension_model":
             if v not in TENSION_MODELS:
                 raise ParamFileError(f"{source}: tension_model = {v!r}: allowed {', '.join(TENSION_MODELS)}")
