@@ -1,10 +1,11 @@
-"""Calibration at scale: the best C1-C4 parameter sets re-scored against claims C1-C8 (issue 3, item 6).
+"""Calibration at scale: the best parameter sets re-scored against claims C1-C8 (issues 3 and 12).
 
-    python experiments/calibrate_maps.py [--from results/cal_lin*.npz] [--top 9] [--n 15]
-                                         [--out-dir results/calibration_maps] [--quick]
+    python experiments/calibrate_maps.py [--from results/cal_pm*.npz] [--grad results/calibration_grad.json]
+                                         [--top 9] [--n 15] [--out-dir results/calibration_maps] [--quick]
 
-Stage 1 (experiments/calibrate.py) screened 1,920 sets on the fig5/fig7/fig9 runs (C1-C4). Here the
-current defaults and the ``--top`` best distinct sets of those files get the sweep claims too: for every
+Stage 1 (experiments/calibrate.py) screens sets on the fig5/fig7/fig9 runs (C1-C4) and four Fig. 6b
+cells; stage 2 (experiments/calibrate_grad.py) refines the best by gradient. Here the current
+defaults, the ``--top`` best distinct stage-1 sets and every stage-2 end point get the sweep claims too: for every
 set, coarse Fig. 6 (phi0 = pi/2) and Fig. 10 (phi0 = 0, pi) maps on an n x n (omega, sigma) grid, all
 sets and layers in one sweep call batched over the unknowns (braid angle, wall, C1, C2, gamma, A as
 extra leaves), resumable through a chunk store. C1-C4 are re-measured for every set in the same run,
@@ -35,7 +36,9 @@ LEAVES = ("braid_deg", "A", "gamma", "wall", "C1", "C2")
 def parse(argv):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--from", dest="sources", nargs="*", default=None,
-                    help="stage-1 calibration files (default results/cal_lin*.npz)")
+                    help="stage-1 calibration files (default results/cal_pm*.npz)")
+    ap.add_argument("--grad", type=Path, default=Path("results/calibration_grad.json"),
+                    help="stage-2 output whose end points are re-scored too (skipped if absent)")
     ap.add_argument("--top", type=int, default=9, help="best distinct sets to re-score (besides the defaults)")
     ap.add_argument("--n", type=int, default=None, help="grid points per map axis (default 15; quick 5)")
     ap.add_argument("--out-dir", type=Path, default=Path("results/calibration_maps"))
@@ -45,11 +48,11 @@ def parse(argv):
     if a.n is None:
         a.n = 5 if a.quick else 15
     if a.quick:
-        a.top = min(a.top, 1)
+        a.top, a.grad = min(a.top, 1), None
     if a.n < 2 or a.top < 0:
         ap.error("--n must be >= 2 and --top >= 0")
     if a.sources is None:
-        a.sources = sorted(glob.glob("results/cal_lin*.npz"))
+        a.sources = sorted(glob.glob("results/cal_pm*.npz"))
     return a
 
 
@@ -62,14 +65,19 @@ def defaults_set() -> dict:
 
 
 def best_sets(sources, top: int) -> list[dict]:
-    """The ``top`` best distinct stage-1 sets by claims held (C1 then C3 breaking ties, as stage 1)."""
+    """The ``top`` best distinct stage-1 sets by claims held, scored again by the current claim code
+    (calibrate.rank_key: C2 then C1 breaking ties, as stage 1)."""
+    from calibrate import rank_key, score
+
     rows = []
     for path in sources:
         z = np.load(path)
-        claims = json.loads(str(z["claims_json"]))
+        if "features_json" in z.files:
+            claims = [score(f) for f in json.loads(str(z["features_json"]))]
+        else:  # a file of claims alone (older format)
+            claims = json.loads(str(z["claims_json"]))
         for i, c in enumerate(claims):
-            key = sum(c.values()) + 0.5 * c["C1"] + 0.25 * c["C3"]
-            rows.append((key, {k: float(z[k][i]) for k in LEAVES}, f"{Path(path).stem}[{i}]"))
+            rows.append((rank_key(c), {k: float(z[k][i]) for k in LEAVES}, f"{Path(path).stem}[{i}]"))
     rows.sort(key=lambda r: -r[0])
     out, seen = [], set()
     for _, s, src in rows:
@@ -90,7 +98,7 @@ def leaf_values(s: dict) -> dict:
 
 def run_maps(sets, n, store, progress=True, **kw):
     """One batched sweep: sets x layers (phi0 = pi/2, 0, pi) x omega x sigma."""
-    from mpajax._modes import MODE_NAMES, classify_mode
+    from mpajax._modes import MODE_NAMES, MOTION_NAMES, classify_mode, classify_motion
     from mpajax._sweep import sweep_cells
 
     omega, sigma = np.linspace(-2 * np.pi, 2 * np.pi, n), np.linspace(-0.2, 0.2, n)
@@ -106,14 +114,65 @@ def run_maps(sets, n, store, progress=True, **kw):
     res = {k: v.reshape(shape) for k, v in m.items()}
     res["diverged"] = res["divergence"] != 0
     res["mode"] = classify_mode(res)
-    res.update(omega=omega, sigma=sigma, phi0=phi0, mode_names=np.array(MODE_NAMES))
+    w = kw.get("window") or (kw.get("t_final", 80.0) - 10.0, kw.get("t_final", 80.0))
+    res["motion"] = classify_motion(res, w[1] - w[0])
+    res.update(omega=omega, sigma=sigma, phi0=phi0, mode_names=np.array(MODE_NAMES),
+               motion_names=np.array(MOTION_NAMES))
     return res
 
 
 def layer(res, k, idx):
-    keys = ("mode", "phi_bar", "amplitude", "diverged")
-    return {key: res[key][k][idx] for key in keys} | {"omega": res["omega"], "sigma": res["sigma"],
-                                                      "phi0": res["phi0"][idx], "mode_names": res["mode_names"]}
+    """Set k's layers idx as a sweep result (every per-cell array: new metric keys flow through)."""
+    K = res["mode"].shape[0]
+    cells = {key: v[k][idx] for key, v in res.items() if isinstance(v, np.ndarray) and v.ndim == 4
+             and v.shape[0] == K}
+    rest = {key: v for key, v in res.items() if key not in cells and key not in ("phi0",)}
+    return cells | rest | {"phi0": res["phi0"][idx]}
+
+
+def grad_sets(path: Path) -> list[dict]:
+    """End points of experiments/calibrate_grad.py runs."""
+    if not path or not Path(path).exists():
+        return []
+    return [r["end"] for r in json.loads(Path(path).read_text())["runs"]]
+
+
+CLAIM_NAMES = tuple(f"C{i}" for i in range(1, 9))
+AMP_NAMES = ("amp_i", "amp_iii")
+
+
+def table_lines(rows, n) -> list[str]:
+    """The claims table: per set its values, C1-C8 held, the Fig. 6b numbers and the measured values."""
+    names = [c for c in CLAIM_NAMES if c in rows[0]["claims"]]
+    lines = [f"Claims per parameter set ({n} x {n} maps per layer; C1-C4 from the fig5/7/9 runs; amp i / iii: the "
+             "Fig. 6b cells of experiments/calibrate.py)", "",
+             "| set | source | braid deg | A kPa | gamma N s/m | wall mm | C1 kPa | C2 kPa | " + " | ".join(names)
+             + " | held | amp i | amp iii |", "|" + "---|" * (11 + len(names))]
+    for i, r in enumerate(rows):
+        s = r["set"]
+        amps = [" ".join(f"{r[c]['amplitude']:.2f}" if r[c]["amplitude"] is not None else "div" for c in r
+                         if c.startswith(pre + "_")) + (" (yes)" if r["claims"].get(pre) else " (no)")
+                for pre in AMP_NAMES]
+        lines.append(f"| {i} | {s['source']} | {s['braid_deg']:.1f} | {s['A'] / 1e3:.1f} | "
+                     f"{-s['gamma']:.0f} | {s['wall'] * 1e3:.2f} | {s['C1'] / 1e3:.0f} | {s['C2'] / 1e3:.1f} | "
+                     + " | ".join("yes" if r["claims"][c] else "no" for c in names) + f" | {r['held']} | "
+                     + " | ".join(amps) + " |")
+    lines += ["", "| set | fig5 phi_mean (circular, R) | fig5 amp | fig7 phi_mean (circular, R) | fig7 amp | "
+              "fig7 alternation |", "|---|---|---|---|---|---|"]
+    for i, r in enumerate(rows):
+        f5, f7 = r["fig5"], r["fig7"]
+
+        def g(f, k):
+            return float("nan") if f.get(k) is None else f[k]
+        lines.append(f"| {i} | {g(f5, 'phi_mean'):.2f} ({g(f5, 'phi_bar'):.2f}, {g(f5, 'phi_R'):.2f}) | "
+                     f"{g(f5, 'amplitude'):.2f} | {g(f7, 'phi_mean'):.2f} ({g(f7, 'phi_bar'):.2f}, "
+                     f"{g(f7, 'phi_R'):.2f}) | {g(f7, 'amplitude'):.2f} | {g(f7, 'alternation'):.2f} |")
+    per = {c: sum(r["claims"][c] for r in rows) for c in names}
+    lines += ["", "Sets holding each claim: " + ", ".join(f"{c} {v}/{len(rows)}" for c, v in per.items()),
+              f"Best: {max(r['held'] for r in rows)} of {len(names)} (defaults: {rows[0]['held']})."]
+    lines += ["", "Measured (sweep claims):"] + [f"- set {i}, {c}: {r['measured'][c]}" for i, r in enumerate(rows)
+                                                 for c in r["measured"]]
+    return lines
 
 
 def main(argv=None) -> int:
@@ -124,7 +183,7 @@ def main(argv=None) -> int:
     from mpajax._reproduce import sweep_claims
 
     t0 = time.time()
-    sets = [defaults_set() | {"source": "defaults"}] + best_sets(a.sources, a.top)
+    sets = [defaults_set() | {"source": "defaults"}] + best_sets(a.sources, a.top) + grad_sets(a.grad)
     print(f"calibrate_maps: {len(sets)} sets, C1-C4 runs", file=sys.stderr)
     c = {k: np.array([s[k] for s in sets]) for k in LEAVES}
     feats, c14 = evaluate(c, "linear", False, chunk=len(sets))
@@ -133,32 +192,20 @@ def main(argv=None) -> int:
           file=sys.stderr)
     res = run_maps(sets, a.n, a.out_dir / f"maps_n{a.n}.chunks")
     rows = []
+    q = ("phi_mean", "phi_bar", "phi_R", "amplitude", "alternation", "recurrence")
     for k, s in enumerate(sets):
         fig6 = layer(res, k, [0])
         fig10 = layer(res, k, [1, 2])
         c58 = sweep_claims(fig6, fig10)
         claims = {name: bool(v) for name, v in c14[k].items()} | {name: bool(v[0]) for name, v in c58.items()}
-        rows.append({"set": s, "claims": claims, "held": int(sum(claims.values())),
+        rows.append({"set": s, "claims": claims, "held": int(sum(claims[c] for c in CLAIM_NAMES if c in claims)),
                      "measured": {name: v[1] for name, v in c58.items()},
-                     "fig5": {q: feats[k]["fig5"].get(q) for q in ("phi_bar", "phi_R", "amplitude")},
-                     "fig7": {q: feats[k]["fig7"].get(q) for q in ("phi_bar", "phi_R", "amplitude")}})
+                     **{cell: {x: feats[k][cell].get(x) for x in q} for cell in feats[k] if cell != "A"}})
     np.savez(a.out_dir / "calibration_maps.npz", **{k: v for k, v in res.items()},
              sets_json=json.dumps(sets))
     (a.out_dir / "calibration_maps.json").write_text(json.dumps(
         {"n": a.n, "seconds": time.time() - t0, "rows": rows}, indent=1, default=float))
-    names = [f"C{i}" for i in range(1, 9)]
-    lines = [f"Claims per parameter set ({a.n} x {a.n} maps per layer; C1-C4 from the fig5/7/9 runs)", "",
-             "| set | source | braid deg | A kPa | gamma N s/m | wall mm | C1 kPa | C2 kPa | " + " | ".join(names)
-             + " | held |", "|" + "---|" * (9 + len(names))]
-    for r in rows:
-        s = r["set"]
-        lines.append(f"| {rows.index(r)} | {s['source']} | {s['braid_deg']:.1f} | {s['A'] / 1e3:.1f} | "
-                     f"{-s['gamma']:.0f} | {s['wall'] * 1e3:.2f} | {s['C1'] / 1e3:.0f} | {s['C2'] / 1e3:.1f} | "
-                     + " | ".join("yes" if r["claims"][c] else "no" for c in names) + f" | {r['held']} |")
-    per = {c: sum(r["claims"][c] for r in rows) for c in names}
-    lines += ["", "Sets holding each claim: " + ", ".join(f"{c} {v}/{len(rows)}" for c, v in per.items()),
-              f"Best: {max(r['held'] for r in rows)} of 8 (defaults: {rows[0]['held']}).",
-              f"Wall time {time.time() - t0:.0f} s."]
+    lines = table_lines(rows, a.n) + [f"Wall time {time.time() - t0:.0f} s."]
     (a.out_dir / "calibration_maps.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
