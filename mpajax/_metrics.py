@@ -9,9 +9,13 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-__all__ = ["window_metrics", "circular_mean", "oscillator_metrics"]
+__all__ = ["window_metrics", "circular_mean", "plain_mean", "oscillator_metrics", "PIN_TOL"]
 
 TWO_PI = 2.0 * jnp.pi
+# rad: a sample of phi within this of 0 (mod 2 pi) reads as exactly 0 in phi_mean. Far above the solver's
+# noise on a phase pinned at 0 (about 1e-8 rad on the fig9 cell at rtol 1e-8), far below one colour step
+# of a 256-colour 0..2 pi scale (0.025 rad); docs/model.md, "The paper's phase average".
+PIN_TOL = 1e-3
 
 
 def circular_mean(phi, mask=None) -> tuple[jax.Array, jax.Array]:
@@ -24,9 +28,27 @@ def circular_mean(phi, mask=None) -> tuple[jax.Array, jax.Array]:
     return jnp.mod(jnp.arctan2(s, c), TWO_PI), jnp.hypot(c, s)
 
 
+def plain_mean(phi, mask=None, pin_tol=PIN_TOL) -> tuple[jax.Array, jax.Array]:
+    """The paper's average phase difference: the plain mean of phi mod 2 pi, and the same without the pin rule.
+
+    Returns (phi_mean, phi_mean_raw). phi_mean_raw is the mean of phi wrapped into [0, 2 pi). In phi_mean a
+    sample within ``pin_tol`` of 0 (mod 2 pi) counts as 0, so a phase pinned at 0 (samples at 1e-9 and at
+    2 pi - 1e-9, whose raw mean can land anywhere in between) reads 0. Both lie in [0, 2 pi).
+    """
+    mask = jnp.ones(jnp.shape(phi), bool) if mask is None else mask
+    n = jnp.maximum(mask.sum(-1).astype(phi.dtype), 1.0)
+    w = jnp.mod(phi, TWO_PI)
+    pinned = (w < pin_tol) | (w > TWO_PI - pin_tol)
+    raw = jnp.where(mask, w, 0.0).sum(-1) / n
+    return jnp.where(mask & ~pinned, w, 0.0).sum(-1) / n, raw
+
+
 def window_metrics(t, y, window=(70.0, 80.0)) -> dict[str, jax.Array]:
     """Metrics of the samples with window[0] <= t <= window[1].
 
+    phi_mean  the paper's average phase difference: plain mean of phi = (phi1 - phi2) mod 2 pi, [0, 2 pi) rad,
+              with a sample within PIN_TOL = 1e-3 rad of 0 (mod 2 pi) read as 0 (see ``plain_mean``)
+    phi_mean_raw  the same without that rule (noise where phi sits at 0: samples at 0 and just under 2 pi)
     phi_bar   circular mean of phi1 - phi2, [0, 2 pi) rad
     phi_R     resultant length of phi (1 locked, ~0 spread over the circle: drifting or swinging widely)
     amplitude mean of the local maxima of theta; a window with none (at rest, monotone) takes its max, rad
@@ -38,6 +60,7 @@ def window_metrics(t, y, window=(70.0, 80.0)) -> dict[str, jax.Array]:
     theta, phi1, phi2 = y[..., 0], y[..., 2], y[..., 3]
     inw = (t >= window[0]) & (t <= window[1]) & jnp.isfinite(theta)
     phi_bar, phi_R = circular_mean(phi1 - phi2, inw)
+    phi_mean, phi_mean_raw = plain_mean(phi1 - phi2, inw)
     inner = inw[..., 1:-1] & inw[..., :-2] & inw[..., 2:]
     c, left, right = theta[..., 1:-1], theta[..., :-2], theta[..., 2:]
     peak = inner & (c > left) & (c >= right)
@@ -59,8 +82,9 @@ def window_metrics(t, y, window=(70.0, 80.0)) -> dict[str, jax.Array]:
         return (jnp.take_along_axis(p, last[..., None], -1)[..., 0]
                 - jnp.take_along_axis(p, first[..., None], -1)[..., 0]) / dur
 
-    out = {"phi_bar": phi_bar, "phi_R": phi_R, "amplitude": amp, "swing": 0.5 * (tmax - tmin),
-           "posture": posture, "speed1": speed(phi1), "speed2": speed(phi2)}
+    out = {"phi_mean": phi_mean, "phi_mean_raw": phi_mean_raw, "phi_bar": phi_bar, "phi_R": phi_R,
+           "amplitude": amp, "swing": 0.5 * (tmax - tmin), "posture": posture, "speed1": speed(phi1),
+           "speed2": speed(phi2)}
     out = {k: jnp.where(empty, nan, v) for k, v in out.items()}
     out["n_peaks"] = n_peaks
     return out

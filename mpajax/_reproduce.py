@@ -323,9 +323,10 @@ def single_run_claims(out: Path) -> dict:
         return f.get(k, float("nan"))
 
     why = {
-        "C1": f"phi_bar {g(f5, 'phi_bar'):.3f} rad, phi_R {g(f5, 'phi_R'):.2f}, recurrence {g(f5, 'recurrence'):.3f}, "
-              f"amplitude {g(f5, 'amplitude'):.3f} rad",
-        "C2": f"phi_bar {g(f7, 'phi_bar'):.3f} rad, phi_R {g(f7, 'phi_R'):.2f}, recurrence {g(f7, 'recurrence'):.3f}, "
+        "C1": f"phi_mean {g(f5, 'phi_mean'):.3f} rad; phi_bar {g(f5, 'phi_bar'):.3f} rad, phi_R {g(f5, 'phi_R'):.2f}, "
+              f"recurrence {g(f5, 'recurrence'):.3f}, amplitude {g(f5, 'amplitude'):.3f} rad",
+        "C2": f"phi_mean {g(f7, 'phi_mean'):.3f} rad; phi_bar {g(f7, 'phi_bar'):.3f} rad, phi_R {g(f7, 'phi_R'):.2f}, "
+              f"recurrence {g(f7, 'recurrence'):.3f}, "
               f"amplitude {g(f7, 'amplitude'):.3f} rad vs C1's {g(f5, 'amplitude'):.3f}",
         "C3": f"speed std/mean at -0.075: {g(f5, 'speed_cv'):.2f}; alternation at -0.170: "
               f"{g(f7, 'alternation'):.2f} of the window",

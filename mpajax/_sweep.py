@@ -17,6 +17,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -37,8 +38,8 @@ __all__ = ["sweep", "sweep_cells", "distributed_init", "grid_cells", "window_tim
 AXES = ("phi0", "omega", "sigma")  # array layout of the sweep file
 STORE_VERSION = 1
 # Per-cell outputs, in the order they are stored.
-METRIC_KEYS = ("phi_bar", "phi_R", "amplitude", "n_peaks", "swing", "posture", "speed1", "speed2",
-               "alternation", "speed_cv", "eq9_residual", "peak_spread", "stopped", "t_end", "divergence",
+METRIC_KEYS = ("phi_mean", "phi_mean_raw", "phi_bar", "phi_R", "amplitude", "n_peaks", "swing", "posture", "speed1",
+               "speed2", "alternation", "speed_cv", "eq9_residual", "peak_spread", "stopped", "t_end", "divergence",
                "result", "num_steps")
 _INT_KEYS = {"divergence": np.int8, "result": np.int16, "num_steps": np.int64, "stopped": np.bool_}
 # Rough device bytes per cell and window sample: the (T, 4) saved states plus the vector field and
@@ -456,6 +457,13 @@ def save_sweep(path, res: dict) -> None:
 def load_sweep(path) -> dict:
     with np.load(path, allow_pickle=False) as z:
         res = {k: (str(z[k]) if z[k].dtype.kind == "U" and z[k].ndim == 0 else z[k]) for k in z.files}
+    if "phi_mean" not in res and "phi_bar" in res:
+        # A file written before phi_mean (the paper's plain mean) cannot give it: it needs the window's
+        # samples. NaN, never a stand-in such as phi_bar; rerun the sweep to fill it.
+        warnings.warn(f"{path}: written before phi_mean existed; phi_mean and phi_mean_raw are NaN "
+                      "(rerun the sweep to compute them)", stacklevel=2)
+        for k in ("phi_mean", "phi_mean_raw"):
+            res[k] = np.full(np.shape(res["phi_bar"]), np.nan)
     if "motion" not in res and "sweep_json" in res:  # a file written before the motion label: derive it
         w0, w1 = json.loads(res["sweep_json"])["settings"]["window"]
         res["motion"] = classify_motion(res, w1 - w0)

@@ -207,7 +207,8 @@ def _run_simulate(args) -> int:
         t_end = f"{float(sol.t_end):.3g}" if sol.diverged else f"{float(sol.t_end):.2f}"
         state = f"diverged ({sol.cause})" if sol.diverged else "steady"
         print(f"simulated {t_end} s in {int(sol.num_steps)} steps: {state}; "
-              f"window {window[0]:g}-{window[1]:g} s: phi_bar = {met['phi_bar']:.4f} rad, "
+              f"window {window[0]:g}-{window[1]:g} s: phi_mean = {met['phi_mean']:.4f} rad (plain mean), "
+              f"phi_bar = {met['phi_bar']:.4f} rad (circular, R = {met['phi_R']:.3f}), "
               f"amplitude = {met['amplitude']:.4f} rad")
     return 0
 

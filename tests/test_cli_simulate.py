@@ -46,6 +46,10 @@ def test_diverging_run_is_reported_with_cause_and_time(tmp_path, capsys):
     d = z["phi1"] - z["phi2"]
     want = np.mod(np.arctan2(np.sin(d).mean(), np.cos(d).mean()), 2 * np.pi)
     assert summary["phi_bar"] == pytest.approx(want, abs=1e-12)
+    w = np.mod(d, 2 * np.pi)  # the paper's plain mean; a sample within 1e-3 rad of 0 (mod 2 pi) reads 0
+    assert summary["phi_mean_raw"] == pytest.approx(w.mean(), abs=1e-12)
+    assert summary["phi_mean"] == pytest.approx(np.where((w < 1e-3) | (w > 2 * np.pi - 1e-3), 0.0, w).mean(),
+                                                abs=1e-12)
     assert summary["amplitude"] == pytest.approx(np.mean(
         [z["theta"][i] for i in range(1, z["t"].size - 1) if z["theta"][i - 1] < z["theta"][i] >= z["theta"][i + 1]]))
 
@@ -61,6 +65,7 @@ def test_flags_override_preset_and_negative_values(tmp_path, capsys):
     assert main(["simulate", "--preset", "exp16", "--sigma", "0.01", "--t-final", "0.5", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["t_end"] == pytest.approx(0.5) and summary["diverged"] is False
+    assert {"phi_mean", "phi_mean_raw", "phi_bar", "phi_R"} <= set(summary)
 
 
 def test_set_any_field(tmp_path):
