@@ -25,6 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._dynamics import initial_state
+from ._fixedstep import METHODS as FIXED_METHODS
+from ._fixedstep import fixed_batch
 from ._io import atomic_path
 from ._metrics import oscillator_metrics, window_metrics
 from ._modes import MODE_NAMES, MOTION_NAMES, classify_mode, classify_motion
@@ -108,8 +110,24 @@ def _cell(cell: dict, base: Params, ts, t_final, solver, rtol, atol, max_steps, 
         ys = jnp.where(ok, ys2, jnp.inf)
         t_end, div, nsteps = jnp.where(ok, t2, t1), jnp.where(ok, div2, div1), n1 + jnp.where(ok, n2, 0)
         res = jnp.where(ok, res2._value, res1._value)
-    out = window_metrics(ts, ys, window) | oscillator_metrics(ts, ys, p, window)
+    out = _window_outputs(ts, ys, p, window)
     out.update(t_end=t_end, divergence=div, result=res if two_phase else res._value, num_steps=nsteps)
+    return out
+
+
+def _window_outputs(ts, ys, p, window):
+    """Every per-cell metric of the window samples: both paths (adaptive, fixed-step) call this."""
+    return window_metrics(ts, ys, window) | oscillator_metrics(ts, ys, p, window)
+
+
+def _fixed_batch_cells(cells, base, ts, settings):
+    """A batch of cells by the fixed-step path: one loop over all lanes, then the same metrics per cell."""
+    tsj = jnp.asarray(ts)
+    window = tuple(settings["window"])
+    ys, t_end, div, res, nsteps = fixed_batch(cells, base, ts, settings["t_final"], settings["step"],
+                                              settings["method"])
+    out = jax.vmap(lambda y, c: _window_outputs(tsj, y, base.replace(**c), window))(ys, cells)
+    out.update(t_end=t_end, divergence=div, result=res, num_steps=nsteps)
     return out
 
 
@@ -127,12 +145,15 @@ def _batch_fn(base, ts, settings, devices, vmap_width):
     loop; width 1 is the scalar solve of ``simulate`` itself."""
     solver = make_solver(settings["solver"])
     window = tuple(settings["window"])
+    fixed = settings.get("method", "adaptive") != "adaptive"
 
     def one(c):
         return _cell(c, base, jnp.asarray(ts), settings["t_final"], solver, settings["rtol"], settings["atol"],
                      settings["max_steps"], window, settings.get("two_phase", False))
 
     def local(cells):
+        if fixed:  # all lanes of the batch in one loop
+            return _fixed_batch_cells(cells, base, ts, settings)
         return jax.lax.map(one, cells, batch_size=vmap_width if vmap_width > 1 else None)
 
     if len(devices) == 1:
@@ -192,7 +213,14 @@ def chunk_lanes(n_window: int, mem_budget: float = 512e6, cap: int = 256) -> int
     return int(max(1, min(cap, mem_budget // per_cell)))
 
 
-def _settings(t_final, window, dt, solver, rtol, atol, max_steps, two_phase=False) -> dict:
+# Fixed-step defaults: the step (s) and cells per batch. Measured in benchmarks/README.md.
+FIXED_STEP = 0.025
+FIXED_LANES = 128
+METHODS = ("adaptive", *FIXED_METHODS)
+
+
+def _settings(t_final, window, dt, solver, rtol, atol, max_steps, two_phase=False, method="adaptive",
+              step=None) -> dict:
     if not (math.isfinite(t_final) and t_final > 0):
         raise ValueError(f"t_final = {t_final!r} must be a finite number of seconds > 0")
     if window is None:
@@ -208,6 +236,18 @@ def _settings(t_final, window, dt, solver, rtol, atol, max_steps, two_phase=Fals
            "rtol": float(rtol), "atol": float(atol), "max_steps": int(max_steps)}
     if two_phase and w0 > 0:  # only when set, so the default settings (and store keys) are unchanged
         out["two_phase"] = True
+    method = str(method).lower()
+    if method not in METHODS:
+        raise ValueError(f"method {method!r} is not known: allowed {', '.join(METHODS)}")
+    if method != "adaptive":  # only when set, so adaptive settings (and store keys) are unchanged
+        if two_phase:
+            raise ValueError("two_phase is an option of the adaptive method only")
+        step = FIXED_STEP if step is None else float(step)
+        if not (math.isfinite(step) and 0 < step <= t_final):
+            raise ValueError(f"step = {step!r} s must be in (0, t_final]")
+        out.update(method=method, step=step)
+    elif step is not None:
+        raise ValueError("step is for a fixed-step method (method='rk4'); the adaptive method sets its own")
     return out
 
 
@@ -267,7 +307,8 @@ def _barrier(key: str, timeout_s: float) -> None:
 def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, window=None, dt=0.01, solver="tsit5",
                 rtol=1e-8, atol=1e-9, max_steps=2**20, lanes=None, vmap_width=None, mem_budget=512e6, devices=None,
                 store=None, progress=False, process_index=None, process_count=None,
-                barrier_timeout_s=7 * 24 * 3600.0, two_phase=False, jobs=None) -> dict | None:
+                barrier_timeout_s=7 * 24 * 3600.0, two_phase=False, jobs=None, method="adaptive",
+                step=None) -> dict | None:
     """Metrics of flat cells {leaf: (n,)} (any Params leaf names: omega, sigma, phi0, A, gamma, ...).
 
     Each device runs ``lanes`` cells per call, ``vmap_width`` of them vectorised at a time (default:
@@ -285,6 +326,10 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
 
     ``two_phase`` (opt-in, faster, not bit-equal to ``simulate``): see :func:`_cell`.
 
+    ``method``: "adaptive" (the solve of ``simulate``: Tsit5, ``rtol``/``atol``; the reference) or
+    "rk4" (fixed steps of ``step`` s, default FIXED_STEP, all ``lanes`` cells of a batch in one loop:
+    mpajax/_fixedstep.py; its agreement with the adaptive path is tested, docs/sweep.md).
+
     ``jobs`` (CPU hosts, needs ``store``): this process and ``jobs - 1`` spawned worker processes of one
     device each take the shares of a ``jobs``-process run, then this one gathers the store. On the 2-core
     machine this measured 1.41x for 2,304 cells, where two host devices in one process measured 0.90x
@@ -300,10 +345,10 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
             raise ValueError(f"jobs is for CPU hosts; on {jax.default_backend()} use the devices (--devices)")
         opts = {"t_final": t_final, "window": window, "dt": dt, "solver": solver, "rtol": rtol, "atol": atol,
                 "max_steps": max_steps, "lanes": lanes, "vmap_width": vmap_width, "mem_budget": mem_budget,
-                "two_phase": two_phase}
+                "two_phase": two_phase, "method": method, "step": step}
         return _run_jobs(cells, params, store, int(jobs), opts, progress)
     base = Params() if params is None else params
-    settings = _settings(t_final, window, dt, solver, rtol, atol, max_steps, two_phase)
+    settings = _settings(t_final, window, dt, solver, rtol, atol, max_steps, two_phase, method, step)
     cells = {k: np.asarray(v, dtype=float).ravel() for k, v in cells.items()}
     n = {v.size for v in cells.values()}
     if len(n) != 1 or 0 in n:
@@ -320,6 +365,8 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
         raise ValueError("a multi-process sweep needs a store (out=FILE.npz) that every process can see")
     ts = window_times(settings["t_final"], settings["window"], settings["dt"])
     devices = list(devices or jax.local_devices())
+    if lanes is None and "method" in settings:  # one loop over the lanes: sized for the cache
+        lanes = min(FIXED_LANES, chunk_lanes(ts.size, mem_budget))
     lanes = lanes or chunk_lanes(ts.size, mem_budget)  # per device, so 1 and N devices batch alike
     vmap_width = min(vmap_width or default_vmap_width(devices, lanes), lanes)
     batch = lanes * len(devices)
@@ -419,7 +466,7 @@ def sweep(omega, sigma, phi0, params: Params | None = None, *, extra: dict | Non
         return None
     settings = _settings(kw.get("t_final", 80.0), kw.get("window"), kw.get("dt", 0.01), kw.get("solver", "tsit5"),
                          kw.get("rtol", 1e-8), kw.get("atol", 1e-9), kw.get("max_steps", 2**20),
-                         kw.get("two_phase", False))
+                         kw.get("two_phase", False), kw.get("method", "adaptive"), kw.get("step"))
     res = {"omega": np.atleast_1d(np.asarray(omega, float)), "sigma": np.atleast_1d(np.asarray(sigma, float)),
            "phi0": np.atleast_1d(np.asarray(phi0, float))}
     res.update({k: v.reshape(shape) for k, v in m.items()})

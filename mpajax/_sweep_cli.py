@@ -28,6 +28,11 @@ def add_commands(sub, numeric_flags: set) -> None:
     p.add_argument("--slack", action=argparse.BooleanOptionalAction, default=None)
     p.add_argument("--t-final", type=_num, default=80.0, help="duration, s (default 80)")
     p.add_argument("--window", help="metric window LO:HI, s (default 70:80, or the last 10 s)")
+    p.add_argument("--method", choices=["adaptive", "rk4"], default="adaptive",
+                   help="adaptive: the Tsit5 solve of simulate, --rtol/--atol (the reference); rk4: fixed steps "
+                   "of --step s, every cell of a chunk in one loop, several times faster, agreement with adaptive "
+                   "tested (docs/sweep.md, 'Fixed-step maps')")
+    p.add_argument("--step", type=_num, help="rk4 step, s (default 0.025)")
     p.add_argument("--rtol", type=_num, default=1e-8)
     p.add_argument("--atol", type=_num, default=1e-9)
     p.add_argument("--chunk", type=int, help="cells per device per call (default from --mem-budget)")
@@ -52,7 +57,7 @@ def add_commands(sub, numeric_flags: set) -> None:
     p.add_argument("--clean", action="store_true", help="remove FILE.chunks/ after the file is written")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(run=_run_sweep)
-    numeric_flags.update({"--omega", "--sigma", "--phi0", "--A", "--gamma", "--t-final", "--rtol", "--atol",
+    numeric_flags.update({"--omega", "--sigma", "--phi0", "--A", "--gamma", "--t-final", "--rtol", "--atol", "--step",
                           "--window"})
 
 
@@ -118,6 +123,12 @@ def _check(args, window):
             raise UsageError(f"--coordinator {args.coordinator!r}: use HOST:PORT, e.g. 10.0.0.1:12345")
     if not args.mem_budget > 0:
         raise UsageError(f"--mem-budget {args.mem_budget:g}: must be > 0 MB")
+    if args.step is not None and args.method == "adaptive":
+        raise UsageError(f"--step {args.step:g}: only with --method rk4 (the adaptive method sets its own steps)")
+    if args.step is not None and not 0 < args.step <= args.t_final:
+        raise UsageError(f"--step {args.step:g}: must be in (0, t_final = {args.t_final:g}] s")
+    if args.two_phase and args.method != "adaptive":
+        raise UsageError("--two-phase is an option of --method adaptive")
     for flag, tol in (("--rtol", args.rtol), ("--atol", args.atol)):
         if not 0 < tol < 1:
             raise UsageError(f"{flag} {tol:g}: must be in (0, 1)")
@@ -172,7 +183,7 @@ def _run_sweep(args) -> int:
                            t_final=float(args.t_final), window=window, rtol=args.rtol, atol=args.atol,
                            lanes=args.chunk, vmap_width=args.vmap_width, mem_budget=args.mem_budget * 1e6,
                            devices=devices, progress=not args.quiet, two_phase=args.two_phase, jobs=args.jobs,
-                           **split)
+                           method=args.method, step=args.step, **split)
     except ValueError as e:
         from .cli import UsageError
 

@@ -1,0 +1,119 @@
+"""The fixed-step map path (method="rk4") against the adaptive rtol 1e-8 reference on fixed Fig. 6 cells."""
+
+import json
+
+import numpy as np
+import pytest
+
+from mpajax._fixedstep import _hermite, step_plan
+from mpajax._modes import MODE_NAMES
+from mpajax._sweep import sweep, sweep_key, window_times
+
+PI = np.pi
+# A fixed 6 x 9 subgrid of the 201 x 201 Fig. 6 map (every 40th omega, every 25th sigma): stopped,
+# irregular, II, IIIa and diverged cells among them.
+OMEGA = np.linspace(-2 * PI, 2 * PI, 201)[::40]
+SIGMA = np.linspace(-0.2, 0.2, 201)[::25]
+# Agreement demanded of the fast path (issue 16): phases of locked cells, amplitudes, labels.
+PHASE_TOL, AMP_TOL = 0.05, 1e-3
+# Cells allowed a different label because they sit on a mode boundary: none on this subgrid (measured
+# agreement: docs/sweep.md, "Fixed-step maps").
+BOUNDARY: set[tuple[int, int]] = set()
+
+
+def _circ(a, b):
+    return np.abs(np.angle(np.exp(1j * (np.asarray(a) - np.asarray(b)))))
+
+
+@pytest.fixture(scope="module")
+def both():
+    ref = sweep(OMEGA, SIGMA, [PI / 2])
+    fast = sweep(OMEGA, SIGMA, [PI / 2], method="rk4")
+    return ref, fast
+
+
+def _labels(res):
+    """Every per-cell label the sweep file carries (int8 codes with a names table: mode, motion, ...)."""
+    return [k[:-6] for k in res if k.endswith("_names") and k[:-6] in res and np.asarray(res[k[:-6]]).dtype == np.int8]
+
+
+def test_fast_path_agrees_with_adaptive(both):
+    ref, fast = both
+    assert {"mode", "motion"} <= set(_labels(ref)) and _labels(ref) == _labels(fast)
+    assert set(ref) == set(fast), "the fast path must give every key of the adaptive one"
+    names = list(MODE_NAMES)
+    for key in _labels(ref):
+        diff = {(int(i), int(j)) for _, i, j in zip(*np.nonzero(ref[key] != fast[key]), strict=True)}
+        assert diff <= BOUNDARY, (key, sorted(diff))
+    locked = np.isin(ref["mode"], [names.index(n) for n in ("I", "II", "IIIa", "IIIb")])
+    assert locked.sum() >= 5, "the subgrid was chosen to hold locked cells"
+    phases = [k for k in ("phi_bar", "phi_mean") if k in ref]
+    for k in phases:
+        assert _circ(ref[k], fast[k])[locked].max() < PHASE_TOL, k
+    ok = ref["divergence"] == 0
+    assert np.abs(ref["amplitude"] - fast["amplitude"])[ok].max() < AMP_TOL
+    div = ref["divergence"] != 0
+    assert div.any(), "the subgrid was chosen to hold diverging cells"
+    np.testing.assert_array_equal(ref["divergence"], fast["divergence"])  # same cause, not just "diverged"
+
+
+def test_rk4_is_fourth_order():
+    """Halving the step divides the error of the window samples by ~2^4 on a regular cell (a wrong stage
+    or interpolant weight gives ~2^1 or ~2^2)."""
+    import jax.numpy as jnp
+
+    import mpajax
+    from mpajax._fixedstep import fixed_batch
+
+    t_final, ts = 6.0, window_times(6.0, (5.0, 6.0), 0.01)
+    cell = {"omega": jnp.asarray([0.3 * PI]), "sigma": jnp.asarray([-0.05]), "phi0": jnp.asarray([PI / 2])}
+    p = mpajax.Params().replace(omega=0.3 * PI, sigma=-0.05, phi0=PI / 2)
+    ref = np.asarray(mpajax.simulate(p, t_final, ts=ts, rtol=1e-12, atol=1e-13).y)
+    err = [np.abs(np.asarray(fixed_batch(cell, mpajax.Params(), ts, t_final, h)[0][0]) - ref).max()
+           for h in (0.04, 0.02)]
+    assert 10 < err[0] / err[1] < 25, err
+
+
+def test_step_plan_and_interpolant():
+    ts = window_times(80.0, (70.0, 80.0), 0.01)
+    step, n, first, per = step_plan(ts, 80.0, 0.025)
+    assert step == pytest.approx(0.025) and n == 3200 and per == 3
+    assert first[0] == 0 and first[-1] == ts.size - 1  # the last sample is t_final itself
+    assert np.all(np.diff(first) >= 0) and first[2800] == 0 and first[2801] == 3
+    step, n, _, _ = step_plan(ts, 80.0, 0.03)  # the largest step <= 0.03 that divides 80 s
+    assert n == 2667 and step <= 0.03
+    # the Hermite interpolant reproduces a cubic exactly and the step start at s = 0
+    t0, h = 0.3, 0.05
+    c = np.array([0.7, -1.1, 2.3, 0.9])
+
+    def y(t):
+        return np.polyval(c, t)
+
+    def dy(t):
+        return np.polyval(np.polyder(c), t)
+
+    for s in (0.0, 0.25, 0.6):
+        got = _hermite(y(t0), dy(t0), y(t0 + h), dy(t0 + h), s, h)
+        assert got == pytest.approx(y(t0 + s * h), abs=1e-14)
+
+
+def test_settings_and_bad_input():
+    from mpajax._sweep import _settings
+
+    adaptive = _settings(80.0, None, 0.01, "tsit5", 1e-8, 1e-9, 2**20)
+    assert "method" not in adaptive and "step" not in adaptive  # stores of adaptive sweeps stay valid
+    rk4 = _settings(80.0, None, 0.01, "tsit5", 1e-8, 1e-9, 2**20, method="rk4")
+    assert rk4["method"] == "rk4" and rk4["step"] > 0
+    cells = {"omega": np.ones(1), "sigma": np.zeros(1), "phi0": np.ones(1)}
+    from mpajax import Params
+
+    assert sweep_key(cells, Params(), adaptive) != sweep_key(cells, Params(), rk4)
+    with pytest.raises(ValueError, match="method 'euler' is not known: allowed adaptive, rk4"):
+        _settings(80.0, None, 0.01, "tsit5", 1e-8, 1e-9, 2**20, method="euler")
+    with pytest.raises(ValueError, match="step is for a fixed-step method"):
+        _settings(80.0, None, 0.01, "tsit5", 1e-8, 1e-9, 2**20, step=0.01)
+    with pytest.raises(ValueError, match="two_phase is an option of the adaptive method only"):
+        _settings(80.0, None, 0.01, "tsit5", 1e-8, 1e-9, 2**20, two_phase=True, method="rk4")
+    with pytest.raises(ValueError, match=r"step = -1.0 s must be in \(0, t_final\]"):
+        _settings(80.0, None, 0.01, "tsit5", 1e-8, 1e-9, 2**20, method="rk4", step=-1.0)
+    assert json.dumps(rk4)  # settings go into the store manifest and the sweep file
