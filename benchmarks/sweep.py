@@ -1,6 +1,16 @@
 """Sweep throughput: mpajax's engine vs a scipy.integrate.solve_ivp loop vs a hand-written numba kernel.
 
     python benchmarks/sweep.py [--cells 16] [--scipy-cells 4] [--t-final 20]
+    python benchmarks/sweep.py --map 64 [--adaptive]   # the `mpajax sweep` command vs numba RK4, both cores
+    python benchmarks/sweep.py --map 201 --no-numba    # the 201 x 201 Fig. 6 map: cold and warm wall, peak RSS
+    python benchmarks/sweep.py --map 64 --device gpu   # the same command on the GPU and on the CPU
+
+``--map N``: N x N cells of 80 s over the whole Fig. 6 range (omega -2pi..2pi, sigma -0.2..0.2, phi0 pi/2).
+The `mpajax sweep --method rk4` command runs as a subprocess from a cold start (interpreter, import,
+compile, every metric and label, the file written), timed from outside; its peak RSS is the child's.
+The baseline is a numba RK4 kernel (dt 2 ms, ``prange`` over the cells on every core, compile
+included) computing phi_bar over the 70-80 s window, in the same run; the agreement of the two on the
+cells both call locked is printed. ``--warm`` adds a second run of the map in one process (compiled).
 
 Same cells (a regular patch of the Fig. 6 grid: no chaotic or diverging cell, where "error" has no
 meaning), same model (linear tension, Eq. 18), float64. Each method's error is its final state against a
@@ -193,6 +203,145 @@ def run_numba(om, sg, t_final, rtol, atol, kern, parallel=False):
     return time.perf_counter() - t0, ys
 
 
+def numba_rk4_kernel():
+    """Fixed-step RK4 over many cells with ``prange``: dt 2 ms, phi_bar over the window (issue 16's baseline)."""
+    import numba
+
+    vf = numba_kernel()[0]
+
+    @numba.njit(cache=False)
+    def one(y0, k, dt, n_steps, w0, every):
+        y, k1, k2, k3, k4, yt = y0.copy(), np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4)
+        c = s = 0.0
+        n = 0
+        amp = -1e300
+        for i in range(1, n_steps + 1):
+            vf(y, k, k1)
+            for j in range(4):
+                yt[j] = y[j] + 0.5 * dt * k1[j]
+            vf(yt, k, k2)
+            for j in range(4):
+                yt[j] = y[j] + 0.5 * dt * k2[j]
+            vf(yt, k, k3)
+            for j in range(4):
+                yt[j] = y[j] + dt * k3[j]
+            vf(yt, k, k4)
+            for j in range(4):
+                y[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+            if abs(y[0]) > math.pi or not np.all(np.isfinite(y)):
+                return np.nan, np.nan, 1.0
+            if i >= w0 and (i - w0) % every == 0:
+                c += math.cos(y[2] - y[3])
+                s += math.sin(y[2] - y[3])
+                amp = max(amp, y[0])
+                n += 1
+        return math.atan2(s, c) % (2 * math.pi), math.hypot(c, s) / n, 0.0
+
+    @numba.njit(parallel=True, cache=False)
+    def many(y0, ks, dt, n_steps, w0, every):
+        out = np.empty((ks.shape[0], 3))
+        for i in numba.prange(ks.shape[0]):
+            out[i, 0], out[i, 1], out[i, 2] = one(y0, ks[i], dt, n_steps, w0, every)
+        return out
+
+    return many
+
+
+def _numba_params(om, sg):
+    import mpajax
+
+    p = mpajax.Params()
+    pe, mp, c = p.pendulum, p.mpa, p.controller
+    S = [float(x) for x in mpajax.linear_coefficients(mp)]
+    k = np.array([pe.l0, pe.m, pe.g, pe.l1, pe.l2, pe.l3, pe.lw1, pe.lw2, pe.I, *S, mp.gamma, c.A, 0.0, 0.0], float)
+    ks = np.tile(k, (om.size, 1))
+    ks[:, -2], ks[:, -1] = om, sg
+    return ks
+
+
+def run_map(a):
+    """``--map N``: the `mpajax sweep` command (cold, as a subprocess) against numba RK4 on both cores."""
+    import json
+    import os
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    n = a.map
+    om, sg = np.linspace(-2 * np.pi, 2 * np.pi, n), np.linspace(-0.2, 0.2, n)
+    O, S = np.meshgrid(om, sg, indexing="ij")
+    print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
+          f"{os.getloadavg()[0]:.1f} at start; {n} x {n} = {n * n} cells of 80 s, phi0 pi/2")
+    rows = {}
+    if a.device == "gpu":
+        try:
+            import jax
+
+            gpus = jax.devices("gpu")
+        except RuntimeError:
+            gpus = []
+        if not gpus:
+            print("--device gpu: no GPU visible to jax here (install jax[cuda12] on a machine with an NVIDIA GPU: "
+                  "pip install -e . \"jax[cuda12]\")", file=sys.stderr)
+            return 2
+    tmp = Path(tempfile.mkdtemp(prefix="mpajax-bench-"))
+
+    def command(label, extra, env_extra):
+        out = tmp / f"{label.replace(' ', '_')}.npz"
+        cmd = [sys.executable, "-c", "import sys; from mpajax.cli import main; sys.exit(main())", "sweep",
+               f"--omega=-2pi:2pi:{n}", f"--sigma=-0.2:0.2:{n}", "--phi0", "pi/2", "--out", str(out), "--clean",
+               "--quiet", *extra]
+        env = dict(os.environ, **env_extra)
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        rows[label] = n * n / wall
+        print(f"{label:40s} {wall:8.1f} s wall {cpu:8.1f} s cpu {n * n / wall:9.1f} cells/s  "
+              f"peak RSS (largest child so far) {after.ru_maxrss / 1024:7.0f} MB", flush=True)
+        with np.load(out) as z:
+            return {k: z[k] for k in ("phi_bar", "mode", "divergence")}
+
+    if a.device == "gpu":
+        gpu = command("mpajax sweep --method rk4 (GPU)", ["--method", "rk4"], {"JAX_PLATFORMS": "cuda"})
+        cpu = command("mpajax sweep --method rk4 (CPU)", ["--method", "rk4"], {"JAX_PLATFORMS": "cpu"})
+        same = float(np.mean(gpu["mode"] == cpu["mode"]))
+        print(f"GPU / CPU = {rows['mpajax sweep --method rk4 (GPU)'] / rows['mpajax sweep --method rk4 (CPU)']:.2f}x; "
+              f"modes equal on {100 * same:.2f}% of cells")
+        return 0
+    fast = command("mpajax sweep --method rk4", ["--method", "rk4", *a.sweep_args], {})
+    if a.adaptive:
+        command("mpajax sweep (defaults: adaptive)", [], {})
+    if not a.no_numba:
+        import numba
+
+        many = numba_rk4_kernel()
+        ks = _numba_params(O.ravel(), S.ravel())
+        y0 = np.array([0.0, 0.0, np.pi / 2, 0.0])
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = many(y0, ks, 0.002, 40_000, 35_000, 5)  # compile included, as the issue measured it
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        rows["numba"] = n * n / wall
+        print(f"{'numba RK4 dt 2 ms, prange ' + str(numba.get_num_threads()) + ' threads':40s} {wall:8.1f} s wall "
+              f"{cpu:8.1f} s cpu {n * n / wall:9.1f} cells/s", flush=True)
+        locked = (fast["mode"][0].ravel() >= 3) & (out[:, 1] >= 0.8) & (out[:, 2] == 0)
+        d = np.abs(np.angle(np.exp(1j * (fast["phi_bar"][0].ravel() - out[:, 0]))))[locked]
+        print(f"mpajax sweep --method rk4 / numba = {rows['mpajax sweep --method rk4'] / rows['numba']:.2f}x; "
+              f"phi_bar on the {locked.sum()} cells both call locked: max difference {d.max():.1e} rad")
+    if a.warm:
+        from mpajax._sweep import sweep
+
+        for label in ("in-process, cold compile", "in-process, warm"):
+            t0 = time.perf_counter()
+            sweep(om, sg, [np.pi / 2], method="rk4")
+            print(f"{label:40s} {time.perf_counter() - t0:8.1f} s wall", flush=True)
+    print(json.dumps({k: round(v, 1) for k, v in rows.items()}))
+    return 0
+
+
 def timed(label, fn, n, ref_rows, results):
     tracemalloc.start()
     dt, ys = fn()
@@ -213,7 +362,18 @@ def main(argv=None):
     ap.add_argument("--rtol", type=float, default=1e-8)
     ap.add_argument("--atol", type=float, default=1e-9)
     ap.add_argument("--devices", type=int, default=1, help="also run on this many host devices / numba threads")
+    ap.add_argument("--map", type=int, help="N: the `mpajax sweep` command on N x N Fig. 6 cells vs numba RK4")
+    ap.add_argument("--device", choices=["cpu", "gpu"], default="cpu", help="with --map: gpu runs the command on "
+                    "the GPU and on the CPU and prints the ratio")
+    ap.add_argument("--adaptive", action="store_true", help="with --map: also the command's adaptive default")
+    ap.add_argument("--no-numba", action="store_true", help="with --map: skip the numba baseline")
+    ap.add_argument("--warm", action="store_true", help="with --map: the map twice in this process (cold, warm)")
+    ap.add_argument("--sweep-args", nargs="*", default=[], help="with --map: more flags for mpajax sweep")
     a = ap.parse_args(argv)
+    if a.device == "gpu" and a.map is None:
+        ap.error("--device gpu needs --map N")
+    if a.map is not None:
+        return run_map(a)
     if a.devices > 1:  # host devices must be requested before jax is imported
         import os
 
@@ -274,4 +434,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
