@@ -3,81 +3,126 @@ phase oscillators (Eqs. 1-18 of the paper in docs/model.md), in JAX.
 
 Importing mpajax enables float64 in JAX (the analysis needs it); set MPAJAX_X64=0 before import
 to leave JAX's default alone.
+
+The public names below load on first use (PEP 562), so that ``import mpajax.cli`` and
+``mpajax --help`` do not pay for importing JAX; a subcommand imports what it runs.
 """
 
+import importlib as _importlib
 import os as _os
-
-import jax as _jax
+import sys as _sys
+from typing import TYPE_CHECKING
 
 if _os.environ.get("MPAJAX_X64", "1") != "0":
-    _jax.config.update("jax_enable_x64", True)
+    if "jax" in _sys.modules:
+        _sys.modules["jax"].config.update("jax_enable_x64", True)
+    else:  # JAX reads its flags from the environment when it is first imported
+        _os.environ["JAX_ENABLE_X64"] = "1"
 
-from ._boundaries import Boundary as Boundary  # noqa: E402
-from ._boundaries import slice_boundaries as slice_boundaries  # noqa: E402
-from ._dataset import SweepData as SweepData  # noqa: E402
-from ._dataset import load_sweep as load_sweep  # noqa: E402
-from ._dynamics import initial_state as initial_state  # noqa: E402
-from ._dynamics import plant_vector_field as plant_vector_field  # noqa: E402
-from ._dynamics import signals as signals  # noqa: E402
-from ._dynamics import total_energy as total_energy  # noqa: E402
-from ._dynamics import vector_field as vector_field  # noqa: E402
-from ._lyapunov import Lyapunov as Lyapunov  # noqa: E402
-from ._lyapunov import lyapunov as lyapunov  # noqa: E402
-from ._lyapunov import lyapunov_grid as lyapunov_grid  # noqa: E402
-from ._metrics import circular_mean as circular_mean  # noqa: E402
-from ._metrics import window_metrics as window_metrics  # noqa: E402
-from ._modes import MODE_NAMES as MODE_NAMES  # noqa: E402
-from ._modes import MOTION_NAMES as MOTION_NAMES  # noqa: E402
-from ._modes import classify_mode as classify_mode  # noqa: E402
-from ._modes import classify_motion as classify_motion  # noqa: E402
-from ._oscillator import controller_step as controller_step  # noqa: E402
-from ._oscillator import phase_difference as phase_difference  # noqa: E402
-from ._oscillator import phase_velocity as phase_velocity  # noqa: E402
-from ._oscillator import pressure as pressure  # noqa: E402
-from ._params import MPA as MPA  # noqa: E402
-from ._params import Controller as Controller  # noqa: E402
-from ._params import ParameterError as ParameterError  # noqa: E402
-from ._params import Params as Params  # noqa: E402
-from ._params import Pendulum as Pendulum  # noqa: E402
-from ._pendulum import angular_acceleration as angular_acceleration  # noqa: E402
-from ._pendulum import contraction_velocities as contraction_velocities  # noqa: E402
-from ._pendulum import moment_arms as moment_arms  # noqa: E402
-from ._pendulum import mpa_lengths as mpa_lengths  # noqa: E402
-from ._periodic import Orbit as Orbit  # noqa: E402
-from ._periodic import continue_orbit as continue_orbit  # noqa: E402
-from ._periodic import find_orbit as find_orbit  # noqa: E402
-from ._periodic import orbit_guess as orbit_guess  # noqa: E402
-from ._presets import PRESETS as PRESETS  # noqa: E402
-from ._presets import preset as preset  # noqa: E402
-from ._sim2real import sim_to_real as sim_to_real  # noqa: E402
-from ._simulate import DIVERGENCE_CAUSES as DIVERGENCE_CAUSES  # noqa: E402
-from ._simulate import Solution as Solution  # noqa: E402
-from ._simulate import simulate as simulate  # noqa: E402
-from ._stability import Stability as Stability  # noqa: E402
-from ._stability import stability as stability  # noqa: E402
-from ._stability import stability_grid as stability_grid  # noqa: E402
-from ._sweep import SweepJobError as SweepJobError  # noqa: E402
-from ._sweep import grid_cells as grid_cells  # noqa: E402
-from ._sweep import sweep as sweep  # noqa: E402
-from ._sweep import sweep_cells as sweep_cells  # noqa: E402
-from ._tension import G1 as G1  # noqa: E402
-from ._tension import G2 as G2  # noqa: E402
-from ._tension import conservation_tension as conservation_tension  # noqa: E402
-from ._tension import elastic_energy as elastic_energy  # noqa: E402
-from ._tension import linear_coefficients as linear_coefficients  # noqa: E402
-from ._tension import linear_tension as linear_tension  # noqa: E402
-from ._tension import strain_energy_density as strain_energy_density  # noqa: E402
-from ._tension import tension as tension  # noqa: E402
+# public name -> the private module that defines it
+_EXPORTS = {
+    "_boundaries": ("Boundary", "slice_boundaries"),
+    "_dataset": ("SweepData", "load_sweep"),
+    "_dynamics": ("initial_state", "plant_vector_field", "signals", "total_energy", "vector_field"),
+    "_lyapunov": ("Lyapunov", "lyapunov", "lyapunov_grid"),
+    "_metrics": ("circular_mean", "window_metrics"),
+    "_modes": ("MODE_NAMES", "MOTION_NAMES", "classify_mode", "classify_motion"),
+    "_oscillator": ("controller_step", "phase_difference", "phase_velocity", "pressure"),
+    "_params": ("MPA", "Controller", "ParameterError", "Params", "Pendulum"),
+    "_pendulum": ("angular_acceleration", "contraction_velocities", "moment_arms", "mpa_lengths"),
+    "_periodic": ("Orbit", "continue_orbit", "find_orbit", "orbit_guess"),
+    "_presets": ("PRESETS", "preset"),
+    "_sim2real": ("sim_to_real",),
+    "_simulate": ("DIVERGENCE_CAUSES", "Solution", "simulate"),
+    "_stability": ("Stability", "stability", "stability_grid", "stability_summary"),
+    "_sweep": ("SweepJobError", "grid_cells", "sweep", "sweep_cells"),
+    "_tension": ("G1", "G2", "conservation_tension", "elastic_energy", "linear_coefficients", "linear_tension",
+                 "strain_energy_density", "tension"),
+}
+_WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}
+__all__ = sorted(_WHERE)
 
 
 def _version() -> str:
-    # The version lives in pyproject.toml only; a source tree that was never installed has no metadata.
-    from importlib.metadata import PackageNotFoundError, version
+    """The installed distribution's version: it is written once, in pyproject.toml."""
+    from importlib import metadata  # ~0.1 s to import: only when asked
 
     try:
-        return version("mpajax")
-    except PackageNotFoundError:
+        return metadata.version("mpajax")
+    except metadata.PackageNotFoundError:  # a source tree on sys.path without an install
         return "0+unknown"
 
 
-__version__: str = _version()
+def __getattr__(name: str):
+    if name == "__version__":
+        return _version()
+    mod = _WHERE.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(_importlib.import_module(f".{mod}", __name__), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
+
+
+if TYPE_CHECKING:
+    from ._boundaries import Boundary as Boundary
+    from ._boundaries import slice_boundaries as slice_boundaries
+    from ._dataset import SweepData as SweepData
+    from ._dataset import load_sweep as load_sweep
+    from ._dynamics import initial_state as initial_state
+    from ._dynamics import plant_vector_field as plant_vector_field
+    from ._dynamics import signals as signals
+    from ._dynamics import total_energy as total_energy
+    from ._dynamics import vector_field as vector_field
+    from ._lyapunov import Lyapunov as Lyapunov
+    from ._lyapunov import lyapunov as lyapunov
+    from ._lyapunov import lyapunov_grid as lyapunov_grid
+    from ._metrics import circular_mean as circular_mean
+    from ._metrics import window_metrics as window_metrics
+    from ._modes import MODE_NAMES as MODE_NAMES
+    from ._modes import MOTION_NAMES as MOTION_NAMES
+    from ._modes import classify_mode as classify_mode
+    from ._modes import classify_motion as classify_motion
+    from ._oscillator import controller_step as controller_step
+    from ._oscillator import phase_difference as phase_difference
+    from ._oscillator import phase_velocity as phase_velocity
+    from ._oscillator import pressure as pressure
+    from ._params import MPA as MPA
+    from ._params import Controller as Controller
+    from ._params import ParameterError as ParameterError
+    from ._params import Params as Params
+    from ._params import Pendulum as Pendulum
+    from ._pendulum import angular_acceleration as angular_acceleration
+    from ._pendulum import contraction_velocities as contraction_velocities
+    from ._pendulum import moment_arms as moment_arms
+    from ._pendulum import mpa_lengths as mpa_lengths
+    from ._periodic import Orbit as Orbit
+    from ._periodic import continue_orbit as continue_orbit
+    from ._periodic import find_orbit as find_orbit
+    from ._periodic import orbit_guess as orbit_guess
+    from ._presets import PRESETS as PRESETS
+    from ._presets import preset as preset
+    from ._sim2real import sim_to_real as sim_to_real
+    from ._simulate import DIVERGENCE_CAUSES as DIVERGENCE_CAUSES
+    from ._simulate import Solution as Solution
+    from ._simulate import simulate as simulate
+    from ._stability import Stability as Stability
+    from ._stability import stability as stability
+    from ._stability import stability_grid as stability_grid
+    from ._stability import stability_summary as stability_summary
+    from ._sweep import SweepJobError as SweepJobError
+    from ._sweep import grid_cells as grid_cells
+    from ._sweep import sweep as sweep
+    from ._sweep import sweep_cells as sweep_cells
+    from ._tension import G1 as G1
+    from ._tension import G2 as G2
+    from ._tension import conservation_tension as conservation_tension
+    from ._tension import elastic_energy as elastic_energy
+    from ._tension import linear_coefficients as linear_coefficients
+    from ._tension import linear_tension as linear_tension
+    from ._tension import strain_energy_density as strain_energy_density
+    from ._tension import tension as tension

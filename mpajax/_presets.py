@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
-from ._params import Params
+if TYPE_CHECKING:  # the table is read by `mpajax --help`, which must not import JAX
+    from ._params import Params
 
 __all__ = ["PRESETS", "preset"]
 
@@ -27,5 +29,7 @@ def preset(name: str, base: Params | None = None) -> tuple[Params, float]:
         spec = dict(PRESETS[name])
     except KeyError:
         raise ValueError(f"unknown preset {name!r}: allowed {', '.join(PRESETS)}") from None
+    from ._params import Params
+
     t_final = spec.pop("t_final")
     return (base or Params()).replace(**spec), t_final

@@ -33,7 +33,7 @@ from ._dynamics import vector_field
 from ._params import Params
 
 __all__ = ["Stability", "synchronous_rate", "has_equilibrium", "equilibrium_phase", "synchronous_period",
-           "flow", "monodromy", "jacobian", "stability", "stability_grid", "KINDS", "Q", "NEUTRAL"]
+           "flow", "monodromy", "jacobian", "stability", "stability_grid", "stability_summary", "KINDS", "Q", "NEUTRAL"]
 
 KINDS = ("equilibrium", "periodic")
 _S = 1.0 / math.sqrt(2.0)
@@ -239,3 +239,30 @@ def stability_grid(omega, sigma, params: Params | None = None, *, batch_size: in
     O, S = np.meshgrid(np.asarray(omega, float), np.asarray(sigma, float), indexing="ij")
     out = _grid(params, jnp.asarray(O.ravel()), jnp.asarray(S.ravel()), batch_size, kw)
     return jax.tree_util.tree_map(lambda a: a.reshape(O.shape + a.shape[1:]), out)
+
+
+def _pair(z) -> list[float]:
+    return [float(z.real), float(z.imag)]
+
+
+def stability_summary(params: Params) -> dict:
+    """:func:`stability` at ``params`` as a JSON-ready dict (what ``mpajax stability --json`` prints)."""
+    r = jax.jit(stability)(params)  # leaves traced: one compile per tension model, not per value
+    kind = KINDS[int(r.kind)]
+    mult = np.asarray(r.multipliers)
+    periodic = kind == "periodic"
+    return {
+        "kind": kind,
+        "period": float(r.period) if periodic else None,
+        "multipliers": [_pair(z) for z in mult],
+        "stable": bool(r.stable),
+        "trivial": _pair(mult[0]),
+        "transverse": [_pair(z) for z in mult[1:]],
+        "rate": float(r.rate),
+        "phase": float(r.phase),
+        "meaning": ("Floquet multipliers: trivial (phase direction) first, then transverse" if periodic
+                    else "Jacobian eigenvalues, 1/s: along the manifold first, then transverse"),
+        "solver_ok": int(r.result) == 0,
+        "omega": float(params.controller.omega), "sigma": float(params.controller.sigma),
+        "A": float(params.controller.A), "tension_model": params.mpa.tension_model,
+    }

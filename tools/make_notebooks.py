@@ -102,8 +102,7 @@ fig.colorbar(im, ax=ax, label="transverse growth rate of phi = 0 [1/s]")
 ax.contour(st["sigma"], st["omega"] / np.pi, st["stable"].astype(float), levels=[0.5], colors="k")
 ax.set(xlabel="sigma [rad/(s N)]", ylabel="omega [pi rad/s]", title="phi = 0: stable (<0) / unstable (>0)")'''),
     ("code", '''# the CLI's view of one cell (design.md section 3 contract)
-from mpajax._stability_cli import report
-print(report(mp.Params().replace(omega=0.2 * np.pi, sigma=-0.075)))'''),
+print(mp.stability_summary(mp.Params().replace(omega=0.2 * np.pi, sigma=-0.075)))'''),
     ("md", "## Boundaries by gradient on omega = 0.2 pi\n\nSafeguarded Newton on smooth indicators, derivatives by "
            "reverse-mode autodiff through the checkpointed variational solve (`experiments/boundaries.py`)."),
     ("code", '''bnd = R.boundaries_result(OUT)

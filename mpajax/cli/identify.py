@@ -7,50 +7,53 @@ import json
 import warnings
 from pathlib import Path
 
-from .cli import UsageError, _num
+from .common import UsageError, add_output_flags, add_param_flags, load_params_file, number
 
 __all__ = ["add_commands"]
 
 
-def add_commands(sub, numeric_flags: set[str]) -> None:
-    numeric_flags.update({"--split", "--horizon", "--fit-seconds"})
+def add_commands(sub) -> None:
     p = sub.add_parser("identify", help="fit the MPA tension model to a rig log (static least squares)")
     p.add_argument("log", type=Path, help="run log written by `mpajax rig --log`")
     p.add_argument("--model", choices=["linear", "conservation"], default="linear",
-                   help="Eq. 18 (S1..S4, gamma) or Eq. 14 (braid angle, C1, C2, gamma)")
+                   help="tension model fitted: linear = Eq. 18 (S1..S4 in m^2, m, N/m, N; gamma in N s/m), "
+                        "conservation = Eq. 14 (braid angle rad, C1, C2 Pa, gamma N s/m); default: linear")
     p.add_argument("--pressure", choices=["meas", "cmd"], default="meas",
-                   help="regressor: the regulators' measured output (default) or the command")
-    p.add_argument("--out", type=Path, help="parameters JSON, accepted by `simulate --params` and `sweep --params`")
-    p.add_argument("--plot", type=Path, help="residual figure, PNG")
+                   help="pressure regressor: the regulators' measured output (meas) or the command (cmd), Pa; "
+                        "default: meas")
+    p.add_argument("--out", type=Path, metavar="FILE.json", help="write the parameters, accepted by `simulate "
+                   "--params` and `sweep --params`; default: not written")
+    p.add_argument("--plot", type=Path, metavar="FILE.png", help="write the residual figure; default: not drawn")
     p.add_argument("--dynamic", action="store_true",
                    help="also fit gamma, the regulator lag and delay and the angle offset through the plant's "
                         "dynamics (the --split part, else the first 70 %% of the log; at most --fit-seconds) "
-                        "and report the held-out replay error before and after that step")
-    p.add_argument("--fit-seconds", type=float, default=6.0, help="longest stretch for the dynamic fit, s")
-    p.add_argument("--split", type=_num, metavar="F",
+                        "and report the held-out replay error before and after that step; default: off")
+    p.add_argument("--fit-seconds", type=number, default=6.0, help="longest stretch for the dynamic fit, s; "
+                   "default: 6 s")
+    p.add_argument("--split", type=number, metavar="F",
                    help="fit only the first fraction F in (0, 1) of the log's duration (default: all of it; "
                         "0.5 with --report); the rest is held out")
     p.add_argument("--report", type=Path, metavar="DIR",
                    help="sim-to-real report on the held-out part: DIR/sim2real.png, .json and .md, the "
-                        "--params (default: the built-in defaults) before and the fitted parameters after")
-    p.add_argument("--params", type=Path,
-                   help="the simulator's parameters before identification (JSON; the log's controller settings "
-                        "are kept); default: the log's parameters, or with --report the built-in defaults")
-    p.add_argument("--horizon", type=_num, default=1.5,
-                   help="--report: seconds per prediction from the measured state (default 1.5)")
-    p.add_argument("--json", action="store_true", help="print the fit as one JSON object")
+                        "--params (default: the built-in defaults) before and the fitted parameters after; "
+                        "default: no report")
+    add_param_flags(p, "--params", helps={"--params": "the simulator's parameters before identification (JSON "
+                                          "file; the log's controller settings are kept); default: the log's "
+                                          "parameters, or with --report the built-in defaults"})
+    p.add_argument("--horizon", type=number, default=1.5,
+                   help="--report: length of each prediction from the measured state, s; default: 1.5 s")
+    add_output_flags(p, json_help="print the fit as one JSON object")
     p.set_defaults(run=_run)
 
 
 def _run(args) -> int:
     import numpy as np
 
-    from ._identify import IdentificationError, fit_static, identified_params, samples_from_log
-    from ._io import atomic_path
-    from ._params import Params
-    from ._sim2real import Sim2RealError, check_split, identify_split, with_log_controller
-    from .cli import load_params_file
-    from .rig.runlog import load_log
+    from .._identify import IdentificationError, fit_static, identified_params, samples_from_log
+    from .._io import atomic_path
+    from .._params import Params
+    from .._sim2real import Sim2RealError, check_split, identify_split, with_log_controller
+    from ..rig.runlog import load_log
 
     for flag, path, suffix in (("--out", args.out, ".json"), ("--plot", args.plot, ".png")):
         if path is not None and path.suffix.lower() != suffix:
@@ -132,8 +135,8 @@ def _run(args) -> int:
 
 def _report(log, before, after, split, args, dynamic=None) -> dict:
     """Write DIR/sim2real.{png,json,md}; return the before/after summary (and after_dynamic, with --dynamic)."""
-    from ._io import atomic_path
-    from ._sim2real import Sim2RealError, plot_sim_to_real, report_markdown, sim_to_real, to_json
+    from .._io import atomic_path
+    from .._sim2real import Sim2RealError, plot_sim_to_real, report_markdown, sim_to_real, to_json
 
     try:
         res = sim_to_real(log, before, after, split=split, horizon=args.horizon,
@@ -169,8 +172,8 @@ def _dynamic(log, base, params, fit, args, n_id):
 
     import numpy as np
 
-    from ._identify import IdentificationError, fit_static_dynamic, prediction_error
-    from ._sim2real import Sim2RealError, estimate_lag
+    from .._identify import IdentificationError, fit_static_dynamic, prediction_error
+    from .._sim2real import Sim2RealError, estimate_lag
 
     t = np.asarray(log.data["t"])
     N = t.size

@@ -1,69 +1,62 @@
-"""``mpajax sweep``: the (omega, sigma, phi0) grid to FILE.npz (design.md section 3; docs/sweep.md)."""
+"""``mpajax sweep``: the (omega, sigma, phi0) grid to FILE.npz (docs/cli.md; docs/sweep.md)."""
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
+
+from .common import DEFAULT_T_FINAL, UsageError, add_output_flags, add_param_flags, number, params_from_args
 
 __all__ = ["add_commands"]
 
 
-def _num(text):
-    from .cli import _num as num
-
-    return num(text)
-
-
-def add_commands(sub, numeric_flags: set) -> None:
+def add_commands(sub) -> None:
     p = sub.add_parser("sweep", help="sweep an (omega, sigma, phi0) grid and write the window metrics")
-    p.add_argument("--omega", required=True, help="LO:HI:N, rad/s (e.g. -2pi:2pi:201)")
-    p.add_argument("--sigma", required=True, help="LO:HI:M, rad/(s N) (e.g. -0.2:0.2:201)")
-    p.add_argument("--phi0", required=True, help="P[,P...], rad (e.g. pi/2 or 0,pi)")
-    p.add_argument("--out", type=Path, default=Path("sweep.npz"), help="result FILE.npz (default sweep.npz); "
-                   "chunks stream to FILE.chunks/ and a rerun resumes from them")
-    p.add_argument("--params", type=Path, help="JSON parameter file (params_json of an .npz)")
-    p.add_argument("--A", type=_num, help="pressure amplitude, Pa")
-    p.add_argument("--gamma", type=_num, help="MPA velocity coefficient, N s/m (<= 0)")
-    p.add_argument("--tension-model", choices=["linear", "conservation"])
-    p.add_argument("--slack", action=argparse.BooleanOptionalAction, default=None)
-    p.add_argument("--t-final", type=_num, default=80.0, help="duration, s (default 80)")
-    p.add_argument("--window", help="metric window LO:HI, s (default 70:80, or the last 10 s)")
+    p.add_argument("--omega", required=True, help="LO:HI:N, rad/s, e.g. -2pi:2pi:201 (required)")
+    p.add_argument("--sigma", required=True, help="LO:HI:M, rad/(s N), e.g. -0.2:0.2:201 (required)")
+    p.add_argument("--phi0", required=True, help="P[,P...], rad, e.g. pi/2 or 0,pi (required)")
+    p.add_argument("--out", type=Path, default=Path("sweep.npz"), metavar="FILE.npz",
+                   help="result file; chunks stream to FILE.chunks/ and a rerun resumes from them; "
+                        "default: sweep.npz")
+    add_param_flags(p)
+    p.add_argument("--t-final", type=number, default=DEFAULT_T_FINAL, help="duration, s; default: 80 s")
+    p.add_argument("--window", help="metric window LO:HI, s; default: 70:80, or the last 10 s of a shorter run")
     p.add_argument("--method", choices=["adaptive", "rk4"], default="adaptive",
                    help="adaptive: the Tsit5 solve of simulate, --rtol/--atol (the reference); rk4: fixed steps "
                    "of --step s, every cell of a chunk in one loop, several times faster, agreement with adaptive "
-                   "tested (docs/sweep.md, 'Fixed-step maps')")
-    p.add_argument("--step", type=_num, help="rk4 step, s (default 0.025)")
-    p.add_argument("--rtol", type=_num, default=1e-8)
-    p.add_argument("--atol", type=_num, default=1e-9)
-    p.add_argument("--chunk", type=int, help="cells per device per call (default from --mem-budget)")
-    p.add_argument("--vmap-width", type=int, help="cells vectorised together (default: 1 on CPU, all on GPU)")
+                   "tested (docs/sweep.md, 'Fixed-step maps'); default: adaptive")
+    p.add_argument("--step", type=number, help="rk4 step, s; default: 0.025 s")
+    p.add_argument("--rtol", type=number, default=1e-8, help="relative tolerance of the solver (1); default: 1e-8")
+    p.add_argument("--atol", type=number, default=1e-9,
+                   help="absolute tolerance of the solver, in the state's units (rad, rad/s); default: 1e-9")
+    p.add_argument("--chunk", type=int, help="cells per device per call (count); default: from --mem-budget")
+    p.add_argument("--vmap-width", type=int, help="cells vectorised together (count); default: 1 on CPU, all on "
+                   "GPU")
     p.add_argument("--two-phase", action="store_true", help="faster (~1.5x on the CPU): solve to the window "
                    "start saving nothing, then the window; differs from simulate by ~the tolerance on regular "
-                   "cells (docs/sweep.md)")
-    p.add_argument("--mem-budget", type=_num, default=512.0, help="device memory per device for a chunk, MB")
-    p.add_argument("--devices", type=int, help="number of local devices (on the CPU: host devices to create, "
-                   "default 1, since more measured slower than one on 2 cores: use --jobs; on GPUs: all)")
+                   "cells (docs/sweep.md); default: off")
+    p.add_argument("--mem-budget", type=number, default=512.0, help="device memory per device for a chunk, MB; "
+                   "default: 512 MB")
+    p.add_argument("--devices", type=int, help="number of local devices (count); default: 1 host device on the "
+                   "CPU (more measured slower than one on 2 cores: use --jobs), all GPUs")
     g = p.add_argument_group("multi-process", "several processes share the cells through FILE.chunks/ "
                              "(a file system they all see); docs/sweep.md, 'Multi-process and multi-host runs'")
     g.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed: address of process 0's "
                    "coordinator (needs --num-processes and --process-id); 'auto': let jax detect the cluster "
-                   "(SLURM, Open MPI, ...)")
-    g.add_argument("--num-processes", type=int, help="processes in the run")
+                   "(SLURM, Open MPI, ...); default: none")
+    g.add_argument("--num-processes", type=int, help="processes in the run (count); default: one process")
     g.add_argument("--process-id", type=int, help="this process, 0 .. N-1 (without --coordinator: an "
-                   "independent job that computes its share; rerun without these flags to assemble)")
+                   "independent job that computes its share; rerun without these flags to assemble); default: none")
     g.add_argument("--jobs", type=int, help="CPU hosts: run as N local processes of one device each sharing "
                    "FILE.chunks/; this one shows its share's progress and writes FILE.npz (2 cores: 1.41x for "
-                   "2,304 cells; benchmarks/parallel.py measures a machine)")
-    p.add_argument("--clean", action="store_true", help="remove FILE.chunks/ after the file is written")
-    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+                   "2,304 cells; benchmarks/parallel.py measures a machine); default: one process")
+    p.add_argument("--clean", action="store_true", help="remove FILE.chunks/ after the file is written; "
+                   "default: kept")
+    add_output_flags(p, quiet_help="no progress lines on stderr")
     p.set_defaults(run=_run_sweep)
-    numeric_flags.update({"--omega", "--sigma", "--phi0", "--A", "--gamma", "--t-final", "--rtol", "--atol", "--step",
-                          "--window"})
 
 
 def _grid(args):
-    from ._numbers import parse_list, parse_number, parse_range
-    from .cli import UsageError
+    from .._numbers import parse_list, parse_number, parse_range
 
     out = {}
     for flag in ("omega", "sigma"):
@@ -89,8 +82,6 @@ def _grid(args):
 
 
 def _check(args, window):
-    from .cli import UsageError
-
     if args.out.suffix.lower() != ".npz":
         raise UsageError(f"--out {args.out}: the file name must end in .npz")
     if args.out.is_dir():
@@ -136,25 +127,13 @@ def _check(args, window):
         raise UsageError(f"--window {args.window}: need 0 <= LO < HI <= t_final = {args.t_final:g} s")
 
 
-def _params(args):
-    from .cli import base_params
-
-    base = base_params(args)
-    over = {k: getattr(args, k) for k in ("A", "gamma") if getattr(args, k) is not None}
-    if args.tension_model:
-        over["tension_model"] = args.tension_model
-    if args.slack is not None:
-        over["slack"] = args.slack
-    return base.replace(**over)
-
-
 def _run_sweep(args) -> int:
     import shutil
     import sys
 
     import numpy as np
 
-    from . import _sweep
+    from .. import _sweep
 
     grid, window = _grid(args)
     _check(args, window)
@@ -172,11 +151,9 @@ def _run_sweep(args) -> int:
     devices = jax.local_devices()
     if args.devices is not None:
         if args.devices > len(devices):
-            from .cli import UsageError
-
             raise UsageError(f"--devices {args.devices}: only {len(devices)} local devices")
         devices = devices[: args.devices]
-    params = _params(args)
+    params = params_from_args(args, run_flags=False)
     axes = {k: np.linspace(*grid[k]) for k in ("omega", "sigma")}
     try:
         res = _sweep.sweep(axes["omega"], axes["sigma"], np.asarray(grid["phi0"]), params, out=args.out,
@@ -185,8 +162,6 @@ def _run_sweep(args) -> int:
                            devices=devices, progress=not args.quiet, two_phase=args.two_phase, jobs=args.jobs,
                            method=args.method, step=args.step, **split)
     except ValueError as e:
-        from .cli import UsageError
-
         raise UsageError(str(e)) from None
     except _sweep.SweepJobError as e:  # a worker of --jobs died: say so on one line; the chunks are kept
         print(f"mpajax: error: {e}", file=sys.stderr)

@@ -1,4 +1,4 @@
-"""``mpajax virtual-rig``, ``mpajax rig`` and ``mpajax replay`` (contracts in design.md section 3)."""
+"""``mpajax virtual-rig``, ``mpajax rig`` and ``mpajax replay`` (docs/cli.md; docs/rig.md)."""
 
 from __future__ import annotations
 
@@ -9,50 +9,56 @@ import sys
 import time
 from pathlib import Path
 
-from ..cli import UsageError, _num, add_run_args
+from .common import UsageError, add_output_flags, add_param_flags, add_run_flags, number
 
 __all__ = ["add_commands"]
 
-_FLAGS = {"--speed", "--garbage", "--truncate", "--drop", "--stall-after", "--duration", "--micros-start",
-          "--seed", "--omega", "--sigma", "--phi0", "--A"}
+_CONFIG_HELP = "rig config TOML; default: the built-in one (= hardware/rig.toml)"
 
 
-def add_commands(sub, numeric_flags: set[str]) -> None:
-    from .._presets import PRESETS
+def add_commands(sub) -> None:
+    from .._presets import PRESETS  # a plain table: no JAX
 
-    numeric_flags |= _FLAGS
     v = sub.add_parser("virtual-rig", help="play the Arduino and the pendulum on a pseudo-terminal")
-    v.add_argument("--preset", choices=sorted(PRESETS), help="parameters of the simulated plant")
-    v.add_argument("--params", type=Path, help="JSON parameter file for the plant")
-    v.add_argument("--config", type=Path, help="rig config TOML (default: built-in = hardware/rig.toml)")
-    v.add_argument("--speed", type=_num, default=1.0, help="rig seconds per wall second (default 1)")
-    v.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and fault injection")
-    v.add_argument("--garbage", type=_num, default=0.0, help="probability per frame of a garbage burst")
-    v.add_argument("--truncate", type=_num, default=0.0, help="probability per frame of a truncated copy")
-    v.add_argument("--drop", type=_num, default=0.0, help="probability per frame that it is not sent")
-    v.add_argument("--stall-after", type=_num, help="stop sending frames after S s of rig time")
-    v.add_argument("--micros-start", type=int, default=0, help="firmware clock at start, us (test wraparound)")
-    v.add_argument("--record", type=Path, help="write every command received to FILE (CSV)")
+    v.add_argument("--preset", choices=sorted(PRESETS), help="parameters of the simulated plant; default: none")
+    add_param_flags(v, "--params", helps={"--params": "JSON parameter file for the plant; default: the built-in "
+                                          "parameters"})
+    v.add_argument("--config", type=Path, help=_CONFIG_HELP)
+    v.add_argument("--speed", type=number, default=1.0, help="rig seconds per wall second (1); default: 1")
+    v.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and fault injection; default: 0")
+    v.add_argument("--garbage", type=number, default=0.0, help="probability per frame of a garbage burst (1); "
+                   "default: 0")
+    v.add_argument("--truncate", type=number, default=0.0, help="probability per frame of a truncated copy (1); "
+                   "default: 0")
+    v.add_argument("--drop", type=number, default=0.0, help="probability per frame that it is not sent (1); "
+                   "default: 0")
+    v.add_argument("--stall-after", type=number, help="stop sending frames after S s of rig time; default: never")
+    v.add_argument("--micros-start", type=int, default=0, help="firmware clock at start, us (to test its "
+                   "wraparound); default: 0 us")
+    v.add_argument("--record", type=Path, metavar="FILE.csv", help="write every command received here; default: "
+                   "not written")
     v.set_defaults(run=_run_virtual)
 
     r = sub.add_parser("rig", help="run the serial bridge to the pendulum rig (or the virtual rig)")
-    r.add_argument("--port", required=True, help="serial port, e.g. /dev/ttyACM0 or the path virtual-rig printed")
-    r.add_argument("--config", type=Path, help="rig config TOML (default: built-in = hardware/rig.toml)")
-    add_run_args(r, preset_help="controller parameters (default exp16)")
-    r.add_argument("--duration", type=_num, help="run length, s of rig time (default: the preset's t_final)")
-    r.add_argument("--log", type=Path, help="run log, CSV (default rig-YYYYmmdd-HHMMSS.csv)")
-    r.add_argument("--quiet", action="store_true", help="no live status line")
+    r.add_argument("--port", required=True, help="serial port, e.g. /dev/ttyACM0 or the path virtual-rig printed "
+                   "(required)")
+    r.add_argument("--config", type=Path, help=_CONFIG_HELP)
+    add_run_flags(r, preset_help="controller parameters (default exp16 when no --omega/--sigma/--phi0 is given)")
+    add_param_flags(r)
+    r.add_argument("--duration", type=number, help="run length, s of rig time; default: the preset's t_final")
+    r.add_argument("--log", type=Path, metavar="FILE.csv", help="run log; default: rig-YYYYmmdd-HHMMSS.csv")
+    add_output_flags(r, quiet_help="no live status line")
     r.set_defaults(run=_run_rig)
 
     p = sub.add_parser("replay", help="plot a logged rig run over the simulation from the same state")
     p.add_argument("file", type=Path, help="run log written by `mpajax rig --log`")
-    p.add_argument("--plot", type=Path, help="figure, .png (default: the log's name with .png)")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--plot", type=Path, metavar="FILE.png", help="figure; default: the log's name with .png")
+    add_output_flags(p, json_help="print the summary as one JSON object")
     p.set_defaults(run=_run_replay)
 
 
 def _config(path):
-    from .config import ConfigError, load_config
+    from ..rig.config import ConfigError, load_config
 
     try:
         return load_config(path)
@@ -68,14 +74,14 @@ def _rate(name: str, x: float) -> float:
 
 def _plant_params(args):
     from .._presets import preset
-    from ..cli import base_params
+    from .common import base_params
 
     base = base_params(args)
     return preset(args.preset, base)[0] if args.preset else base
 
 
 def _run_virtual(args) -> int:
-    from .virtual import FaultPlan, VirtualRig, open_pty
+    from ..rig.virtual import FaultPlan, VirtualRig, open_pty
 
     cfg = _config(args.config)
     if not (math.isfinite(args.speed) and 0.01 <= args.speed <= 100):
@@ -113,9 +119,9 @@ def _run_virtual(args) -> int:
 def _run_rig(args) -> int:
     import serial
 
-    from ..cli import resolve_params
-    from .bridge import BridgeError, open_port, run_bridge, wait_for_hello
-    from .runlog import RunLog
+    from ..rig.bridge import BridgeError, open_port, run_bridge, wait_for_hello
+    from ..rig.runlog import RunLog
+    from .common import resolve_params
 
     cfg = _config(args.config)
     if args.preset is None and args.omega is None and args.sigma is None and args.phi0 is None:
@@ -162,7 +168,7 @@ def _run_rig(args) -> int:
 
 
 def _run_replay(args) -> int:
-    from .replay import replay
+    from ..rig.replay import replay
 
     if not args.file.is_file():
         raise UsageError(f"{args.file}: no such log file")

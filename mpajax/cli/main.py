@@ -1,0 +1,66 @@
+"""The ``mpajax`` command line: one module per subcommand, the shared flags in :mod:`mpajax.cli.common`.
+
+Bad input: one line ``mpajax: error: ...`` on stderr and exit code 2; no output file is written. Building
+the parser imports no JAX (``mpajax --help`` stays fast); a subcommand imports the model when it runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from . import identify, reproduce, rig, simulate, stability, sweep
+from .common import EXIT_USAGE, Parser, UsageError, join_negative_values
+
+__all__ = ["build_parser", "main"]
+
+# in the order `mpajax --help` lists them
+SUBCOMMANDS = (simulate, sweep, stability, identify, rig, reproduce)
+
+
+class _Version(argparse.Action):
+    """--version: looks the version up only when asked (importlib.metadata costs ~0.1 s)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest, nargs=0, default=default, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from .. import _version
+
+        print(f"mpajax {_version()}")
+        parser.exit()
+
+
+def build_parser() -> Parser:
+    parser = Parser(prog="mpajax", description="A pendulum driven by two antagonistic McKibben actuators under "
+                    "tension-feedback phase oscillators: simulation, sweeps, stability, identification and the "
+                    "rig bridge.")
+    parser.add_argument("--version", action=_Version, help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
+    for module in SUBCOMMANDS:
+        module.add_commands(sub)
+    return parser
+
+
+def _is_parameter_error(e: Exception) -> bool:
+    params = sys.modules.get("mpajax._params")  # loaded by then if the error can be one
+    return params is not None and isinstance(e, params.ParameterError)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``mpajax ARGV`` (default: ``sys.argv[1:]``); return the exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = build_parser().parse_args(join_negative_values(argv))
+        return int(args.run(args) or 0)
+    except UsageError as e:
+        print(f"mpajax: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("mpajax: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:
+        if not _is_parameter_error(e):
+            raise
+        print(f"mpajax: error: {e}", file=sys.stderr)
+        return EXIT_USAGE

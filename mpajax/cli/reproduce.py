@@ -1,0 +1,34 @@
+"""``mpajax reproduce [--quick] [--out DIR] [--force]``."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from .common import UsageError
+
+__all__ = ["add_commands"]
+
+
+def add_commands(sub) -> None:
+    p = sub.add_parser("reproduce", help="run every experiment and write DIR/report.md with claims C1-C9")
+    p.add_argument("--quick", action="store_true", help="coarse 21 x 21 sweeps (a few minutes on 2 cores); "
+                   "default: the paper's grids")
+    p.add_argument("--out", type=Path, metavar="DIR", help="output folder; default: results/reproduce, or "
+                   "results/reproduce-quick with --quick")
+    p.add_argument("--force", action="store_true", help="recompute everything instead of reusing cached arrays; "
+                   "default: reuse")
+    p.add_argument("--gallery", type=Path, metavar="DIR", help="also copy the key figures here (the README's "
+                   "docs/figures); default: not copied")
+    p.set_defaults(run=_run)
+
+
+def _run(args) -> int:
+    from .._reproduce import reproduce
+
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        raise UsageError(f"--out {args.out}: exists and is not a folder")
+    report = reproduce(args.out, quick=args.quick, force=args.force, gallery=args.gallery,
+                       log=lambda m: print(m, file=sys.stderr))
+    print(report)
+    return 0

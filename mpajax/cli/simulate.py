@@ -1,0 +1,81 @@
+"""``mpajax simulate``: one trajectory (Eqs. 1-8) to FILE.npz, a figure and a summary (docs/cli.md)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .common import UsageError, add_output_flags, add_param_flags, add_run_flags, check_out, number, resolve_params
+
+__all__ = ["add_commands"]
+
+
+def add_commands(sub) -> None:
+    p = sub.add_parser("simulate", help="simulate one trajectory (Eqs. 1-8) and save / plot it")
+    add_run_flags(p)
+    add_param_flags(p)
+    p.add_argument("--t-final", type=number, help="duration, s; default: the preset's, else 80 s")
+    p.add_argument("--dt", type=number, default=0.01, help="sample interval, s; default: 0.01 s")
+    p.add_argument("--rtol", type=number, default=1e-8, help="relative tolerance of the solver (1); default: 1e-8")
+    p.add_argument("--atol", type=number, default=1e-9,
+                   help="absolute tolerance of the solver, in the state's units (rad, rad/s); default: 1e-9")
+    p.add_argument("--out", type=Path, metavar="FILE.npz", help="write the trajectory here; default: not written")
+    p.add_argument("--plot", type=Path, metavar="FILE.png", help="write a figure here; default: not drawn")
+    add_output_flags(p, json_help="print the summary as one JSON object")
+    p.set_defaults(run=_run)
+
+
+def _run(args) -> int:
+    import numpy as np
+
+    from .._io import atomic_path
+    from .._metrics import window_metrics
+    from .._simulate import simulate
+
+    params, t_final = resolve_params(args)
+    check_out(args.out, ".npz", "--out")
+    check_out(args.plot, ".png", "--plot")
+    if not t_final > 0:
+        raise UsageError(f"--t-final {t_final:g}: must be > 0 s")
+    if not 0 < args.dt <= t_final:
+        raise UsageError(f"--dt {args.dt:g}: must be in (0, t_final = {t_final:g}] s")
+    for flag, tol in (("--rtol", args.rtol), ("--atol", args.atol)):
+        if not 0 < tol < 1:
+            raise UsageError(f"{flag} {tol:g}: must be in (0, 1)")
+    sol = simulate(params, float(t_final), dt=float(args.dt), rtol=args.rtol, atol=args.atol)
+    sig = sol.signals()
+    t = np.asarray(sol.t)
+    ok = np.isfinite(np.asarray(sol.theta))
+    arrays = {"t": t[ok], "theta": np.asarray(sol.theta)[ok], "theta_dot": np.asarray(sol.theta_dot)[ok],
+              "phi1": np.asarray(sol.phi1)[ok], "phi2": np.asarray(sol.phi2)[ok]}
+    for k in ("p1", "p2", "f1", "f2"):
+        arrays[k] = np.asarray(sig[k])[ok]
+    # The paper's 70-80 s window; a shorter run is summarised over its last 10 s.
+    window = (70.0, 80.0) if t_final >= 80 else (max(0.0, t_final - 10.0), float(t_final))
+    met = {k: float(v) for k, v in window_metrics(sol.t, sol.y, window).items()}
+    summary = {"t_end": float(sol.t_end), "diverged": bool(sol.diverged), "cause": sol.cause,
+               "num_steps": int(sol.num_steps), "window": list(window), **met}
+    pdict = params.to_dict()
+    if args.out:
+        with atomic_path(args.out) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays, params_json=json.dumps(pdict), summary_json=json.dumps(summary))
+    if args.plot:
+        from .._plot import plot_timeseries
+
+        title = (f"omega = {params.controller.omega / np.pi:.3g}pi rad/s, sigma = {params.controller.sigma:g}, "
+                 f"phi0 = {params.controller.phi0 / np.pi:.3g}pi, A = {params.controller.A / 1e6:.3g} MPa "
+                 f"({params.mpa.tension_model})")
+        with atomic_path(args.plot) as tmp:
+            plot_timeseries(arrays["t"], arrays["theta"], arrays["phi1"] - arrays["phi2"], arrays["p1"],
+                            arrays["p2"], tmp, title=title)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        # a divergence can stop the solve within milliseconds: show enough digits to see where
+        t_end = f"{float(sol.t_end):.3g}" if sol.diverged else f"{float(sol.t_end):.2f}"
+        state = f"diverged ({sol.cause})" if sol.diverged else "steady"
+        print(f"simulated {t_end} s in {int(sol.num_steps)} steps: {state}; "
+              f"window {window[0]:g}-{window[1]:g} s: phi_mean = {met['phi_mean']:.4f} rad (plain mean), "
+              f"phi_bar = {met['phi_bar']:.4f} rad (circular, R = {met['phi_R']:.3f}), "
+              f"amplitude = {met['amplitude']:.4f} rad")
+    return 0
