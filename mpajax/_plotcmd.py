@@ -10,7 +10,7 @@ import numpy as np
 
 from . import _style as st
 
-__all__ = ["plot_file", "plot_sweep", "file_kind", "PlotError"]
+__all__ = ["plot_file", "plot_sweep", "draw_map", "file_kind", "PlotError"]
 
 SIMULATE_KEYS = ("t", "theta", "phi1", "phi2", "p1", "p2")
 
@@ -41,9 +41,43 @@ def _layers(ds, phi0):
     return [k]
 
 
+def draw_map(ax, ds, var: str, k: int = 0, *, title: str | None = None, colorbar: bool = True):
+    """Draw layer ``k`` (a phi0 index) of the sweep array ``var`` on ``ax`` over (sigma, omega / pi) in the house
+    style: phases on the cyclic colormap over [0, 2 pi], labels (mode, motion, region) in their colours with a
+    legend of their shares, other arrays on viridis; diverged cells dark grey and hatched."""
+    S, O = ds.coords["sigma"], ds.coords["omega"] / np.pi
+    v = np.asarray(ds.data[var])
+    div = np.asarray(ds.data["diverged"]) if "diverged" in ds.data else np.zeros(v.shape, bool)
+    fig = ax.figure
+    ax.set_facecolor(st.MODE_COLORS["diverged"])
+    if var in ds.categories:
+        names = ds.categories[var]
+        cmap, norm = st.category_cmap(names)
+        ax.pcolormesh(S, O, v[k], cmap=cmap, norm=norm, shading="nearest")
+        st.mode_legend(ax, names, v[k])
+    else:
+        field = np.ma.masked_where(div[k] | ~np.isfinite(v[k].astype(float)), v[k].astype(float))
+        if var in st.PHASE_KEYS:
+            im = ax.pcolormesh(S, O, field, cmap=st.PHASE_CMAP, vmin=0, vmax=2 * np.pi, shading="nearest")
+            if colorbar:
+                cb = fig.colorbar(im, ax=ax, ticks=np.linspace(0, 2 * np.pi, 5))
+                cb.ax.set_yticklabels(["0", "π/2", "π", "3π/2", "2π"])
+        else:
+            im = ax.pcolormesh(S, O, field, cmap=st.AMPLITUDE_CMAP, shading="nearest")
+            cb = fig.colorbar(im, ax=ax) if colorbar else None
+        if colorbar:
+            cb.set_label(st.LABELS.get(var, f"{var} ({ds.units.get(var, '')})"))
+    if div[k].any():
+        ax.contourf(S, O, div[k].astype(float), levels=[0.5, 1.5], colors="none", hatches=["////"])
+    st.sigma_axis(ax)
+    st.omega_axis(ax)
+    if title is None:
+        title = f"{var}, φ₀ = {st.pi_fraction(ds.coords['phi0'][k])} (grey, hatched: diverged)"
+    ax.set_title(title, fontsize=10)
+
+
 def plot_sweep(ds, out, *, var: str | None = None, phi0: float | None = None) -> Path:
-    """One map of ``var`` over (sigma, omega / pi) per phi0 layer (or the one ``phi0`` names), diverged cells
-    grey and hatched; phases on the cyclic colormap, labels (mode, motion, region) in the house colours."""
+    """One map of ``var`` (default phi_mean, else phi_bar) per phi0 layer, or the layer ``phi0`` names, to ``out``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -54,34 +88,9 @@ def plot_sweep(ds, out, *, var: str | None = None, phi0: float | None = None) ->
     if var not in allowed:
         raise PlotError(f"--var {var!r} is not an array of this sweep: allowed {', '.join(allowed)}")
     ks = _layers(ds, phi0)
-    S, O = ds.coords["sigma"], ds.coords["omega"] / np.pi
-    n = len(ks)
-    fig, axes = plt.subplots(1, n, figsize=(5.2 * n, 4.3), constrained_layout=True, squeeze=False)
-    v = np.asarray(ds.data[var])
-    div = np.asarray(ds.data["diverged"]) if "diverged" in ds.data else np.zeros(v.shape, bool)
-    categorical = var in ds.categories
+    fig, axes = plt.subplots(1, len(ks), figsize=(5.2 * len(ks), 4.3), constrained_layout=True, squeeze=False)
     for ax, k in zip(axes[0], ks, strict=True):
-        ax.set_facecolor(st.MODE_COLORS["diverged"])
-        if categorical:
-            names = ds.categories[var]
-            cmap, norm = st.category_cmap(names)
-            ax.pcolormesh(S, O, v[k], cmap=cmap, norm=norm, shading="nearest")
-            st.mode_legend(ax, names, v[k])
-        else:
-            field = np.ma.masked_where(div[k] | ~np.isfinite(v[k].astype(float)), v[k].astype(float))
-            if var in st.PHASE_KEYS:
-                im = ax.pcolormesh(S, O, field, cmap=st.PHASE_CMAP, vmin=0, vmax=2 * np.pi, shading="nearest")
-                cb = fig.colorbar(im, ax=ax, ticks=np.linspace(0, 2 * np.pi, 5))
-                cb.ax.set_yticklabels(["0", "π/2", "π", "3π/2", "2π"])
-            else:
-                im = ax.pcolormesh(S, O, field, cmap=st.AMPLITUDE_CMAP, shading="nearest")
-                cb = fig.colorbar(im, ax=ax)
-            cb.set_label(st.LABELS.get(var, f"{var} ({ds.units.get(var, '')})"))
-        if div[k].any():
-            ax.contourf(S, O, div[k].astype(float), levels=[0.5, 1.5], colors="none", hatches=["////"])
-        st.sigma_axis(ax)
-        st.omega_axis(ax)
-        ax.set_title(f"{var}, φ₀ = {st.pi_fraction(ds.coords['phi0'][k])} (grey, hatched: diverged)", fontsize=10)
+        draw_map(ax, ds, var, k)
     src = ds.path.name if ds.path else "sweep"
     fig.suptitle(f"{src}: {' x '.join(str(c.size) for c in ds.coords.values())} (φ₀ x ω x σ)", fontsize=10)
     fig.savefig(out, dpi=st.DPI)
