@@ -179,11 +179,12 @@ def panel_title(ax, text: str, fontsize: float = 10) -> None:
     ax.set_title(text, fontsize=fontsize)
 
 
-def broken_phase(t, phi, period: float = 2 * math.pi):
-    """(t, phi mod period) with NaN inserted at every wrap, so a wrapping phase draws as broken lines
-    instead of a vertical stroke (or an aliased cloud of dots) at each wrap."""
+def broken_phase(t, phi, period: float = 2 * math.pi, pin: float = 1e-3):
+    """(t, phi wrapped) with NaN inserted at every wrap, so a wrapping phase draws as broken lines instead of a
+    vertical stroke (or an aliased cloud of dots) at each wrap. Wrapped into [-pin, period - pin): a phase
+    pinned at 0 (rounding noise either side) draws as one line at 0, not as a dashed line and dots at 2 pi."""
     t = np.asarray(t, dtype=float)
-    w = np.mod(np.asarray(phi, dtype=float), period)
+    w = np.mod(np.asarray(phi, dtype=float) + pin, period) - pin
     if w.size < 2:
         return t, w
     jump = np.nonzero(np.abs(np.diff(w)) > period / 2)[0] + 1

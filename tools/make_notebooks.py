@@ -38,8 +38,8 @@ TS = nb("Single runs: paper Figs. 4-5, 7, 8, 9",
 Fig. 5 (67-70 s): the pressures have become periodic and roughly anti-phase, the swing periodic, and the
 phase difference phi has moved from pi/2 to near pi: the two actuators coordinated themselves (claim C1).
 
-**Here.** The same two windows from one 80 s run. C1 holds: phi settles near pi (its 70-80 s plain mean is
-printed below) and the swing is period-1. The paper does not plot phi; the third panel of the `mpajax simulate`
+**Here.** The same two windows from one 80 s run. C1 holds: phi settles near pi (the 70-80 s window metrics
+are printed below) and the swing is period-1. The paper does not plot phi; the third panel of the `mpajax simulate`
 figure does (wrapped into [0, 2 pi), broken at each wrap).
 
 **Differences.** The model's unknown parameters (A, gamma, braid angle, rubber) are calibrated, not the
