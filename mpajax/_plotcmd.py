@@ -99,7 +99,8 @@ def plot_sweep(ds, out, *, var: str | None = None, phi0: float | None = None) ->
 
 
 def plot_file(path, out, *, var: str | None = None, phi0: float | None = None) -> Path:
-    """Draw ``path`` (a sweep or a simulate .npz) to the PNG ``out``; PlotError on bad input."""
+    """Draw ``path`` (a sweep or a simulate .npz) to the figure ``out`` (.png, .pdf, .svg, ...); PlotError on bad
+    input, before any output is written."""
     from ._io import atomic_path
 
     path = Path(path)
@@ -113,8 +114,12 @@ def plot_file(path, out, *, var: str | None = None, phi0: float | None = None) -
         if isinstance(e, PlotError):
             raise
         raise PlotError(f"{path}: not a readable .npz ({e})") from None
-    if not str(out).endswith(".png"):
-        raise PlotError(f"--out {out}: allowed a .png file name")
+    from ._io import OutputError, check_output
+
+    try:
+        check_output(out, "--out", plot=True)  # a figure format matplotlib writes, in a writable place
+    except OutputError as e:
+        raise PlotError(str(e)) from None
     if kind == "sweep":
         from ._dataset import load_sweep
 

@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 
-__all__ = ["MODE_COLORS", "MOTION_COLORS", "STABILITY_COLORS", "CHANNEL_COLORS", "LABELS", "UNITS",
+__all__ = ["MODE_COLORS", "MOTION_COLORS", "REGION_COLORS", "AMP_REGION_COLORS", "STABILITY_COLORS", "CHANNEL_COLORS",
+           "LABELS", "UNITS",
            "PAPER_WINDOWS", "category_cmap", "color_of", "omega_axis", "sigma_axis", "phase_axis",
            "plain_numbers", "broken_phase", "mode_legend", "style_axes", "panel_title", "pi_fraction", "run_title"]
 
@@ -36,6 +37,11 @@ MOTION_COLORS = {
     "multi-peak": "#17becf",  # cyan
     "bounded": "#2ca02c",    # green
 }
+# The paper's regions (``region``: I..IIIb from phi_mean, as in Fig. 6a) share the mode colours; the amplitude
+# regions of Fig. 6b (``amp_region``: i-iv along decreasing sigma) get their own.
+REGION_COLORS = {n: MODE_COLORS[n] for n in ("diverged", "I", "II", "IIIa", "IIIb")} | {"other": "#dbdb8d"}
+AMP_REGION_COLORS = {"diverged": MODE_COLORS["diverged"], "i": "#66c2a5", "ii": "#fc8d62", "iii": "#8da0cb",
+                     "iv": "#e78ac3", "none": "#f0f0f0"}
 # Stability of phi = 0 (and of continued orbits): blues stable, reds unstable, dark for equilibria.
 STABILITY_COLORS = {
     "stable equilibrium": "#2166ac",
@@ -90,7 +96,8 @@ LABELS = {
     "lle": "largest Lyapunov exponent (1/s)",
     "mode": "mode",
     "motion": "motion of φ",
-    "region": "region",
+    "region": "the paper's region (Fig. 6a)",
+    "amp_region": "amplitude region (Fig. 6b)",
 }
 PHASE_KEYS = frozenset({"phi_mean", "phi_mean_raw", "phi_bar"})
 
@@ -103,11 +110,13 @@ DPI = 120
 
 
 def color_of(name: str) -> str:
-    """The colour of a mode, region, motion or stability label (regions use the mode colours: I..IIIb)."""
-    for table in (MODE_COLORS, MOTION_COLORS, STABILITY_COLORS):
+    """The colour of a mode, motion, region, amplitude-region or stability label (regions I..IIIb use the mode
+    colours). Mode names win where a name is in several tables, and those tables agree on it."""
+    for table in (MODE_COLORS, MOTION_COLORS, REGION_COLORS, AMP_REGION_COLORS, STABILITY_COLORS):
         if name in table:
             return table[name]
-    raise KeyError(f"no house colour for label {name!r}: known {', '.join([*MODE_COLORS, *MOTION_COLORS])}")
+    known = sorted({*MODE_COLORS, *MOTION_COLORS, *REGION_COLORS, *AMP_REGION_COLORS, *STABILITY_COLORS})
+    raise KeyError(f"no house colour for label {name!r}: known {', '.join(known)}")
 
 
 def category_cmap(names):

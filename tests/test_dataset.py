@@ -100,3 +100,26 @@ def test_plot_simulate_file(tmp_path):
     with pytest.raises(PlotError, match="not a sweep or simulate file"):
         np.savez(tmp_path / "other.npz", a=np.zeros(2))
         plot_file(tmp_path / "other.npz", tmp_path / "z.png")
+
+
+def test_mpajax_plot_command(sweep_file, tmp_path, capsys):
+    """`mpajax plot` on a sweep and on a simulate file; bad input: one line, exit 2, no file."""
+    from mpajax.cli import main
+
+    png = tmp_path / "cli_map.png"
+    assert main(["plot", str(sweep_file), "--var", "phi_bar", "--phi0", "pi/2", "--out", str(png)]) == 0
+    assert png.stat().st_size > 5_000 and f"wrote {png}" in capsys.readouterr().out
+    run = tmp_path / "run.npz"
+    assert main(["simulate", "--preset", "fig5", "--t-final", "2", "--out", str(run)]) == 0
+    assert main(["plot", str(run), "--out", str(tmp_path / "run.png")]) == 0
+    assert (tmp_path / "run.png").stat().st_size > 10_000
+    capsys.readouterr()
+    for argv, needle in [([str(sweep_file), "--var", "nope"], "--var 'nope' is not an array of this sweep"),
+                         ([str(sweep_file), "--phi0", "pi"], "--phi0 3.14159 is not a layer of this sweep"),
+                         ([str(tmp_path / "none.npz")], "no such file")]:
+        assert main(["plot", *argv, "--out", str(tmp_path / "bad.png")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert needle in err and len(err.splitlines()) == 1, err
+    assert main(["plot", str(sweep_file), "--out", str(tmp_path / "bad.txt")]) == 2
+    assert "figure format" in capsys.readouterr().err
+    assert not list(tmp_path.glob("bad*"))

@@ -9,13 +9,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import identify, reproduce, rig, simulate, stability, sweep
+from . import identify, plot, reproduce, rig, simulate, stability, sweep
 from .common import EXIT_USAGE, Parser, UsageError, join_negative_values
 
 __all__ = ["build_parser", "main"]
 
 # in the order `mpajax --help` lists them
-SUBCOMMANDS = (simulate, sweep, stability, identify, rig, reproduce)
+SUBCOMMANDS = (simulate, sweep, stability, identify, rig, reproduce, plot)
 
 
 class _Version(argparse.Action):

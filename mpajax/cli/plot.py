@@ -1,0 +1,32 @@
+"""``mpajax plot FILE.npz [--var NAME] [--phi0 P] --out F.png``: draw any sweep file (a map per phi0 layer) or
+simulate file (the Figs. 4/5 layout) in the house style (mpajax/_style.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .common import UsageError, number
+
+__all__ = ["add_commands"]
+
+
+def add_commands(sub) -> None:
+    p = sub.add_parser("plot", help="draw a sweep or simulate .npz file as a figure in the house style")
+    p.add_argument("file", type=Path, help="a file of `mpajax sweep --out` or `mpajax simulate --out`")
+    p.add_argument("--var", default=None, help="sweep array to map (default phi_mean, else phi_bar; e.g. amplitude, "
+                   "mode, motion); any per-cell array of the file")
+    p.add_argument("--phi0", type=number, default=None, help="draw only this phi0 layer, rad (pi expressions "
+                   "allowed, e.g. pi/2; default: every layer)")
+    p.add_argument("--out", type=Path, required=True, help="output figure (.png, or .pdf, .svg, ...)")
+    p.set_defaults(run=_run)
+
+
+def _run(args) -> int:
+    from .._plotcmd import PlotError, plot_file
+
+    try:
+        out = plot_file(args.file, args.out, var=args.var, phi0=args.phi0)
+    except PlotError as e:
+        raise UsageError(str(e)) from None
+    print(f"wrote {out}")
+    return 0
