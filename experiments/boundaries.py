@@ -99,7 +99,8 @@ def plot(res, rows: dict, path: Path):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.colors import BoundaryNorm
+
+    from mpajax import _style as sty
 
     names = [str(x) for x in res["mode_names"]]
     roots = res["boundaries"]
@@ -109,8 +110,9 @@ def plot(res, rows: dict, path: Path):
     ax = fig.add_subplot(gs[0, :])
     S = res["sigma"]
     per = res["kind"] == 1
-    ax.plot(S[per], res["rate"][per], ".-", ms=3, lw=0.8, label="periodic orbit: max log|mu| / T")
-    ax.plot(S[~per], res["rate"][~per], ".-", ms=3, lw=0.8, color="tab:green",
+    ax.plot(S[per], res["rate"][per], ".-", ms=3, lw=0.8, color=sty.STABILITY_COLORS["unstable orbit"],
+            label="periodic orbit: max log|μ| / T")
+    ax.plot(S[~per], res["rate"][~per], ".-", ms=3, lw=0.8, color=sty.STABILITY_COLORS["stable equilibrium"],
             label="equilibrium (Eq. 9): max Re(transverse eig)")
     ax.axhline(0, color="k", lw=0.6)
     ax.set_yscale("symlog", linthresh=1e-3)
@@ -118,8 +120,8 @@ def plot(res, rows: dict, path: Path):
         ax.axvline(r["value"], color="tab:red", lw=0.8, ls="--")
         ax.annotate(f"{r['kind']}\n{r['value']:.6f}", (r["value"], 0), textcoords="offset points", xytext=(4, 12),
                     fontsize=8, color="tab:red")
-    ax.set(xlabel="sigma, rad/(s N)", ylabel="transverse growth rate, 1/s",
-           title=f"phi = 0 at omega = {res['omega'] / np.pi:.3g} pi rad/s: growth rate and located boundaries "
+    ax.set(xlabel=sty.LABELS["sigma"], ylabel=sty.LABELS["rate"],
+           title=f"φ = 0 at ω = {res['omega'] / np.pi:.3g}π rad/s: growth rate and located boundaries "
                  f"(red; stable below 0)")
     ax.legend(fontsize=8, loc="upper right")
     ax.grid(alpha=0.3)
@@ -137,25 +139,24 @@ def plot(res, rows: dict, path: Path):
         ax.plot(xs, r["slope"] * (xs - r["value"]), "-", lw=0.8, label=f"autodiff slope {r['slope']:.4g}")
         ax.axvline(r["value"], color="tab:red", lw=0.8, ls="--")
         ax.axvspan(*r["start"], color="0.9", label="grid bracket")
-        ax.set(xlabel="sigma, rad/(s N)", ylabel={"floquet": "max log|mu| / T, 1/s", "eigen": "max Re eig, 1/s",
-                                                  "onset": "g(pi/2) g(-pi/2), rad^2/s^2"}[r["kind"]],
+        ax.set(xlabel=sty.LABELS["sigma"], ylabel={"floquet": "max log|μ| / T (1/s)", "eigen": "max Re eig (1/s)",
+                                                   "onset": "g(π/2) g(−π/2) (rad²/s²)"}[r["kind"]],
                title=f"{r['kind']}: FD slope rel. err {r['slope_rel_err']:.1e}, tol shift {r['shift_tight']:.1e}")
         ax.title.set_fontsize(8)
         ax.legend(fontsize=7)
-        ax.grid(alpha=0.3)
+        sty.style_axes(ax)
     ax = fig.add_subplot(gs[2, :])
     strips = {f"direct 80 s sweep, phi0 = {res['probe_phi0']}": (S, res["probe_mode"])} | rows
-    norm = BoundaryNorm(np.arange(len(names) + 1) - 0.5, len(names))
+    cmap, norm = sty.category_cmap(names)
     for k, (sg, mode) in enumerate(strips.values()):
         edges = np.concatenate([[1.5 * sg[0] - 0.5 * sg[1]], 0.5 * (sg[1:] + sg[:-1]), [1.5 * sg[-1] - 0.5 * sg[-2]]])
-        im = ax.pcolormesh(edges, [k - 0.4, k + 0.4], mode[None, :], cmap="tab10", norm=norm)
+        ax.pcolormesh(edges, [k - 0.4, k + 0.4], mode[None, :], cmap=cmap, norm=norm)
     ax.set_yticks(range(len(strips)), list(strips), fontsize=7)
     for r in roots:
         ax.axvline(r["value"], color="k", lw=1.0, ls="--")
-    cb = fig.colorbar(im, ax=ax, ticks=range(len(names)))
-    cb.ax.set_yticklabels(names, fontsize=7)
-    ax.set(xlabel="sigma, rad/(s N)", title="sweep mode labels along the slice (dashed: located boundaries)")
-    fig.savefig(path, dpi=110)
+    sty.mode_legend(ax, names, fontsize=7)
+    ax.set(xlabel=sty.LABELS["sigma"], title="sweep mode labels along the slice (dashed: located boundaries)")
+    fig.savefig(path, dpi=sty.DPI)
     plt.close(fig)
 
 

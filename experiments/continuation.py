@@ -262,8 +262,8 @@ def plot(res, path, rows=()):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.colors import BoundaryNorm, ListedColormap
 
+    from mpajax import _style as sty
     from mpajax._modes import MODE_NAMES
 
     rows = list(rows)
@@ -294,27 +294,26 @@ def plot(res, path, rows=()):
     axes[0].plot([], [], "k-", label="stable")
     axes[0].plot([], [], "k--", label="unstable")
     axes[0].legend(fontsize=8, loc="upper center", ncol=3)
-    axes[0].set_ylabel("theta amplitude (max over the orbit), rad")
-    axes[0].set_title(f"(a) anti-phase orbit continued in sigma, omega = {float(res['omega']) / np.pi:.3g} pi rad/s "
+    axes[0].set_ylabel("θ amplitude, max over the orbit (rad)")
+    axes[0].set_title(f"(a) anti-phase orbit continued in σ, ω = {float(res['omega']) / np.pi:.3g}π rad/s "
                       "(colour = seed)")
     axes[1].set_yscale("log")
-    axes[1].set_ylabel("period T, s")
+    axes[1].set_ylabel("period T (s)")
     axes[1].set_title("(b) period (runs away at the branch ends inside the range: global, not local, bifurcations)")
     axes[2].axhline(1.0, color="r", lw=1)
     axes[2].set_yscale("log")
     axes[2].set_ylim(1e-3, 2.0)
-    axes[2].set_ylabel("|mu| (3 nontrivial)")
+    axes[2].set_ylabel("|μ| (3 nontrivial)")
     axes[2].set_title("(c) Floquet multipliers; red: unit circle")
     for b in np.unique(res["branch"]).astype(int):
         m = res["branch"] == b
         axes[3].plot(sig[m], np.abs(res["floquet"][m]).max(1), ".-", ms=2.5, lw=0.6, color=colors[(b // 2) % 10])
     axes[3].axhline(1.0, color="r", lw=1)
     axes[3].set_ylim(0.97, 1.015)
-    axes[3].set_ylabel("max |mu|")
+    axes[3].set_ylabel("max |μ|")
     axes[3].set_title("(d) the largest nontrivial multiplier, near the unit circle")
     ax = axes[4]
-    cmap = ListedColormap(plt.get_cmap("tab10").colors[: len(MODE_NAMES)])
-    norm = BoundaryNorm(np.arange(len(MODE_NAMES) + 1) - 0.5, len(MODE_NAMES))
+    cmap, norm = sty.category_cmap(MODE_NAMES)
     labels = []
     for r, (label, s, mode, _names) in enumerate(rows):
         ds = np.diff(s).mean()
@@ -329,13 +328,13 @@ def plot(res, path, rows=()):
     ax.set_yticks(np.arange(len(labels)) + 0.4)
     ax.set_yticklabels(labels, fontsize=7)
     ax.set_ylim(-0.2, len(labels))
-    handles = [plt.Rectangle((0, 0), 1, 1, color=cmap(k)) for k in range(len(MODE_NAMES))]
+    handles = [plt.Rectangle((0, 0), 1, 1, color=sty.color_of(n)) for n in MODE_NAMES]
     ax.legend(handles, MODE_NAMES, ncol=len(MODE_NAMES), fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.3))
-    ax.set_title("(e) sweep mode along the same omega row; dotted lines: detected points", fontsize=9)
-    ax.set_xlabel("sigma, rad/(s N)")
+    ax.set_title("(e) sweep mode along the same ω row; dotted lines: detected points", fontsize=9)
+    ax.set_xlabel(sty.LABELS["sigma"])
     lo, hi = (float(x) for x in res["sigma_range"])
     ax.set_xlim(lo, hi)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=sty.DPI)
     plt.close(fig)
 
 

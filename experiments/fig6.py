@@ -16,6 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from mpajax._style import LABELS as _LABELS
+from mpajax._style import MOTION_COLORS as MOTION_COLORS
+
 
 def parse(argv, default_out: str):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -120,8 +123,7 @@ def draw_amplitude(ax, res, k, title):
     _axes(ax, title + " (grey, hatched: diverged)")
 
 
-MOTION_COLORS = {"diverged": "0.45", "stopped": "0.92", "locked": "#3b6fb6", "drifting": "#d62728",
-                 "multi-peak": "#ff9f1c", "bounded": "#5fb35f"}
+# the house style (mpajax/_style.py): one colour per label in every figure
 
 
 def draw_motion(ax, res, k, title):
@@ -148,8 +150,8 @@ def _hatch_diverged(ax, res, k):
 
 
 def _axes(ax, title):
-    ax.set_xlabel("σ (rad s⁻¹ N⁻¹)")
-    ax.set_ylabel("ω (π rad/s)")
+    ax.set_xlabel(_LABELS["sigma"])
+    ax.set_ylabel(_LABELS["omega"])
     ax.set_title(title, fontsize=9)
 
 

@@ -163,6 +163,8 @@ def plot(res, path, layer=None):
     from matplotlib.colors import LogNorm, SymLogNorm
     from matplotlib.lines import Line2D
 
+    from mpajax import _style as sty
+
     S, O = res["sigma"], res["omega"]
     lle = np.ma.masked_invalid(res["lle"])
     fig, axes = plt.subplots(1, 2, figsize=(11.5, 4.8), constrained_layout=True,
@@ -170,31 +172,32 @@ def plot(res, path, layer=None):
     lim = float(np.nanmax(np.abs(res["lle"]))) if np.isfinite(res["lle"]).any() else 1.0
     norm = SymLogNorm(linthresh=LLE_POSITIVE, linscale=1.0, vmin=-lim, vmax=lim, base=10)
     im = axes[0].pcolormesh(S, O, lle, cmap="RdBu_r", norm=norm, shading="nearest")
-    fig.colorbar(im, ax=axes[0], label="largest Lyapunov exponent, 1/s (symlog, linear within \u00b10.01)")
+    fig.colorbar(im, ax=axes[0], label="largest Lyapunov exponent (1/s; symlog, linear within \u00b10.01)")
     axes[0].set_title(f"(a) LLE, phi0 = {res['phi0'] / np.pi:.3g}\u03c0, fit over "
                       f"{res['t_transient']:g}-{res['t_total']:g} s; grey: diverged / failed", fontsize=9)
     sp = np.ma.masked_invalid(np.maximum(res["spread"], 1e-6))
     im = axes[1].pcolormesh(S, O, sp, cmap="viridis", norm=LogNorm(vmin=1e-6, vmax=max(float(sp.max()), 1e-5)),
                             shading="nearest")
-    fig.colorbar(im, ax=axes[1], label="|slope 1st half - 2nd half|, 1/s")
+    fig.colorbar(im, ax=axes[1], label="|slope 1st half − 2nd half| (1/s)")
     axes[1].set_title("(b) convergence: spread of the two half-window fits", fontsize=9)
     handles = []
     if layer is not None:
         om, sg, mode, names = layer
-        for name, color in (("IIIa", "k"), ("IIIb", "m")):
+        for name in ("IIIa", "IIIb"):
+            color = sty.color_of(name)
             if name in names and np.any(mode == names.index(name)):
                 for ax in axes:
                     ax.contour(sg, om, (mode == names.index(name)).astype(float), levels=[0.5], colors=color,
                                linewidths=0.9)
                 handles.append(Line2D([], [], color=color, lw=0.9, label=f"sweep {name}"))
     for ax in axes:
-        ax.set_facecolor("0.7")
-        ax.set_xlabel("sigma, rad/(s N)")
-        ax.set_ylabel("omega, rad/s")
+        ax.set_facecolor(sty.MODE_COLORS["diverged"])
+        ax.set_xlabel(sty.LABELS["sigma"])
+        ax.set_ylabel("ω (rad/s)")  # omega in rad/s here, ticks at multiples of π
         _pi_ticks(ax)
         if handles:
             ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.8)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=sty.DPI)
     plt.close(fig)
 
 
