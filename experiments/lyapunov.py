@@ -173,8 +173,8 @@ def plot(res, path, layer=None):
     norm = SymLogNorm(linthresh=LLE_POSITIVE, linscale=1.0, vmin=-lim, vmax=lim, base=10)
     im = axes[0].pcolormesh(S, O, lle, cmap="RdBu_r", norm=norm, shading="nearest")
     fig.colorbar(im, ax=axes[0], label="largest Lyapunov exponent (1/s; symlog, linear within \u00b10.01)")
-    axes[0].set_title(f"(a) LLE, phi0 = {res['phi0'] / np.pi:.3g}\u03c0, fit over "
-                      f"{res['t_transient']:g}-{res['t_total']:g} s; grey: diverged / failed", fontsize=9)
+    axes[0].set_title(f"(a) LLE, φ₀ = {sty.pi_fraction(res['phi0'])}, fit over "
+                      f"{res['t_transient']:g}-{res['t_total']:g} s; dark grey: diverged / failed", fontsize=9)
     sp = np.ma.masked_invalid(np.maximum(res["spread"], 1e-6))
     im = axes[1].pcolormesh(S, O, sp, cmap="viridis", norm=LogNorm(vmin=1e-6, vmax=max(float(sp.max()), 1e-5)),
                             shading="nearest")

@@ -11,9 +11,13 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:  # optional extra `data`
+    import pandas
+    import xarray
 
 __all__ = ["SweepData", "load_sweep", "DIMS"]
 
@@ -117,7 +121,7 @@ class SweepData(Mapping):
         return np.asarray(self.categories[key], dtype=object)[self.data[key]]
 
     # -- labelled views ---------------------------------------------------------------------------------
-    def to_xarray(self):
+    def to_xarray(self) -> xarray.Dataset:
         """An ``xarray.Dataset`` on dims (phi0, omega, sigma), units and descriptions in each variable's attrs;
         categorical codes carry ``flag_values`` / ``flag_meanings`` (CF), and the run's parameters and settings
         are JSON strings in the dataset attrs. Needs the ``data`` extra."""
@@ -142,7 +146,7 @@ class SweepData(Mapping):
             attrs["source"] = str(self.path)
         return xr.Dataset(variables, coords=coords, attrs=attrs)
 
-    def to_dataframe(self):
+    def to_dataframe(self) -> pandas.DataFrame:
         """A ``pandas.DataFrame`` with one row per cell: columns phi0, omega, sigma, every scalar per-cell array,
         and categorical columns ``mode`` / ``motion`` holding the names. Needs the ``data`` extra."""
         try:

@@ -41,7 +41,7 @@ def _layers(ds, phi0):
     return [k]
 
 
-def draw_map(ax, ds, var: str, k: int = 0, *, title: str | None = None, colorbar: bool = True):
+def draw_map(ax, ds, var: str, k: int = 0, *, title: str | None = None, colorbar: bool = True) -> None:
     """Draw layer ``k`` (a phi0 index) of the sweep array ``var`` on ``ax`` over (sigma, omega / pi) in the house
     style: phases on the cyclic colormap over [0, 2 pi], labels (mode, motion, region) in their colours with a
     legend of their shares, other arrays on viridis; diverged cells dark grey and hatched."""

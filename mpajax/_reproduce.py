@@ -64,7 +64,8 @@ def _key(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:12]
 
 
-def timeseries(name: str, out: Path | None = None, *, base: Params | None = None, t_final: float | None = None):
+def timeseries(name: str, out: Path | None = None, *, base: Params | None = None,
+               t_final: float | None = None) -> dict:
     """A preset's trajectory (dict of arrays + params), cached in OUT/cache by its parameters."""
     out = default_out() if out is None else Path(out)
     p, tf = preset(name, base)
