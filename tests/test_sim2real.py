@@ -162,8 +162,8 @@ def test_cli_report_bad_input(logs, tmp_path, capsys):
     for argv, needle in [([path, "--split", "1.2"], "--split 1.2: must be a fraction"),
                          ([path, "--report", str(tmp_path / "r"), "--split", "0"], "--split 0: must be a fraction"),
                          ([path, "--report", str(tmp_path / "r"), "--split", "0.95"], "held-out part is too short"),
-                         ([path, "--report", str(afile)], "exists and is not a directory"),
-                         ([path, "--report", str(tmp_path / "r"), "--horizon", "-1"], "--horizon -1: must be > 0")]:
+                         ([path, "--report", str(afile)], "exists and is not a folder"),
+                         ([path, "--report", str(tmp_path / "r"), "--horizon", "-1"], "--horizon -1: must be")]:
         assert main(["identify", *argv]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and needle in err, err

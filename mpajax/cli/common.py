@@ -8,14 +8,14 @@ imports no JAX: ``mpajax --help`` builds every parser from it; the model loads w
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from .._numbers import parse_number
 
 __all__ = ["EXIT_USAGE", "UsageError", "Parser", "number", "key_value", "add_param_flags", "add_run_flags",
-           "add_output_flags", "base_params", "load_params_file", "params_from_args", "resolve_params",
-           "check_out", "join_negative_values"]
+           "add_output_flags", "base_params", "load_params_file", "params_file", "params_from_args",
+           "resolve_params", "check_out", "check_out_dir", "add_limit_flags", "print_json",
+           "join_negative_values"]
 
 EXIT_USAGE = 2
 DEFAULT_T_FINAL = 80.0  # s, the paper's runs (Figs. 5-9)
@@ -112,22 +112,17 @@ def add_output_flags(p, *, json_help: str | None = None, quiet_help: str | None 
 
 
 def load_params_file(path: Path, flag: str = "--params"):
-    """Params from a JSON file (a plain object, or ``{"params": {...}}`` as `identify --out` writes)."""
-    from .._params import Params
+    """Params from a parameter file through the one loader (:mod:`mpajax._paramfile`: unknown keys, types,
+    ranges and derived keys checked; a plain object, ``{"params": {...}}`` as `identify --out` writes, or an
+    .npz's ``params_json``)."""
+    return params_file(path, flag)[0]
 
-    try:
-        d = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise UsageError(f"{flag} {path}: no such file") from None
-    except IsADirectoryError:
-        raise UsageError(f"{flag} {path}: is a directory") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise UsageError(f"{flag} {path}: not valid JSON ({e})") from None
-    if isinstance(d, dict) and isinstance(d.get("params"), dict):
-        d = d["params"]
-    if not isinstance(d, dict):
-        raise UsageError(f"{flag} {path}: expected a JSON object of parameters")
-    return Params.from_dict(d)
+
+def params_file(path: Path, flag: str = "--params"):
+    """(Params, the fields the file sets) of ``--params FILE``; every error is one line naming the flag."""
+    from .._paramfile import load_params_file as load
+
+    return load(path, source=f"{flag} {path}")
 
 
 def base_params(args):
@@ -137,46 +132,77 @@ def base_params(args):
     return load_params_file(args.params) if getattr(args, "params", None) else Params()
 
 
-def params_from_args(args, base=None, *, run_flags: bool = True):
-    """``base`` (default: :func:`base_params`) with every parameter flag that was given applied on top:
-    --omega, --sigma, --phi0 (unless ``run_flags`` is False: a sweep's are grids), --A, --gamma, then --set,
-    --tension-model and --slack. The one override merge."""
-    base = base_params(args) if base is None else base
+def _flag_values(args, run_flags: bool = True) -> dict:
+    """{field: value} of the parameter flags given: --omega, --sigma, --phi0 (unless ``run_flags`` is False:
+    a sweep's are grids), --A, --gamma, then --set, --tension-model and --slack."""
     keys = ("omega", "sigma", "phi0", "A", "gamma") if run_flags else ("A", "gamma")
     over = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
     for key, val in getattr(args, "set", None) or []:
+        if key in _NOT_NUMBERS:
+            raise UsageError(f"--set {key}=...: {_NOT_NUMBERS[key]}")
         over[key] = val
     if getattr(args, "tension_model", None):
         over["tension_model"] = args.tension_model
     if getattr(args, "slack", None) is not None:
         over["slack"] = args.slack
+    return over
+
+
+# Fields --set (a number) cannot give, and where to give them instead.
+_NOT_NUMBERS = {"tension_model": "not a number: use --tension-model linear|conservation",
+                "slack": "not a number: use --slack or --no-slack",
+                "S_fit": "four numbers S1..S4: give them in a --params file ({\"S_fit\": [S1, S2, S3, S4]})"}
+
+
+def params_from_args(args, base=None, *, run_flags: bool = True):
+    """``base`` (default: :func:`base_params`) with every parameter flag that was given applied on top
+    (:func:`_flag_values`). The one override merge."""
+    base = base_params(args) if base is None else base
+    over = _flag_values(args, run_flags)
     return base.replace(**over) if over else base
 
 
 def resolve_params(args):
-    """Params and t_final from --params, --preset and explicit flags (flags win)."""
-    from .._presets import preset
+    """Params and t_final of one run, lowest precedence first: defaults < --params FILE < --preset < flags
+    (docs/cli.md, "Parameters"). omega, sigma and phi0 must each come from one of them."""
+    from .._paramfile import resolve_run
 
-    base = base_params(args)
-    t_final = DEFAULT_T_FINAL
-    if getattr(args, "preset", None):
-        base, t_final = preset(args.preset, base)
-    elif args.omega is None or args.sigma is None or args.phi0 is None:
-        raise UsageError("give --preset NAME, or all of --omega, --sigma and --phi0")
-    params = params_from_args(args, base)
+    file = params_file(args.params) if getattr(args, "params", None) else None
+    params, t_final = resolve_run(file=file, preset=getattr(args, "preset", None), flags=_flag_values(args))
     if getattr(args, "t_final", None) is not None:
         t_final = args.t_final
-    return params, t_final
+    return params, DEFAULT_T_FINAL if t_final is None else t_final
 
 
-def check_out(path: Path | None, suffix: str, flag: str):
-    """An output file name: ends in ``suffix`` and is not a directory (checked before any work)."""
-    if path is None:
-        return
-    if path.suffix.lower() != suffix:
-        raise UsageError(f"{flag} {path}: the file name must end in {suffix}")
-    if path.exists() and path.is_dir():
-        raise UsageError(f"{flag} {path}: is a directory")
+def check_out(path: Path | None, suffix: str | None, flag: str, *, plot: bool = False):
+    """An output file, checked before any work: ends in ``suffix`` (``plot``: a format matplotlib writes), is
+    not a folder, lies where this process can write (:func:`mpajax._io.check_output`)."""
+    from .._io import check_output
+
+    check_output(path, flag, suffix, plot=plot)
+
+
+def check_out_dir(path: Path | None, flag: str):
+    """An output folder, checked before any work (:func:`mpajax._io.check_output_dir`)."""
+    from .._io import check_output_dir
+
+    check_output_dir(path, flag)
+
+
+def add_limit_flags(p, *, hours: bool = False):
+    """--max-memory (and --max-hours): the pre-flight limits' overrides (:mod:`mpajax._limits`)."""
+    p.add_argument("--max-memory", type=number, metavar="GB", help="refuse a run whose estimated memory exceeds "
+                   "this, GiB; default: the memory the system reports available")
+    if hours:
+        p.add_argument("--max-hours", type=number, metavar="H", help="refuse a CPU run whose estimated time "
+                       "exceeds this, h; default: 12 h")
+
+
+def print_json(obj):
+    """One strict JSON object on stdout (NaN and infinities as null)."""
+    from .._io import dumps
+
+    print(dumps(obj))
 
 
 def join_negative_values(argv: list[str]) -> list[str]:

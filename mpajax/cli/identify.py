@@ -3,11 +3,19 @@
 
 from __future__ import annotations
 
-import json
 import warnings
 from pathlib import Path
 
-from .common import UsageError, add_output_flags, add_param_flags, load_params_file, number
+from .common import (
+    UsageError,
+    add_output_flags,
+    add_param_flags,
+    check_out,
+    check_out_dir,
+    load_params_file,
+    number,
+    print_json,
+)
 
 __all__ = ["add_commands"]
 
@@ -23,7 +31,8 @@ def add_commands(sub) -> None:
                         "default: meas")
     p.add_argument("--out", type=Path, metavar="FILE.json", help="write the parameters, accepted by `simulate "
                    "--params` and `sweep --params`; default: not written")
-    p.add_argument("--plot", type=Path, metavar="FILE.png", help="write the residual figure; default: not drawn")
+    p.add_argument("--plot", type=Path, metavar="FILE.png", help="write the residual figure, in any format "
+                   "matplotlib writes (from the suffix); default: not drawn")
     p.add_argument("--dynamic", action="store_true",
                    help="also fit gamma, the regulator lag and delay and the angle offset through the plant's "
                         "dynamics (the --split part, else the first 70 %% of the log; at most --fit-seconds) "
@@ -50,33 +59,45 @@ def _run(args) -> int:
     import numpy as np
 
     from .._identify import IdentificationError, fit_static, identified_params, samples_from_log
-    from .._io import atomic_path
+    from .._io import Outputs, dumps
+    from .._limits import check_duration
+    from .._paramfile import params_of_log
     from .._params import Params
     from .._sim2real import Sim2RealError, check_split, identify_split, with_log_controller
     from ..rig.runlog import load_log
 
-    for flag, path, suffix in (("--out", args.out, ".json"), ("--plot", args.plot, ".png")):
-        if path is not None and path.suffix.lower() != suffix:
-            raise UsageError(f"{flag} {path}: the file name must end in {suffix}")
-    if args.report is not None and args.report.exists() and not args.report.is_dir():
-        raise UsageError(f"--report {args.report}: exists and is not a directory")
+    check_out(args.out, ".json", "--out")
+    check_out(args.plot, None, "--plot", plot=True)
+    check_out_dir(args.report, "--report")
     split = 0.5 if args.split is None and args.report is not None else args.split
-    if not args.horizon > 0:
-        raise UsageError(f"--horizon {args.horizon:g}: must be > 0 s")
+    check_duration("--horizon", args.horizon)
+    check_duration("--fit-seconds", args.fit_seconds)
     if split is not None and not 0.0 < split < 1.0:
         raise UsageError(f"--split {split:g}: must be a fraction of the log's duration in (0, 1), e.g. 0.5")
     if not args.log.is_file():
         raise UsageError(f"{args.log}: no such log file")
     try:
         log = load_log(args.log)
+    except UnicodeDecodeError:  # a ValueError too: caught first
+        raise UsageError(f"{args.log}: not a text file (a run log is CSV)") from None
     except ValueError as e:
         raise UsageError(str(e)) from None
+    pre_notes = []
+    if "params" in log.meta:
+        logged = params_of_log(log.meta, str(args.log))  # checked even where only its controller is kept
+    elif args.params is None:
+        raise UsageError(f"{args.log}: the log's metadata holds no 'params' (not written by `mpajax rig`?): give "
+                         "the parameters it ran with, --params FILE")
+    else:
+        logged = None
+        pre_notes.append("the log's metadata holds no 'params': its controller settings (omega, sigma, phi0, A) "
+                         f"are taken from --params {args.params}")
     if args.params is not None:
         base = with_log_controller(load_params_file(args.params), log)
     elif args.report is not None:
         base = with_log_controller(Params(), log)
     else:
-        base = Params.from_dict(log.meta.get("params", {}))
+        base = logged
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
@@ -92,7 +113,7 @@ def _run(args) -> int:
                 params = identified_params(base, fit)
         except (IdentificationError, Sim2RealError) as e:
             raise UsageError(f"{args.log}: {e}") from None
-    notes = [str(w.message) for w in caught] + fit.notes
+    notes = pre_notes + [str(w.message) for w in caught] + fit.notes
     out = {"params": params.to_dict(), "fit": fit.to_dict() | {"notes": notes}, "log": str(args.log)}
     if split is not None:
         out["split"] = {"fraction": split, "fit_samples": n_id, "heldout_samples": len(log) - n_id}
@@ -100,16 +121,17 @@ def _run(args) -> int:
     if args.dynamic:
         out["dynamic"], dyn_params = _dynamic(log, base, params, fit, args, n_id)
     report = _report(log, base, params, split, args, dyn_params) if args.report is not None else None
-    if args.out:
-        with atomic_path(args.out) as tmp:
-            Path(tmp).write_text(json.dumps(out, indent=1))
-    if args.plot:
-        P, L, v, f = samples_from_log(head, base, pressure=args.pressure)
-        with atomic_path(args.plot) as tmp:
-            _plot(fit, P[np.isfinite(P) & np.isfinite(L) & np.isfinite(v) & np.isfinite(f)], tmp)
+    with Outputs() as staged:  # every file at the end, or none
+        if args.out:
+            Path(staged.stage(args.out)).write_text(dumps(out, indent=1) + "\n")
+        if args.plot:
+            P, L, v, f = samples_from_log(head, base, pressure=args.pressure)
+            _plot(fit, P[np.isfinite(P) & np.isfinite(L) & np.isfinite(v) & np.isfinite(f)], staged.stage(args.plot))
+        if report is not None:
+            report = report(staged)
     if args.json:
-        print(json.dumps(out["fit"] | ({"report": report} if report else {})
-                         | ({"dynamic": out["dynamic"]} if args.dynamic else {})))
+        print_json(out["fit"] | ({"report": report} if report else {})
+                   | ({"dynamic": out["dynamic"]} if args.dynamic else {}))
     else:
         est = ", ".join(f"{k} = {fit.values[k]:.5g} +- {fit.stderr[k]:.2g}" for k in fit.names)
         where = f" (first {split:g} of the log)" if split is not None else ""
@@ -133,9 +155,10 @@ def _run(args) -> int:
     return 0
 
 
-def _report(log, before, after, split, args, dynamic=None) -> dict:
-    """Write DIR/sim2real.{png,json,md}; return the before/after summary (and after_dynamic, with --dynamic)."""
-    from .._io import atomic_path
+def _report(log, before, after, split, args, dynamic=None):
+    """Compute the sim-to-real comparison; return a function that writes DIR/sim2real.{png,json,md} through
+    an :class:`mpajax._io.Outputs` and returns the before/after summary (and after_dynamic, with --dynamic)."""
+    from .._io import dumps
     from .._sim2real import Sim2RealError, plot_sim_to_real, report_markdown, sim_to_real, to_json
 
     try:
@@ -145,11 +168,6 @@ def _report(log, before, after, split, args, dynamic=None) -> dict:
         raise UsageError(f"--report: {e}") from None
     res["log"] = str(args.log)
     res["model"] = args.model
-    d = Path(args.report)
-    d.mkdir(parents=True, exist_ok=True)
-    plot_sim_to_real(res, d / "sim2real.png")
-    with atomic_path(d / "sim2real.json") as tmp:
-        Path(tmp).write_text(json.dumps(to_json(res), indent=1))
     before_src = f"--params {args.params}" if args.params else "the built-in defaults"
     notes = [f"before: {before_src} with the log's controller settings; after: the {args.model} fit of the first "
              f"{split:g} of the log ({res['n_id']} samples), `mpajax identify --report`."]
@@ -158,9 +176,16 @@ def _report(log, before, after, split, args, dynamic=None) -> dict:
                      "the same first part, jointly with the static fit as their prior). It is scored like the "
                      "others: the open-loop replay uses the same estimated lag, not the dynamic fit's, and its "
                      "angle offset is not applied.")
-    with atomic_path(d / "sim2real.md") as tmp:
-        Path(tmp).write_text(report_markdown(res, f"Sim-to-real report: {args.log.name}", notes))
-    return res["summary"] | {"restarts": res["restarts"]}
+
+    def write(staged) -> dict:
+        d = Path(args.report)
+        plot_sim_to_real(res, staged.stage(d / "sim2real.png"))
+        Path(staged.stage(d / "sim2real.json")).write_text(dumps(to_json(res), indent=1))
+        Path(staged.stage(d / "sim2real.md")).write_text(
+            report_markdown(res, f"Sim-to-real report: {args.log.name}", notes))
+        return res["summary"] | {"restarts": res["restarts"]}
+
+    return write
 
 
 def _dynamic(log, base, params, fit, args, n_id):

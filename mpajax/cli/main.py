@@ -42,25 +42,44 @@ def build_parser() -> Parser:
     return parser
 
 
-def _is_parameter_error(e: Exception) -> bool:
-    params = sys.modules.get("mpajax._params")  # loaded by then if the error can be one
-    return params is not None and isinstance(e, params.ParameterError)
+# Errors that mean bad input wherever they come from: (module, class). Looked up in sys.modules, loaded by
+# then if the error can be one, so that building the parser imports nothing heavy.
+_USAGE_ERRORS = (("mpajax._params", "ParameterError"), ("mpajax._io", "OutputError"),
+                 ("mpajax._limits", "LimitError"), ("mpajax._store", "StoreError"))
+
+
+def _is_usage_error(e: Exception) -> bool:
+    for mod, name in _USAGE_ERRORS:
+        m = sys.modules.get(mod)
+        if m is not None and isinstance(e, getattr(m, name)):
+            return True
+    return False
+
+
+def _one_line(e: Exception) -> str:
+    return "; ".join(line.strip() for line in str(e).splitlines() if line.strip()) or type(e).__name__
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run ``mpajax ARGV`` (default: ``sys.argv[1:]``); return the exit code."""
+    """Run ``mpajax ARGV`` (default: ``sys.argv[1:]``); return the exit code.
+
+    Bad input: one line ``mpajax: error: ...`` on stderr, exit code 2. Anything unexpected: one line
+    naming the file that holds the full trace, exit code 1 (:func:`mpajax._crash.crash_report`)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         args = build_parser().parse_args(join_negative_values(argv))
         return int(args.run(args) or 0)
     except UsageError as e:
-        print(f"mpajax: error: {e}", file=sys.stderr)
+        print(f"mpajax: error: {_one_line(e)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("mpajax: interrupted", file=sys.stderr)
         return 130
-    except Exception as e:
-        if not _is_parameter_error(e):
-            raise
-        print(f"mpajax: error: {e}", file=sys.stderr)
-        return EXIT_USAGE
+    except Exception as e:  # noqa: BLE001 - the one place that turns any error into one line
+        if _is_usage_error(e):
+            print(f"mpajax: error: {_one_line(e)}", file=sys.stderr)
+            return EXIT_USAGE
+        from .._crash import EXIT_INTERNAL, crash_report
+
+        crash_report(e, argv)
+        return EXIT_INTERNAL

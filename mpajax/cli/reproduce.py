@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .common import UsageError
+from .common import add_output_flags, check_out_dir
 
 __all__ = ["add_commands"]
 
@@ -20,15 +20,16 @@ def add_commands(sub) -> None:
                    "default: reuse")
     p.add_argument("--gallery", type=Path, metavar="DIR", help="also copy the key figures here (the README's "
                    "docs/figures); default: not copied")
+    add_output_flags(p, quiet_help="no progress lines on stderr")
     p.set_defaults(run=_run)
 
 
 def _run(args) -> int:
     from .._reproduce import reproduce
 
-    if args.out is not None and args.out.exists() and not args.out.is_dir():
-        raise UsageError(f"--out {args.out}: exists and is not a folder")
+    check_out_dir(args.out, "--out")
+    check_out_dir(args.gallery, "--gallery")
     report = reproduce(args.out, quick=args.quick, force=args.force, gallery=args.gallery,
-                       log=lambda m: print(m, file=sys.stderr))
+                       log=(lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr)))
     print(report)
     return 0

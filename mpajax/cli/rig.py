@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from .common import UsageError, add_output_flags, add_param_flags, add_run_flags, number
+from .common import UsageError, add_output_flags, add_param_flags, add_run_flags, check_out, number, print_json
 
 __all__ = ["add_commands"]
 
@@ -21,8 +21,8 @@ def add_commands(sub) -> None:
 
     v = sub.add_parser("virtual-rig", help="play the Arduino and the pendulum on a pseudo-terminal")
     v.add_argument("--preset", choices=sorted(PRESETS), help="parameters of the simulated plant; default: none")
-    add_param_flags(v, "--params", helps={"--params": "JSON parameter file for the plant; default: the built-in "
-                                          "parameters"})
+    add_param_flags(v, "--params", "--set", "--gamma", "--tension-model", "--slack",
+                    helps={"--params": "JSON parameter file for the plant; default: the built-in parameters"})
     v.add_argument("--config", type=Path, help=_CONFIG_HELP)
     v.add_argument("--speed", type=number, default=1.0, help="rig seconds per wall second (1); default: 1")
     v.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and fault injection; default: 0")
@@ -43,7 +43,8 @@ def add_commands(sub) -> None:
     r.add_argument("--port", required=True, help="serial port, e.g. /dev/ttyACM0 or the path virtual-rig printed "
                    "(required)")
     r.add_argument("--config", type=Path, help=_CONFIG_HELP)
-    add_run_flags(r, preset_help="controller parameters (default exp16 when no --omega/--sigma/--phi0 is given)")
+    add_run_flags(r, preset_help="controller parameters (default exp16 when neither --omega/--sigma/--phi0 nor a "
+                                     "--params file holding them is given)")
     add_param_flags(r)
     r.add_argument("--duration", type=number, help="run length, s of rig time; default: the preset's t_final")
     r.add_argument("--log", type=Path, metavar="FILE.csv", help="run log; default: rig-YYYYmmdd-HHMMSS.csv")
@@ -52,7 +53,8 @@ def add_commands(sub) -> None:
 
     p = sub.add_parser("replay", help="plot a logged rig run over the simulation from the same state")
     p.add_argument("file", type=Path, help="run log written by `mpajax rig --log`")
-    p.add_argument("--plot", type=Path, metavar="FILE.png", help="figure; default: the log's name with .png")
+    p.add_argument("--plot", type=Path, metavar="FILE.png", help="figure, in any format matplotlib writes (from "
+                   "the suffix); default: the log's name with .png")
     add_output_flags(p, json_help="print the summary as one JSON object")
     p.set_defaults(run=_run_replay)
 
@@ -73,27 +75,35 @@ def _rate(name: str, x: float) -> float:
 
 
 def _plant_params(args):
-    from .._presets import preset
-    from .common import base_params
+    """The plant: defaults < --params < --preset < the parameter flags (docs/cli.md, "Parameters")."""
+    from .._paramfile import resolve_run
+    from .common import _flag_values, params_file
 
-    base = base_params(args)
-    return preset(args.preset, base)[0] if args.preset else base
+    file = params_file(args.params) if args.params else None
+    return resolve_run(file=file, preset=args.preset, flags=_flag_values(args), need_controller=False)[0]
 
 
 def _run_virtual(args) -> int:
+    from .._limits import check_duration
     from ..rig.virtual import FaultPlan, VirtualRig, open_pty
 
     cfg = _config(args.config)
     if not (math.isfinite(args.speed) and 0.01 <= args.speed <= 100):
         raise UsageError(f"--speed {args.speed:g}: must be in [0.01, 100] rig seconds per wall second")
-    if args.stall_after is not None and args.stall_after < 0:
-        raise UsageError(f"--stall-after {args.stall_after:g}: must be >= 0 s")
+    if args.stall_after is not None:
+        check_duration("--stall-after", args.stall_after, allow_zero=True)
+    if not 0 <= args.seed < 2**63:
+        raise UsageError(f"--seed {args.seed}: must be an integer in [0, 2^63)")
+    check_out(args.record, None, "--record")
     if not 0 <= args.micros_start < 2**32:
         raise UsageError(f"--micros-start {args.micros_start}: must be in [0, 2^32) us")
     faults = FaultPlan(_rate("--garbage", args.garbage), _rate("--truncate", args.truncate),
                        _rate("--drop", args.drop), args.stall_after)
     params = _plant_params(args)
-    record = open(args.record, "w", buffering=1) if args.record else None  # noqa: SIM115
+    try:  # written as the commands arrive (a record of a live run, not a result written at the end)
+        record = open(args.record, "w", buffering=1) if args.record else None  # noqa: SIM115
+    except OSError as e:
+        raise UsageError(f"--record {args.record}: cannot write it ({e.strerror})") from None
     if record:
         record.write("t,seq,sp1,sp2,heartbeat\n")
     rig = VirtualRig(params, cfg, speed=args.speed, seed=args.seed, faults=faults, record=record,
@@ -119,20 +129,21 @@ def _run_virtual(args) -> int:
 def _run_rig(args) -> int:
     import serial
 
+    from .._limits import check_duration
+    from .._paramfile import CONTROLLER_KEYS
     from ..rig.bridge import BridgeError, open_port, run_bridge, wait_for_hello
     from ..rig.runlog import RunLog
-    from .common import resolve_params
+    from .common import params_file, resolve_params
 
     cfg = _config(args.config)
-    if args.preset is None and args.omega is None and args.sigma is None and args.phi0 is None:
-        args.preset = "exp16"
+    if args.preset is None and args.omega is None and args.sigma is None and args.phi0 is None and \
+            not (args.params and set(CONTROLLER_KEYS) <= params_file(args.params)[1]):
+        args.preset = "exp16"  # no run named anywhere: the paper's case 16
     params, t_final = resolve_params(args)
     duration = t_final if args.duration is None else args.duration
-    if not (math.isfinite(duration) and duration > 0):
-        raise UsageError(f"--duration {duration:g}: must be > 0 s")
+    check_duration("--duration", duration)
     log_path = args.log or Path(time.strftime("rig-%Y%m%d-%H%M%S.csv"))
-    if log_path.is_dir():
-        raise UsageError(f"--log {log_path}: is a directory; give a file name")
+    check_out(log_path, None, "--log")
     peak = 2 * float(params.controller.A)
     if peak > cfg.p_max_pa:
         print(f"mpajax: warning: 2A = {peak / 1e6:g} MPa exceeds safety.p_max = {cfg.p_max_pa / 1e6:g} MPa; "
@@ -173,15 +184,16 @@ def _run_replay(args) -> int:
     if not args.file.is_file():
         raise UsageError(f"{args.file}: no such log file")
     plot = args.plot or args.file.with_suffix(".png")
-    if plot.suffix.lower() != ".png":
-        raise UsageError(f"--plot {plot}: the file name must end in .png")
+    check_out(plot, None, "--plot", plot=True)
     try:
         summary = replay(args.file, plot)
+    except UnicodeDecodeError:  # a ValueError too: caught first
+        raise UsageError(f"{args.file}: not a text file (a run log is CSV)") from None
     except ValueError as e:
         raise UsageError(str(e)) from None
     summary["plot"] = str(plot)
     if args.json:
-        print(json.dumps(summary))
+        print_json(summary)
     else:
         print(f"{args.file}: {summary['samples']} samples over {summary['duration']:.2f} s "
               f"({'complete' if summary['complete'] else 'cut off'}; {summary['missed']} missed, "

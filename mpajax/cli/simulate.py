@@ -2,10 +2,19 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-from .common import UsageError, add_output_flags, add_param_flags, add_run_flags, check_out, number, resolve_params
+from .common import (
+    UsageError,
+    add_limit_flags,
+    add_output_flags,
+    add_param_flags,
+    add_run_flags,
+    check_out,
+    number,
+    print_json,
+    resolve_params,
+)
 
 __all__ = ["add_commands"]
 
@@ -20,7 +29,9 @@ def add_commands(sub) -> None:
     p.add_argument("--atol", type=number, default=1e-9,
                    help="absolute tolerance of the solver, in the state's units (rad, rad/s); default: 1e-9")
     p.add_argument("--out", type=Path, metavar="FILE.npz", help="write the trajectory here; default: not written")
-    p.add_argument("--plot", type=Path, metavar="FILE.png", help="write a figure here; default: not drawn")
+    p.add_argument("--plot", type=Path, metavar="FILE.png", help="write a figure here, in any format matplotlib "
+                   "writes (from the suffix: .png, .pdf, .svg, ...); default: not drawn")
+    add_limit_flags(p)
     add_output_flags(p, json_help="print the summary as one JSON object")
     p.set_defaults(run=_run)
 
@@ -28,20 +39,22 @@ def add_commands(sub) -> None:
 def _run(args) -> int:
     import numpy as np
 
-    from .._io import atomic_path
+    from .._io import Outputs, dumps
+    from .._limits import check_duration, check_trajectory
     from .._metrics import window_metrics
     from .._simulate import simulate
 
     params, t_final = resolve_params(args)
     check_out(args.out, ".npz", "--out")
-    check_out(args.plot, ".png", "--plot")
-    if not t_final > 0:
-        raise UsageError(f"--t-final {t_final:g}: must be > 0 s")
-    if not 0 < args.dt <= t_final:
+    check_out(args.plot, None, "--plot", plot=True)
+    check_duration("--t-final", t_final)
+    check_duration("--dt", args.dt)
+    if not args.dt <= t_final:
         raise UsageError(f"--dt {args.dt:g}: must be in (0, t_final = {t_final:g}] s")
     for flag, tol in (("--rtol", args.rtol), ("--atol", args.atol)):
         if not 0 < tol < 1:
             raise UsageError(f"{flag} {tol:g}: must be in (0, 1)")
+    check_trajectory(t_final, args.dt, max_memory_gb=args.max_memory)
     sol = simulate(params, float(t_final), dt=float(args.dt), rtol=args.rtol, atol=args.atol)
     sig = sol.signals()
     t = np.asarray(sol.t)
@@ -56,20 +69,20 @@ def _run(args) -> int:
     summary = {"t_end": float(sol.t_end), "diverged": bool(sol.diverged), "cause": sol.cause,
                "num_steps": int(sol.num_steps), "window": list(window), **met}
     pdict = params.to_dict()
-    if args.out:
-        with atomic_path(args.out) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, **arrays, params_json=json.dumps(pdict), summary_json=json.dumps(summary))
-    if args.plot:
-        from .._plot import plot_timeseries
+    with Outputs() as out:  # both files appear at the end, or neither
+        if args.out:
+            with open(out.stage(args.out), "wb") as fh:
+                np.savez(fh, **arrays, params_json=dumps(pdict), summary_json=dumps(summary))
+        if args.plot:
+            from .._plot import plot_timeseries
 
-        title = (f"omega = {params.controller.omega / np.pi:.3g}pi rad/s, sigma = {params.controller.sigma:g}, "
-                 f"phi0 = {params.controller.phi0 / np.pi:.3g}pi, A = {params.controller.A / 1e6:.3g} MPa "
-                 f"({params.mpa.tension_model})")
-        with atomic_path(args.plot) as tmp:
+            title = (f"omega = {params.controller.omega / np.pi:.3g}pi rad/s, sigma = {params.controller.sigma:g}, "
+                     f"phi0 = {params.controller.phi0 / np.pi:.3g}pi, A = {params.controller.A / 1e6:.3g} MPa "
+                     f"({params.mpa.tension_model})")
             plot_timeseries(arrays["t"], arrays["theta"], arrays["phi1"] - arrays["phi2"], arrays["p1"],
-                            arrays["p2"], tmp, title=title)
+                            arrays["p2"], out.stage(args.plot), title=title)
     if args.json:
-        print(json.dumps(summary))
+        print_json(summary)
     else:
         # a divergence can stop the solve within milliseconds: show enough digits to see where
         t_end = f"{float(sol.t_end):.3g}" if sol.diverged else f"{float(sol.t_end):.2f}"

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import json
 import math
 
-from .common import UsageError, add_output_flags, add_param_flags, add_run_flags, params_from_args
+from .common import UsageError, add_output_flags, add_param_flags, add_run_flags, params_from_args, print_json
 
 __all__ = ["add_commands"]
 
@@ -24,12 +23,15 @@ def _run(args) -> int:
     for flag in ("omega", "sigma"):
         if not math.isfinite(getattr(args, flag)):
             raise UsageError(f"--{flag}: must be a finite number")
-    out = stability_summary(params_from_args(args))
+    params = params_from_args(args)  # ranges checked here, before any solve
+    out = stability_summary(params)
     if not out["solver_ok"]:
-        raise UsageError(f"the period solve failed (period {out['period']:g} s is too long for max_steps); "
-                         "move away from the equilibrium boundary")
+        T = out["period"]
+        shown = f"period {T:g} s" if isinstance(T, float) and math.isfinite(T) else "no finite period"
+        raise UsageError(f"the period solve failed ({shown}: too long for the solver's max_steps); move away from "
+                         "the equilibrium boundary")
     if args.json:
-        print(json.dumps(out))
+        print_json(out)
         return 0
     what = "stable" if out["stable"] else "unstable"
     if out["kind"] == "periodic":

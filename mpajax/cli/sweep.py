@@ -2,9 +2,20 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
-from .common import DEFAULT_T_FINAL, UsageError, add_output_flags, add_param_flags, number, params_from_args
+from .common import (
+    DEFAULT_T_FINAL,
+    UsageError,
+    add_limit_flags,
+    add_output_flags,
+    add_param_flags,
+    check_out,
+    number,
+    params_from_args,
+    print_json,
+)
 
 __all__ = ["add_commands"]
 
@@ -51,7 +62,9 @@ def add_commands(sub) -> None:
                    "2,304 cells; benchmarks/parallel.py measures a machine); default: one process")
     p.add_argument("--clean", action="store_true", help="remove FILE.chunks/ after the file is written; "
                    "default: kept")
-    add_output_flags(p, quiet_help="no progress lines on stderr")
+    add_limit_flags(p, hours=True)
+    add_output_flags(p, quiet_help="no progress lines on stderr", json_help="print the summary (file, cells, mode "
+                     "and motion counts) as one JSON object")
     p.set_defaults(run=_run_sweep)
 
 
@@ -82,15 +95,17 @@ def _grid(args):
 
 
 def _check(args, window):
-    if args.out.suffix.lower() != ".npz":
-        raise UsageError(f"--out {args.out}: the file name must end in .npz")
-    if args.out.is_dir():
-        raise UsageError(f"--out {args.out}: is a directory")
-    if not args.t_final > 0:
-        raise UsageError(f"--t-final {args.t_final:g}: must be > 0 s")
-    for flag, v in (("--chunk", args.chunk), ("--vmap-width", args.vmap_width), ("--devices", args.devices)):
-        if v is not None and v < 1:
-            raise UsageError(f"{flag} {v}: must be an integer >= 1")
+    from .._limits import check_duration
+
+    check_out(args.out, ".npz", "--out")
+    chunks = args.out.with_name(args.out.name[:-4] + ".chunks")
+    if chunks.exists() and not chunks.is_dir():
+        raise UsageError(f"--out {args.out}: {chunks} (the chunk store) exists and is not a folder")
+    check_duration("--t-final", args.t_final)
+    for flag, v in (("--chunk", args.chunk), ("--vmap-width", args.vmap_width), ("--devices", args.devices),
+                    ("--jobs", args.jobs), ("--num-processes", args.num_processes)):
+        if v is not None and not 1 <= v <= _MAX_COUNT:  # a batch is allocated at once: 1e11 lanes would die
+            raise UsageError(f"{flag} {v}: must be an integer >= 1 (at most {_MAX_COUNT})")
     if args.jobs is not None:
         if args.jobs < 1:
             raise UsageError(f"--jobs {args.jobs}: must be an integer >= 1")
@@ -112,7 +127,7 @@ def _check(args, window):
         host, _, port = args.coordinator.rpartition(":")
         if not host or not port.isdigit():
             raise UsageError(f"--coordinator {args.coordinator!r}: use HOST:PORT, e.g. 10.0.0.1:12345")
-    if not args.mem_budget > 0:
+    if not (math.isfinite(args.mem_budget) and args.mem_budget > 0):
         raise UsageError(f"--mem-budget {args.mem_budget:g}: must be > 0 MB")
     if args.step is not None and args.method == "adaptive":
         raise UsageError(f"--step {args.step:g}: only with --method rk4 (the adaptive method sets its own steps)")
@@ -127,6 +142,39 @@ def _check(args, window):
         raise UsageError(f"--window {args.window}: need 0 <= LO < HI <= t_final = {args.t_final:g} s")
 
 
+_MAX_COUNT = 65536  # cells per batch, devices, jobs, processes
+
+
+def _preflight(args, grid):
+    """Before any device starts or array is allocated: the parameters with every axis's ends (their ranges),
+    and the grid's memory and time (mpajax._limits; --max-memory, --max-hours)."""
+    from .._limits import check_sweep
+
+    base = params_from_args(args, run_flags=False)
+    for name in ("omega", "sigma"):
+        for v in grid[name][:2]:
+            base.replace(**{name: v})
+    for v in grid["phi0"]:
+        base.replace(phi0=v)
+    n_cells = grid["omega"][2] * grid["sigma"][2] * len(grid["phi0"])
+    platform = "cpu" if args.coordinator is None and _cpu_only() else "accelerator"
+    workers = args.jobs or args.devices or 1
+    check_sweep(n_cells, args.t_final, platform=platform, workers=workers, max_memory_gb=args.max_memory,
+                max_hours=args.max_hours)
+
+
+def _cpu_only() -> bool:
+    """Whether jax will run on the CPU, without starting a backend: no accelerator plugin or platform set."""
+    import importlib.util
+    import os
+
+    plat = os.environ.get("JAX_PLATFORMS", os.environ.get("JAX_PLATFORM_NAME", ""))
+    if plat:
+        return plat.split(",")[0].strip().lower() == "cpu"
+    return not any(importlib.util.find_spec(m) for m in ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin",
+                                                          "libtpu"))
+
+
 def _run_sweep(args) -> int:
     import shutil
     import sys
@@ -137,6 +185,7 @@ def _run_sweep(args) -> int:
 
     grid, window = _grid(args)
     _check(args, window)
+    _preflight(args, grid)
     # Host devices must be requested before the backend starts. One by default: on the 2-core machine two
     # host devices in one process measured 0.80-0.90x of one, --jobs 2 processes 1.41x (benchmarks/parallel.py).
     _sweep._local_cpu_devices(args.devices or 1)
@@ -181,5 +230,8 @@ def _run_sweep(args) -> int:
     counts = {str(names[c]): int(n) for c, n in zip(*np.unique(res["mode"], return_counts=True), strict=True)}
     motion = {str(res["motion_names"][c]): int(n)
               for c, n in zip(*np.unique(res["motion"], return_counts=True), strict=True)}
-    print(f"wrote {args.out}: {res['mode'].size} cells, modes {counts}, motion {motion}", file=sys.stdout)
+    if args.json:
+        print_json({"out": str(args.out), "cells": int(res["mode"].size), "modes": counts, "motion": motion})
+    else:
+        print(f"wrote {args.out}: {res['mode'].size} cells, modes {counts}, motion {motion}", file=sys.stdout)
     return 0
