@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["MODE_NAMES", "MODE_RULE", "MOTION_NAMES", "MOTION_RULE", "classify_mode", "classify_motion", "mode_code",
-           "motion_of_irregular"]
+           "motion_of_irregular", "REGION_NAMES", "REGION_RULE", "AMP_REGION_NAMES", "AMP_REGION_RULE",
+           "classify_region", "classify_amp_region"]
 
 MODE_NAMES = ("diverged", "stopped", "irregular", "I", "II", "IIIa", "IIIb")
 
@@ -98,3 +99,81 @@ def motion_of_irregular(mode, motion) -> dict[str, int]:
     irr = np.asarray(mode) == mode_code("irregular")
     return {n: int((np.asarray(motion)[irr] == MOTION_NAMES.index(n)).sum()) for n in ("bounded", "multi-peak",
                                                                                          "drifting")}
+
+
+# The paper's own regions (Sec. 3.2-3.3, Fig. 6), read through its own measure, the plain mean phi_mean.
+# A third label beside the mode rule and the motion label (both stay as they are). Written down in
+# docs/sweep.md ("The paper's regions") before any map was drawn with it.
+REGION_NAMES = ("diverged", "I", "II", "IIIa", "IIIb", "other")
+
+REGION_RULE = (
+    ("diverged", "as the mode rule"),
+    ("I", "phi_mean within pi/4 of 0 or of 2 pi ('0 rad or 2 pi rad'; a phase pinned at 0 reads 0)"),
+    ("II", "phi_mean within pi/4 of pi/2 (stays at the initial pi/2)"),
+    ("IIIa", f"phi_mean within pi/4 of pi, alternation < {ALTERNATING}: steady oscillator speeds (Fig. 8a)"),
+    ("IIIb", f"phi_mean within pi/4 of pi, alternation >= {ALTERNATING}: the oscillators alternate (Fig. 8b)"),
+    ("other", "phi_mean within pi/4 of 3 pi/2 (a value the paper names no region for)"),
+)
+
+AMP_REGION_NAMES = ("diverged", "i", "ii", "iii", "iv", "none")
+AMP_REST = 0.02  # rad: |amplitude| below this reads as the paper's "0 rad" (region ii)
+
+AMP_REGION_RULE = (
+    ("diverged", "as the mode rule (the paper's hatched band)"),
+    ("none", "omega <= 0: the paper describes regions i-iv for omega > 0 only"),
+    ("ii", f"|amplitude| < {AMP_REST} rad: the pendulum at rest ('0 rad')"),
+    ("iv", "moving, and a diverged cell lies at larger sigma on the same omega row: 'beyond the region where "
+           "the pendulum motion diverges' as sigma decreases"),
+    ("iii", "moving, a ii cell at larger sigma on the row and no diverged cell there: after ii as sigma decreases"),
+    ("i", "moving, neither a ii nor a diverged cell at larger sigma: before ii as sigma decreases"),
+)
+
+
+def region_code(name: str) -> int:
+    return REGION_NAMES.index(name)
+
+
+def classify_region(m: dict) -> np.ndarray:
+    """int8 codes into REGION_NAMES: the paper's Fig. 6a regions from phi_mean (any common shape).
+
+    A cell that is not diverged needs a finite phi_mean (a file written before phi_mean has none: rerun it)."""
+    pm = np.asarray(m["phi_mean"], dtype=float)
+    diverged = classify_mode(m) == mode_code("diverged")
+    if np.any(~diverged & ~np.isfinite(pm)):
+        raise ValueError("region: phi_mean is missing (NaN) on cells that did not diverge; a sweep written "
+                         "before phi_mean existed has none: rerun it")
+    with np.errstate(invalid="ignore"):
+        quarter = np.mod(np.rint(np.nan_to_num(pm) / (np.pi / 2)), 4).astype(int)  # nearest k pi/2, 2 pi -> 0
+        alternating = np.asarray(m["alternation"]) >= ALTERNATING
+    code = np.select(
+        [diverged, quarter == 0, quarter == 1, (quarter == 2) & ~alternating, quarter == 2],
+        [region_code("diverged"), region_code("I"), region_code("II"), region_code("IIIa"), region_code("IIIb")],
+        default=region_code("other"))
+    return code.astype(np.int8)
+
+
+def classify_amp_region(m: dict, omega, sigma) -> np.ndarray:
+    """int8 codes into AMP_REGION_NAMES: the paper's Fig. 6b regions i-iv on a (..., omega, sigma) grid.
+
+    Each omega > 0 row is read as the paper reads it, with sigma decreasing: a moving cell is i before the
+    row's first cell at rest (ii), iii after it, iv after a diverged cell."""
+    omega, sigma = np.asarray(omega, dtype=float), np.asarray(sigma, dtype=float)
+    amp = np.asarray(m["amplitude"], dtype=float)
+    if amp.shape[-2:] != (omega.size, sigma.size):
+        raise ValueError(f"amplitude shape {amp.shape} does not end in (omega, sigma) = ({omega.size}, {sigma.size})")
+    diverged = classify_mode(m) == mode_code("diverged")
+    with np.errstate(invalid="ignore"):
+        rest = ~diverged & (np.abs(amp) < AMP_REST)
+    order = np.argsort(-sigma, kind="stable")  # sigma decreasing along the last axis
+    inv = np.argsort(order, kind="stable")
+
+    def seen_before(x):  # True where some cell at strictly larger sigma on the row has x
+        xs = x[..., order].astype(int)
+        before = np.cumsum(xs, axis=-1) - xs
+        return (before > 0)[..., inv]
+
+    names = AMP_REGION_NAMES
+    code = np.select(
+        [diverged, np.broadcast_to(omega[:, None] <= 0, amp.shape), rest, seen_before(diverged), seen_before(rest)],
+        [names.index(n) for n in ("diverged", "none", "ii", "iv", "iii")], default=names.index("i"))
+    return code.astype(np.int8)
