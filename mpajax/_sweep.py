@@ -29,7 +29,16 @@ from ._fixedstep import METHODS as FIXED_METHODS
 from ._fixedstep import fixed_batch
 from ._io import atomic_path
 from ._metrics import oscillator_metrics, window_metrics
-from ._modes import MODE_NAMES, MOTION_NAMES, classify_mode, classify_motion
+from ._modes import (
+    AMP_REGION_NAMES,
+    MODE_NAMES,
+    MOTION_NAMES,
+    REGION_NAMES,
+    classify_amp_region,
+    classify_mode,
+    classify_motion,
+    classify_region,
+)
 from ._params import Params
 from ._simulate import DIVERGENCE_CAUSES, _solve, make_solver
 from ._store import _progress, _Store, map_rows  # noqa: F401 - map_rows: re-exported
@@ -473,6 +482,7 @@ def sweep(omega, sigma, phi0, params: Params | None = None, *, extra: dict | Non
     res["diverged"] = res["divergence"] != 0
     res["mode"] = classify_mode(res)
     res["motion"] = classify_motion(res, settings["window"][1] - settings["window"][0])
+    _add_regions(res)
     for k in extra or {}:
         res[f"leaf_{k}"] = cells[k].reshape(shape)
     res["params_json"] = json.dumps(base.to_dict())
@@ -482,6 +492,7 @@ def sweep(omega, sigma, phi0, params: Params | None = None, *, extra: dict | Non
                                     "key": sweep_key(cells, base, settings)})
     res["mode_names"] = np.array(MODE_NAMES)
     res["motion_names"] = np.array(MOTION_NAMES)
+    res["region_names"], res["amp_region_names"] = np.array(REGION_NAMES), np.array(AMP_REGION_NAMES)
     res["cause_names"] = np.array(DIVERGENCE_CAUSES)
     # Under jax.distributed every process holds the result; process 0 writes the file.
     if out is not None and (kw.get("process_count") is not None or jax.process_index() == 0):
@@ -501,10 +512,17 @@ def save_sweep(path, res: dict) -> None:
         np.savez(fh, **arrays)
 
 
+def _add_regions(res: dict) -> None:
+    """The paper's region labels (docs/sweep.md, "The paper's regions") from the stored metrics."""
+    res["region"] = classify_region(res)
+    res["amp_region"] = classify_amp_region(res, res["omega"], res["sigma"])
+
+
 def load_sweep(path) -> dict:
     with np.load(path, allow_pickle=False) as z:
         res = {k: (str(z[k]) if z[k].dtype.kind == "U" and z[k].ndim == 0 else z[k]) for k in z.files}
-    if "phi_mean" not in res and "phi_bar" in res:
+    has_phi_mean = "phi_mean" in res
+    if not has_phi_mean and "phi_bar" in res:
         # A file written before phi_mean (the paper's plain mean) cannot give it: it needs the window's
         # samples. NaN, never a stand-in such as phi_bar; rerun the sweep to fill it.
         warnings.warn(f"{path}: written before phi_mean existed; phi_mean and phi_mean_raw are NaN "
@@ -515,6 +533,10 @@ def load_sweep(path) -> dict:
         w0, w1 = json.loads(res["sweep_json"])["settings"]["window"]
         res["motion"] = classify_motion(res, w1 - w0)
         res["motion_names"] = np.array(MOTION_NAMES)
+    need = ("phi_mean", "alternation", "amplitude", "divergence", "result", "omega", "sigma")
+    if "region" not in res and has_phi_mean and all(k in res for k in need):  # a file written before the region labels
+        _add_regions(res)
+        res["region_names"], res["amp_region_names"] = np.array(REGION_NAMES), np.array(AMP_REGION_NAMES)
     return res
 
 

@@ -102,3 +102,31 @@ def test_old_file_without_phi_mean(tmp_path):
         res = load_sweep(tmp_path / "old.npz")
     assert any("phi_mean" in str(x.message) for x in w)
     assert res["phi_mean"].shape == (1, 1, 1) and np.isnan(res["phi_mean"]).all()
+    assert "region" not in res  # not derived from a stand-in
+
+
+def test_paper_regions_on_known_cells(cells):
+    """The paper's regions (docs/sweep.md): fig5 IIIa (steady speeds), fig7 IIIb (alternating), fig9 region I
+    with the pendulum at rest (ii); every sweep file carries them with their names."""
+    names, amp_names = [str(x) for x in cells["region_names"]], [str(x) for x in cells["amp_region_names"]]
+    region = {s: names[_cell(cells, s)["region"]] for s in SIGMA}
+    assert region == {-0.170: "IIIb", -0.075: "IIIa", 0.050: "I"}
+    assert amp_names[_cell(cells, 0.050)["amp_region"]] == "ii"
+    assert cells["region"].dtype == np.int8 and cells["amp_region"].shape == (1, 1, 3)
+
+
+def test_amp_region_reads_rows_with_sigma_decreasing():
+    """i before the first cell at rest, iii after it, iv after a diverged cell; omega <= 0 rows: none."""
+    from mpajax._modes import AMP_REGION_NAMES, classify_amp_region
+
+    sigma = np.array([-0.2, -0.1, 0.0, 0.1, 0.2])  # increasing in the array: the rule must not care
+    amp = np.array([[0.5, 0.5, 0.3, 0.0, 1.0], [0.5, 0.5, 0.3, 0.0, 1.0]])
+    div = np.array([[0, 1, 0, 0, 0], [0, 1, 0, 0, 0]])
+    m = {"amplitude": amp, "divergence": div, "result": np.zeros_like(div), "stopped": np.zeros(amp.shape, bool),
+         **{k: np.ones(amp.shape) for k in ("phi_bar", "phi_R", "swing", "alternation", "peak_spread")}}
+    m["amplitude"] = np.where(div == 1, np.nan, amp)
+    got = [[AMP_REGION_NAMES[c] for c in row] for row in classify_amp_region(m, [1.0, -1.0], sigma)]
+    assert got[0] == ["iv", "diverged", "iii", "ii", "i"]
+    assert got[1] == ["none", "diverged", "none", "none", "none"]
+    with pytest.raises(ValueError, match="does not end in"):
+        classify_amp_region(m, [1.0], sigma)
