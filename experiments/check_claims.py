@@ -1,4 +1,5 @@
-"""Measure claims C1-C4 for the current default parameters (or --params FILE) and print them.
+"""Measure claims C1-C4 for the current default parameters and print them, under the paper's measure (phi_mean) and
+the circular one (phi_bar, phi_R).
 
     python experiments/check_claims.py [--tension-model conservation] [--json results/claims.json]
 """
@@ -10,7 +11,7 @@ import json
 from pathlib import Path
 
 import mpajax as mp
-from mpajax._claims import claim_checks, run_features
+from mpajax._claims import MEASURES, claim_checks, run_features
 
 
 def measure(base: mp.Params) -> dict:
@@ -19,8 +20,9 @@ def measure(base: mp.Params) -> dict:
         p, _ = mp.preset(name, base)
         sol = mp.simulate(p, 80.0)
         feats[name] = run_features(sol.t, sol.y, p) | {"cause": sol.cause}
+    A = float(base.controller.A)
     return {"features": feats,
-            "claims": claim_checks(feats["fig5"], feats["fig7"], feats["fig9"], float(base.controller.A))}
+            "claims": {m: claim_checks(feats["fig5"], feats["fig7"], feats["fig9"], A, m) for m in MEASURES}}
 
 
 def main(argv=None):
@@ -32,10 +34,11 @@ def main(argv=None):
     base = mp.Params().replace(tension_model=a.tension_model, slack=a.slack)
     out = measure(base)
     for name, f in out["features"].items():
-        keys = ("phi_bar", "phi_R", "amplitude", "recurrence", "speed_cv", "alternation", "speed1", "swing",
+        keys = ("phi_mean", "phi_bar", "phi_R", "amplitude", "recurrence", "speed_cv", "alternation", "speed1", "swing",
                 "p_min", "eq9_residual")
         print(name, f["cause"], ", ".join(f"{k}={f[k]:.4g}" for k in keys if k in f))
-    print(a.tension_model, "slack" if a.slack else "taut", out["claims"])
+    for m, c in out["claims"].items():
+        print(a.tension_model, "slack" if a.slack else "taut", f"{m} measure:", c)
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps(out, indent=1, default=float))

@@ -2,9 +2,11 @@
 
     python experiments/fig6.py [--n 201] [--out-dir results/fig6] [--jobs 2]
 
-Writes fig6.npz (the `mpajax sweep` file contract) and fig6.png: (a) phi_bar on a cyclic colormap,
-(b) amplitude with diverged cells hatched, region labels from the mode rule (docs/sweep.md), (c) the
-motion label (what the phase difference does: locked, bounded, multi-peak, drifting; docs/sweep.md).
+Writes fig6.npz (the `mpajax sweep` file contract) and fig6.png, drawn as the paper draws it: (a) the paper's
+average phase difference phi_mean on its 0..2 pi range (cyclic colormap) with the paper's regions I, II, IIIa,
+IIIb written in (`region`, docs/sweep.md), (b) the amplitude (mean of the theta peaks) with diverged cells
+hatched and the amplitude regions i-iv (`amp_region`), (c) the locking phi_R (the circular resultant length,
+which the paper's number cannot show), (d) the motion label (locked, bounded, multi-peak, drifting).
 Resumable: rerun the same command after an interruption.
 """
 
@@ -47,15 +49,17 @@ def run_sweep(phi0, args, name):
                         jobs=args.jobs)
 
 
-def label_regions(ax, res, k, min_frac=0.02):
-    """Write each mode's name inside each connected region holding >= min_frac of the grid, at the
-    region's most interior cell (largest distance to its edge: a centroid can fall outside a
-    non-convex region, e.g. on the pinch of region II at the origin)."""
+def label_regions(ax, res, k, min_frac=0.02, key="mode", skip=()):
+    """Write each label's name (``key``: mode, region, amp_region) inside each connected region holding
+    >= min_frac of the grid, at the region's most interior cell (largest distance to its edge: a centroid
+    can fall outside a non-convex region, e.g. on the pinch of region II at the origin)."""
     from scipy import ndimage
 
-    mode, names = res["mode"][k], list(res["mode_names"])
+    mode, names = res[key][k], [str(x) for x in res[f"{key}_names"]]
     S, O = np.meshgrid(res["sigma"], res["omega"] / np.pi)  # the axes show omega in units of pi
     for code, name in enumerate(names):
+        if name in skip:
+            continue
         lab, n = ndimage.label(mode == code)
         for r in range(1, n + 1):
             region = lab == r
@@ -74,6 +78,18 @@ def summarize(res, k, rows=(0.2, 0.5, 1.0, 1.5)) -> str:
     mode = res["mode"][k]
     lines = [f"phi0 = {res['phi0'][k]:.4f}: {mode.size} cells; modes " + ", ".join(
         f"{n} {int((mode == c).sum())}" for c, n in enumerate(names))]
+    if "region" in res:
+        rn = [str(x) for x in res["region_names"]]
+        lines.append("  paper's regions (phi_mean) " + ", ".join(
+            f"{n} {int((res['region'][k] == c).sum())}" for c, n in enumerate(rn)))
+        an = [str(x) for x in res["amp_region_names"]]
+        parts = []
+        for c, n in enumerate(an):
+            sel = res["amp_region"][k] == c
+            med = f" (median amp {np.nanmedian(res['amplitude'][k][sel]):.3f})" if sel.any() and n not in (
+                "diverged", "none") else ""
+            parts.append(f"{n} {int(sel.sum())}{med}")
+        lines.append("  amplitude regions " + ", ".join(parts))
     near0 = (np.abs(np.angle(np.exp(1j * res["phi_bar"][k]))) < np.pi / 4) & ~res["diverged"][k]
     lines.append(f"  phi_bar within pi/4 of 0 (not diverged): {int(near0.sum())} cells "
                  f"({100 * near0.mean():.1f} %); mode I {int((mode == names.index('I')).sum())}")
@@ -111,6 +127,35 @@ def draw_phi_bar(ax, res, k, title):
     label_regions(ax, res, k)
 
 
+def draw_phi_mean(ax, res, k, title):
+    """The paper's panel (a): phi_mean on 0..2 pi (cyclic: 0 and 2 pi, both region I, share a colour), the
+    paper's regions written in. Diverged cells grey and hatched, never a colour of the phase scale."""
+    pm = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["phi_mean"][k]), res["phi_mean"][k])
+    ax.set_facecolor("0.6")
+    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, pm, cmap="twilight", vmin=0, vmax=2 * np.pi,
+                       shading="nearest")
+    _hatch_diverged(ax, res, k)
+    cb = ax.figure.colorbar(im, ax=ax, ticks=[0, np.pi / 2, np.pi, 3 * np.pi / 2, 2 * np.pi])
+    cb.ax.set_yticklabels(["0", "π/2", "π", "3π/2", "2π"])
+    cb.set_label("φ_mean, plain mean of φ mod 2π (rad)")
+    _axes(ax, title + " (grey, hatched: diverged)")
+    if "region" in res:
+        label_regions(ax, res, k, key="region", skip=("diverged",))
+
+
+def draw_locking(ax, res, k, title):
+    """phi_R, the circular resultant length of phi over the window: 1 locked, small where phi swings widely
+    or slips. The white contour is the mode rule's locking threshold 0.8."""
+    R = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["phi_R"][k]), res["phi_R"][k])
+    ax.set_facecolor("0.6")
+    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, R, cmap="magma", vmin=0, vmax=1, shading="nearest")
+    if R.count() and R.min() < 0.8 < R.max():
+        ax.contour(res["sigma"], res["omega"] / np.pi, R.filled(1.0), levels=[0.8], colors="w", linewidths=0.6)
+    _hatch_diverged(ax, res, k)
+    ax.figure.colorbar(im, ax=ax).set_label("φ_R, resultant length of φ (1: locked)")
+    _axes(ax, title + " (grey, hatched: diverged)")
+
+
 def draw_amplitude(ax, res, k, title):
     amp = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["amplitude"][k]), res["amplitude"][k])
     top = float(amp.max()) if amp.count() else 0.0
@@ -121,6 +166,8 @@ def draw_amplitude(ax, res, k, title):
     ax.set_facecolor("0.6")
     _hatch_diverged(ax, res, k)
     _axes(ax, title + " (grey, hatched: diverged)")
+    if "amp_region" in res:
+        label_regions(ax, res, k, key="amp_region", skip=("diverged", "none"))
 
 
 # the house style (mpajax/_style.py): one colour per label in every figure
@@ -163,10 +210,11 @@ def main(argv=None):
 
     args = parse(argv, "results/fig6")
     res = run_sweep([np.pi / 2], args, "fig6")
-    fig, axs = plt.subplots(1, 3, figsize=(17, 4.5), constrained_layout=True)
-    draw_phi_bar(axs[0], res, 0, f"(a) φ̄, φ0 = π/2 ({args.n}×{args.n})")
-    draw_amplitude(axs[1], res, 0, "(b) amplitude, φ0 = π/2")
-    draw_motion(axs[2], res, 0, "(c) motion of φ, φ0 = π/2")
+    fig, axs = plt.subplots(2, 2, figsize=(12.5, 9), constrained_layout=True)
+    draw_phi_mean(axs[0, 0], res, 0, f"(a) average phase difference φ_mean, φ0 = π/2 ({args.n}×{args.n})")
+    draw_amplitude(axs[0, 1], res, 0, "(b) amplitude (mean of θ peaks), φ0 = π/2")
+    draw_locking(axs[1, 0], res, 0, "(c) locking φ_R, φ0 = π/2")
+    draw_motion(axs[1, 1], res, 0, "(d) motion of φ, φ0 = π/2")
     fig.savefig(args.out_dir / "fig6.png", dpi=130)
     print(f"wrote {args.out_dir}/fig6.npz and fig6.png\n{summarize(res, 0)}", file=sys.stderr)
 

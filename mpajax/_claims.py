@@ -12,10 +12,10 @@ import numpy as np
 from ._dynamics import signals, vector_field
 from ._metrics import window_metrics
 
-__all__ = ["run_features", "claim_checks", "THRESHOLDS"]
+__all__ = ["run_features", "claim_checks", "claim_conditions", "THRESHOLDS", "MEASURES"]
 
 THRESHOLDS = {
-    "anti_phase": np.pi / 4,  # |phi_bar - pi| below this: "near pi"
+    "anti_phase": np.pi / 4,  # |phi_mean - pi| (paper's measure) or |phi_bar - pi| (circular) below this: "near pi"
     "locked_R": 0.8,  # phase difference locked (resultant length)
     "periodic_rel": 0.05,  # best self-recurrence error, relative to the signal's spread
     "steady_speed_cv": 0.5,  # C3 at -0.075: std/|mean| of each oscillator speed
@@ -73,11 +73,20 @@ def run_features(t, y, params, window=(70.0, 80.0)) -> dict:
     }
 
 
-def claim_conditions(f5: dict, f7: dict, f9: dict, A: float) -> dict[str, dict[str, bool]]:
+MEASURES = ("paper", "circular")
+
+
+def claim_conditions(f5: dict, f7: dict, f9: dict, A: float, measure: str = "paper") -> dict[str, dict[str, bool]]:
     """Each of C1-C4 as named conditions on the features of the fig5, fig7 and fig9 runs.
 
     A claim holds when all its conditions do; the names of those that fail are the reason it does not.
+    ``measure``: "paper" reads "near pi" through the paper's average phase difference phi_mean (its plain
+    mean of phi mod 2 pi; docs/model.md), "circular" through the circular mean phi_bar and requires the
+    phase locked (phi_R > 0.8), as the project did before it read the paper's measure. C3 and C4 do not
+    depend on the measure.
     """
+    if measure not in MEASURES:
+        raise ValueError(f"measure {measure!r}: must be one of {', '.join(MEASURES)}")
     T = THRESHOLDS
     runs = {"fig5": f5, "fig7": f7, "fig9": f9}
 
@@ -88,9 +97,11 @@ def claim_conditions(f5: dict, f7: dict, f9: dict, A: float) -> dict[str, dict[s
         return {text: bool(test()) for text, test in conds}
 
     def anti(f):
+        periodic = ("periodic (recurrence < 5 %)", lambda: f["recurrence"] < T["periodic_rel"])
+        if measure == "paper":
+            return [("phi_mean within pi/4 of pi", lambda: abs(f["phi_mean"] - np.pi) < T["anti_phase"]), periodic]
         return [("phi_bar within pi/4 of pi", lambda: abs(f["phi_bar"] - np.pi) < T["anti_phase"]),
-                (f"phi locked (phi_R > {T['locked_R']})", lambda: f["phi_R"] > T["locked_R"]),
-                ("periodic (recurrence < 5 %)", lambda: f["recurrence"] < T["periodic_rel"])]
+                (f"phi locked (phi_R > {T['locked_R']})", lambda: f["phi_R"] > T["locked_R"]), periodic]
 
     return {
         "C1": check(["fig5"], anti(f5)),
@@ -108,6 +119,6 @@ def claim_conditions(f5: dict, f7: dict, f9: dict, A: float) -> dict[str, dict[s
     }
 
 
-def claim_checks(f5: dict, f7: dict, f9: dict, A: float) -> dict:
-    """Booleans for C1-C4 from the features of the fig5, fig7 and fig9 runs."""
-    return {k: all(v.values()) for k, v in claim_conditions(f5, f7, f9, A).items()}
+def claim_checks(f5: dict, f7: dict, f9: dict, A: float, measure: str = "paper") -> dict:
+    """Booleans for C1-C4 from the features of the fig5, fig7 and fig9 runs (``measure``: see claim_conditions)."""
+    return {k: all(v.values()) for k, v in claim_conditions(f5, f7, f9, A, measure).items()}

@@ -1,6 +1,7 @@
 """The claim measurements behave on signals whose answer is known."""
 
 import numpy as np
+import pytest
 
 import mpajax as mp
 from mpajax._claims import _recurrence, claim_checks, claim_conditions, run_features
@@ -27,13 +28,19 @@ def test_stopped_run_satisfies_c4_measurements():
 
 
 def test_calibrated_defaults_reproduce_documented_claims():
-    """docs/model.md reports C1, C3, C4 hold and C2 does not with the defaults (linear model)."""
+    """docs/model.md: with the defaults (linear model) C1-C4 hold under the paper's measure (phi_mean); under
+    the circular one C2 does not, because fig7's phase swings widely (phi_R ~ 0.2) while its plain mean is ~pi."""
     feats = {}
     for name in ("fig5", "fig7", "fig9"):
         p, _ = mp.preset(name)
         sol = mp.simulate(p, 80.0)
         feats[name] = run_features(sol.t, sol.y, p)
-    got = claim_checks(feats["fig5"], feats["fig7"], feats["fig9"], float(mp.Params().controller.A))
+    A = float(mp.Params().controller.A)
+    assert claim_checks(feats["fig5"], feats["fig7"], feats["fig9"], A) == {"C1": True, "C2": True, "C3": True,
+                                                                           "C4": True}
+    got = claim_checks(feats["fig5"], feats["fig7"], feats["fig9"], A, measure="circular")
     assert got == {"C1": True, "C2": False, "C3": True, "C4": True}
-    conds = claim_conditions(feats["fig5"], feats["fig7"], feats["fig9"], float(mp.Params().controller.A))
+    conds = claim_conditions(feats["fig5"], feats["fig7"], feats["fig9"], A, measure="circular")
     assert not conds["C2"]["phi locked (phi_R > 0.8)"] and conds["C2"]["amplitude larger than C1's"]
+    with pytest.raises(ValueError, match="measure 'plain'"):
+        claim_conditions(feats["fig5"], feats["fig7"], feats["fig9"], A, measure="plain")

@@ -27,10 +27,12 @@ def test_report_lists_every_claim_with_a_measurement(quick_out):
     for cid in CLAIMS:
         row = next(line for line in text.splitlines() if line.startswith(f"| {cid} |"))
         cells = [c.strip() for c in row.strip("|").split("|")]
-        assert len(cells) == 5 and re.search(r"\d", cells[2]), row  # a measured value with numbers
-        assert cells[3] in ("yes", "**no**")
-        if cells[3] == "**no**":
-            assert cells[4], f"{cid}: a claim that does not hold needs a reason"
+        # claim, paper, then measured + holds under the paper's measure and under the circular one, why not
+        assert len(cells) == 7 and re.search(r"\d", cells[2]), row  # a measured value with numbers
+        assert re.search(r"\d", cells[4]) or cells[4] == "as the paper", row
+        assert cells[3] in ("yes", "**no**") and cells[5] in ("yes", "**no**")
+        if "**no**" in (cells[3], cells[5]):
+            assert cells[6], f"{cid}: a claim that does not hold needs a reason"
     beyond = text.split("## Beyond the paper", 1)[1]
     assert re.search(r"\| floquet \| -0\.07\d+ \|", beyond) and re.search(r"\| onset \| 0\.00\d+ \|", beyond)
     assert re.search(r"Largest Lyapunov exponent.*max -?\d", beyond)
