@@ -233,6 +233,17 @@ def _motion_of_irregular(res: dict, k: int = 0) -> str:
     return "; motion of the irregular cells: " + ", ".join(f"{n} {c}" for n, c in counts.items())
 
 
+def _with_regions(res: dict) -> dict:
+    """The result with the paper's region labels, derived from its metrics when it has none (e.g. a result
+    assembled from ``sweep_cells``, as experiments/calibrate_maps.py does)."""
+    if "region" in res:
+        return res
+    from ._modes import AMP_REGION_NAMES, REGION_NAMES, classify_amp_region, classify_region
+
+    return dict(res, region=classify_region(res), amp_region=classify_amp_region(res, res["omega"], res["sigma"]),
+                region_names=np.array(REGION_NAMES), amp_region_names=np.array(AMP_REGION_NAMES))
+
+
 def _labels(res: dict, measure: str) -> tuple[str, list[str]]:
     """The label array a map claim reads: the paper's regions (phi_mean) or the mode rule (phi_bar, phi_R)."""
     key = "region" if measure == "paper" else "mode"
@@ -249,17 +260,21 @@ def _between_iii(label: np.ndarray, names: list[str], motion: np.ndarray | None,
     """What lies between IIIa and IIIb on the omega rows holding both (where the paper puts its chaotic band)."""
     a, b = names.index("IIIa"), names.index("IIIb")
     between = np.zeros(label.shape, bool)
+    rows = touching = 0
     for i in range(label.shape[0]):
         ja, jb = np.flatnonzero(label[i] == a), np.flatnonzero(label[i] == b)
         if ja.size and jb.size:  # the cells between the nearest IIIa and IIIb cells of the row
+            rows += 1
             d = np.abs(ja[:, None] - jb[None, :])
             x, y = np.unravel_index(np.argmin(d), d.shape)
             lo, hi = sorted((ja[x], jb[y]))
             between[i, lo + 1:hi] = True
-    if not between.any():
+            touching += int(hi - lo == 1)
+    if not rows:
         return "; no omega row holds both IIIa and IIIb"
-    txt = f"; between IIIa and IIIb on rows holding both: {int(between.sum())} cells"
-    if motion is not None:
+    txt = (f"; {rows} omega rows hold both IIIa and IIIb, on {touching} of them the two touch; between them on "
+           f"the others: {int(between.sum())} cells")
+    if motion is not None and between.any():
         txt += " (motion " + ", ".join(f"{n} {int((motion[between] == c).sum())}" for c, n in enumerate(mnames)
                                        if (motion[between] == c).any()) + ")"
     return txt
@@ -272,6 +287,7 @@ def sweep_claims(fig6: dict, fig10: dict, measure: str = "paper") -> dict:
     regions"); "circular": through phi_bar / phi_R and the mode rule, as before the paper's measure was read."""
     if measure not in ("paper", "circular"):
         raise ValueError(f"measure {measure!r}: must be paper or circular")
+    fig6, fig10 = _with_regions(fig6), _with_regions(fig10)
     key, names = _labels(fig6, measure)
     phase = "phi_mean" if measure == "paper" else "phi_bar"
     out = {}
