@@ -89,7 +89,7 @@ def band_grid(omega, sigma, phi0=math.pi / 2, params=None, eps=EPS):
                "d_window": jnp.maximum(jnp.abs(m[1][0] - m[0][0]), jnp.abs(m[2][0] - m[0][0])),
                "d_window_raw": jnp.maximum(jnp.abs(m[1][1] - m[0][1]), jnp.abs(m[2][1] - m[0][1])),
                "d_init": jnp.abs(mp_[0] - m[0][0]), "d_init_raw": jnp.abs(mp_[1] - m[0][1]),
-               "d_init_circ": jnp.abs(jnp.angle(jnp.exp(1j * (pbp - pb)))), "phi_R": R, "phi_bar": pb}
+               "d_init_circ": jnp.abs(jnp.arctan2(jnp.sin(pbp - pb), jnp.cos(pbp - pb))), "phi_R": R, "phi_bar": pb}
         out = {k: jnp.where(bad | badp, jnp.nan, v) for k, v in out.items()}
         return out | {"diverged": (bad | badp).astype(jnp.float64)}
 
