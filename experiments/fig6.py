@@ -30,6 +30,9 @@ def parse(argv, default_out: str):
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default 1)")
     ap.add_argument("--jobs", type=int, default=1, help="local processes sharing the chunk store (2 cores: "
                     "--jobs 2 measured 1.41x; benchmarks/parallel.py)")
+    ap.add_argument("--method", choices=["adaptive", "rk4"], default="adaptive",
+                    help="adaptive: the solve of simulate (the reference); rk4: the fixed-step map path "
+                    "(mpajax sweep --method rk4; docs/sweep.md)")
     args = ap.parse_args(argv)
     if args.n < 2:
         ap.error("--n must be >= 2")
@@ -46,7 +49,7 @@ def run_sweep(phi0, args, name):
     sigma = np.linspace(-0.2, 0.2, args.n)
     args.out_dir.mkdir(parents=True, exist_ok=True)
     return _sweep.sweep(omega, sigma, phi0, out=args.out_dir / f"{name}.npz", t_final=args.t_final, progress=True,
-                        jobs=args.jobs)
+                        jobs=args.jobs, **({"method": args.method} if args.method != "adaptive" else {}))
 
 
 def label_regions(ax, res, k, min_frac=0.02, key="mode", skip=()):
@@ -90,6 +93,26 @@ def summarize(res, k, rows=(0.2, 0.5, 1.0, 1.5)) -> str:
                 "diverged", "none") else ""
             parts.append(f"{n} {int(sel.sum())}{med}")
         lines.append("  amplitude regions " + ", ".join(parts))
+        # the paper's correspondences (Sec. 3.2): ii matches region I, iii matches region II
+        up = res["omega"][:, None] > 0
+        for a, r in (("ii", "I"), ("iii", "II")):
+            sa = (res["amp_region"][k] == an.index(a)) & up
+            sr = (res["region"][k] == rn.index(r)) & up
+            if sa.any() or sr.any():
+                share = 100 * (sa & sr).sum() / max((sa | sr).sum(), 1)
+                lines.append(f"  omega > 0: {a} {int(sa.sum())} cells, region {r} {int(sr.sum())}, both "
+                             f"{int((sa & sr).sum())} ({share:.0f} % of either)")
+        for w in rows:
+            i = int(np.argmin(np.abs(res["omega"] / np.pi - w)))
+            segs, j0 = [], len(res["sigma"]) - 1
+            lab = res["region"][k]
+            for j in range(len(res["sigma"]) - 1, -1, -1):
+                if j == 0 or lab[i, j - 1] != lab[i, j]:
+                    a = res["amplitude"][k, i, j:j0 + 1]
+                    amp = f"{np.nanmedian(a):.2f}" if np.isfinite(a).any() else "-"
+                    segs.append(f"{rn[lab[i, j]]} [{res['sigma'][j0]:+.3f}..{res['sigma'][j]:+.3f}] amp {amp}")
+                    j0 = j - 1
+            lines.append(f"  regions, omega = {res['omega'][i] / np.pi:.2f} pi, sigma decreasing: " + "; ".join(segs))
     near0 = (np.abs(np.angle(np.exp(1j * res["phi_bar"][k]))) < np.pi / 4) & ~res["diverged"][k]
     lines.append(f"  phi_bar within pi/4 of 0 (not diverged): {int(near0.sum())} cells "
                  f"({100 * near0.mean():.1f} %); mode I {int((mode == names.index('I')).sum())}")

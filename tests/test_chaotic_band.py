@@ -1,9 +1,10 @@
 """The mechanism behind the paper's speckled "chaotic" band (docs/lyapunov.md, "The chaotic band"), on two cells.
 
 A phase pinned at 0 (fig9: the oscillators stopped, phi = 0 to the solver's noise) has samples at 0 and just
-under 2 pi: the raw plain mean of phi mod 2 pi is noise, and moves by O(1) rad when the window moves by 1 s or
-the initial state by 1e-9 rad, with no chaos (the cell sits at a stable equilibrium). The pin rule of phi_mean
-reads it 0 under both changes. A periodic cell (fig5) moves under neither."""
+under 2 pi: the raw plain mean of phi mod 2 pi reads the share of samples below 0, near pi, not the phase.
+Measured here: that reading is a bias, not a sensitivity (it moves by < 0.1 rad when the window moves by 1 s
+or the initial state by 1e-9 rad), and the pin rule of phi_mean reads 0 under both changes. A periodic cell
+(fig5) moves under neither."""
 
 import importlib.util
 from pathlib import Path
@@ -22,12 +23,13 @@ def band():
     return {k: np.asarray(getattr(r, k))[0] for k in mod.FIELDS}
 
 
-def test_pinned_cell_raw_mean_is_noise_pin_rule_is_not(band):
+def test_pinned_cell_raw_mean_is_biased_pin_rule_is_not(band):
     j = 1  # fig9
     assert band["phi_R"][j] > 0.999 and band["phi_mean"][j] == 0.0
     assert band["d_init"][j] == 0.0 and band["d_window"][j] == 0.0
-    assert max(band["d_init_raw"][j], band["d_window_raw"][j]) > 0.3  # the raw plain mean jumps
-    assert band["d_init_circ"][j] < 1e-6  # the circular mean does not
+    assert 0.5 < band["phi_mean_raw"][j] < 2 * np.pi - 0.5  # the raw plain mean is far from the phase (0)
+    assert max(band["d_init_raw"][j], band["d_window_raw"][j]) < 0.1  # ... and stays there: a bias, not noise
+    assert band["d_init_circ"][j] < 1e-6
 
 
 def test_periodic_cell_moves_under_neither(band):
