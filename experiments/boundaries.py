@@ -110,9 +110,9 @@ def plot(res, rows: dict, path: Path):
     ax = fig.add_subplot(gs[0, :])
     S = res["sigma"]
     per = res["kind"] == 1
-    ax.plot(S[per], res["rate"][per], ".-", ms=3, lw=0.8, color=sty.STABILITY_COLORS["unstable orbit"],
-            label="periodic orbit: max log|μ| / T")
-    ax.plot(S[~per], res["rate"][~per], ".-", ms=3, lw=0.8, color=sty.STABILITY_COLORS["stable equilibrium"],
+    # the sign of the rate says stable / unstable here, so the colour says only the kind of solution
+    ax.plot(S[per], res["rate"][per], ".-", ms=3, lw=0.8, color="0.2", label="periodic orbit: max log|μ| / T")
+    ax.plot(S[~per], res["rate"][~per], ".-", ms=3, lw=0.8, color="#2166ac",
             label="equilibrium (Eq. 9): max Re(transverse eig)")
     ax.axhline(0, color="k", lw=0.6)
     ax.set_yscale("symlog", linthresh=1e-3)
