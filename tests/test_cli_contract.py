@@ -12,6 +12,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from mpajax.cli import main
@@ -25,6 +26,8 @@ class HeavyWorkReached(AssertionError):
 def tripwires(monkeypatch):
     """Fail loudly if a case gets as far as real work."""
     import mpajax._identify as ident
+    import mpajax._plot as plot
+    import mpajax._plotcmd as plotcmd
     import mpajax._reproduce as rep
     import mpajax._simulate as sim
     import mpajax._stability as stab
@@ -39,6 +42,7 @@ def tripwires(monkeypatch):
 
     for mod, name in ((sim, "simulate"), (sw, "sweep"), (sw, "sweep_cells"), (stab, "stability_summary"),
                       (ident, "fit_static"), (rep, "reproduce"), (bridge, "open_port"),
+                      (plot, "plot_timeseries"), (plotcmd, "plot_sweep"),
                       (virtual, "open_pty")):
         if hasattr(mod, name):
             monkeypatch.setattr(mod, name, trip(f"{mod.__name__}.{name}"))
@@ -83,6 +87,9 @@ def files(tmp_path, monkeypatch):
     log("badparams.csv", {"params": {"omgea": 1.0}})
     log("nanfirst.csv", {"params": good}, first={"theta": float("nan")})
     (tmp_path / "binary.csv").write_bytes(bytes(range(256)) * 4)
+    t = np.linspace(0.0, 1.0, 11)
+    np.savez(tmp_path / "sim.npz", **{k: t for k in ("t", "theta", "theta_dot", "phi1", "phi2", "p1", "p2")})
+    np.savez(tmp_path / "bare.npz", x=t)
     return tmp_path
 
 
@@ -201,6 +208,15 @@ CASES = {
     "repro-gallery": (["reproduce", "--quick", "--gallery", "existing"], "--gallery existing: exists and is not a"),
     "repro-out": (["reproduce", "--quick", "--out", "existing"], "--out existing: exists and is not a folder"),
     "repro-out-place": (["reproduce", "--quick", "--out", "/proc/nope/r"], "--out /proc/nope/r"),
+    # plot
+    "plot-missing": (["plot", "nope.npz", "--out", "x.png"], "no such file"),
+    "plot-not-npz": (["plot", "existing", "--out", "x.png"], "not a readable .npz"),
+    "plot-dir": (["plot", "adir", "--out", "x.png"], "adir"),
+    "plot-kind": (["plot", "bare.npz", "--out", "x.png"], "not a sweep or simulate file"),
+    "plot-format": (["plot", "sim.npz", "--out", "x.xyz"], "figure format"),
+    "plot-place": (["plot", "sim.npz", "--out", "/proc/nope/x.png"], "--out /proc/nope/x.png"),
+    "plot-var": (["plot", "sim.npz", "--var", "amplitude", "--out", "x.png"], "apply to sweep files"),
+    "plot-no-out": (["plot", "sim.npz"], "--out"),
     # the command itself
     "no-command": ([], "command"),
     "bad-command": (["simulat"], "invalid choice"),
@@ -226,7 +242,7 @@ def test_every_subcommand_is_covered():
 
     sub = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
     prefixes = {"simulate": "sim", "sweep": "sweep", "stability": "stab", "identify": "id", "virtual-rig": "vr",
-                "rig": "rig", "replay": "replay", "reproduce": "repro"}
+                "rig": "rig", "replay": "replay", "reproduce": "repro", "plot": "plot"}
     covered = {argv[0] for argv, _ in CASES.values() if argv}
     missing = set(sub.choices) - covered
     assert not missing, f"subcommands without bad-input cases: {missing} (add cases to CASES)"

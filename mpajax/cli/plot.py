@@ -17,7 +17,8 @@ def add_commands(sub) -> None:
                    "mode, motion); any per-cell array of the file")
     p.add_argument("--phi0", type=number, default=None, help="draw only this phi0 layer, rad (pi expressions "
                    "allowed, e.g. pi/2; default: every layer)")
-    p.add_argument("--out", type=Path, required=True, help="output figure (.png, or .pdf, .svg, ...)")
+    p.add_argument("--out", type=Path, required=True, help="output figure, in any format matplotlib "
+                   "writes (.png, .pdf, .svg, ...) (required)")
     p.set_defaults(run=_run)
 
 
