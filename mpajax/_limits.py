@@ -9,8 +9,8 @@ allocating tens of GiB, or take days, not to predict its exact cost.
   17 metrics gathered from the store, and the reshaped and derived arrays of the result. A trajectory
   holds its samples: ``TRAJECTORY_BYTES_PER_SAMPLE`` (saved states, the signals, the copies written out).
   The limit is the memory the system reports available (``MemAvailable``), overridden by ``--max-memory``.
-- Time (CPU only): ``CPU_CELLS_PER_S`` 80 s cells per second per device or job (measured on one loaded
-  core, docs/sweep.md), scaled by the duration; refused above ``--max-hours`` (default 12 h). On an
+- Time (CPU only): ``CPU_CELLS_PER_S`` 80 s cells per second per device or job and method (measured on one
+  loaded core), scaled by the duration; refused above ``--max-hours`` (default 12 h). On an
   accelerator the rate depends on the card, so only memory is checked there.
 """
 
@@ -24,7 +24,9 @@ __all__ = ["LimitError", "available_memory", "check_sweep", "check_trajectory", 
 
 SWEEP_BYTES_PER_CELL = 400
 TRAJECTORY_BYTES_PER_SAMPLE = 8 * 40
-CPU_CELLS_PER_S = 110.0  # 80 s cells per second on one CPU device (docs/sweep.md, "Cost")
+# 80 s cells per second on one CPU device: adaptive from docs/sweep.md, "Cost"; rk4 (the fixed-step path at its
+# default step) measured 11.5x the adaptive rate in the same run (128 cells, lanes 32, the loaded 2-core machine).
+CPU_CELLS_PER_S = {"adaptive": 110.0, "rk4": 1200.0}
 DEFAULT_MAX_HOURS = 12.0
 
 
@@ -63,7 +65,7 @@ def _memory(need: float, what: str, max_memory_gb: float | None, flag: str) -> N
                          f"coarser grid or shorter run, or {flag} GB to allow it")
 
 
-def check_sweep(n_cells: int, t_final: float, *, platform: str = "cpu", workers: int = 1,
+def check_sweep(n_cells: int, t_final: float, *, platform: str = "cpu", workers: int = 1, method: str = "adaptive",
                 max_memory_gb: float | None = None, max_hours: float | None = None) -> dict:
     """Refuse a sweep of ``n_cells`` cells of ``t_final`` s that would not fit in memory, or (on the CPU,
     ``workers`` devices or jobs) would take longer than ``max_hours`` (default 12 h). Returns the estimates
@@ -72,12 +74,13 @@ def check_sweep(n_cells: int, t_final: float, *, platform: str = "cpu", workers:
     _memory(need, f"a sweep of {n_cells:,} cells", max_memory_gb, "--max-memory")
     seconds = None
     if platform == "cpu":
-        rate = CPU_CELLS_PER_S * max(1, workers) * 80.0 / max(float(t_final), 1e-9)
+        rate = CPU_CELLS_PER_S.get(method, CPU_CELLS_PER_S["adaptive"]) * max(1, workers) * 80.0 / max(
+            float(t_final), 1e-9)
         seconds = n_cells / rate
         hours = DEFAULT_MAX_HOURS if max_hours is None else max_hours
         if seconds > hours * 3600:
             raise LimitError(f"a sweep of {n_cells:,} cells of {t_final:g} s would take about {_hours(seconds)} "
-                             f"at ~{rate:.3g} cells/s ({max(1, workers)} CPU device(s) or jobs), more than "
+                             f"at ~{rate:.3g} cells/s ({method}, {max(1, workers)} CPU device(s) or jobs), more than "
                              f"--max-hours {hours:g}: use a coarser grid, --jobs N, or --max-hours H to allow it")
     return {"bytes": need, "seconds": seconds}
 

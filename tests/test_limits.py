@@ -22,6 +22,7 @@ def test_sweep_too_long_names_estimate_and_flag():
     with pytest.raises(LimitError, match=r"would take about \d+(\.\d+)? h .*--max-hours 12"):
         check_sweep(4000 * 4000, 80.0, max_memory_gb=100.0)
     check_sweep(4000 * 4000, 80.0, max_memory_gb=100.0, max_hours=100.0, workers=2)  # overridden
+    check_sweep(4000 * 4000, 80.0, max_memory_gb=100.0, method="rk4", workers=2)  # the faster method fits
     check_sweep(4000 * 4000, 80.0, max_memory_gb=100.0, platform="gpu")  # no rate known off the CPU
     with pytest.raises(LimitError, match="--jobs N"):  # a longer duration costs more per cell
         check_sweep(400 * 400, 8000.0, max_memory_gb=100.0)

@@ -159,8 +159,8 @@ def _preflight(args, grid):
     n_cells = grid["omega"][2] * grid["sigma"][2] * len(grid["phi0"])
     platform = "cpu" if args.coordinator is None and _cpu_only() else "accelerator"
     workers = args.jobs or args.devices or 1
-    check_sweep(n_cells, args.t_final, platform=platform, workers=workers, max_memory_gb=args.max_memory,
-                max_hours=args.max_hours)
+    check_sweep(n_cells, args.t_final, platform=platform, workers=workers, method=getattr(args, "method", "adaptive"),
+                max_memory_gb=args.max_memory, max_hours=args.max_hours)
 
 
 def _cpu_only() -> bool:
