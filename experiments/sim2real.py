@@ -7,7 +7,7 @@ The real rig: the virtual rig (``mpajax.rig.virtual``: the plant of Eqs. 1-5 in 
 regulator lag at 1 kHz, the firmware, sensors quantised with noise) under the bridge's control loop, run with
 ``REAL``: the conservation-law tension model (Eq. 14) with a braid angle of 31.5 deg (default 28.5),
 C1 = 0.39 MPa (0.30) and gamma = -80 N s/m (-150). By default it is stepped in this process with a 2 ms
-command latency (``mpajax._sim2real.virtual_log``: deterministic, independent of the machine's load); with
+command latency (``mpajax.identify.virtual_log``: deterministic, independent of the machine's load); with
 ``--pty`` it runs as ``mpajax virtual-rig`` + ``mpajax rig`` over a pseudo-terminal at 5x speed
 (``mpajax._reproduce.rig_log``), where a loaded machine delays commands and can trip the firmware's 200 ms
 watchdog (vented stretches are left out of the scores).
@@ -62,7 +62,7 @@ def compute(out_dir: Path | str = "results/sim2real", *, preset: str = "fig5", d
     from mpajax._params import Params
     from mpajax._presets import preset as named
     from mpajax._reproduce import rig_log
-    from mpajax._sim2real import identify_split, sim_to_real, virtual_log, with_log_controller
+    from mpajax.identify import identify_split, sim_to_real, virtual_log, with_log_controller
     from mpajax.rig.runlog import load_log
 
     t0 = time.time()
@@ -110,7 +110,7 @@ def notes(res: dict) -> list[str]:
 
 
 def plot(res: dict, path: Path | str) -> None:
-    from mpajax._sim2real import plot_sim_to_real
+    from mpajax.identify import plot_sim_to_real
 
     c = res["controller"]
     plot_sim_to_real(res, path, title=(
@@ -121,7 +121,7 @@ def plot(res: dict, path: Path | str) -> None:
 
 def write(res: dict, out_dir: Path | str) -> list[Path]:
     from mpajax._io import atomic_path
-    from mpajax._sim2real import report_markdown, to_json
+    from mpajax.identify import report_markdown, to_json
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -32,7 +32,7 @@ _EXPORTS = {
     "_pendulum": ("angular_acceleration", "contraction_velocities", "moment_arms", "mpa_lengths"),
     "_periodic": ("Orbit", "continue_orbit", "find_orbit", "orbit_guess"),
     "_presets": ("PRESETS", "preset"),
-    "_sim2real": ("sim_to_real",),
+    "identify": ("sim_to_real",),
     "_simulate": ("DIVERGENCE_CAUSES", "Solution", "simulate"),
     "_stability": ("Stability", "stability", "stability_grid", "stability_summary"),
     "_sweep": ("SweepJobError", "grid_cells", "sweep", "sweep_cells"),
@@ -106,7 +106,6 @@ if TYPE_CHECKING:
     from ._periodic import orbit_guess as orbit_guess
     from ._presets import PRESETS as PRESETS
     from ._presets import preset as preset
-    from ._sim2real import sim_to_real as sim_to_real
     from ._simulate import DIVERGENCE_CAUSES as DIVERGENCE_CAUSES
     from ._simulate import Solution as Solution
     from ._simulate import simulate as simulate
@@ -126,3 +125,4 @@ if TYPE_CHECKING:
     from ._tension import linear_tension as linear_tension
     from ._tension import strain_energy_density as strain_energy_density
     from ._tension import tension as tension
+    from .identify import sim_to_real as sim_to_real

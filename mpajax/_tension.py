@@ -16,12 +16,15 @@ work on JAX or NumPy inputs (the namespace follows the arguments).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
 
-from ._params import MPA
 from ._xp import Array, namespace
+
+if TYPE_CHECKING:  # annotations only: _params imports this module for S1..S4
+    from ._params import MPA
 
 __all__ = ["G1", "G2", "strain_energy_density", "conservation_tension", "linear_coefficients",
            "linear_tension", "tension", "elastic_energy"]

@@ -25,13 +25,13 @@ class HeavyWorkReached(AssertionError):
 @pytest.fixture
 def tripwires(monkeypatch):
     """Fail loudly if a case gets as far as real work."""
-    import mpajax._identify as ident
     import mpajax._plot as plot
     import mpajax._plotcmd as plotcmd
     import mpajax._reproduce as rep
     import mpajax._simulate as sim
     import mpajax._stability as stab
     import mpajax._sweep as sw
+    import mpajax.identify as ident
     import mpajax.rig.bridge as bridge
     import mpajax.rig.virtual as virtual
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import mpajax as mp
-from mpajax._identify import IdentificationError, fit_conservation, fit_dynamic, fit_linear, fit_static, replay_plant
 from mpajax._reproduce import rig_log
 from mpajax.cli import main
+from mpajax.identify import IdentificationError, fit_conservation, fit_dynamic, fit_linear, fit_static, replay_plant
 
 TRUE = mp.MPA()
 S_TRUE = dict(zip(("S1", "S2", "S3", "S4"), (float(s) for s in mp.linear_coefficients(TRUE)), strict=True))

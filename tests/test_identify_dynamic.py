@@ -21,9 +21,8 @@ import numpy as np
 import pytest
 
 import mpajax as mp
-from mpajax._identify import fit_static_dynamic
-from mpajax._sim2real import virtual_log, with_log_controller
 from mpajax.cli import main
+from mpajax.identify import fit_static_dynamic, virtual_log, with_log_controller
 
 SEEDS = (1, 2, 3)
 N_FIT = 301  # samples fitted: 3 s at 100 Hz

@@ -36,3 +36,62 @@ def test_version_flag_matches_the_installed_metadata():
                          timeout=60)
     assert out.returncode == 0
     assert out.stdout.strip() == f"mpajax {metadata.version('mpajax')}" == f"mpajax {mpajax.__version__}"
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """module -> the package modules it imports, function-local imports included (``if TYPE_CHECKING:``
+    blocks run never and are left out; so is the implicit import of a parent package)."""
+    import ast
+    from pathlib import Path
+
+    import mpajax
+
+    root = Path(mpajax.__file__).parent
+    mods = {}
+    for f in root.rglob("*.py"):
+        parts = ("mpajax",) + f.relative_to(root).with_suffix("").parts
+        mods[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = (f, parts[-1] == "__init__")
+    graph = {}
+    for name, (f, is_pkg) in mods.items():
+        package = name if is_pkg else name.rpartition(".")[0]
+        tree = ast.parse(f.read_text())
+        skip = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If)
+                and getattr(node.test, "id", getattr(node.test, "attr", None)) == "TYPE_CHECKING"
+                for n in ast.walk(node)}
+        out = set()
+        for node in ast.walk(tree):
+            if id(node) in skip:
+                continue
+            if isinstance(node, ast.Import):
+                out |= {a.name for a in node.names if a.name in mods}
+            elif isinstance(node, ast.ImportFrom):
+                base = package.split(".")[: len(package.split(".")) - node.level + 1] if node.level else []
+                target = ".".join(base + ([node.module] if node.module else []))
+                for a in node.names:  # `from pkg import mod` imports the module pkg.mod
+                    sub = f"{target}.{a.name}"
+                    out.add(sub if sub in mods else target)
+        graph[name] = {m for m in out if m in mods and m != name}
+    return graph
+
+
+def test_the_package_has_no_import_cycle():
+    graph = _import_graph()
+    assert {"mpajax._simulate", "mpajax.cli.main", "mpajax.identify.dynamic"} <= set(graph)
+    assert "mpajax.identify.logdata" in graph["mpajax.identify.dynamic"]  # the walk sees imports
+    state, stack, cycles = {}, [], []
+
+    def visit(m):
+        state[m] = "open"
+        stack.append(m)
+        for n in sorted(graph[m]):
+            if state.get(n) == "open":
+                cycles.append(stack[stack.index(n):] + [n])
+            elif n not in state:
+                visit(n)
+        stack.pop()
+        state[m] = "done"
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m)
+    assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)

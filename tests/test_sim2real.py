@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 import mpajax as mp
-from mpajax._sim2real import (
+from mpajax.cli import main
+from mpajax.identify import (
     Sim2RealError,
     delayed,
     estimate_lag,
@@ -22,7 +23,6 @@ from mpajax._sim2real import (
     virtual_log,
     with_log_controller,
 )
-from mpajax.cli import main
 from mpajax.rig.protocol import FLAG_VENTED
 
 REAL = mp.Params().replace(tension_model="conservation", braid_angle=math.radians(31.5), C1=0.39e6, gamma=-80.0)

@@ -58,12 +58,20 @@ def add_commands(sub) -> None:
 def _run(args) -> int:
     import numpy as np
 
-    from .._identify import IdentificationError, fit_static, identified_params, samples_from_log
     from .._io import Outputs, dumps
     from .._limits import check_duration
     from .._paramfile import params_of_log
     from .._params import Params
-    from .._sim2real import Sim2RealError, check_split, identify_split, with_log_controller
+    from ..identify import (
+        IdentificationError,
+        Sim2RealError,
+        check_split,
+        fit_static,
+        identified_params,
+        identify_split,
+        samples_from_log,
+        with_log_controller,
+    )
     from ..rig.runlog import load_log
 
     check_out(args.out, ".json", "--out")
@@ -159,7 +167,7 @@ def _report(log, before, after, split, args, dynamic=None):
     """Compute the sim-to-real comparison; return a function that writes DIR/sim2real.{png,json,md} through
     an :class:`mpajax._io.Outputs` and returns the before/after summary (and after_dynamic, with --dynamic)."""
     from .._io import dumps
-    from .._sim2real import Sim2RealError, plot_sim_to_real, report_markdown, sim_to_real, to_json
+    from ..identify import Sim2RealError, plot_sim_to_real, report_markdown, sim_to_real, to_json
 
     try:
         res = sim_to_real(log, before, after, split=split, horizon=args.horizon,
@@ -197,8 +205,7 @@ def _dynamic(log, base, params, fit, args, n_id):
 
     import numpy as np
 
-    from .._identify import IdentificationError, fit_static_dynamic, prediction_error
-    from .._sim2real import Sim2RealError, estimate_lag
+    from ..identify import IdentificationError, Sim2RealError, estimate_lag, fit_static_dynamic, prediction_error
 
     t = np.asarray(log.data["t"])
     N = t.size

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._derivative import slope
 from .._paramfile import params_of_log
 from .runlog import LoadedLog, load_log
 
@@ -27,7 +28,7 @@ def initial_state_of(log: LoadedLog, n_fit: int = 5) -> np.ndarray:
     if bad:  # a NaN start would give a NaN simulation reported as a result
         raise ValueError(f"the log's first sample has non-finite {', '.join(bad)}: the simulation cannot start "
                          "from it")
-    theta_dot = float(np.polyfit(d["t"][:k], d["theta"][:k], 1)[0]) if k >= 2 else 0.0
+    theta_dot = slope(d["t"][:k], d["theta"][:k]) if k >= 2 else 0.0
     if not np.isfinite(theta_dot):
         raise ValueError(f"the log's first {k} samples give a non-finite angular velocity")
     return np.array([d["theta"][0], theta_dot, d["phi1"][0], d["phi2"][0]])

@@ -1,357 +1,43 @@
-"""Identification of the MPA tension model from measured (P, L, v, f) samples (static fit).
-
-Linear approximation, Eq. 18:     f = S1 P + S2 P L + S3 L + S4 + gamma v
-Conservation-law model, Eq. 14:   f = -P G1(L) + G2(L) + gamma v, over (braid_angle, C1, C2, gamma)
-
-Both by Levenberg-Marquardt (optimistix) on the residuals, with standard errors from the Jacobian at the
-optimum, cov = s^2 (J^T J)^-1, s^2 = RSS / (N - p). Parameters the data cannot separate are found from the
-column-scaled Jacobian's singular values and named in the error; the rubber volume V_r (wall) only ever
-appears multiplied by C1 and C2 in Eq. 16, so it is held at its given value and C1, C2 are fitted.
-
-Dynamic fit (``fit_dynamic``, ``fit_static_dynamic``): gamma, the regulator lag, the set-points' delay and
+"""Dynamic fit (``fit_dynamic``, ``fit_static_dynamic``): gamma, the regulator lag, the set-points' delay and
 the angle offset from a log's angle and monitored pressures, by multiple shooting through the open-loop
-plant (diffrax, forward-mode Jacobians), with the static fit as the prior of the tension parameters.
+plant (:mod:`.replay`, forward-mode Jacobians), with the static fit as the prior of the tension parameters;
+and the open-loop errors a parameter set leaves on a stretch of a log (``replay_error``,
+``prediction_error``) through the same compiled kernel.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-import warnings
-from dataclasses import dataclass, field
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
-from ._params import MPA, Params
-from ._pendulum import contraction_velocities, mpa_lengths
-from ._tension import conservation_tension
+from .._derivative import centred_slopes
+from .._params import Params
+from .logdata import IdentificationError, Sim2RealError, estimate_lag, log_data, samples_from_log, setpoints
+from .replay import _explicit_S, _jump_times, _replay_exact, _replay_exact_jit
+from .static import FitResult, _check_identifiable, fit_static, identified_params
 
-__all__ = ["FitResult", "IdentificationError", "fit_linear", "fit_conservation", "fit_dynamic", "fit_static_dynamic",
-           "dynamic_params", "samples_from_log", "identified_params", "replay_plant", "replay_error",
-           "prediction_error"]
-
-COND_LIMIT = 1e8  # column-scaled condition number above which a fit is refused
-
-
-class IdentificationError(ValueError):
-    """The data cannot determine the model (too few samples, NaNs everywhere, collinear regressors)."""
-
-
-@dataclass
-class FitResult:
-    model: str
-    names: tuple[str, ...]
-    values: dict[str, float]
-    stderr: dict[str, float]
-    cond: float  # condition number of the column-scaled Jacobian at the optimum
-    rms: float  # residual RMS, N
-    n: int  # samples used
-    residuals: np.ndarray = field(repr=False)
-    fixed: dict[str, float] = field(default_factory=dict)
-    notes: list[str] = field(default_factory=list)
-    extra: dict = field(default_factory=dict)  # fit-specific diagnostics (the dynamic fit's noise levels)
-    cov: np.ndarray | None = field(default=None, repr=False)  # covariance of the values, in ``names`` order
-    unknowns: np.ndarray | None = field(default=None, repr=False)  # the dynamic fit's solution vector
-
-    def to_dict(self) -> dict:
-        out = {"model": self.model, "values": self.values, "stderr": self.stderr, "cond": self.cond,
-               "rms": self.rms, "n": self.n, "fixed": self.fixed, "notes": self.notes}
-        return out | ({"extra": self.extra} if self.extra else {})
-
-
-def _clean(P, L, v, f):
-    arrs = [np.asarray(a, dtype=float).ravel() for a in (P, L, v, f)]
-    if len({a.size for a in arrs}) != 1:
-        raise IdentificationError(f"P, L, v, f must have one length each; got {[a.size for a in arrs]}")
-    ok = np.all([np.isfinite(a) for a in arrs], axis=0)
-    if (~ok).any():
-        warnings.warn(f"identify: dropped {int((~ok).sum())} of {ok.size} samples with NaN/inf", stacklevel=3)
-    return [a[ok] for a in arrs]
-
-
-def _check_identifiable(J, names, n):
-    p = len(names)
-    if n < 2 * p:
-        raise IdentificationError(f"{n} usable samples for {p} parameters ({', '.join(names)}): need >= {2 * p}")
-    scale = np.linalg.norm(J, axis=0)
-    dead = [nm for nm, s in zip(names, scale, strict=True) if not s > 0]
-    if dead:
-        raise IdentificationError(f"unidentifiable: {', '.join(dead)} (the data never excite them)")
-    Js = J / scale
-    _, sv, Vt = np.linalg.svd(Js, full_matrices=False)
-    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
-    if cond > COND_LIMIT:
-        weak = Vt[sv < sv[0] / COND_LIMIT]
-        involved = sorted({names[i] for row in weak for i in np.flatnonzero(np.abs(row) > 0.1)},
-                          key=names.index)
-        raise IdentificationError(
-            f"unidentifiable from these data: {', '.join(involved)} are collinear (condition number "
-            f"{cond:.2g} > {COND_LIMIT:g}); vary the pressure and the length over the log")
-    return cond
-
-
-# The residuals and transforms are module-level and the data travel in ``args`` as arrays, padded to a
-# power of two (``_padded``), so the jitted solve below is traced once per model and size class.
-_LINEAR_SCALE = np.array([1e-3, 1e-2, 1e4, 1e3, 1e2])  # typical S1..S4, gamma: LM works on O(1) unknowns
-
-
-def _padded(P, L, v, f):
-    """(P, L, v, f) as arrays padded with copies of the first sample, and the weights (1, then 0 on the
-    padding): logs of nearby lengths share one compile, and the padding adds exact zeros to the fit."""
-    n = P.size
-    m = max(256, 1 << max(n - 1, 0).bit_length())
-    return (*(jnp.asarray(np.concatenate([a, np.full(m - n, a[0] if n else 0.0)])) for a in (P, L, v, f)),
-            jnp.asarray(np.concatenate([np.ones(n), np.zeros(m - n)])))
-
-
-def _linear_residual(y, args):
-    Pa, La, va, fa, w = args
-    S = y * _LINEAR_SCALE
-    return w * ((S[0] * Pa + S[1] * Pa * La + S[2] * La + S[3] + S[4] * va - fa) / 10.0)
-
-
-def _linear_transform(y):
-    return y * _LINEAR_SCALE
-
-
-def _conservation_mpa(mpa, y):
-    return eqx.tree_at(lambda m: (m.braid_angle, m.C1, m.C2, m.gamma), mpa,
-                       (y[0], jnp.exp(y[1]), jnp.exp(y[2]), 100.0 * y[3]))
-
-
-def _conservation_residual(y, args):
-    Pa, La, va, fa, w, mpa = args
-    return w * ((conservation_tension(_conservation_mpa(mpa, y), Pa, La, va) - fa) / 10.0)
-
-
-def _conservation_transform(y):
-    return jnp.stack([y[0], jnp.exp(y[1]), jnp.exp(y[2]), 100.0 * y[3]])
-
-
-@eqx.filter_jit
-def _jacobian(residual, y, args):
-    return jax.jacfwd(residual)(y, args)
-
-
-@eqx.filter_jit
-def _least_squares(residual, transform, y0, args):
-    sol = optx.least_squares(residual, optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10), y0, args,
-                             max_steps=2000, throw=False)
-    y = sol.value
-    return (sol.result, residual(y, args), jax.jacfwd(residual)(y, args), transform(y),
-            jax.jacfwd(transform)(y))
-
-
-def _solve(residual, y0, args, names, n, transform):
-    """LM fit, then standard errors of the reported parameters (delta method through ``transform``)."""
-    result, r, J, vals, T = _least_squares(residual, transform, y0, args)
-    if result != optx.RESULTS.successful:
-        raise IdentificationError(f"the least-squares fit did not converge ({result})")
-    r, J, vals, T = np.asarray(r)[:n], np.asarray(J)[:n], np.asarray(vals), np.asarray(T)  # less the padding
-    cond = _check_identifiable(J, names, n)
-    dof = max(n - len(names), 1)
-    s2 = float(r @ r) / dof
-    cov = s2 * np.linalg.inv(J.T @ J)
-    cov = T @ cov @ T.T
-    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    return vals, se, cond, r, cov
-
-
-def fit_linear(P, L, v, f, *, L_tilde: float = 0.3) -> FitResult:
-    """Fit S1..S4 and gamma of Eq. 18 to samples (Pa, m, m/s, N). ``L_tilde`` is recorded only."""
-    P, L, v, f = _clean(P, L, v, f)
-    names = ("S1", "S2", "S3", "S4", "gamma")
-    args = _padded(P, L, v, f)
-    y0 = jnp.zeros(5)
-    _check_identifiable(np.asarray(_jacobian(_linear_residual, y0, args))[: P.size], names, P.size)
-    vals, se, cond, r, cov = _solve(_linear_residual, y0, args, names, P.size, _linear_transform)
-    return FitResult("linear", names, dict(zip(names, vals.tolist(), strict=True)),
-                     dict(zip(names, se.tolist(), strict=True)), cond, float(np.sqrt(np.mean((r * 10) ** 2))),
-                     int(P.size), r * 10.0, fixed={"L_tilde": float(L_tilde)}, cov=cov)
-
-
-def fit_conservation(P, L, v, f, mpa: MPA | None = None) -> FitResult:
-    """Fit braid_angle, C1, C2, gamma of Eq. 14 (wall, hence V_r, held: only V_r C1, V_r C2 are identifiable)."""
-    mpa = MPA(tension_model="conservation") if mpa is None else mpa
-    P, L, v, f = _clean(P, L, v, f)
-    names = ("braid_angle", "C1", "C2", "gamma")
-    y0 = jnp.asarray([float(mpa.braid_angle), math.log(max(float(mpa.C1), 1.0)), math.log(max(float(mpa.C2), 1.0)),
-                      float(mpa.gamma) / 100.0])
-    # Eq. 14 reads neither S_fit, tension_model nor slack: dropped, and the geometry as arrays, so that
-    # MPAs differing in those or in their values share one compiled fit.
-    geom = jax.tree.map(lambda a: jnp.asarray(a, dtype=float),
-                        dataclasses.replace(mpa, S_fit=None, tension_model="conservation", slack=False))
-    args = (*_padded(P, L, v, f), geom)
-    _check_identifiable(np.asarray(_jacobian(_conservation_residual, y0, args))[: P.size], names, P.size)
-    vals, se, cond, r, cov = _solve(_conservation_residual, y0, args, names, P.size, _conservation_transform)
-    return FitResult("conservation", names, dict(zip(names, vals.tolist(), strict=True)),
-                     dict(zip(names, se.tolist(), strict=True)), cond, float(np.sqrt(np.mean((r * 10) ** 2))),
-                     int(P.size), r * 10.0, fixed={"wall": float(mpa.wall)},
-                     notes=["V_r enters Eq. 16 only as V_r C1 and V_r C2: wall held at its given value"], cov=cov)
-
-
-def fit_static(P, L, v, f, base: Params, model: str = "linear") -> FitResult:
-    """The static fit of ``model``: :func:`fit_linear` (Eq. 18) or :func:`fit_conservation` (Eq. 14), from
-    ``base``'s geometry."""
-    if model == "linear":
-        return fit_linear(P, L, v, f, L_tilde=float(base.mpa.L_tilde))
-    if model == "conservation":
-        return fit_conservation(P, L, v, f, base.mpa)
-    raise IdentificationError(f"model = {model!r}: allowed linear, conservation")
-
-
-def samples_from_log(data: dict, params: Params, *, pressure: str = "meas"):
-    """(P, L, v, f) of both MPAs from a rig log's columns (t, theta, f1, f2, p{1,2}_{meas|cmd}).
-
-    L and v come from the logged angle through Eqs. 3-4; theta' by central differences of theta in t.
-    """
-    t, theta = np.asarray(data["t"], float), np.asarray(data["theta"], float)
-    if t.size < 3:
-        raise IdentificationError(f"{t.size} samples in the log: need at least 3 to estimate theta'")
-    theta_dot = np.gradient(theta, t)
-    L1, L2 = mpa_lengths(params.pendulum, theta)
-    v1, v2 = contraction_velocities(params.pendulum, theta, theta_dot)
-    P1, P2 = np.asarray(data[f"p1_{pressure}"], float), np.asarray(data[f"p2_{pressure}"], float)
-    cat = np.concatenate
-    return cat([P1, P2]), cat([L1, L2]), cat([v1, v2]), cat([np.asarray(data["f1"]), np.asarray(data["f2"])])
-
-
-def identified_params(base: Params, fit: FitResult) -> Params:
-    """``base`` with the fitted values in place (linear: S_fit and gamma; conservation: the physical ones)."""
-    v = fit.values
-    if fit.model == "linear":
-        return base.replace(S_fit=[v["S1"], v["S2"], v["S3"], v["S4"]], gamma=min(v["gamma"], 0.0),
-                            tension_model="linear")
-    return base.replace(braid_angle=v["braid_angle"], C1=max(v["C1"], 0.0), C2=max(v["C2"], 0.0),
-                        gamma=min(v["gamma"], 0.0), tension_model="conservation")
-
-
-# -- dynamic fit: the open-loop plant replayed against a log -------------------------------------------------
+__all__ = ["fit_dynamic", "fit_static_dynamic", "dynamic_params", "replay_error", "prediction_error",
+           "DYNAMIC_NAMES", "STATIC_NAMES"]
 
 DYNAMIC_NAMES = ("gamma", "tau", "delay", "theta_offset")
+
 GAP_WEIGHT = 30.0  # continuity residuals between shooting segments, in noise units: near-hard constraints
 
-
-def _plant_rhs(t, y, args):
-    """Eqs. 1-5 with the regulator lag P_i' = (u_i - P_i) / tau; u_i held over each sample interval
-    [t_k, t_k+1), k at most kmax (the last interval the solve needs)."""
-    from ._dynamics import plant_vector_field
-
-    params, tau, t_grid, u1, u2, kmax = args
-    k = jnp.clip(jnp.searchsorted(t_grid, t, side="right") - 1, 0, kmax)
-    th_d, th_dd, _, _ = plant_vector_field(y[0], y[1], y[2], y[3], params)
-    return jnp.stack([th_d, th_dd, (u1[k] - y[2]) / tau, (u2[k] - y[3]) / tau])
-
-
-def replay_plant(params: Params, tau, y0, t_grid, u1, u2, ts, *, dt=None):
-    """Integrate the plant from y0 = (theta, theta', P1, P2) at ts[0] over ts, driven by the set-points
-    u1, u2 (Pa) held per sample: u(t) = u[k] on [t_grid[k], t_grid[k+1]).
-
-    The solver (Tsit5) steps to every sample time (diffrax ``jump_ts``: to just before it, then on from
-    just after it), with steps of at most ``dt`` (default: the median sample interval) in between, so no
-    stage of a step sees the next sample's set-point. (A constant half-sample step evaluated its last
-    stages at t_k+1 itself, where Tsit5 weights them by 2.3: the next set-point leaked in about one
-    sample early, which a fitted lag absorbed as ~14 ms of extra lag.)
-    """
-    import diffrax as dfx
-
-    t_grid, ts = jnp.asarray(t_grid), jnp.asarray(ts)
-    if dt is None:
-        dt = float(np.median(np.diff(np.asarray(t_grid))))
-    kmax = jnp.maximum(jnp.searchsorted(t_grid, ts[-1], side="left") - 1, 0)
-    # Tolerances this loose accept every step: the step is dtmax except where clipped at a sample time.
-    ctrl = dfx.ClipStepSizeController(dfx.PIDController(rtol=1e6, atol=1e6, dtmax=dt), jump_ts=t_grid)
-    sol = dfx.diffeqsolve(dfx.ODETerm(_plant_rhs), dfx.Tsit5(), ts[0], ts[-1], dt, y0,
-                          args=(params, tau, t_grid, u1, u2, kmax), saveat=dfx.SaveAt(ts=ts),
-                          stepsize_controller=ctrl, max_steps=100_000, throw=False,
-                          adjoint=dfx.ForwardMode())  # LM takes Jacobians by forward mode
-    return sol.ys
-
-
-def _lag_pieces(w, kk, d):
-    """Set-points per sample ``w`` delayed by d samples (fractional, either sign): over interval k (from
-    t_k to t_k+1) the drive is w[k - n - 1] for the first fraction c of the interval and w[k - n] after,
-    n = floor(d), c = d - n. Returns (before, after, c) for the intervals kk."""
-    n = jnp.floor(d)
-    i = kk - n.astype(int)
-    N = w.shape[-1]
-    return w[jnp.clip(i - 1, 0, N - 1)], w[jnp.clip(i, 0, N - 1)], d - n
-
-
-def _lag_at(P, ub, ua, s, sw, tau):
-    """First-order lag from P over a time s into an interval whose drive switches from ub to ua at sw."""
-    Psw = ub + (P - ub) * jnp.exp(-jnp.minimum(s, sw) / tau)
-    return jnp.where(s < sw, Psw, ua + (Psw - ua) * jnp.exp(-jnp.maximum(s - sw, 0.0) / tau))
-
-
-def _mech_rhs(t, y, args):
-    from ._dynamics import plant_vector_field
-
-    params, tau, sw, tseg, P, ub, ua = args
-    k = jnp.clip(jnp.searchsorted(tseg, t, side="right") - 1, 0, ub.shape[0] - 1)
-    Pt = _lag_at(P[k], ub[k], ua[k], t - tseg[k], sw[k], tau)  # (2,): both regulators
-    th_d, th_dd, _, _ = plant_vector_field(y[0], y[1], Pt[0], Pt[1], params)
-    return jnp.stack([th_d, th_dd])
-
-
-def _replay_exact(params, tau, d, y0, tseg, kk, w1, w2, jumps):
-    """(theta, theta') and (P1, P2) at the samples tseg of the plant from y0 = (theta, theta', P1, P2)
-    at tseg[0], driven by w1, w2 (Pa per sample, the whole log) delayed by d samples (``_lag_pieces``;
-    kk: the global indices of tseg's intervals).
-
-    The lag is solved exactly per interval, switch included, and the pressures between samples are its
-    closed form, so only the mechanics (theta, theta') go to the solver: Tsit5, stepping from one of
-    ``jumps`` to the next (``_jump_times``: each sample time, then the interval's switch, where the
-    pressures have kinks). P(t) is continuous, so a stage at a step's end sees the right pressure (with
-    a set-point held per sample and looked up by time, it would see the next one)."""
-    import diffrax as dfx
-
-    b1, a1, c = _lag_pieces(w1, kk, d)
-    b2, a2, _ = _lag_pieces(w2, kk, d)
-    ub, ua = jnp.stack([b1, b2], -1), jnp.stack([a1, a2], -1)
-    h = jnp.diff(tseg)
-    sw = c * h  # the switch, into each interval, s
-
-    def step(P, x):
-        ubk, uak, hk, swk = x
-        P = _lag_at(P, ubk, uak, hk, swk, tau)
-        return P, P
-
-    _, Ps = jax.lax.scan(step, y0[2:], (ub, ua, h, sw))
-    P = jnp.concatenate([y0[2:][None], Ps])
-    sol = dfx.diffeqsolve(dfx.ODETerm(_mech_rhs), dfx.Tsit5(), tseg[0], tseg[-1], None, y0[:2],
-                          args=(params, tau, sw, tseg, P, ub, ua), saveat=dfx.SaveAt(steps=True),
-                          stepsize_controller=dfx.StepTo(ts=jumps), max_steps=jumps.shape[-1] - 1,
-                          throw=False, adjoint=dfx.ForwardMode())
-    return jnp.concatenate([y0[None, :2], sol.ys[1::2]]), P  # every second step ends on a sample
-
-
-def _jump_times(tseg, c0):
-    """The solver's step ends: each sample time, then c0 of the way into its interval (the drive's
-    switch; mid-interval where c0 is about 0)."""
-    tseg = np.asarray(tseg, float)
-    c0 = c0 - math.floor(c0)
-    c0 = 0.5 if min(c0, 1.0 - c0) < 1e-3 else c0
-    out = np.empty(2 * tseg.size - 1)
-    out[0::2], out[1::2] = tseg, tseg[:-1] + c0 * np.diff(tseg)
-    return out
-
-
 STATIC_NAMES = {"linear": ("S1", "S2", "S3", "S4"), "conservation": ("braid_angle", "C1", "C2")}
-POSITIVE = ("C1", "C2")  # fitted in logs, here as in fit_conservation
-_STATE_SCALE = np.array([1.0, 1.0, 1e5, 1e5])  # unknowns theta, theta', P1/1e5, P2/1e5 of a segment start
 
+POSITIVE = ("C1", "C2")  # fitted in logs, here as in fit_conservation
+
+_STATE_SCALE = np.array([1.0, 1.0, 1e5, 1e5])  # unknowns theta, theta', P1/1e5, P2/1e5 of a segment start
 
 def _static_values(p: Params) -> np.ndarray:
     """The static fit's tension parameters (less gamma) that the dynamic fit holds, in STATIC_NAMES order."""
     if p.mpa.tension_model == "linear":
         return np.asarray([float(s) for s in p.mpa.S_fit])
     return np.asarray([float(x) for x in (p.mpa.braid_angle, p.mpa.C1, p.mpa.C2)])
-
 
 def _with_static(p: Params, z, gamma):
     if p.mpa.tension_model == "linear":
@@ -360,12 +46,10 @@ def _with_static(p: Params, z, gamma):
         p = eqx.tree_at(lambda q: (q.mpa.braid_angle, q.mpa.C1, q.mpa.C2), p, (z[0], z[1], z[2]))
     return eqx.tree_at(lambda q: q.mpa.gamma, p, gamma)
 
-
 def _dyn_globals(g_free, args):
     """(gamma, tau, delay in samples, theta offset) from the fitted ones; held ones from args["g0"]."""
     g = args["g0"].at[jnp.asarray(args["free"])].set(g_free)
     return 100.0 * g[0], jnp.exp(g[1]), g[2], g[3]
-
 
 def _segment_out(v, nf, seg, args):
     """One shooting segment, v = (fitted globals, held static values z, start state): its data residuals
@@ -379,7 +63,6 @@ def _segment_out(v, nf, seg, args):
     r = jnp.concatenate([m[0] * (ys[:, 0] - (th_m - off)) / sig_th, m[1] * (P[:, 0] - p1_m) / sig_p,
                          m[2] * (P[:, 1] - p2_m) / sig_p])
     return jnp.concatenate([r, ys[-1], P[-1]])
-
 
 def _dyn_blocks(gz, S, args):
     """Every segment's outputs (``_segment_out``) and their Jacobian with respect to (fitted globals, z,
@@ -402,11 +85,6 @@ def _dyn_blocks(gz, S, args):
 # Module level, jitted once: logs of the same length with the same segments, fitted unknowns and tension
 # model share one compile (the data, weights and parameter values are arguments).
 _dyn_blocks_jit = eqx.filter_jit(_dyn_blocks)
-_replay_exact_jit = eqx.filter_jit(_replay_exact)
-
-
-def _log_parts(data):
-    return (data.data, data) if hasattr(data, "data") else (data, data)
 
 
 def _lm(evaluate, x, *, max_iter: int = 100, ftol: float = 1e-10):
@@ -439,7 +117,6 @@ def _lm(evaluate, x, *, max_iter: int = 100, ftol: float = 1e-10):
             return x, r, J, aux, it
     raise IdentificationError(f"the dynamic fit did not converge in {max_iter} iterations")
 
-
 def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | None = None,
                 gamma0: float | None = None, delay0: float | None = None, setpoints_pa=None, start: int = 0,
                 stop: int | None = None, fit_delay: bool = True, fit_offset: bool = True,
@@ -449,7 +126,7 @@ def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | Non
 
     ``data``: a LoadedLog (or its data dict) with t, theta, p{1,2}_meas and the set-points; samples
     [start, stop) are fitted. The plant is driven by ``setpoints_pa`` (u1, u2 in Pa per sample), default
-    ``_sim2real.setpoints(data)``: the set-points in force as the firmware reports them (which show its
+    ``logdata.setpoints(data)``: the set-points in force as the firmware reports them (which show its
     vents and clamping), or the commanded p{1,2}_cmd where the log has no firmware codes or config. The
     drive is delayed by ``delay`` (s; a fraction of a sample switches inside the interval: with the
     firmware's codes the delay is in [-dt, 0] and the command latency is dt + delay) and lagged by tau,
@@ -477,9 +154,7 @@ def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | Non
     ``values`` too; ``extra["stderr_given_static"]`` holds the errors of the dynamic parameters with them
     held instead, and ``extra["prior_chi2"]`` how far the dynamics moved them (a note where p < 0.001).
     """
-    from ._sim2real import Sim2RealError, _explicit_S, _slope5, estimate_lag, setpoints
-
-    d, log = _log_parts(data)
+    d, log = log_data(data), data
     sl = slice(start, stop)
     t = np.asarray(d["t"], float)[sl]
     if setpoints_pa is None:
@@ -562,7 +237,7 @@ def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | Non
             ratio = np.where(pos, np.maximum(zp, 1e-300) / np.where(pos, z_hat, 1.0), 1.0)
             x[nf: nf + nz] = np.where(pos, np.log(ratio) / np.where(pos, z_slog, 1.0), (zp - z_hat) / z_se)
     else:
-        thd = _slope5(t, fill[0])
+        thd = centred_slopes(t, fill[0])
         x = np.concatenate([gvec[list(free)], np.zeros(nzf), (np.stack([fill[0], thd, fill[1], fill[2]], 1)[idx[:, 0]]
                                                                / _STATE_SCALE).ravel()])
         sigma = np.array([1e-3, 1e3])
@@ -676,7 +351,6 @@ def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | Non
                             "gamma_start": g0, "stderr_given_static": se_given},
                      cov=cov_r, unknowns=x)
 
-
 def dynamic_params(params: Params, dyn: FitResult) -> Params:
     """``params`` with a dynamic fit's gamma, and its tension parameters where it refitted them."""
     v = dyn.values
@@ -686,7 +360,6 @@ def dynamic_params(params: Params, dyn: FitResult) -> Params:
     if all(k in v for k in STATIC_NAMES["conservation"]):
         return out.replace(braid_angle=v["braid_angle"], C1=max(v["C1"], 0.0), C2=max(v["C2"], 0.0))
     return out
-
 
 def fit_static_dynamic(data, base: Params, *, model: str = "linear", stop: int | None = None,
                        dyn_stop: int | None = None, pressure: str = "meas", rounds: int = 4,
@@ -705,7 +378,7 @@ def fit_static_dynamic(data, base: Params, *, model: str = "linear", stop: int |
     static fit was made with.
     Warnings of the static fit (dropped NaN rows) propagate.
     """
-    d, _ = _log_parts(data)
+    d = log_data(data)
     stop = np.asarray(d["t"]).size if stop is None else stop
     dyn_stop = stop if dyn_stop is None else min(dyn_stop, stop)
     head = {k: np.asarray(d[k])[:stop] for k in ("t", "theta", "f1", "f2", f"p1_{pressure}", f"p2_{pressure}")}
@@ -731,20 +404,17 @@ def fit_static_dynamic(data, base: Params, *, model: str = "linear", stop: int |
             off = new
     return dynamic_params(params, dyn), fit, dyn, offsets
 
-
 def replay_error(data, params: Params, tau: float, theta_offset: float = 0.0, *, start: int = 0,
                  stop: int | None = None, delay: float = 0.0, setpoints_pa=None) -> float:
     """RMS angle error (rad) of the open-loop plant replayed over samples [start, stop) of a log.
 
     Starts 2 samples in, from the measured state there (theta less ``theta_offset``, theta' as the slope
     of the first 5 samples, the monitored pressures), and is driven by ``setpoints_pa`` (default
-    ``_sim2real.setpoints(data)``: the firmware's set-points in force, or the commands) delayed by
+    ``logdata.setpoints(data)``: the firmware's set-points in force, or the commands) delayed by
     ``delay`` s through the lag ``tau``: the sim-to-real error a parameter set leaves on that stretch.
     NaN where the stretch holds NaN.
     """
-    from ._sim2real import _explicit_S, _slope5, setpoints
-
-    d, log = _log_parts(data)
+    d, log = log_data(data), data
     t = np.asarray(d["t"], float)
     stop = t.size if stop is None else stop
     u1, u2 = setpoints(log)[:2] if setpoints_pa is None else setpoints_pa
@@ -753,7 +423,7 @@ def replay_error(data, params: Params, tau: float, theta_offset: float = 0.0, *,
     k = start + 2  # the replay starts here, theta' the centred 5-sample slope inside [start, stop)
     if stop - start < 6:
         return math.nan
-    thd = _slope5(t[start: start + 5], theta[start: start + 5])[2]
+    thd = centred_slopes(t[start: start + 5], theta[start: start + 5])[2]
     y0 = np.asarray([theta[k], thd, d["p1_meas"][k], d["p2_meas"][k]], dtype=float)
     if not np.all(np.isfinite(y0)):
         return math.nan
@@ -762,7 +432,6 @@ def replay_error(data, params: Params, tau: float, theta_offset: float = 0.0, *,
                               jnp.asarray(u1, dtype=float), jnp.asarray(u2, dtype=float),
                               jnp.asarray(_jump_times(t[k:stop], delay / dt)))
     return float(np.sqrt(np.mean((np.asarray(ys[:, 0]) - theta[k:stop]) ** 2)))
-
 
 def prediction_error(data, params: Params, tau: float, delay: float = 0.0, theta_offset: float = 0.0, *,
                      start: int = 0, stop: int | None = None, segment: float = 1.0, segments: int = 3,
@@ -776,9 +445,7 @@ def prediction_error(data, params: Params, tau: float, delay: float = 0.0, theta
     dynamic fit's compiled kernel, ``segments`` at a time: with the fit's segment length and count, no
     new compile. NaN where the stretch holds NaN.
     """
-    from ._sim2real import _explicit_S, _slope5, setpoints
-
-    d, log = _log_parts(data)
+    d, log = log_data(data), data
     t = np.asarray(d["t"], float)
     N = t.size if stop is None else min(stop, np.asarray(d["t"]).size)
     t = t[:N]
@@ -798,7 +465,7 @@ def prediction_error(data, params: Params, tau: float, delay: float = 0.0, theta
     cols = [np.concatenate([c, np.full(n_pad, c[-1])]) if n_pad > 0 else c for c in cols]
     th, p1, p2, w1, w2 = cols
     thd = np.full(tt.size, np.nan)
-    thd[a0 - 2: N] = _slope5(t[a0 - 2: N], th[a0 - 2: N])
+    thd[a0 - 2: N] = centred_slopes(t[a0 - 2: N], th[a0 - 2: N])
     pa = _explicit_S(params)
     g = np.array([float(params.mpa.gamma) / 100.0, math.log(tau), delay / dt, 0.0])
     idx = np.arange(segments)[:, None] * per + np.arange(per + 1)[None, :]
