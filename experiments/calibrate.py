@@ -1,4 +1,4 @@
-"""Calibrate the parameters the paper leaves out against claims C1-C4 and the Fig. 6b amplitudes.
+"""Calibrate the parameters the paper leaves out against claims C1-C4 (docs/claims.md) and the Fig. 6b amplitudes.
 
 Random search (log-uniform where a parameter spans decades), every candidate run at the fig5,
 fig7 and fig9 settings and on four Fig. 6b cells (CELLS) in one vmapped call per chunk. C1-C4 are

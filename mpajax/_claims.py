@@ -1,4 +1,4 @@
-"""Quantitative tests of the paper's single-run claims C1-C4 (design.md section 4).
+"""Quantitative tests of the paper's single-run claims C1-C4 (docs/claims.md).
 
 Each claim is a set of inequalities on measured quantities of a trajectory; the thresholds are
 written here once and documented in docs/model.md. Calibration and reports use these, never a

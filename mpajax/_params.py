@@ -189,7 +189,7 @@ class Params(eqx.Module):
         return out
 
     def to_dict(self) -> dict:
-        """Flat, JSON-ready dict of inputs and derived quantities (design.md section 3 keys)."""
+        """Flat, JSON-ready dict of inputs and derived quantities (the params_json keys of docs/cli.md)."""
         p, a, c = self.pendulum, self.mpa, self.controller
         S1, S2, S3, S4 = _linear_coefficients_of(a)
         d = {k: float(getattr(p, k)) for k in Pendulum.__dataclass_fields__}

@@ -1,7 +1,7 @@
 """Pendulum geometry and equation of motion, paper Eqs. 1-4 (Fig. 2b).
 
 theta = 0 hangs straight down; MPA1 shortens as theta grows. Eq. 3 for MPA2 is printed with a
-minus sign; the antagonist symmetry and Eq. 4 require a plus (design.md section 2).
+minus sign; the antagonist symmetry and Eq. 4 require a plus (docs/model.md).
 Elementwise, JAX or NumPy (namespace follows the arguments).
 """
 

@@ -1,4 +1,4 @@
-"""`mpajax reproduce`: every figure of the paper and a report of claims C1-C9 (design.md section 4).
+"""`mpajax reproduce`: every figure of the paper and a report of claims C1-C9 (docs/claims.md).
 
 Each product is cached under OUT by a key of what it depends on (parameters, grid, solver settings), so a
 rerun reuses it; ``force`` recomputes. Sweeps run through the experiment scripts (experiments/fig6.py,
@@ -31,7 +31,7 @@ __all__ = ["reproduce", "timeseries", "sweep_result", "stability_map", "boundari
            "quick_mode", "default_out", "CLAIMS"]
 
 REPO = Path(__file__).resolve().parents[1]
-CLAIMS = {  # design.md section 4, the paper's statements
+CLAIMS = {  # docs/claims.md, the paper's statements
     "C1": "omega 0.2pi, sigma -0.075, phi0 pi/2: phi moves from pi/2 to near pi; pressures periodic, roughly "
           "anti-phase; pendulum periodic by 67-70 s (Figs. 4-5)",
     "C2": "sigma -0.170: phi_mean near pi (the phase itself swings widely, Fig. 8b), stable periodic, amplitude "

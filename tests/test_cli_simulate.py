@@ -1,4 +1,4 @@
-"""`mpajax simulate`: the design.md section 3 contract and its error paths."""
+"""`mpajax simulate`: the docs/cli.md contract and its error paths."""
 
 import json
 import math

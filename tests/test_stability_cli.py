@@ -1,4 +1,4 @@
-"""`mpajax stability` (design.md section 3): JSON keys and the one-line exit-2 error paths."""
+"""`mpajax stability` (docs/cli.md): JSON keys and the one-line exit-2 error paths."""
 
 from __future__ import annotations
 

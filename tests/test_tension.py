@@ -45,7 +45,7 @@ def test_G2_closed_form_is_Vr_dW_dL(C1, C2):
 
 @pytest.mark.parametrize("angle", [18.0, 25.0, 32.0])
 def test_S_coefficients_match_design_closed_forms(angle):
-    """design.md: S1 = -G1 + L~ G1', S2 = -G1', S3 = G2', S4 = G2 - L~ G2' at L~ = L0.
+    """docs/model.md: S1 = -G1 + L~ G1', S2 = -G1', S3 = G2', S4 = G2 - L~ G2' at L~ = L0.
 
     G1' = -6 L / (4 pi n^2) by hand; G2' by a 4th-order central difference of Eq. 16.
     """
