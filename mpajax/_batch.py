@@ -9,17 +9,7 @@ from ._dynamics import initial_state
 from ._params import Params
 from ._simulate import _solve, make_solver
 
-__all__ = ["simulate_batch", "batch_size"]
-
-
-def batch_size(params: Params) -> int:
-    """Length of the batch axis shared by the array leaves (1 if none is batched)."""
-    import jax
-
-    sizes = {leaf.shape[0] for leaf in jax.tree.leaves(params) if eqx.is_array(leaf) and leaf.ndim > 0}
-    if len(sizes) > 1:
-        raise ValueError(f"batched parameter leaves disagree in length: {sorted(sizes)}")
-    return sizes.pop() if sizes else 1
+__all__ = ["simulate_batch"]
 
 
 def simulate_batch(params: Params, ts, t_final: float, *, solver="tsit5", rtol=1e-8, atol=1e-9,

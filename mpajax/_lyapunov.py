@@ -39,6 +39,7 @@ import numpy as np
 from ._dynamics import initial_state, vector_field
 from ._params import Params
 from ._simulate import _classify, _diverging, make_solver
+from ._variational import variational_rhs
 
 __all__ = ["Lyapunov", "lyapunov", "lyapunov_grid", "tangent_scale", "T_TRANSIENT", "T_TOTAL", "RENORM", "N_SUB"]
 
@@ -83,8 +84,7 @@ def tangent_scale(params: Params):
 
 def _tangent_field(t, state, params):
     """(y, v)' = (F(y), dF/dy v): Eqs. 1-8 and their linearisation, one forward-mode jvp."""
-    y, v = state
-    return jax.jvp(lambda x: vector_field(t, x, params), (y,), (v,))
+    return variational_rhs(vector_field, t, *state, params)
 
 
 def _event(t, state, args, **kw):

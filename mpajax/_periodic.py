@@ -61,10 +61,12 @@ import optimistix as optx
 
 from ._dynamics import vector_field
 from ._params import Params
+from ._simulate import make_solver
 from ._stability import NEUTRAL
+from ._variational import variational_rhs
 
 __all__ = ["Orbit", "Branch", "find_orbit", "orbit_guess", "continue_orbit", "shooting_residual", "return_factor",
-           "sweep_metrics", "swap_symmetry", "POINT_TYPES", "N_SAMPLES"]
+           "sweep_metrics", "POINT_TYPES", "N_SAMPLES"]
 
 TWO_PI = 2.0 * math.pi
 N_SAMPLES = 256  # the orbit is sampled at k T / N_SAMPLES, k = 0..N_SAMPLES (k = N_SAMPLES / 2: T / 2)
@@ -72,16 +74,8 @@ SYMMETRIC = 1e-6  # symmetry_defect below this: a swap-symmetric orbit
 NEWTON_STEPS = 40  # Newton's iteration cap of find_orbit and of the location of points (a static argument:
 #                    continuation steps use their own, smaller cap, one more compiled program)
 POINT_TYPES = ("fold", "branch point", "symmetry-breaking pitchfork", "period doubling", "Neimark-Sacker")
+# S y = (-theta, -theta_dot, phi2, phi1): the mirror that swaps the two actuators
 _SWAP = np.array([[-1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, 0, 1.0], [0, 0, 1.0, 0]])
-
-
-def swap_symmetry(y):
-    """S y = (-theta, -theta_dot, phi2, phi1): the mirror that swaps the two actuators."""
-    return np.asarray(y) @ _SWAP.T
-
-
-def _solver(name: str):
-    return {"tsit5": dfx.Tsit5, "dopri5": dfx.Dopri5, "dopri8": dfx.Dopri8}[name]()
 
 
 def _field(params: Params, pname: str):
@@ -97,17 +91,12 @@ def _variational_flow(params, pname, y0, t1, p, ts, rtol, atol, solver, max_step
     dp = jnp.eye(5, dtype=y0.dtype)[4]  # the parameter tangent of each column: only the last one is d/dp
 
     def rhs(t, state, p):
-        y, Phi = state
-
-        def col(v, d):
-            return jax.jvp(lambda x, q: F(t, x, q), (y, p), (v, d))
-
-        return jax.vmap(col, in_axes=(1, 0), out_axes=(None, 1))(Phi, dp)
+        return variational_rhs(F, t, *state, p, dp)
 
     Phi0 = jnp.concatenate([jnp.eye(4, dtype=y0.dtype), jnp.zeros((4, 1), y0.dtype)], axis=1)
     saveat = dfx.SaveAt(t1=True) if ts is None else dfx.SaveAt(ts=ts, t1=True)
     return dfx.diffeqsolve(
-        dfx.ODETerm(rhs), _solver(solver), t0=0.0, t1=t1, dt0=None, y0=(y0, Phi0), args=p, saveat=saveat,
+        dfx.ODETerm(rhs), make_solver(solver), t0=0.0, t1=t1, dt0=None, y0=(y0, Phi0), args=p, saveat=saveat,
         stepsize_controller=dfx.PIDController(rtol=rtol, atol=atol), max_steps=max_steps, throw=False)
 
 

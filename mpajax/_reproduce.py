@@ -365,8 +365,9 @@ def sweep_claims(fig6: dict, fig10: dict, measure: str = "paper") -> dict:
     return out
 
 
-def rig_claim(out: Path) -> tuple[bool, str]:
-    """C9 on the model: exp13-16 simulated, phase difference and swing over 60-70 s."""
+def rig_claim(out: Path) -> tuple[bool, str, str]:
+    """C9 on the model: exp13-16 simulated, phase difference and swing over 60-70 s. Returns (holds, the
+    measurements, why not where it fails)."""
     res = {}
     for name in ("exp13", "exp14", "exp15", "exp16"):
         d = timeseries(name, out)

@@ -31,6 +31,8 @@ import numpy as np
 
 from ._dynamics import vector_field
 from ._params import Params
+from ._simulate import make_solver
+from ._variational import variational_rhs
 
 __all__ = ["Stability", "synchronous_rate", "has_equilibrium", "equilibrium_phase", "synchronous_period",
            "flow", "monodromy", "jacobian", "stability", "stability_grid", "stability_summary", "KINDS", "Q", "NEUTRAL"]
@@ -135,24 +137,17 @@ def jacobian(params: Params, y):
     return jax.jacfwd(lambda x: vector_field(0.0, x, params))(y)
 
 
-def _solver(name: str):
-    return {"tsit5": dfx.Tsit5, "dopri8": dfx.Dopri8}[name]()
-
-
 def flow(params: Params, y0, T, *, rtol=1e-12, atol=1e-12, solver="dopri8", max_steps=2**16):
     """The flow map y0 -> y(T) of Eqs. 1-8 (diffrax, PID step control); returns (y(T), RESULTS code)."""
     sol = dfx.diffeqsolve(
-        dfx.ODETerm(vector_field), _solver(solver), t0=0.0, t1=T, dt0=None, y0=y0, args=params,
+        dfx.ODETerm(vector_field), make_solver(solver), t0=0.0, t1=T, dt0=None, y0=y0, args=params,
         stepsize_controller=dfx.PIDController(rtol=rtol, atol=atol), max_steps=max_steps, throw=False)
     return sol.ys[-1], sol.result._value
 
 
 def _variational_field(t, state, params):
-    """(y, Phi)' = (F(y), dF/dy Phi): the flow and its derivative d y(t) / d y0, Phi by jax.jvp of F."""
-    y, Phi = state
-    F = lambda x: vector_field(t, x, params)  # noqa: E731
-    dy, dPhi = jax.vmap(lambda v: jax.jvp(F, (y,), (v,)), in_axes=1, out_axes=(None, 1))(Phi)
-    return dy, dPhi
+    """(y, Phi)' = (F(y), dF/dy Phi): the flow and its derivative d y(t) / d y0."""
+    return variational_rhs(vector_field, t, *state, params)
 
 
 def monodromy(params: Params, y0, T, *, rtol=1e-12, atol=1e-12, solver="dopri8", max_steps=2**16):
@@ -165,7 +160,7 @@ def monodromy(params: Params, y0, T, *, rtol=1e-12, atol=1e-12, solver="dopri8",
     dynamics (omega 2pi, sigma 0: 4 steps per period, an entry of 2e4 against 0.36; docs/stability.md).
     """
     sol = dfx.diffeqsolve(
-        dfx.ODETerm(_variational_field), _solver(solver), t0=0.0, t1=T, dt0=None, y0=(y0, jnp.eye(4)),
+        dfx.ODETerm(_variational_field), make_solver(solver), t0=0.0, t1=T, dt0=None, y0=(y0, jnp.eye(4)),
         args=params, stepsize_controller=dfx.PIDController(rtol=rtol, atol=atol), max_steps=max_steps,
         throw=False)
     return sol.ys[1][-1], sol.result._value

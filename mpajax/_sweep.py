@@ -507,7 +507,7 @@ def _chunk_dir(out) -> Path:
 
 def save_sweep(path, res: dict) -> None:
     """Write the assembled sweep atomically (it appears whole or not at all)."""
-    arrays = {k: (np.asarray(v) if not isinstance(v, str) else np.asarray(v)) for k, v in res.items()}
+    arrays = {k: np.asarray(v) for k, v in res.items()}
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, **arrays)
 

@@ -70,6 +70,17 @@ def test_trivial_multiplier_and_invariant_manifold(omega, sigma):
     assert float(r.coupling) < 1e-10  # block-triangular: the manifold is invariant
 
 
+def test_solver_names_are_simulates():
+    """One solver table: stability takes every solver name simulate does, and they agree."""
+    p = Params().replace(omega=0.2 * PI, sigma=-0.17)
+    ref = st.stability(p)
+    for name in ("dopri5", "tsit5"):
+        r = st.stability(p, solver=name)
+        np.testing.assert_allclose(np.asarray(r.multipliers), np.asarray(ref.multipliers), atol=1e-6, err_msg=name)
+    with pytest.raises(ValueError, match="unknown solver 'rk4': allowed"):
+        st.stability(p, solver="rk4")
+
+
 def test_period_closed_form_and_direct_solve():
     """Linear model: g = a + b sin(psi), T = 2 pi / sqrt(a^2 - b^2); the orbit returns after T."""
     for omega, sigma in [(0.2 * PI, -0.075), (0.05 * PI, -0.01), (-2 * PI, 0.2)]:
