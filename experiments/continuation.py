@@ -26,25 +26,18 @@ from pathlib import Path
 
 import numpy as np
 
+from mpajax.cli.common import number  # the command line's parser of pi numbers (imports no JAX)
+
 DEFAULT_SWEEPS = [Path("results/reproduce/fig10_n201/fig10.npz"), Path("results/reproduce/fig6_n201/fig6.npz")]
-
-
-def _number(s: str) -> float:
-    from mpajax._numbers import parse_number
-
-    try:
-        return parse_number(s)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def parse(argv):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--omega", type=_number, default=0.2 * np.pi, help="rad/s; '0.2pi' accepted (default 0.2pi)")
+    ap.add_argument("--omega", type=number, default=0.2 * np.pi, help="rad/s; '0.2pi' accepted (default 0.2pi)")
     ap.add_argument("--sigma-range", default="-0.2:0.2", help="LO:HI, rad/(s N) (default -0.2:0.2)")
     ap.add_argument("--seeds", default="-0.07,0.08",
                     help="comma-separated sigma values to seed from simulation (default -0.07,0.08)")
-    ap.add_argument("--phi0", type=_number, default=np.pi, help="initial phase difference of the seed runs")
+    ap.add_argument("--phi0", type=number, default=np.pi, help="initial phase difference of the seed runs")
     ap.add_argument("--t-max", type=float, default=None, help="stop a branch when T exceeds this, s (default 40)")
     ap.add_argument("--n-steps", type=int, default=None, help="max continuation steps per direction (default 300)")
     ap.add_argument("--out-dir", type=Path, default=Path("results/continuation"))

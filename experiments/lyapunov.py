@@ -25,23 +25,16 @@ from pathlib import Path
 
 import numpy as np
 
+from mpajax.cli.common import number  # the command line's parser of pi numbers (imports no JAX)
+
 QUICK_N = 21
 LLE_POSITIVE = 0.01  # 1/s: cells above it are counted and listed (a threshold for the summary only)
-
-
-def _number(s: str) -> float:
-    from mpajax._numbers import parse_number
-
-    try:
-        return parse_number(s)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def parse(argv):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=None, help="grid points per axis (default 51; 21 with --quick)")
-    ap.add_argument("--phi0", type=_number, default=math.pi / 2, help="initial phase difference (pi/2, 0, pi)")
+    ap.add_argument("--phi0", type=number, default=math.pi / 2, help="initial phase difference (pi/2, 0, pi)")
     ap.add_argument("--out-dir", type=Path, default=Path("results/lyapunov"))
     ap.add_argument("--sweep", type=Path, default=None, help="sweep npz whose IIIa/IIIb outlines to draw")
     ap.add_argument("--quick", action="store_true", help=f"coarse {QUICK_N} x {QUICK_N} grid (also MPAJAX_QUICK=1)")

@@ -56,7 +56,6 @@ _INT_KEYS = {"divergence": np.int8, "result": np.int16, "num_steps": np.int64, "
 # Rough device bytes per cell and window sample: the (T, 4) saved states plus the vector field and
 # metric temporaries over them (measured peak / cell on CPU is below this).
 _BYTES_PER_SAMPLE = 4 * 8 * 12
-_TEST_SLEEP = float(os.environ.get("MPAJAX_SWEEP_TEST_SLEEP", "0") or 0)
 
 
 def window_times(t_final: float, window: tuple[float, float], dt: float = 0.01) -> np.ndarray:
@@ -407,8 +406,6 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
                 results.setdefault(k, np.zeros(n, _INT_KEYS.get(k, np.float64)))[need] = v
         done[need] = True
         computed += need.size
-        if _TEST_SLEEP:  # lets the kill-and-resume test stop a sweep mid-run deterministically
-            time.sleep(_TEST_SLEEP)
         if progress:
             _progress(own.size - todo.size + computed, own.size, computed / (time.perf_counter() - t0), stream, tag)
     if coordinated:

@@ -59,6 +59,14 @@ def ref(tmp_path_factory, cli_run):
     return ref
 
 
+def _paused_env() -> dict:
+    """The environment of a sweep subprocess that pauses 0.5 s after each chunk it writes
+    (tests/_chunk_pause/sitecustomize.py), so that it can be killed between chunks."""
+    hook = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_chunk_pause")
+    path = os.pathsep.join(p for p in (hook, os.environ.get("PYTHONPATH")) if p)
+    return dict(os.environ, PYTHONPATH=path, MPAJAX_TEST_CHUNK_PAUSE="0.5")
+
+
 def _same_file(ref, other):
     with np.load(ref) as a, np.load(other) as b:
         assert sorted(a.files) == sorted(b.files)
@@ -73,7 +81,7 @@ def test_contract_and_kill_resume(tmp_path, ref, cli_run):
     grid = RUN
     cut = tmp_path / "cut.npz"
 
-    env = dict(os.environ, MPAJAX_SWEEP_TEST_SLEEP="0.5")
+    env = _paused_env()
     proc = subprocess.Popen(_cli(*grid, "--out", str(cut)), env=env, stderr=subprocess.DEVNULL,
                             stdout=subprocess.DEVNULL)
     chunks = tmp_path / "cut.chunks"
@@ -164,7 +172,7 @@ def test_local_jobs_worker_killed_then_resume(tmp_path, ref, cli_run):
     """A --jobs worker killed mid-run: the command fails on one line, keeps the chunks, and a rerun
     resumes to the same file."""
     out = tmp_path / "jk.npz"
-    env = dict(os.environ, MPAJAX_SWEEP_TEST_SLEEP="0.5")
+    env = _paused_env()
     proc = subprocess.Popen(_cli(*RUN, "--out", str(out), "--jobs", "2"), env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     chunks, t0 = tmp_path / "jk.chunks", time.time()
