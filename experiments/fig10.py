@@ -29,7 +29,7 @@ def main(argv=None):
         draw_amplitude(axs[k, 1], res, k, f"amplitude (mean of θ peaks), φ0 = {lab}")
         draw_locking(axs[k, 2], res, k, f"locking φ_R, φ0 = {lab}")
         draw_motion(axs[k, 3], res, k, f"motion of φ, φ0 = {lab}")
-    fig.savefig(args.out_dir / "fig10.png", dpi=130)
+    fig.savefig(args.out_dir / "fig10.png", dpi=120)
     print(f"wrote {args.out_dir}/fig10.npz and fig10.png", file=sys.stderr)
     for k in range(len(res["phi0"])):
         print(summarize(res, k), file=sys.stderr)

@@ -19,7 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from mpajax._style import LABELS as _LABELS
+from mpajax._style import MODE_COLORS as _MODE_COLORS
 from mpajax._style import MOTION_COLORS as MOTION_COLORS
+
+_DIVERGED = _MODE_COLORS["diverged"]  # diverged cells: the house dark grey, hatched, on every map
 
 
 def parse(argv, default_out: str):
@@ -139,7 +142,7 @@ def summarize(res, k, rows=(0.2, 0.5, 1.0, 1.5)) -> str:
 def draw_phi_bar(ax, res, k, title):
     # Diverged cells have no phi_bar: grey and hatched, never the white of twilight's 0 / 2 pi.
     pb = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["phi_bar"][k]), res["phi_bar"][k])
-    ax.set_facecolor("0.6")
+    ax.set_facecolor(_DIVERGED)
     im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, pb, cmap="twilight", vmin=0,
                        vmax=2 * np.pi, shading="nearest")
     _hatch_diverged(ax, res, k)
@@ -154,7 +157,7 @@ def draw_phi_mean(ax, res, k, title):
     """The paper's panel (a): phi_mean on 0..2 pi (cyclic: 0 and 2 pi, both region I, share a colour), the
     paper's regions written in. Diverged cells grey and hatched, never a colour of the phase scale."""
     pm = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["phi_mean"][k]), res["phi_mean"][k])
-    ax.set_facecolor("0.6")
+    ax.set_facecolor(_DIVERGED)
     im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, pm, cmap="twilight", vmin=0, vmax=2 * np.pi,
                        shading="nearest")
     _hatch_diverged(ax, res, k)
@@ -170,7 +173,7 @@ def draw_locking(ax, res, k, title):
     """phi_R, the circular resultant length of phi over the window: 1 locked, small where phi swings widely
     or slips. The white contour is the mode rule's locking threshold 0.8."""
     R = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["phi_R"][k]), res["phi_R"][k])
-    ax.set_facecolor("0.6")
+    ax.set_facecolor(_DIVERGED)
     im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, R, cmap="magma", vmin=0, vmax=1, shading="nearest")
     if R.count() and R.min() < 0.8 < R.max():
         ax.contour(res["sigma"], res["omega"] / np.pi, R.filled(1.0), levels=[0.8], colors="w", linewidths=0.6)
@@ -186,7 +189,7 @@ def draw_amplitude(ax, res, k, title):
     im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, amp, cmap="viridis", shading="nearest", vmin=0,
                        vmax=max(top, 0.1))
     ax.figure.colorbar(im, ax=ax).set_label("amplitude (rad)")
-    ax.set_facecolor("0.6")
+    ax.set_facecolor(_DIVERGED)
     _hatch_diverged(ax, res, k)
     _axes(ax, title + " (grey, hatched: diverged)")
     if "amp_region" in res:
@@ -238,7 +241,7 @@ def main(argv=None):
     draw_amplitude(axs[0, 1], res, 0, "(b) amplitude (mean of θ peaks), φ0 = π/2")
     draw_locking(axs[1, 0], res, 0, "(c) locking φ_R, φ0 = π/2")
     draw_motion(axs[1, 1], res, 0, "(d) motion of φ, φ0 = π/2")
-    fig.savefig(args.out_dir / "fig6.png", dpi=130)
+    fig.savefig(args.out_dir / "fig6.png", dpi=120)
     print(f"wrote {args.out_dir}/fig6.npz and fig6.png\n{summarize(res, 0)}", file=sys.stderr)
 
 
