@@ -110,7 +110,7 @@ def plot_file(path, out, *, var: str | None = None, phi0: float | None = None) -
         with np.load(path, allow_pickle=False) as z:
             kind = file_kind(z.files)
             arrays = {k: z[k] for k in z.files} if kind == "simulate" else None
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError, EOFError) as e:  # EOFError: an empty file
         if isinstance(e, PlotError):
             raise
         raise PlotError(f"{path}: not a readable .npz ({e})") from None

@@ -189,6 +189,8 @@ CASES = {
     "vr-params": (["virtual-rig", "--params", "bool.json"], "got a bool"),
     "vr-gamma": (["virtual-rig", "--gamma", "5"], "MPA.gamma"),
     "vr-config": (["virtual-rig", "--config", "nope.toml"], "nope.toml"),
+    "vr-config-dir": (["virtual-rig", "--config", "adir"], "--config adir: is a folder"),
+    "vr-config-binary": (["virtual-rig", "--config", "binary.csv"], "binary.csv"),
     "vr-micros": (["virtual-rig", "--micros-start", "-5"], "--micros-start"),
     # rig
     "rig-log-place": (["rig", *RIG, "--log", "/proc/nope/l.csv"], "--log /proc/nope/l.csv"),
@@ -213,6 +215,7 @@ CASES = {
     # plot
     "plot-missing": (["plot", "nope.npz", "--out", "x.png"], "no such file"),
     "plot-not-npz": (["plot", "existing", "--out", "x.png"], "not a readable .npz"),
+    "plot-empty": (["plot", "/dev/null", "--out", "x.png"], "not a readable .npz"),
     "plot-dir": (["plot", "adir", "--out", "x.png"], "adir"),
     "plot-kind": (["plot", "bare.npz", "--out", "x.png"], "not a sweep or simulate file"),
     "plot-format": (["plot", "sim.npz", "--out", "x.xyz"], "figure format"),

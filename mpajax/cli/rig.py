@@ -62,10 +62,16 @@ def add_commands(sub) -> None:
 def _config(path):
     from ..rig.config import ConfigError, load_config
 
+    if path is not None and Path(path).is_dir():
+        raise UsageError(f"--config {path}: is a folder, give a TOML file")
     try:
         return load_config(path)
     except ConfigError as e:
         raise UsageError(str(e)) from None
+    except UnicodeDecodeError:  # a ValueError too: caught first
+        raise UsageError(f"--config {path}: not a text (TOML) file") from None
+    except OSError as e:
+        raise UsageError(f"--config {path}: cannot be read ({e.strerror})") from None
 
 
 def _rate(name: str, x: float) -> float:
