@@ -1,8 +1,8 @@
 """`mpajax reproduce`: every figure of the paper and a report of claims C1-C9 (docs/claims.md).
 
 Each product is cached under OUT by a key of what it depends on (parameters, grid, solver settings), so a
-rerun reuses it; ``force`` recomputes. Sweeps run through the experiment scripts (experiments/fig6.py,
-fig10.py), whose chunk stores resume; the time series and claim measurements are computed here.
+rerun reuses it; ``force`` recomputes. Sweeps run through the experiment modules (mpajax.experiments.fig6,
+fig10, ...), whose chunk stores resume; the time series and claim measurements are computed here.
 """
 
 from __future__ import annotations
@@ -30,7 +30,6 @@ __all__ = ["reproduce", "timeseries", "sweep_result", "stability_map", "boundari
            "continuation_result", "rig_log",
            "quick_mode", "default_out", "CLAIMS"]
 
-REPO = Path(__file__).resolve().parents[1]
 CLAIMS = {  # docs/claims.md, the paper's statements
     "C1": "omega 0.2pi, sigma -0.075, phi0 pi/2: phi moves from pi/2 to near pi; pressures periodic, roughly "
           "anti-phase; pendulum periodic by 67-70 s (Figs. 4-5)",
@@ -88,7 +87,7 @@ def timeseries(name: str, out: Path | None = None, *, base: Params | None = None
 
 
 def sweep_result(script: str, out: Path | None = None, *, n: int | None = None) -> dict:
-    """Arrays of experiments/<script>.py at n x n (quick: 21, else 201), running it if needed."""
+    """Arrays of mpajax.experiments.<script> at n x n (quick: 21, else 201), running it if needed."""
     out = default_out() if out is None else Path(out)
     n = (21 if quick_mode() else 201) if n is None else n
     d = out / f"{script}_n{n}"
@@ -99,13 +98,9 @@ def sweep_result(script: str, out: Path | None = None, *, n: int | None = None) 
         if stale:
             path.unlink()
     if not path.exists():
-        exe = REPO / "experiments" / f"{script}.py"
-        if not exe.exists():
-            raise FileNotFoundError(f"{exe}: mpajax reproduce needs a source checkout (experiments/)")
         # the full maps on every core as processes (--jobs); a quick map is too small to repay the extra compile
         jobs = 1 if n < 101 else (os.cpu_count() or 1)
-        subprocess.run([sys.executable, str(exe), "--n", str(n), "--out-dir", str(d), "--jobs", str(jobs)],
-                       check=True)
+        _script(script, d, ["--n", str(n), "--jobs", str(jobs)])
     return load_sweep(path) | {"png": d / f"{script}.png"}
 
 
@@ -117,8 +112,7 @@ def stability_map(out: Path | None = None, *, n: int | None = None) -> dict:
     path = d / "stability.npz"
     if not path.exists():
         sweeps = [str(out / f"fig6_n{n}" / "fig6.npz"), str(out / f"fig10_n{n}" / "fig10.npz")]
-        subprocess.run([sys.executable, str(REPO / "experiments" / "stability.py"), "--n", str(n), "--out-dir",
-                        str(d), "--sweep", *sweeps], check=True)
+        _script("stability", d, ["--n", str(n), "--sweep", *sweeps])
     with np.load(path) as z:
         return {k: z[k] for k in z.files} | {"png": d / "stability.png"}
 
@@ -126,10 +120,9 @@ def stability_map(out: Path | None = None, *, n: int | None = None) -> dict:
 # -- claims C5-C9 from the arrays ----------------------------------------------------------------------
 
 def _script(script: str, d: Path, args: list[str]) -> None:
-    exe = REPO / "experiments" / f"{script}.py"
-    if not exe.exists():
-        raise FileNotFoundError(f"{exe}: mpajax reproduce needs a source checkout (experiments/)")
-    subprocess.run([sys.executable, str(exe), "--out-dir", str(d), *args], check=True)
+    """Run the experiment mpajax.experiments.<script> (experiments/<script>.py in a checkout) in its own
+    process: it ships with the package, so this works from an installed wheel too."""
+    subprocess.run([sys.executable, "-m", f"mpajax.experiments.{script}", "--out-dir", str(d), *args], check=True)
 
 
 def _sweep_paths(out: Path, quick: bool) -> list[str]:
@@ -138,7 +131,7 @@ def _sweep_paths(out: Path, quick: bool) -> list[str]:
 
 
 def boundaries_result(out: Path | None = None, *, n: int | None = None, quick: bool | None = None) -> dict:
-    """experiments/boundaries.py on omega = 0.2 pi (n sigma points; quick: 41, else 201): arrays, json, png."""
+    """mpajax.experiments.boundaries on omega = 0.2 pi (n sigma points; quick: 41, else 201): arrays, json, png."""
     out = default_out() if out is None else Path(out)
     quick = quick_mode() if quick is None else quick
     n = (41 if quick else 201) if n is None else n
@@ -151,7 +144,7 @@ def boundaries_result(out: Path | None = None, *, n: int | None = None, quick: b
 
 
 def lyapunov_map(out: Path | None = None, *, n: int | None = None, quick: bool | None = None) -> dict:
-    """experiments/lyapunov.py at n x n, phi0 = pi/2 (quick: 11, else 51), outlined with this OUT's Fig. 6."""
+    """mpajax.experiments.lyapunov at n x n, phi0 = pi/2 (quick: 11, else 51), outlined with this OUT's Fig. 6."""
     out = default_out() if out is None else Path(out)
     quick = quick_mode() if quick is None else quick
     n = (11 if quick else 51) if n is None else n
@@ -197,7 +190,7 @@ def beyond_paper_lines(bnd: dict, lya: dict, fig6: dict, cont: dict | None = Non
 
 
 def continuation_result(out: Path | None = None, *, quick: bool | None = None) -> dict:
-    """experiments/continuation.py on omega = 0.2 pi (quick: one seed, short branches), with this OUT's sweeps."""
+    """mpajax.experiments.continuation on omega = 0.2 pi (quick: one seed, short branches), with this OUT's sweeps."""
     out = default_out() if out is None else Path(out)
     quick = quick_mode() if quick is None else quick
     d = out / ("continuation_quick" if quick else "continuation")

@@ -1,4 +1,5 @@
 import contextlib
+import importlib
 import importlib.util
 import io
 import subprocess
@@ -89,9 +90,14 @@ def cli_run():
 
 @pytest.fixture
 def experiment():
-    """experiments/<name>.py loaded as a module (the scripts are not a package)."""
+    """An experiment as a module: mpajax.experiments.<name> where it ships with the package, else the
+    script experiments/<name>.py (the scripts are not a package)."""
 
     def load(name: str):
+        try:
+            return importlib.import_module(f"mpajax.experiments.{name}")
+        except ModuleNotFoundError:
+            pass
         path = Path(__file__).resolve().parents[1] / "experiments" / f"{name}.py"
         spec = importlib.util.spec_from_file_location(f"experiment_{name}", path)
         mod = importlib.util.module_from_spec(spec)

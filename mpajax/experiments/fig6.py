@@ -1,0 +1,249 @@
+"""Paper Fig. 6: phi0 = pi/2 over omega in [-2pi, 2pi] rad/s and sigma in [-0.2, 0.2] rad/(s N).
+
+    python experiments/fig6.py [--n 201] [--out-dir results/fig6] [--jobs 2]
+
+Writes fig6.npz (the `mpajax sweep` file contract) and fig6.png, drawn as the paper draws it: (a) the paper's
+average phase difference phi_mean on its 0..2 pi range (cyclic colormap) with the paper's regions I, II, IIIa,
+IIIb written in (`region`, docs/sweep.md), (b) the amplitude (mean of the theta peaks) with diverged cells
+hatched and the amplitude regions i-iv (`amp_region`), (c) the locking phi_R (the circular resultant length,
+which the paper's number cannot show), (d) the motion label (locked, bounded, multi-peak, drifting).
+Resumable: rerun the same command after an interruption.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mpajax._style import LABELS as _LABELS
+from mpajax._style import MODE_COLORS as _MODE_COLORS
+from mpajax._style import MOTION_COLORS as MOTION_COLORS
+
+_DIVERGED = _MODE_COLORS["diverged"]  # diverged cells: the house dark grey, hatched, on every map
+
+
+def parse(argv, default_out: str):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=201, help="grid points per axis (default 201)")
+    ap.add_argument("--out-dir", type=Path, default=Path(default_out))
+    ap.add_argument("--t-final", type=float, default=80.0)
+    ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default 1)")
+    ap.add_argument("--jobs", type=int, default=1, help="local processes sharing the chunk store (2 cores: "
+                    "--jobs 2 measured 1.41x; benchmarks/parallel.py)")
+    ap.add_argument("--method", choices=["adaptive", "rk4"], default="adaptive",
+                    help="adaptive: the solve of simulate (the reference); rk4: the fixed-step map path "
+                    "(mpajax sweep --method rk4; docs/sweep.md)")
+    args = ap.parse_args(argv)
+    if args.n < 2:
+        ap.error("--n must be >= 2")
+    if args.jobs < 1:
+        ap.error("--jobs must be >= 1")
+    return args
+
+
+def run_sweep(phi0, args, name):
+    from mpajax import _sweep
+
+    _sweep._local_cpu_devices(args.devices or 1)
+    omega = np.linspace(-2 * np.pi, 2 * np.pi, args.n)
+    sigma = np.linspace(-0.2, 0.2, args.n)
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    return _sweep.sweep(omega, sigma, phi0, out=args.out_dir / f"{name}.npz", t_final=args.t_final, progress=True,
+                        jobs=args.jobs, **({"method": args.method} if args.method != "adaptive" else {}))
+
+
+def label_regions(ax, res, k, min_frac=0.02, key="mode", skip=()):
+    """Write each label's name (``key``: mode, region, amp_region) inside each connected region holding
+    >= min_frac of the grid, at the region's most interior cell (largest distance to its edge: a centroid
+    can fall outside a non-convex region, e.g. on the pinch of region II at the origin)."""
+    from scipy import ndimage
+
+    mode, names = res[key][k], [str(x) for x in res[f"{key}_names"]]
+    S, O = np.meshgrid(res["sigma"], res["omega"] / np.pi)  # the axes show omega in units of pi
+    for code, name in enumerate(names):
+        if name in skip:
+            continue
+        lab, n = ndimage.label(mode == code)
+        for r in range(1, n + 1):
+            region = lab == r
+            if region.sum() < max(2, min_frac * mode.size):
+                continue
+            c = np.unravel_index(np.argmax(ndimage.distance_transform_edt(np.pad(region, 1))[1:-1, 1:-1]),
+                                 region.shape)
+            ax.text(S[c], O[c], name, ha="center", va="center", fontsize=8, weight="bold",
+                    color="k", bbox={"boxstyle": "round,pad=0.15", "fc": "w", "alpha": 0.6, "lw": 0})
+
+
+def summarize(res, k, rows=(0.2, 0.5, 1.0, 1.5)) -> str:
+    """The numbers docs/sweep.md quotes: mode counts, the phi_bar ~ 0 area, and the mode sequence
+    along decreasing sigma on a few omega > 0 rows (claim C7)."""
+    names = [str(x) for x in res["mode_names"]]
+    mode = res["mode"][k]
+    lines = [f"phi0 = {res['phi0'][k]:.4f}: {mode.size} cells; modes " + ", ".join(
+        f"{n} {int((mode == c).sum())}" for c, n in enumerate(names))]
+    if "region" in res:
+        rn = [str(x) for x in res["region_names"]]
+        lines.append("  paper's regions (phi_mean) " + ", ".join(
+            f"{n} {int((res['region'][k] == c).sum())}" for c, n in enumerate(rn)))
+        an = [str(x) for x in res["amp_region_names"]]
+        parts = []
+        for c, n in enumerate(an):
+            sel = res["amp_region"][k] == c
+            med = f" (median amp {np.nanmedian(res['amplitude'][k][sel]):.3f})" if sel.any() and n not in (
+                "diverged", "none") else ""
+            parts.append(f"{n} {int(sel.sum())}{med}")
+        lines.append("  amplitude regions " + ", ".join(parts))
+        # the paper's correspondences (Sec. 3.2): ii matches region I, iii matches region II
+        up = res["omega"][:, None] > 0
+        for a, r in (("ii", "I"), ("iii", "II")):
+            sa = (res["amp_region"][k] == an.index(a)) & up
+            sr = (res["region"][k] == rn.index(r)) & up
+            if sa.any() or sr.any():
+                share = 100 * (sa & sr).sum() / max((sa | sr).sum(), 1)
+                lines.append(f"  omega > 0: {a} {int(sa.sum())} cells, region {r} {int(sr.sum())}, both "
+                             f"{int((sa & sr).sum())} ({share:.0f} % of either)")
+        for w in rows:
+            i = int(np.argmin(np.abs(res["omega"] / np.pi - w)))
+            segs, j0 = [], len(res["sigma"]) - 1
+            lab = res["region"][k]
+            for j in range(len(res["sigma"]) - 1, -1, -1):
+                if j == 0 or lab[i, j - 1] != lab[i, j]:
+                    a = res["amplitude"][k, i, j:j0 + 1]
+                    amp = f"{np.nanmedian(a):.2f}" if np.isfinite(a).any() else "-"
+                    segs.append(f"{rn[lab[i, j]]} [{res['sigma'][j0]:+.3f}..{res['sigma'][j]:+.3f}] amp {amp}")
+                    j0 = j - 1
+            lines.append(f"  regions, omega = {res['omega'][i] / np.pi:.2f} pi, sigma decreasing: " + "; ".join(segs))
+    near0 = (np.abs(np.angle(np.exp(1j * res["phi_bar"][k]))) < np.pi / 4) & ~res["diverged"][k]
+    lines.append(f"  phi_bar within pi/4 of 0 (not diverged): {int(near0.sum())} cells "
+                 f"({100 * near0.mean():.1f} %); mode I {int((mode == names.index('I')).sum())}")
+    if "motion" in res:
+        from mpajax._modes import motion_of_irregular
+
+        mnames = [str(x) for x in res["motion_names"]]
+        irr = motion_of_irregular(mode, res["motion"][k])
+        lines.append("  motion " + ", ".join(f"{n} {int((res['motion'][k] == c).sum())}" for c, n in enumerate(mnames))
+                     + "; of the irregular cells " + ", ".join(f"{n} {c}" for n, c in irr.items()))
+    for w in rows:
+        i = int(np.argmin(np.abs(res["omega"] / np.pi - w)))
+        segs, j0 = [], len(res["sigma"]) - 1
+        for j in range(len(res["sigma"]) - 1, -1, -1):
+            if j == 0 or mode[i, j - 1] != mode[i, j]:
+                a = res["amplitude"][k, i, j:j0 + 1]
+                amp = f"{np.nanmedian(a):.2f}" if np.isfinite(a).any() else "-"
+                segs.append(f"{names[mode[i, j]]} [{res['sigma'][j0]:+.3f}..{res['sigma'][j]:+.3f}] amp {amp}")
+                j0 = j - 1
+        lines.append(f"  omega = {res['omega'][i] / np.pi:.2f} pi, sigma decreasing: " + "; ".join(segs))
+    return "\n".join(lines)
+
+
+def draw_phi_bar(ax, res, k, title):
+    # Diverged cells have no phi_bar: grey and hatched, never the white of twilight's 0 / 2 pi.
+    pb = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["phi_bar"][k]), res["phi_bar"][k])
+    ax.set_facecolor(_DIVERGED)
+    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, pb, cmap="twilight", vmin=0,
+                       vmax=2 * np.pi, shading="nearest")
+    _hatch_diverged(ax, res, k)
+    cb = ax.figure.colorbar(im, ax=ax, ticks=[0, np.pi / 2, np.pi, 3 * np.pi / 2, 2 * np.pi])
+    cb.ax.set_yticklabels(["0", "π/2", "π", "3π/2", "2π"])
+    cb.set_label("φ̄ (rad)")
+    _axes(ax, title + " (grey, hatched: diverged)")
+    label_regions(ax, res, k)
+
+
+def draw_phi_mean(ax, res, k, title):
+    """The paper's panel (a): phi_mean on 0..2 pi (cyclic: 0 and 2 pi, both region I, share a colour), the
+    paper's regions written in. Diverged cells grey and hatched, never a colour of the phase scale."""
+    pm = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["phi_mean"][k]), res["phi_mean"][k])
+    ax.set_facecolor(_DIVERGED)
+    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, pm, cmap="twilight", vmin=0, vmax=2 * np.pi,
+                       shading="nearest")
+    _hatch_diverged(ax, res, k)
+    cb = ax.figure.colorbar(im, ax=ax, ticks=[0, np.pi / 2, np.pi, 3 * np.pi / 2, 2 * np.pi])
+    cb.ax.set_yticklabels(["0", "π/2", "π", "3π/2", "2π"])
+    cb.set_label("φ_mean, plain mean of φ mod 2π (rad)")
+    _axes(ax, title + " (grey, hatched: diverged)")
+    if "region" in res:
+        label_regions(ax, res, k, key="region", skip=("diverged",))
+
+
+def draw_locking(ax, res, k, title):
+    """phi_R, the circular resultant length of phi over the window: 1 locked, small where phi swings widely
+    or slips. The white contour is the mode rule's locking threshold 0.8."""
+    R = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["phi_R"][k]), res["phi_R"][k])
+    ax.set_facecolor(_DIVERGED)
+    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, R, cmap="magma", vmin=0, vmax=1, shading="nearest")
+    if R.count() and R.min() < 0.8 < R.max():
+        ax.contour(res["sigma"], res["omega"] / np.pi, R.filled(1.0), levels=[0.8], colors="w", linewidths=0.6)
+    _hatch_diverged(ax, res, k)
+    ax.figure.colorbar(im, ax=ax).set_label("φ_R, resultant length of φ (1: locked)")
+    _axes(ax, title + " (grey, hatched: diverged)")
+
+
+def draw_amplitude(ax, res, k, title):
+    amp = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["amplitude"][k]), res["amplitude"][k])
+    top = float(amp.max()) if amp.count() else 0.0
+    # an all-zero map (phi0 = 0) keeps a [0, 0.1] rad scale instead of matplotlib's symmetric one
+    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, amp, cmap="viridis", shading="nearest", vmin=0,
+                       vmax=max(top, 0.1))
+    ax.figure.colorbar(im, ax=ax).set_label("amplitude (rad)")
+    ax.set_facecolor(_DIVERGED)
+    _hatch_diverged(ax, res, k)
+    _axes(ax, title + " (grey, hatched: diverged)")
+    if "amp_region" in res:
+        label_regions(ax, res, k, key="amp_region", skip=("diverged", "none"))
+
+
+# the house style (mpajax/_style.py): one colour per label in every figure
+
+
+def draw_motion(ax, res, k, title):
+    """The motion label as a categorical map, with each label's share of the grid in the legend."""
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+    from matplotlib.patches import Patch
+
+    names = [str(x) for x in res["motion_names"]]
+    motion = res["motion"][k]
+    cmap = ListedColormap([MOTION_COLORS[n] for n in names])
+    ax.pcolormesh(res["sigma"], res["omega"] / np.pi, motion, cmap=cmap, shading="nearest",
+                  norm=BoundaryNorm(np.arange(len(names) + 1) - 0.5, len(names)))
+    _hatch_diverged(ax, res, k)
+    ax.legend([Patch(color=MOTION_COLORS[n]) for n in names],
+              [f"{n} {100 * (motion == c).mean():.1f} %" for c, n in enumerate(names)],
+              fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    _axes(ax, title)
+
+
+def _hatch_diverged(ax, res, k):
+    if res["diverged"][k].any():
+        ax.contourf(res["sigma"], res["omega"] / np.pi, res["diverged"][k].astype(float), levels=[0.5, 1.5],
+                    colors="none", hatches=["////"])
+
+
+def _axes(ax, title):
+    ax.set_xlabel(_LABELS["sigma"])
+    ax.set_ylabel(_LABELS["omega"])
+    ax.set_title(title, fontsize=9)
+
+
+def main(argv=None):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    args = parse(argv, "results/fig6")
+    res = run_sweep([np.pi / 2], args, "fig6")
+    fig, axs = plt.subplots(2, 2, figsize=(12.5, 9), constrained_layout=True)
+    draw_phi_mean(axs[0, 0], res, 0, f"(a) average phase difference φ_mean, φ0 = π/2 ({args.n}×{args.n})")
+    draw_amplitude(axs[0, 1], res, 0, "(b) amplitude (mean of θ peaks), φ0 = π/2")
+    draw_locking(axs[1, 0], res, 0, "(c) locking φ_R, φ0 = π/2")
+    draw_motion(axs[1, 1], res, 0, "(d) motion of φ, φ0 = π/2")
+    fig.savefig(args.out_dir / "fig6.png", dpi=120)
+    print(f"wrote {args.out_dir}/fig6.npz and fig6.png\n{summarize(res, 0)}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
