@@ -1,8 +1,8 @@
 """Quantitative tests of the paper's single-run claims C1-C4 (docs/claims.md).
 
-Each claim is a set of inequalities on measured quantities of a trajectory; the thresholds are
-written here once and documented in docs/model.md. Calibration and reports use these, never a
-looser copy.
+Each claim is a set of inequalities on measured quantities of a trajectory; the thresholds come from
+mpajax/_metrics.py, where every one is written once, and are documented in docs/model.md. Calibration
+and reports use these, never a looser copy.
 """
 
 from __future__ import annotations
@@ -10,19 +10,28 @@ from __future__ import annotations
 import numpy as np
 
 from ._dynamics import signals, vector_field
-from ._metrics import window_metrics
+from ._metrics import (
+    ALTERNATING,
+    LOCKED_R,
+    NEAR,
+    PERIODIC_REL,
+    REST_SWING,
+    STEADY_SPEED_CV,
+    STOP_SPEED,
+    window_metrics,
+)
 
 __all__ = ["run_features", "claim_checks", "claim_conditions", "THRESHOLDS", "MEASURES"]
 
-THRESHOLDS = {
-    "anti_phase": np.pi / 4,  # |phi_mean - pi| (paper's measure) or |phi_bar - pi| (circular) below this: "near pi"
-    "locked_R": 0.8,  # phase difference locked (resultant length)
-    "periodic_rel": 0.05,  # best self-recurrence error, relative to the signal's spread
-    "steady_speed_cv": 0.5,  # C3 at -0.075: std/|mean| of each oscillator speed
-    "alternation": 0.2,  # C3 at -0.170: fraction of time one runs while the other nearly stops
-    "stop_speed": 1e-2,  # C4: |mean oscillator speed| below this, rad/s
-    "rest_swing": 1e-3,  # C4: pendulum swing below this, rad
-    "eq9": 1e-2,  # C4: |omega - sigma f cos(theta)| below this, rad/s
+THRESHOLDS = {  # the values are _metrics' (one home for every threshold); the keys name their use here
+    "anti_phase": NEAR,  # |phi_mean - pi| (paper's measure) or |phi_bar - pi| (circular) below this: "near pi"
+    "locked_R": LOCKED_R,  # phase difference locked (resultant length)
+    "periodic_rel": PERIODIC_REL,  # best self-recurrence error, relative to the signal's spread
+    "steady_speed_cv": STEADY_SPEED_CV,  # C3 at -0.075: std/|mean| of each oscillator speed
+    "alternation": ALTERNATING,  # C3 at -0.170: fraction of time one runs while the other nearly stops
+    "stop_speed": STOP_SPEED,  # C4: |mean oscillator speed| below this, rad/s
+    "rest_swing": REST_SWING,  # C4: pendulum swing below this, rad
+    "eq9": STOP_SPEED,  # C4: |omega - sigma f cos(theta)| (= |phi_i'|, Eq. 9) below this, rad/s
 }
 
 

@@ -6,6 +6,8 @@ functions give for the same samples.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 
@@ -90,12 +92,20 @@ def window_metrics(t, y, window=(70.0, 80.0)) -> dict[str, jax.Array]:
     return out
 
 
-# Thresholds shared with the single-run claim checks (mpajax/_claims.py THRESHOLDS), so a sweep
-# cell and a claim check call the same thing "alternating" or "stopped".
+# Every threshold, written once: the metrics below, the sweep's mode rule (mpajax/_modes.py) and the claim
+# checks (mpajax/_claims.py THRESHOLDS) import them, so a sweep cell and a claim check call the same thing
+# "locked", "alternating" or "stopped".
 ALTERNATION_SLOW = 0.2  # the slower oscillator runs below this fraction of the faster one
 ALTERNATION_FAST = 0.5  # ... while the faster one runs above this fraction of |omega|
 STOP_SPEED = 1e-2  # rad/s: Eq. 9, |phi_i'| below this counts as stopped
 REST_SWING = 1e-3  # rad: pendulum swing below this counts as at rest
+LOCKED_R = 0.8  # resultant length of phi over the window: locked at or above
+ALTERNATING = 0.2  # alternation index at or above this: the oscillators alternate (Fig. 8b)
+PEAK_SPREAD = 0.1  # theta peaks differing by more than this fraction of the swing: not period-1
+DRIFT = 2.0 * math.pi  # rad: a net change of phi of a full turn over the window is a phase slip
+NEAR = math.pi / 4  # rad: a phase within this of pi (or 0, pi/2) is "near" it
+PERIODIC_REL = 0.05  # best self-recurrence error, relative to the signal's spread: periodic below
+STEADY_SPEED_CV = 0.5  # std / |mean| of an oscillator's speed below this: a steady speed (Fig. 8a)
 
 
 def oscillator_metrics(t, y, params, window=(70.0, 80.0)) -> dict[str, jax.Array]:

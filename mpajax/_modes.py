@@ -8,16 +8,15 @@ from __future__ import annotations
 
 import numpy as np
 
+# the thresholds live in _metrics, once (REST_SWING: below it the peak test is noise)
+from ._metrics import ALTERNATING, DRIFT, LOCKED_R, PEAK_SPREAD, REST_SWING
+
 __all__ = ["MODE_NAMES", "MODE_RULE", "MOTION_NAMES", "MOTION_RULE", "classify_mode", "classify_motion", "mode_code",
            "motion_of_irregular", "REGION_NAMES", "REGION_RULE", "AMP_REGION_NAMES", "AMP_REGION_RULE",
            "classify_region", "classify_amp_region"]
 
 MODE_NAMES = ("diverged", "stopped", "irregular", "I", "II", "IIIa", "IIIb")
 
-LOCKED_R = 0.8  # resultant length of phi over the window: locked above (as in the claim checks)
-PEAK_SPREAD = 0.1  # theta peaks differing by more than this fraction of the swing: not period-1
-ALTERNATING = 0.2  # alternation index at or above this: the oscillators alternate (Fig. 8b)
-REST_SWING = 1e-3  # rad: below it the peak test is noise
 
 MODE_RULE = (
     ("diverged", "divergence cause != none, or the solver failed, or a window metric is not finite"),
@@ -36,7 +35,6 @@ MODE_RULE = (
 # check reads it. docs/sweep.md, "Motion label".
 MOTION_NAMES = ("diverged", "stopped", "locked", "drifting", "multi-peak", "bounded")
 
-DRIFT = 2.0 * np.pi  # rad: a net change of phi of a full turn over the window is a phase slip
 
 MOTION_RULE = (
     ("diverged", "as the mode rule"),
