@@ -107,15 +107,8 @@ def summarize(res, k, rows=(0.2, 0.5, 1.0, 1.5)) -> str:
                              f"{int((sa & sr).sum())} ({share:.0f} % of either)")
         for w in rows:
             i = int(np.argmin(np.abs(res["omega"] / np.pi - w)))
-            segs, j0 = [], len(res["sigma"]) - 1
-            lab = res["region"][k]
-            for j in range(len(res["sigma"]) - 1, -1, -1):
-                if j == 0 or lab[i, j - 1] != lab[i, j]:
-                    a = res["amplitude"][k, i, j:j0 + 1]
-                    amp = f"{np.nanmedian(a):.2f}" if np.isfinite(a).any() else "-"
-                    segs.append(f"{rn[lab[i, j]]} [{res['sigma'][j0]:+.3f}..{res['sigma'][j]:+.3f}] amp {amp}")
-                    j0 = j - 1
-            lines.append(f"  regions, omega = {res['omega'][i] / np.pi:.2f} pi, sigma decreasing: " + "; ".join(segs))
+            lines.append(f"  regions, omega = {res['omega'][i] / np.pi:.2f} pi, sigma decreasing: "
+                         + _runs(res, k, i, res["region"][k][i], rn))
     near0 = (np.abs(np.angle(np.exp(1j * res["phi_bar"][k]))) < np.pi / 4) & ~res["diverged"][k]
     lines.append(f"  phi_bar within pi/4 of 0 (not diverged): {int(near0.sum())} cells "
                  f"({100 * near0.mean():.1f} %); mode I {int((mode == names.index('I')).sum())}")
@@ -128,15 +121,21 @@ def summarize(res, k, rows=(0.2, 0.5, 1.0, 1.5)) -> str:
                      + "; of the irregular cells " + ", ".join(f"{n} {c}" for n, c in irr.items()))
     for w in rows:
         i = int(np.argmin(np.abs(res["omega"] / np.pi - w)))
-        segs, j0 = [], len(res["sigma"]) - 1
-        for j in range(len(res["sigma"]) - 1, -1, -1):
-            if j == 0 or mode[i, j - 1] != mode[i, j]:
-                a = res["amplitude"][k, i, j:j0 + 1]
-                amp = f"{np.nanmedian(a):.2f}" if np.isfinite(a).any() else "-"
-                segs.append(f"{names[mode[i, j]]} [{res['sigma'][j0]:+.3f}..{res['sigma'][j]:+.3f}] amp {amp}")
-                j0 = j - 1
-        lines.append(f"  omega = {res['omega'][i] / np.pi:.2f} pi, sigma decreasing: " + "; ".join(segs))
+        lines.append(f"  omega = {res['omega'][i] / np.pi:.2f} pi, sigma decreasing: "
+                     + _runs(res, k, i, mode[i], names))
     return "\n".join(lines)
+
+
+def _runs(res, k, i, labels, names) -> str:
+    """The runs of one label along row i of the grid, sigma decreasing, each with its median amplitude."""
+    segs, j0 = [], len(res["sigma"]) - 1
+    for j in range(len(res["sigma"]) - 1, -1, -1):
+        if j == 0 or labels[j - 1] != labels[j]:
+            a = res["amplitude"][k, i, j:j0 + 1]
+            amp = f"{np.nanmedian(a):.2f}" if np.isfinite(a).any() else "-"
+            segs.append(f"{names[labels[j]]} [{res['sigma'][j0]:+.3f}..{res['sigma'][j]:+.3f}] amp {amp}")
+            j0 = j - 1
+    return "; ".join(segs)
 
 
 def draw_phi_bar(ax, res, k, title):
