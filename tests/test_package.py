@@ -95,3 +95,20 @@ def test_the_package_has_no_import_cycle():
         if m not in state:
             visit(m)
     assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def test_reproduce_runs_the_experiments_from_the_package():
+    """`mpajax reproduce` starts every experiment as ``python -m mpajax.experiments.NAME`` and never looks
+    for the source tree, so it runs from an installed wheel."""
+    import importlib
+    import inspect
+    import re
+
+    import mpajax._reproduce as R
+
+    src = inspect.getsource(R)
+    names = set(re.findall(r'_script\("(\w+)"', src)) | {"fig6", "fig10"}  # the two maps go through sweep_result
+    assert {"fig6", "fig10", "stability", "boundaries", "lyapunov", "continuation"} <= names
+    for name in names:
+        assert callable(importlib.import_module(f"mpajax.experiments.{name}").main), name
+    assert "parents[" not in src and '"experiments"' not in src
