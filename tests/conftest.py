@@ -22,6 +22,10 @@ import mpajax  # noqa: E402,F401  (after the config, as a user script would)
 # file join one group. A test with its own `xdist_group` mark keeps it. Tests using none stay free, one
 # scheduling unit each. Fixtures named in _UNGROUPED are cheap helpers and group nothing.
 _UNGROUPED = {"cli_run"}
+# The rig tests paced by the wall clock (virtual rig and bridge processes on a pty, simavr in real time) run
+# one at a time, in one worker: beside them runs at most the other worker's test, not a second pair of
+# real-time processes.
+_WALLCLOCK = {"tests/test_rig_e2e.py", "tests/test_rig_firmware_sim.py", "tests/test_rig_bridge.py"}
 
 
 def _shared_fixtures(item):
@@ -53,6 +57,9 @@ def pytest_collection_modifyitems(config, items):
 
     shared = []
     for item in items:
+        if item.nodeid.split("::", 1)[0] in _WALLCLOCK and not item.get_closest_marker("xdist_group"):
+            item.add_marker(pytest.mark.xdist_group("rig-wallclock"))
+            continue
         mods, sess = _shared_fixtures(item)
         if not (mods or sess) or item.get_closest_marker("xdist_group"):
             continue
