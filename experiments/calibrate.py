@@ -61,9 +61,19 @@ def fig6b_checks(f: dict) -> dict:
 
 
 def score(f: dict) -> dict:
-    """C1-C4 (mpajax._claims.claim_checks) and the Fig. 6b numbers of one candidate's features."""
+    """C1-C4 (mpajax._claims.claim_checks, the paper's measure) and the Fig. 6b numbers of one candidate."""
     c = claim_checks(f["fig5"], f["fig7"], f["fig9"], float(f["A"]))
     return c | {f"amp_{k}": v for k, v in fig6b_checks(f).items()}
+
+
+def score_circular(f: dict) -> dict:
+    """C1-C4 read through the circular mean and phi_R (shown beside the paper's measure; {} if the claim code
+    has no such measure)."""
+    import inspect
+
+    if "measure" not in inspect.signature(claim_checks).parameters:
+        return {}
+    return claim_checks(f["fig5"], f["fig7"], f["fig9"], float(f["A"]), measure="circular")
 
 
 def sample(n, rng):

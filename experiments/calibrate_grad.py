@@ -6,8 +6,8 @@
 The random search (experiments/calibrate.py) scores every set by the claim code (mpajax/_claims.py),
 whose tests are steps: a gradient sees nothing there. Here each claim the runs can show gets a smooth
 surrogate, a residual that is ~0 where the claim's inequality holds with a margin and grows linearly
-outside it; the loss is half their sum of squares over CELLS, all cells in one vmapped diffrax solve
-(Tsit5, 0-80 s). jax.grad differentiates it through the solve with diffrax's default checkpointed
+outside it; the loss is half their sum of squares over CELLS, each cell one diffrax solve
+(Tsit5, 0-80 s, the cells in sequence). jax.grad differentiates it through the solve with diffrax's default checkpointed
 adjoint (RecursiveCheckpointAdjoint, as mpajax/_boundaries.py does for its Floquet indicator), and
 optimistix's BFGS minimises it over the six unknowns, mapped through a sigmoid into the search box
 of experiments/calibrate.py (so a step cannot leave it), from the best sets of the random search.
@@ -19,7 +19,7 @@ The surrogates (never the metrics: the result is scored again by mpajax._claims 
 | fig5_phi | C1 | (phi_mean - pi) / (pi/4), phi_mean the paper's plain mean of phi mod 2pi, its sawtooth smoothed |
 | fig5_lock | C1 | softplus((0.9 - phi_R) / 0.05) |
 | fig7_phi | C2 | (phi_mean - pi) / (pi/4) |
-| fig7_amp | C2 | softplus((amp5 - amp7 + 0.05) / 0.05) |
+| fig7_amp | C2 | softplus((amp5 - amp7 + 0.05) / 0.05), amp a soft maximum of theta (TAU) |
 | fig5_cv | C3 | softplus((speed_cv - 0.35) / 0.05) |
 | fig7_alt | C3 | softplus((0.3 - alternation) / 0.05), alternation with sigmoid steps |
 | fig9_stop | C4 | softplus(log(mean abs(phi_i') / 1e-3)) |
@@ -54,6 +54,7 @@ from mpajax._simulate import _solve, make_solver  # noqa: E402
 PI = math.pi
 DIVERGED = 10.0  # residual of each surrogate of a run that diverged
 WINDOW = (70.0, 80.0)
+TAU = 0.01  # rad: temperature of the soft maximum of theta that stands in for the amplitude in the loss
 K_SAW = 12  # Fourier terms of the smoothed sawtooth (phi mod 2pi); the wrap is smeared over ~2pi/K
 
 
@@ -113,7 +114,11 @@ def smooth_features(t, y, p, finite, window=WINDOW):
     fast, slow = jnp.maximum(a1, a2), jnp.minimum(a1, a2)
     om = jnp.abs(p.controller.omega)
     alt = jnp.mean(_soft_step(0.2 * fast - slow, 0.02 * om) * _soft_step(fast - 0.5 * om, 0.05 * om))
-    return {"phi_mean": jnp.mean(soft_mod2pi(phi)), "phi_R": R, "amplitude": m["amplitude"],
+    # The peak mean jumps when a small secondary peak appears or goes (a multi-peak swing): the loss reads a
+    # soft maximum of theta instead, continuous and smooth: TAU log(mean exp(theta / TAU)), between max - TAU log N
+    # and the max (about 0.02 rad under it for a sinusoidal swing)
+    amp_soft = TAU * jax.nn.logsumexp(y[:, 0] / TAU) - TAU * jnp.log(y.shape[0])
+    return {"phi_mean": jnp.mean(soft_mod2pi(phi)), "phi_R": R, "amplitude": m["amplitude"], "amp_soft": amp_soft,
             "speed_cv": jnp.maximum(cv(w1), cv(w2)), "alternation": alt,
             "stop_speed": jnp.mean(fast), "finite": finite}
 
@@ -138,13 +143,13 @@ def residuals_of(f: dict, names) -> dict:
         r["fig7_phi"] = (g("fig7", "phi_mean") - PI) / (PI / 4)
         r["fig7_alt"] = _softplus(0.3 - g("fig7", "alternation"), 0.05)
         if "fig5" in i:
-            r["fig7_amp"] = _softplus(g("fig5", "amplitude") - g("fig7", "amplitude") + 0.05, 0.05)
+            r["fig7_amp"] = _softplus(g("fig5", "amp_soft") - g("fig7", "amp_soft") + 0.05, 0.05)
     if "fig9" in i:
         r["fig9_stop"] = _softplus(jnp.log(g("fig9", "stop_speed") / 1e-3), 1.0)
     for n in names:
         for pre, target in TARGET_AMP.items():
             if n.startswith(pre + "_"):
-                r[n] = (g(n, "amplitude") - target) / (AMP_TOL * target)
+                r[n] = (g(n, "amp_soft") - target) / (AMP_TOL * target)
     cells_of = {k: [c for c in names if k.startswith(c)] for k in r}
     out = {}
     for k, v in r.items():
@@ -155,7 +160,7 @@ def residuals_of(f: dict, names) -> dict:
 
 def make_loss(cells: dict = CELLS, *, t_final=80.0, window=WINDOW, rtol=1e-7, atol=1e-8, max_steps=2**16,
               model="linear", slack=False):
-    """(z -> residuals dict, z -> loss) for the cells {name: (omega, sigma)} run in one vmapped solve."""
+    """(z -> residuals dict, z -> loss) for the cells {name: (omega, sigma)} each one solve, in sequence."""
     names = list(cells)
     om = jnp.asarray([cells[n][0] for n in names])
     sg = jnp.asarray([cells[n][1] for n in names])
@@ -172,7 +177,10 @@ def make_loss(cells: dict = CELLS, *, t_final=80.0, window=WINDOW, rtol=1e-7, at
 
     def residuals(z):
         v = to_values(z)
-        f = jax.vmap(one, in_axes=(None, 0, 0))(v, om, sg)
+        # lax.map, not vmap: reverse mode through a vmapped batch of these solves (cells that take different
+        # numbers of steps) gave a gradient whose directional derivative disagreed with finite differences
+        # (-10 against +4 on the 7 CELLS), while each cell alone agrees to 1e-4 (docs/model.md)
+        f = jax.lax.map(lambda c: one(v, c[0], c[1]), (om, sg))
         return residuals_of(f, names)
 
     def loss(z, args=None):

@@ -43,6 +43,8 @@ def parse(argv):
     ap.add_argument("--n", type=int, default=None, help="grid points per map axis (default 15; quick 5)")
     ap.add_argument("--out-dir", type=Path, default=Path("results/calibration_maps"))
     ap.add_argument("--quick", action="store_true", help="2 sets on a 5 x 5 grid (also MPAJAX_QUICK=1)")
+    ap.add_argument("--skip-defaults", action="store_true", help="leave the shipped defaults out")
+    ap.add_argument("--rescore", action="store_true", help="score OUT_DIR's stored runs and maps again (no solves)")
     a = ap.parse_args(argv)
     a.quick = a.quick or os.environ.get("MPAJAX_QUICK", "0") not in ("", "0")
     if a.n is None:
@@ -98,7 +100,6 @@ def leaf_values(s: dict) -> dict:
 
 def run_maps(sets, n, store, progress=True, **kw):
     """One batched sweep: sets x layers (phi0 = pi/2, 0, pi) x omega x sigma."""
-    from mpajax._modes import MODE_NAMES, MOTION_NAMES, classify_mode, classify_motion
     from mpajax._sweep import sweep_cells
 
     omega, sigma = np.linspace(-2 * np.pi, 2 * np.pi, n), np.linspace(-0.2, 0.2, n)
@@ -112,12 +113,22 @@ def run_maps(sets, n, store, progress=True, **kw):
         cells[leaf] = np.array([v[leaf] for v in vals])[ks.ravel()]
     m = sweep_cells(cells, store=store, progress=progress, **kw)
     res = {k: v.reshape(shape) for k, v in m.items()}
-    res["diverged"] = res["divergence"] != 0
-    res["mode"] = classify_mode(res)
+    res.update(omega=omega, sigma=sigma, phi0=phi0)
     w = kw.get("window") or (kw.get("t_final", 80.0) - 10.0, kw.get("t_final", 80.0))
-    res["motion"] = classify_motion(res, w[1] - w[0])
-    res.update(omega=omega, sigma=sigma, phi0=phi0, mode_names=np.array(MODE_NAMES),
-               motion_names=np.array(MOTION_NAMES))
+    return labelled(res, w[1] - w[0])
+
+
+def labelled(res: dict, window_s: float) -> dict:
+    """The sweep's labels (mode, motion and, where the sweep has them, the paper's regions) from the metrics."""
+    from mpajax import _modes, _sweep
+
+    res["diverged"] = res["divergence"] != 0
+    res["mode"] = _modes.classify_mode(res)
+    res["motion"] = _modes.classify_motion(res, window_s)
+    res.update(mode_names=np.array(_modes.MODE_NAMES), motion_names=np.array(_modes.MOTION_NAMES))
+    if hasattr(_sweep, "_add_regions"):  # the paper's region labels (issue 12), as every sweep file has them
+        _sweep._add_regions(res)
+        res.update(region_names=np.array(_modes.REGION_NAMES), amp_region_names=np.array(_modes.AMP_REGION_NAMES))
     return res
 
 
@@ -147,7 +158,7 @@ def table_lines(rows, n) -> list[str]:
     lines = [f"Claims per parameter set ({n} x {n} maps per layer; C1-C4 from the fig5/7/9 runs; amp i / iii: the "
              "Fig. 6b cells of experiments/calibrate.py)", "",
              "| set | source | braid deg | A kPa | gamma N s/m | wall mm | C1 kPa | C2 kPa | " + " | ".join(names)
-             + " | held | amp i | amp iii |", "|" + "---|" * (11 + len(names))]
+             + " | held | amp i | amp iii | C1-C4 circular |", "|" + "---|" * (12 + len(names))]
     for i, r in enumerate(rows):
         s = r["set"]
         amps = [" ".join(f"{r[c]['amplitude']:.2f}" if r[c]["amplitude"] is not None else "div" for c in r
@@ -156,7 +167,8 @@ def table_lines(rows, n) -> list[str]:
         lines.append(f"| {i} | {s['source']} | {s['braid_deg']:.1f} | {s['A'] / 1e3:.1f} | "
                      f"{-s['gamma']:.0f} | {s['wall'] * 1e3:.2f} | {s['C1'] / 1e3:.0f} | {s['C2'] / 1e3:.1f} | "
                      + " | ".join("yes" if r["claims"][c] else "no" for c in names) + f" | {r['held']} | "
-                     + " | ".join(amps) + " |")
+                     + " | ".join(amps) + " | " + (" ".join(c for c, v in r.get("circular", {}).items() if v)
+                                                   or "none") + " |")
     lines += ["", "| set | fig5 phi_mean (circular, R) | fig5 amp | fig7 phi_mean (circular, R) | fig7 amp | "
               "fig7 alternation |", "|---|---|---|---|---|---|"]
     for i, r in enumerate(rows):
@@ -175,34 +187,52 @@ def table_lines(rows, n) -> list[str]:
     return lines
 
 
+def score_rows(sets, feats, res) -> list[dict]:
+    """Per set: C1-C4 and the Fig. 6b numbers from its runs' features (calibrate.score: the current claim
+    code), C5-C8 from its maps (mpajax._reproduce.sweep_claims), the circular C1-C4 beside them."""
+    from calibrate import score, score_circular
+
+    from mpajax._reproduce import sweep_claims
+
+    rows = []
+    q = ("phi_mean", "phi_bar", "phi_R", "amplitude", "alternation", "recurrence")
+    for k, s in enumerate(sets):
+        c58 = sweep_claims(layer(res, k, [0]), layer(res, k, [1, 2]))
+        claims = {name: bool(v) for name, v in score(feats[k]).items()} | {n: bool(v[0]) for n, v in c58.items()}
+        rows.append({"set": s, "claims": claims, "held": int(sum(claims[c] for c in CLAIM_NAMES if c in claims)),
+                     "circular": score_circular(feats[k]), "measured": {name: v[1] for name, v in c58.items()},
+                     "feats": feats[k],
+                     **{cell: {x: feats[k][cell].get(x) for x in q} for cell in feats[k] if cell != "A"}})
+    return rows
+
+
 def main(argv=None) -> int:
     a = parse(argv)
     from calibrate import evaluate
 
     import mpajax  # noqa: F401  (float64)
-    from mpajax._reproduce import sweep_claims
 
     t0 = time.time()
-    sets = [defaults_set() | {"source": "defaults"}] + best_sets(a.sources, a.top) + grad_sets(a.grad)
-    print(f"calibrate_maps: {len(sets)} sets, C1-C4 runs", file=sys.stderr)
-    c = {k: np.array([s[k] for s in sets]) for k in LEAVES}
-    feats, c14 = evaluate(c, "linear", False, chunk=len(sets))
-    a.out_dir.mkdir(parents=True, exist_ok=True)
-    print(f"calibrate_maps: maps {a.n} x {a.n} x 3 layers x {len(sets)} sets [{time.time() - t0:.0f} s]",
-          file=sys.stderr)
-    res = run_maps(sets, a.n, a.out_dir / f"maps_n{a.n}.chunks")
-    rows = []
-    q = ("phi_mean", "phi_bar", "phi_R", "amplitude", "alternation", "recurrence")
-    for k, s in enumerate(sets):
-        fig6 = layer(res, k, [0])
-        fig10 = layer(res, k, [1, 2])
-        c58 = sweep_claims(fig6, fig10)
-        claims = {name: bool(v) for name, v in c14[k].items()} | {name: bool(v[0]) for name, v in c58.items()}
-        rows.append({"set": s, "claims": claims, "held": int(sum(claims[c] for c in CLAIM_NAMES if c in claims)),
-                     "measured": {name: v[1] for name, v in c58.items()},
-                     **{cell: {x: feats[k][cell].get(x) for x in q} for cell in feats[k] if cell != "A"}})
-    np.savez(a.out_dir / "calibration_maps.npz", **{k: v for k, v in res.items()},
-             sets_json=json.dumps(sets))
+    if a.rescore:  # the stored runs and maps, scored again by the current claim code (no solves)
+        with np.load(a.out_dir / "calibration_maps.npz") as z:
+            res = {k: z[k] for k in z.files if not k.endswith("_names")}
+        old = json.loads((a.out_dir / "calibration_maps.json").read_text())
+        sets, feats = [r["set"] for r in old["rows"]], [r["feats"] for r in old["rows"]]
+        res = labelled(res, 10.0)
+        rows = score_rows(sets, feats, res)
+        a.n = old["n"]
+    else:
+        sets = ([] if a.skip_defaults else [defaults_set() | {"source": "defaults"}]) + best_sets(a.sources, a.top) \
+            + grad_sets(a.grad)
+        print(f"calibrate_maps: {len(sets)} sets, C1-C4 runs", file=sys.stderr)
+        c = {k: np.array([s[k] for s in sets]) for k in LEAVES}
+        feats, _ = evaluate(c, "linear", False, chunk=len(sets))
+        a.out_dir.mkdir(parents=True, exist_ok=True)
+        print(f"calibrate_maps: maps {a.n} x {a.n} x 3 layers x {len(sets)} sets [{time.time() - t0:.0f} s]",
+              file=sys.stderr)
+        res = run_maps(sets, a.n, a.out_dir / f"maps_n{a.n}.chunks")
+        rows = score_rows(sets, feats, res)
+        np.savez(a.out_dir / "calibration_maps.npz", **{k: v for k, v in res.items()}, sets_json=json.dumps(sets))
     (a.out_dir / "calibration_maps.json").write_text(json.dumps(
         {"n": a.n, "seconds": time.time() - t0, "rows": rows}, indent=1, default=float))
     lines = table_lines(rows, a.n) + [f"Wall time {time.time() - t0:.0f} s."]
