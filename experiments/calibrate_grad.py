@@ -245,6 +245,7 @@ def parse(argv):
                     help="random-search files to start from (default results/cal_pm*.npz; none: the defaults)")
     ap.add_argument("--starts", type=int, default=4, help="best distinct sets to start from (plus the defaults)")
     ap.add_argument("--steps", type=int, default=40, help="BFGS steps per start")
+    ap.add_argument("--params", nargs="*", default=[], help="parameter files (.json) to start from too")
     ap.add_argument("--out", type=Path, default=Path("results/calibration_grad.json"))
     ap.add_argument("--quick", action="store_true", help="the defaults only, 3 steps, 20 s runs (also MPAJAX_QUICK=1)")
     a = ap.parse_args(argv)
@@ -265,6 +266,10 @@ def main(argv=None) -> int:
     starts = [defaults_set() | {"source": "defaults"}]
     if not a.quick and a.sources:
         starts += start_sets(a.sources, a.starts)
+    if not a.quick:
+        from calibrate import params_file_set
+
+        starts += [params_file_set(f) | {"source": Path(f).stem} for f in a.params]
     kw = {"t_final": 20.0, "window": (15.0, 20.0)} if a.quick else {}
     steps = min(a.steps, 3) if a.quick else a.steps
     residuals, loss = make_loss(**kw)

@@ -44,6 +44,7 @@ def parse(argv):
     ap.add_argument("--out-dir", type=Path, default=Path("results/calibration_maps"))
     ap.add_argument("--quick", action="store_true", help="2 sets on a 5 x 5 grid (also MPAJAX_QUICK=1)")
     ap.add_argument("--skip-defaults", action="store_true", help="leave the shipped defaults out")
+    ap.add_argument("--params", nargs="*", default=[], help="parameter files (.json) to re-score too")
     ap.add_argument("--rescore", action="store_true", help="score OUT_DIR's stored runs and maps again (no solves)")
     a = ap.parse_args(argv)
     a.quick = a.quick or os.environ.get("MPAJAX_QUICK", "0") not in ("", "0")
@@ -208,7 +209,7 @@ def score_rows(sets, feats, res) -> list[dict]:
 
 def main(argv=None) -> int:
     a = parse(argv)
-    from calibrate import evaluate
+    from calibrate import evaluate, params_file_set
 
     import mpajax  # noqa: F401  (float64)
 
@@ -223,7 +224,7 @@ def main(argv=None) -> int:
         a.n = old["n"]
     else:
         sets = ([] if a.skip_defaults else [defaults_set() | {"source": "defaults"}]) + best_sets(a.sources, a.top) \
-            + grad_sets(a.grad)
+            + grad_sets(a.grad) + [params_file_set(f) | {"source": Path(f).stem} for f in a.params]
         print(f"calibrate_maps: {len(sets)} sets, C1-C4 runs", file=sys.stderr)
         c = {k: np.array([s[k] for s in sets]) for k in LEAVES}
         feats, _ = evaluate(c, "linear", False, chunk=len(sets))

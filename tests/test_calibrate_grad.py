@@ -55,3 +55,13 @@ def test_soft_mod_is_the_plain_mod_away_from_the_wrap(cg):
     np.testing.assert_allclose(np.asarray(cg.soft_mod2pi(x)), np.mod(np.asarray(x), 2 * np.pi), atol=0.03)
     # a phase held at pi reads pi; one swinging evenly over the whole circle reads pi on average too
     assert abs(float(jnp.mean(cg.soft_mod2pi(jnp.linspace(0, 2 * np.pi, 1000, endpoint=False)))) - np.pi) < 1e-9
+
+
+def test_fig6b_numbers_need_every_cell_of_the_region_within_tolerance(cg):
+    import calibrate
+
+    base = {"amp_i_0.8": {"amplitude": np.pi / 3}, "amp_i_1.4": {"amplitude": 1.2 * np.pi / 3},
+            "amp_iii_0.8": {"amplitude": np.pi / 6}, "amp_iii_1.4": {"amplitude": 0.65 * np.pi / 6}}
+    assert calibrate.fig6b_checks(base) == {"i": True, "iii": False}  # 0.65: outside the 30 % of C7's rule
+    div = base | {"amp_i_1.4": {"diverged": True}}
+    assert calibrate.fig6b_checks(div)["i"] is False  # a diverged cell has no amplitude: the number fails
