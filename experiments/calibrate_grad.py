@@ -197,6 +197,28 @@ def start_sets(sources, top):
     return best_sets(sources, top)
 
 
+_BFGS = {}
+
+
+def _bfgs(loss, rtol, atol):
+    """optimistix BFGS's init/step/terminate for this loss, compiled once per loss (every start reuses them)."""
+    key = (id(loss), rtol, atol)
+    if key not in _BFGS:
+        import equinox as eqx
+        import optimistix as optx
+
+        solver = optx.BFGS(rtol=rtol, atol=atol)
+
+        def fn(z, scale):
+            return loss(z) / scale, None
+
+        f_struct = jax.ShapeDtypeStruct((), jnp.float64)
+        _BFGS[key] = (eqx.filter_jit(lambda z, a: solver.init(fn, z, a, {}, f_struct, None, frozenset())),
+                      eqx.filter_jit(lambda z, a, s: solver.step(fn, z, a, {}, s, frozenset())),
+                      eqx.filter_jit(lambda z, a, s: solver.terminate(fn, z, a, {}, s, frozenset())), loss)
+    return _BFGS[key][:3]
+
+
 def minimise(loss, z0, steps, rtol=1e-4, atol=1e-4, log=print):
     """BFGS from z0, step by step (progress and the loss history) through optimistix's solver interface.
 
@@ -205,19 +227,8 @@ def minimise(loss, z0, steps, rtol=1e-4, atol=1e-4, log=print):
     of a gradient's worth, which a backtracking line search would halve many times at a full solve each.
     Returns ((best loss, its z), losses of the accepted points).
     """
-    import equinox as eqx
-    import optimistix as optx
-
-    solver = optx.BFGS(rtol=rtol, atol=atol)
-
-    def fn(z, scale):
-        return loss(z) / scale, None
-
+    init, step, term = _bfgs(loss, rtol, atol)
     z0 = jnp.asarray(z0)
-    f_struct = jax.ShapeDtypeStruct((), jnp.float64)
-    init = eqx.filter_jit(lambda z, a: solver.init(fn, z, a, {}, f_struct, None, frozenset()))
-    step = eqx.filter_jit(lambda z, a, s: solver.step(fn, z, a, {}, s, frozenset()))
-    term = eqx.filter_jit(lambda z, a, s: solver.terminate(fn, z, a, {}, s, frozenset()))
     one = jnp.asarray(1.0)
     _, state, _ = step(z0, one, init(z0, one))  # evaluates loss and gradient at z0
     f0, g0 = float(state.f_info.f), np.asarray(state.f_info.grad)

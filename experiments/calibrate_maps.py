@@ -1,4 +1,4 @@
-"""Calibration at scale: the best parameter sets re-scored against claims C1-C8 (issues 3 and 12).
+"""Calibration at scale: the best parameter sets re-scored against claims C1-C9 (issues 3 and 12).
 
     python experiments/calibrate_maps.py [--from results/cal_pm*.npz] [--grad results/calibration_grad.json]
                                          [--top 9] [--n 15] [--out-dir results/calibration_maps] [--quick]
@@ -9,9 +9,10 @@ defaults, the ``--top`` best distinct stage-1 sets and every stage-2 end point g
 set, coarse Fig. 6 (phi0 = pi/2) and Fig. 10 (phi0 = 0, pi) maps on an n x n (omega, sigma) grid, all
 sets and layers in one sweep call batched over the unknowns (braid angle, wall, C1, C2, gamma, A as
 extra leaves), resumable through a chunk store. C1-C4 are re-measured for every set in the same run,
-C5-C8 come from the maps with the same code as ``mpajax reproduce`` (mpajax._reproduce.sweep_claims).
+C5-C8 come from the maps with the same code as ``mpajax reproduce`` (mpajax._reproduce.sweep_claims), C9
+from the four rig cases simulated on the set (mpajax._reproduce.rig_claim). ``--params`` adds parameter files.
 
-Writes calibration_maps.json (per set: values, claims C1-C8 with measured values), calibration_maps.md
+Writes calibration_maps.json (per set: values, claims C1-C9 with measured values), calibration_maps.md
 (the table) and calibration_maps.npz (the maps).
 """
 
@@ -149,12 +150,12 @@ def grad_sets(path: Path) -> list[dict]:
     return [r["end"] for r in json.loads(Path(path).read_text())["runs"]]
 
 
-CLAIM_NAMES = tuple(f"C{i}" for i in range(1, 9))
+CLAIM_NAMES = tuple(f"C{i}" for i in range(1, 10))
 AMP_NAMES = ("amp_i", "amp_iii")
 
 
 def table_lines(rows, n) -> list[str]:
-    """The claims table: per set its values, C1-C8 held, the Fig. 6b numbers and the measured values."""
+    """The claims table: per set its values, C1-C9 held, the Fig. 6b numbers and the measured values."""
     names = [c for c in CLAIM_NAMES if c in rows[0]["claims"]]
     lines = [f"Claims per parameter set ({n} x {n} maps per layer; C1-C4 from the fig5/7/9 runs; amp i / iii: the "
              "Fig. 6b cells of experiments/calibrate.py)", "",
@@ -188,17 +189,21 @@ def table_lines(rows, n) -> list[str]:
     return lines
 
 
-def score_rows(sets, feats, res) -> list[dict]:
+def score_rows(sets, feats, res, out_dir=None) -> list[dict]:
     """Per set: C1-C4 and the Fig. 6b numbers from its runs' features (calibrate.score: the current claim
-    code), C5-C8 from its maps (mpajax._reproduce.sweep_claims), the circular C1-C4 beside them."""
+    code), C5-C8 from its maps (mpajax._reproduce.sweep_claims), C9 from the rig cases simulated on the set
+    (mpajax._reproduce.rig_claim, cached under out_dir), the circular C1-C4 beside them."""
     from calibrate import score, score_circular
 
-    from mpajax._reproduce import sweep_claims
+    import mpajax as mp
+    from mpajax._reproduce import rig_claim, sweep_claims
 
     rows = []
     q = ("phi_mean", "phi_bar", "phi_R", "amplitude", "alternation", "recurrence")
     for k, s in enumerate(sets):
         c58 = sweep_claims(layer(res, k, [0]), layer(res, k, [1, 2]))
+        if out_dir is not None:
+            c58["C9"] = rig_claim(Path(out_dir) / "rig_cases", base=mp.Params().replace(**leaf_values(s)))
         claims = {name: bool(v) for name, v in score(feats[k]).items()} | {n: bool(v[0]) for n, v in c58.items()}
         rows.append({"set": s, "claims": claims, "held": int(sum(claims[c] for c in CLAIM_NAMES if c in claims)),
                      "circular": score_circular(feats[k]), "measured": {name: v[1] for name, v in c58.items()},
@@ -220,7 +225,7 @@ def main(argv=None) -> int:
         old = json.loads((a.out_dir / "calibration_maps.json").read_text())
         sets, feats = [r["set"] for r in old["rows"]], [r["feats"] for r in old["rows"]]
         res = labelled(res, 10.0)
-        rows = score_rows(sets, feats, res)
+        rows = score_rows(sets, feats, res, a.out_dir)
         a.n = old["n"]
     else:
         sets = ([] if a.skip_defaults else [defaults_set() | {"source": "defaults"}]) + best_sets(a.sources, a.top) \
@@ -232,7 +237,7 @@ def main(argv=None) -> int:
         print(f"calibrate_maps: maps {a.n} x {a.n} x 3 layers x {len(sets)} sets [{time.time() - t0:.0f} s]",
               file=sys.stderr)
         res = run_maps(sets, a.n, a.out_dir / f"maps_n{a.n}.chunks")
-        rows = score_rows(sets, feats, res)
+        rows = score_rows(sets, feats, res, a.out_dir)
         np.savez(a.out_dir / "calibration_maps.npz", **{k: v for k, v in res.items()}, sets_json=json.dumps(sets))
     (a.out_dir / "calibration_maps.json").write_text(json.dumps(
         {"n": a.n, "seconds": time.time() - t0, "rows": rows}, indent=1, default=float))

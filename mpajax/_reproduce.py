@@ -358,12 +358,12 @@ def sweep_claims(fig6: dict, fig10: dict, measure: str = "paper") -> dict:
     return out
 
 
-def rig_claim(out: Path) -> tuple[bool, str, str]:
-    """C9 on the model: exp13-16 simulated, phase difference and swing over 60-70 s. Returns (holds, the
-    measurements, why not where it fails)."""
+def rig_claim(out: Path, base: Params | None = None) -> tuple[bool, str, str]:
+    """C9 on the model: exp13-16 simulated (on ``base``, default the shipped defaults), phase difference and
+    swing over 60-70 s. Returns (holds, the measurements, why not where it fails)."""
     res = {}
     for name in ("exp13", "exp14", "exp15", "exp16"):
-        d = timeseries(name, out)
+        d = timeseries(name, out, base=base)
         t, y = d["t"], d["y"]
         sel = (t >= 60) & (t <= 70)
         phi = y[sel, 2] - y[sel, 3]
