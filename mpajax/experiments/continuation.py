@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from mpajax.cli.common import number  # the command line's parser of pi numbers (imports no JAX)
+from mpajax.experiments._output import write_outputs
 
 DEFAULT_SWEEPS = [Path("results/reproduce/fig10_n201/fig10.npz"), Path("results/reproduce/fig6_n201/fig6.npz")]
 
@@ -341,12 +342,8 @@ def main(argv=None) -> int:
     lines = summarise(res) + compare(res, rows)
     if args.verify:
         lines += verify(res)
-    args.out_dir.mkdir(parents=True, exist_ok=True)
-    np.savez(args.out_dir / "continuation.npz", **{k: v for k, v in res.items() if not k.startswith("_")})
-    plot(res, args.out_dir / "continuation.png", rows)
-    (args.out_dir / "continuation.txt").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    print(f"wrote {args.out_dir}/continuation.npz, continuation.png, continuation.txt", file=sys.stderr)
+    write_outputs(args.out_dir, "continuation", {k: v for k, v in res.items() if not k.startswith("_")},
+                  lambda path: plot(res, path, rows), lines)
     return 0
 
 

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from mpajax.cli.common import number  # the command line's parser of pi numbers (imports no JAX)
+from mpajax.experiments._output import write_outputs
 
 QUICK_N = 21
 LLE_POSITIVE = 0.01  # 1/s: cells above it are counted and listed (a threshold for the summary only)
@@ -208,12 +209,7 @@ def main(argv=None) -> int:
     if args.sweep is not None and layer is None:
         print(f"{args.sweep}: no layer at phi0 = {args.phi0:g}; no outlines", file=sys.stderr)
     lines = summarise(res, layer)
-    args.out_dir.mkdir(parents=True, exist_ok=True)
-    np.savez(args.out_dir / "lyapunov.npz", **res)
-    plot(res, args.out_dir / "lyapunov.png", layer)
-    (args.out_dir / "lyapunov.txt").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    print(f"wrote {args.out_dir}/lyapunov.npz, lyapunov.png, lyapunov.txt", file=sys.stderr)
+    write_outputs(args.out_dir, "lyapunov", res, lambda path: plot(res, path, layer), lines)
     return 0
 
 

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mpajax.experiments._output import write_outputs
+
 CATS = ("stable equilibrium", "unstable equilibrium", "stable orbit", "unstable orbit")
 
 
@@ -183,12 +185,8 @@ def main(argv=None) -> int:
             more, lay = compare(res, path)
             lines += more
             layers |= lay
-    args.out_dir.mkdir(parents=True, exist_ok=True)
-    np.savez(args.out_dir / "stability.npz", **{k: v for k, v in res.items() if k != "seconds"})
-    plot(res, layers, args.out_dir / "stability.png")
-    (args.out_dir / "stability.txt").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    print(f"wrote {args.out_dir}/stability.npz, stability.png, stability.txt", file=sys.stderr)
+    write_outputs(args.out_dir, "stability", {k: v for k, v in res.items() if k != "seconds"},
+                  lambda path: plot(res, layers, path), lines)
     return 0
 
 
