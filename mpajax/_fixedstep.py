@@ -66,8 +66,7 @@ def fixed_batch(cells: dict, base, ts: np.ndarray, t_final: float, h: float, met
     Returns (ys (lanes, T, 4), t_end, divergence, result, num_steps (lanes,)): per lane, the outputs
     of ``_simulate._solve`` on the window grid ``ts``. The step is the largest <= h dividing t_final;
     a sample inside a step is the cubic Hermite interpolant of the step's ends and slopes (the slope
-    at the end is the next step's first stage, so it costs nothing). One loop over all steps: before
-    the window its sample writes go to a spare slot, so there is a single copy of the step to compile.
+    at the end is the next step's first stage, so it costs nothing).
     The state is carried as (4, lanes), each component a contiguous vector of the lanes (a (lanes, 4)
     layout measured 2x slower per step)."""
     if method not in METHODS:
@@ -94,27 +93,41 @@ def fixed_batch(cells: dict, base, ts: np.ndarray, t_final: float, h: float, met
     def f(yT):
         return vector_field(0.0, yT.T, p, coeffs).T
 
-    def step(i, carry):
-        y, k1, alive, n_end, buf = carry
+    def advance(y, k1, alive):
         k2 = f(y + (0.5 * hh) * k1)
         k3 = f(y + (0.5 * hh) * k2)
         k4 = f(y + hh * k3)
         y_new = y + (hh / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         f_new = f(y_new)  # the next step's k1, and the slope at this step's end
-        ok = alive & ~diverging(0.0, y_new, p)
+        return y_new, f_new, alive & ~diverging(0.0, y_new, p)
+
+    def freeze(i, y, k1, alive, n_end, y_new, f_new, ok):  # a lane that left the domain stays where it did
+        return jnp.where(alive, y_new, y), jnp.where(alive, f_new, k1), ok, jnp.where(alive & ~ok, i + 1, n_end)
+
+    def step(i, carry):  # before the window: nothing saved
+        y, k1, alive, n_end = carry
+        return freeze(i, *carry, *advance(y, k1, alive))
+
+    def step_saving(i, carry):
+        y, k1, alive, n_end, buf = carry
+        y_new, f_new, ok = advance(y, k1, alive)
         j0 = first_j[i]
         count = first_j[i + 1] - j0
-        for r in range(per_step):  # the step's samples (none before the window: spare slot)
+        for r in range(per_step):  # the step's samples (after the window: the spare slot)
             j = jnp.where(r < count, j0 + r, n_t)
             s = jax.lax.dynamic_index_in_dim(pos, j, keepdims=False) - i.astype(hh.dtype)
             val = jnp.where(ok, _hermite(y, k1, y_new, f_new, s, hh), jnp.inf)
             buf = jax.lax.dynamic_update_index_in_dim(buf, val, j, 0)
-        y, k1 = jnp.where(alive, y_new, y), jnp.where(alive, f_new, k1)
-        return y, k1, ok, jnp.where(alive & ~ok, i + 1, n_end), buf
+        return (*freeze(i, y, k1, alive, n_end, y_new, f_new, ok), buf)
 
+    # Two loops (before the window, then to t_final saving the samples): the saving costs nothing in
+    # the first 7/8 of a Fig. 6 cell, for a second copy of the step to compile (~1 s).
+    holds = np.nonzero(np.diff(first) > 0)[0]
+    i_w = int(holds[0]) if holds.size else n_steps
+    carry = (yT0, f(yT0), jnp.ones(lanes, bool), jnp.full(lanes, n_steps, jnp.int32))
+    carry = jax.lax.fori_loop(0, i_w, step, carry)
     buf = jnp.zeros((n_t + 1, 4, lanes), yT0.dtype)
-    carry = (yT0, f(yT0), jnp.ones(lanes, bool), jnp.full(lanes, n_steps, jnp.int32), buf)
-    yT_end, _, alive, num_steps, buf = jax.lax.fori_loop(0, n_steps, step, carry)
+    yT_end, _, alive, num_steps, buf = jax.lax.fori_loop(i_w, n_steps, step_saving, (*carry, buf))
     # samples at t_final itself (the end of the last step)
     for j in range(int(first[-1]), n_t):
         buf = buf.at[j].set(jnp.where(alive, yT_end, jnp.inf))

@@ -43,7 +43,7 @@ from ._params import Params
 from ._simulate import DIVERGENCE_CAUSES, _solve, make_solver
 from ._store import _progress, _Store, map_rows  # noqa: F401 - map_rows: re-exported
 
-__all__ = ["sweep", "sweep_cells", "distributed_init", "grid_cells", "window_times", "chunk_lanes",
+__all__ = ["sweep", "sweep_cells", "auto_jobs", "distributed_init", "grid_cells", "window_times", "chunk_lanes",
            "default_vmap_width", "save_sweep", "load_sweep", "METRIC_KEYS", "STORE_VERSION"]
 
 AXES = ("phi0", "omega", "sigma")  # array layout of the sweep file
@@ -225,6 +225,24 @@ def chunk_lanes(n_window: int, mem_budget: float = 512e6, cap: int = 256) -> int
 FIXED_STEP = 0.025
 FIXED_LANES = 128
 METHODS = ("adaptive", *FIXED_METHODS)
+
+
+def auto_jobs(n_cells: int, lanes: int, stream=None) -> int:
+    """Local processes for a CPU sweep, from a measurement at start-up: one per core that the one-minute
+    load average shows idle, when the grid has at least 8 chunks per process (each process pays ~5 s
+    of CPU to start: interpreter, import, compile). Two processes measured 1.41-1.65x on the idle
+    2-core machine and 0.79x with a test suite running beside them (benchmarks/README.md)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        cores = os.cpu_count() or 1
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float(cores)
+    idle = max(1, min(cores, int(cores - load + 0.5)))
+    jobs = idle if n_cells >= 8 * lanes * idle else 1
+    if stream is not None:
+        print(f"sweep: {jobs} process{'es' if jobs > 1 else ''} ({cores} cores, load average {load:.1f} at start, "
+              f"{n_cells} cells)", file=stream, flush=True)
+    return jobs
 
 
 def _settings(t_final, window, dt, solver, rtol, atol, max_steps, two_phase=False, method="adaptive",

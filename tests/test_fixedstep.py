@@ -117,3 +117,33 @@ def test_settings_and_bad_input():
     with pytest.raises(ValueError, match=r"step = -1.0 s must be in \(0, t_final\]"):
         _settings(80.0, None, 0.01, "tsit5", 1e-8, 1e-9, 2**20, method="rk4", step=-1.0)
     assert json.dumps(rk4)  # settings go into the store manifest and the sweep file
+
+
+def test_cli_method_flags(tmp_path, capsys):
+    """`mpajax sweep` runs rk4 unless told --method adaptive; flags of the other method are refused (exit 2)."""
+    from mpajax._sweep import load_sweep, sweep_cells
+    from mpajax.cli import main
+
+    grid = ["--omega=0.2pi:0.3pi:2", "--sigma=-0.05:-0.05:1", "--phi0", "pi/2", "--t-final", "4", "--quiet"]
+    assert main(["sweep", *grid, "--out", str(tmp_path / "a.npz")]) == 0
+    a = load_sweep(tmp_path / "a.npz")
+    assert json.loads(a["sweep_json"])["settings"]["method"] == "rk4"
+    cells = {"omega": [0.2 * PI, 0.3 * PI], "sigma": [-0.05, -0.05], "phi0": [PI / 2, PI / 2]}
+    lib = sweep_cells(cells, t_final=4.0, method="rk4")
+    np.testing.assert_array_equal(np.ravel(a["phi_bar"]), lib["phi_bar"])  # the command is the library call
+    capsys.readouterr()
+    for bad in (["--method", "adaptive", "--step", "0.01"], ["--two-phase"], ["--step", "-1"], ["--method", "euler"]):
+        assert main(["sweep", *grid, *bad, "--out", str(tmp_path / "b.npz")]) == 2, bad
+    errs = capsys.readouterr().err.strip().splitlines()
+    assert any("--step 0.01: only with --method rk4" in e for e in errs)
+    assert any("--two-phase is an option of --method adaptive" in e for e in errs)
+    assert not (tmp_path / "b.npz").exists()
+
+
+def test_auto_jobs_small_grid_is_one_process(capsys):
+    import sys
+
+    from mpajax._sweep import auto_jobs
+
+    assert auto_jobs(18, 128, stream=sys.stderr) == 1  # a few cells never pay for a second interpreter
+    assert "sweep: 1 process" in capsys.readouterr().err

@@ -31,10 +31,10 @@ def add_commands(sub) -> None:
     add_param_flags(p)
     p.add_argument("--t-final", type=number, default=DEFAULT_T_FINAL, help="duration, s; default: 80 s")
     p.add_argument("--window", help="metric window LO:HI, s; default: 70:80, or the last 10 s of a shorter run")
-    p.add_argument("--method", choices=["adaptive", "rk4"], default="adaptive",
-                   help="adaptive: the Tsit5 solve of simulate, --rtol/--atol (the reference); rk4: fixed steps "
-                   "of --step s, every cell of a chunk in one loop, several times faster, agreement with adaptive "
-                   "tested (docs/sweep.md, 'Fixed-step maps'); default: adaptive")
+    p.add_argument("--method", choices=["rk4", "adaptive"], default="rk4",
+                   help="rk4: fixed steps of --step s, every cell of a chunk in one loop, several times faster, its "
+                   "agreement with adaptive tested (docs/sweep.md, 'Fixed-step maps'); adaptive: the Tsit5 solve "
+                   "of simulate with --rtol/--atol, cell for cell equal to simulate (the reference); default: rk4")
     p.add_argument("--step", type=number, help="rk4 step, s; default: 0.025 s")
     p.add_argument("--rtol", type=number, default=1e-8, help="relative tolerance of the solver (1); default: 1e-8")
     p.add_argument("--atol", type=number, default=1e-9,
@@ -59,7 +59,8 @@ def add_commands(sub) -> None:
                    "independent job that computes its share; rerun without these flags to assemble); default: none")
     g.add_argument("--jobs", type=int, help="CPU hosts: run as N local processes of one device each sharing "
                    "FILE.chunks/; this one shows its share's progress and writes FILE.npz (2 cores: 1.41x for "
-                   "2,304 cells; benchmarks/parallel.py measures a machine); default: one process")
+                   "2,304 cells; benchmarks/parallel.py measures a machine); default: with --method rk4 one per core "
+                   "idle at start (load average) when the grid has at least 8 chunks per job, else one process")
     p.add_argument("--clean", action="store_true", help="remove FILE.chunks/ after the file is written; "
                    "default: kept")
     add_limit_flags(p, hours=True)
@@ -204,11 +205,16 @@ def _run_sweep(args) -> int:
         devices = devices[: args.devices]
     params = params_from_args(args, run_flags=False)
     axes = {k: np.linspace(*grid[k]) for k in ("omega", "sigma")}
+    jobs = args.jobs
+    if (jobs is None and args.method != "adaptive" and not split and args.coordinator is None
+            and args.devices in (None, 1) and jax.default_backend() == "cpu"):
+        n_cells = grid["omega"][2] * grid["sigma"][2] * len(grid["phi0"])
+        jobs = _sweep.auto_jobs(n_cells, args.chunk or _sweep.FIXED_LANES, stream=None if args.quiet else sys.stderr)
     try:
         res = _sweep.sweep(axes["omega"], axes["sigma"], np.asarray(grid["phi0"]), params, out=args.out,
                            t_final=float(args.t_final), window=window, rtol=args.rtol, atol=args.atol,
                            lanes=args.chunk, vmap_width=args.vmap_width, mem_budget=args.mem_budget * 1e6,
-                           devices=devices, progress=not args.quiet, two_phase=args.two_phase, jobs=args.jobs,
+                           devices=devices, progress=not args.quiet, two_phase=args.two_phase, jobs=jobs,
                            method=args.method, step=args.step, **split)
     except ValueError as e:
         raise UsageError(str(e)) from None
