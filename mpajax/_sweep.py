@@ -132,11 +132,17 @@ def _fixed_batch_cells(cells, base, ts, settings):
     """A batch of cells by the fixed-step path: one loop over all lanes, then the same metrics per cell."""
     tsj = jnp.asarray(ts)
     window = tuple(settings["window"])
+    n = {v.shape[0] for v in cells.values()}.pop()
+    # Lanes padded to a multiple of _LANE_ALIGN: the compiled loops then run every lane through the same
+    # vector code (with a scalar remainder, a cell's last bits depended on its lane: tests/test_fixedstep.py)
+    pad = -n % _LANE_ALIGN
+    if pad:
+        cells = {k: jnp.concatenate([v, jnp.broadcast_to(v[:1], (pad,))]) for k, v in cells.items()}
     ys, t_end, div, res, nsteps = fixed_batch(cells, base, ts, settings["t_final"], settings["step"],
                                               settings["method"])
     out = jax.vmap(lambda y, c: _window_outputs(tsj, y, base.replace(**c), window))(ys, cells)
     out.update(t_end=t_end, divergence=div, result=res, num_steps=nsteps)
-    return out
+    return {k: v[:n] for k, v in out.items()}
 
 
 def default_vmap_width(devices, lanes: int) -> int:
@@ -224,6 +230,7 @@ def chunk_lanes(n_window: int, mem_budget: float = 512e6, cap: int = 256) -> int
 # Fixed-step defaults: the step (s) and cells per batch. Measured in benchmarks/README.md.
 FIXED_STEP = 0.025
 FIXED_LANES = 128
+_LANE_ALIGN = 32  # 4 AVX-512 vectors of float64 (also covers AVX2 and its unrolling)
 METHODS = ("adaptive", *FIXED_METHODS)
 
 

@@ -147,3 +147,18 @@ def test_auto_jobs_small_grid_is_one_process(capsys):
 
     assert auto_jobs(18, 128, stream=sys.stderr) == 1  # a few cells never pay for a second interpreter
     assert "sweep: 1 process" in capsys.readouterr().err
+
+
+def test_cell_independent_of_its_lane():
+    """A cell's result is bit for bit the same whatever chunk and lane it runs in, so a multi-process run
+    (strided shares) equals a one-process run; with an unpadded batch its last bits depended on the lane."""
+    from mpajax._sweep import sweep_cells
+
+    rng = np.random.default_rng(3)
+    cells = {"omega": rng.uniform(-2 * PI, 2 * PI, 5), "sigma": rng.uniform(-0.2, 0.2, 5), "phi0": np.full(5, PI / 2)}
+    kw = {"t_final": 4.0, "window": (3.0, 4.0), "method": "rk4"}
+    a = sweep_cells(cells, lanes=2, **kw)
+    perm = np.array([3, 1, 4, 0, 2])
+    b = sweep_cells({k: v[perm] for k, v in cells.items()}, lanes=3, **kw)
+    for k in a:
+        np.testing.assert_array_equal(a[k][perm], b[k], err_msg=k)
