@@ -25,7 +25,7 @@ def main(argv=None):
     ap.add_argument("--steps", default="0.025,0.04")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
-    from mpajax._modes import MODE_NAMES
+    from mpajax._modes import MODE_NAMES, MOTION_NAMES
     from mpajax._sweep import sweep_cells
 
     rng = np.random.default_rng(a.seed)
@@ -62,12 +62,14 @@ def main(argv=None):
         if label.startswith("adaptive"):
             continue
         both = locked & np.isin(m["mode"], [names.index(n) for n in ("I", "II", "IIIa", "IIIb")])
-        ok = (ref["divergence"] == 0) & (m["divergence"] == 0)
         diff = {k: np.nonzero(m[k] != ref[k])[0].tolist() for k in ("mode", "motion", "region") if k in m}
         phases = {k: float(_circ(m[k], ref[k])[both].max()) for k in ("phi_bar", "phi_mean") if k in m}
-        print(f"{label}: labels differ {diff}; phases (locked) {phases}; amplitude "
-              f"{np.abs(m['amplitude'] - ref['amplitude'])[ok].max():.1e} rad; cpu ratio adaptive / rk4 "
-              f"{runs['adaptive rtol 1e-8'][1] / cpu:.1f}x")
+        da = np.abs(m["amplitude"] - ref["amplitude"])
+        # amplitude by the reference's motion: on multi-peak (chaotic) cells no two solvers agree
+        amp = {n: f"{da[ref['motion'] == i].max():.1e}" for i, n in enumerate(MOTION_NAMES)
+               if n != "diverged" and (ref["motion"] == i).any()}
+        print(f"{label}: labels differ {diff}; phases (locked) {phases}; amplitude by motion {amp} rad; "
+              f"cpu ratio adaptive / rk4 {runs['adaptive rtol 1e-8'][1] / cpu:.1f}x")
         for k, idx in diff.items():
             for i in idx[:10]:
                 print(f"   {k} differs at omega {om_ax[io[i]]:+.4f} sigma {sg_ax[js[i]]:+.4f}: ref {ref[k][i]} "

@@ -1,7 +1,7 @@
 """Sweep throughput: mpajax's engine vs a scipy.integrate.solve_ivp loop vs a hand-written numba kernel.
 
     python benchmarks/sweep.py [--cells 16] [--scipy-cells 4] [--t-final 20]
-    python benchmarks/sweep.py --map 64 [--adaptive]   # the `mpajax sweep` command vs numba RK4, both cores
+    python benchmarks/sweep.py --map 64 [--adaptive]   # `mpajax sweep` (rk4) vs numba RK4 on both cores
     python benchmarks/sweep.py --map 201 --no-numba    # the 201 x 201 Fig. 6 map: cold and warm wall, peak RSS
     python benchmarks/sweep.py --map 64 --device gpu   # the same command on the GPU and on the CPU
 
@@ -314,7 +314,7 @@ def run_map(a):
         return 0
     fast = command("mpajax sweep --method rk4", ["--method", "rk4", *a.sweep_args], {})
     if a.adaptive:
-        command("mpajax sweep (defaults: adaptive)", [], {})
+        command("mpajax sweep --method adaptive", ["--method", "adaptive"], {})
     if not a.no_numba:
         import numba
 
@@ -365,7 +365,7 @@ def main(argv=None):
     ap.add_argument("--map", type=int, help="N: the `mpajax sweep` command on N x N Fig. 6 cells vs numba RK4")
     ap.add_argument("--device", choices=["cpu", "gpu"], default="cpu", help="with --map: gpu runs the command on "
                     "the GPU and on the CPU and prints the ratio")
-    ap.add_argument("--adaptive", action="store_true", help="with --map: also the command's adaptive default")
+    ap.add_argument("--adaptive", action="store_true", help="with --map: also the command with --method adaptive")
     ap.add_argument("--no-numba", action="store_true", help="with --map: skip the numba baseline")
     ap.add_argument("--warm", action="store_true", help="with --map: the map twice in this process (cold, warm)")
     ap.add_argument("--sweep-args", nargs="*", default=[], help="with --map: more flags for mpajax sweep")
