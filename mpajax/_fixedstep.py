@@ -1,11 +1,12 @@
 """Fixed-step RK4 for sweep maps: many cells as the lanes of one compiled loop.
 
-The adaptive Tsit5 solve of ``simulate`` is the reference; maps do not need its per-cell step control.
-Here every cell takes the same classic RK4 step h (a divisor of the sample spacing, so the window
-samples are step ends), the lanes of a batch run in lockstep in a ``fori_loop`` (no lane waits for a
-slower one, no controller, no saved trajectory before the window), and only the window's samples are
-kept. They go through the same ``_metrics.window_metrics`` / ``oscillator_metrics`` as the adaptive
-path, so every metric (and every metric added there later) comes out of the same code.
+Integrates the closed loop of Eqs. 1-8 (``_dynamics.vector_field``, the same function ``simulate``
+integrates). The adaptive Tsit5 solve of ``simulate`` is the reference; maps do not need its per-cell
+step control. Here every cell takes the same classic RK4 step h, the lanes of a batch run in lockstep
+in a ``fori_loop`` (no lane waits for a slower one, no controller, nothing saved before the window),
+and only the window's samples are kept (each the cubic Hermite interpolant of the step it falls in).
+They go through the same ``_metrics.window_metrics`` / ``oscillator_metrics`` as the adaptive path,
+so every metric (and every metric added there later) comes out of the same code.
 
 The divergence event of ``simulate`` (``_simulate._diverging``: over the top, an MPA at its braid
 length, a non-finite state) is checked at every step end, as diffrax checks a boolean event: a lane
