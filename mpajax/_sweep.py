@@ -398,8 +398,11 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
         raise ValueError("a multi-process sweep needs a store (out=FILE.npz) that every process can see")
     ts = window_times(settings["t_final"], settings["window"], settings["dt"])
     devices = list(devices or jax.local_devices())
-    if lanes is None and "method" in settings:  # one loop over the lanes: sized for the cache
-        lanes = min(FIXED_LANES, chunk_lanes(ts.size, mem_budget))
+    if lanes is None and "method" in settings:  # one loop over the lanes: on the CPU sized for the cache,
+        # on an accelerator as many as the memory budget holds (untested here: no GPU in CI)
+        cpu = devices[0].platform == "cpu"
+        lanes = min(FIXED_LANES, chunk_lanes(ts.size, mem_budget)) if cpu else chunk_lanes(ts.size, mem_budget,
+                                                                                            cap=1 << 16)
     lanes = lanes or chunk_lanes(ts.size, mem_budget)  # per device, so 1 and N devices batch alike
     vmap_width = min(vmap_width or default_vmap_width(devices, lanes), lanes)
     batch = lanes * len(devices)
