@@ -27,6 +27,35 @@ def test_crc16_is_ccitt_false_by_its_check_value():
     assert crc16(b"6789", crc16(b"12345")) == 0x29B1  # running checksum
 
 
+def _old_table():
+    out = []
+    for byte in range(256):
+        crc = byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
+        out.append(crc & 0xFFFF)
+    return tuple(out)
+
+
+_OLD_TABLE = _old_table()
+
+
+def _crc16_old(data: bytes, crc: int = 0xFFFF) -> int:
+    """The hand-written table CRC that mpajax.rig.crc had before it used binascii.crc_hqx."""
+    for b in data:
+        crc = ((crc << 8) & 0xFFFF) ^ _OLD_TABLE[((crc >> 8) ^ b) & 0xFF]
+    return crc
+
+
+def test_crc16_equals_the_old_table_version_on_random_buffers():
+    rng = np.random.default_rng(17)
+    for n in [*range(0, 70), *rng.integers(70, 4096, size=30)]:
+        data = rng.integers(0, 256, size=int(n), dtype=np.uint8).tobytes()
+        init = int(rng.integers(0, 65536))
+        assert crc16(data) == _crc16_old(data)
+        assert crc16(data, init) == _crc16_old(data, init)
+
+
 def test_shared_vector():
     assert encode(SHARED_SENSOR, 0x0102).hex() == SHARED_VECTOR
     assert Decoder().feed(bytes.fromhex(SHARED_VECTOR)) == [(0x0102, SHARED_SENSOR)]
