@@ -1,11 +1,12 @@
-"""Parsing of user-typed numbers with pi: ``0.2pi``, ``pi/2``, ``-3pi/4``, ``2*pi``, ``-0.075``."""
+"""Parsing of user-typed numbers with pi: ``0.2pi``, ``pi/2``, ``-3pi/4``, ``2*pi``, ``-0.075``; and of
+pressures with a unit: ``75kPa``, ``0.075MPa``, ``75000Pa``."""
 
 from __future__ import annotations
 
 import math
 import re
 
-__all__ = ["parse_number", "parse_range", "parse_list"]
+__all__ = ["parse_number", "parse_range", "parse_list", "parse_pressure", "PRESSURE_UNITS", "MIN_BARE_PRESSURE"]
 
 _NUM = r"(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?"
 _EXPR = re.compile(rf"^\s*([+-]?)\s*({_NUM})?\s*(\*?\s*pi)?\s*(?:/\s*({_NUM}))?\s*$", re.IGNORECASE)
@@ -58,3 +59,34 @@ def parse_list(text: str) -> list[float]:
     if not items or any(not s.strip() for s in items):
         raise ValueError(f"{text!r} is not a list: use P[,P...], e.g. 0,pi/2,pi")
     return [parse_number(s) for s in items]
+
+
+PRESSURE_UNITS = {"pa": ("Pa", 1.0), "kpa": ("kPa", 1e3), "mpa": ("MPa", 1e6)}  # case-insensitive
+MIN_BARE_PRESSURE = 1e3  # Pa: a bare number below this is taken for a unit mistake (0.075 meant as MPa)
+_PRESSURE = re.compile(rf"^\s*([+-]?\s*{_NUM})\s*([A-Za-z]*)\s*$")
+
+
+def parse_pressure(text, bare_unit: str = "Pa") -> float:
+    """A pressure in Pa from ``75kPa``, ``0.075MPa``, ``75000Pa`` (unit case-insensitive, space allowed),
+    or a bare number in ``bare_unit``. A bare number whose pressure is below 1 kPa is refused: the paper's
+    pressures are 0.05-0.3 MPa, so ``0.075`` read as Pa would be a silent unit mistake. Raises ValueError
+    naming the input and the units."""
+    eg = "e.g. 75kPa, 0.075MPa or 75000Pa"
+    if isinstance(text, bool):
+        raise ValueError(f"{text!r} is not a pressure: give a number with a unit, {eg}")
+    if isinstance(text, int | float):
+        value, unit = float(text), ""
+    else:
+        m = _PRESSURE.match(str(text))
+        if not m:
+            raise ValueError(f"{text!r} is not a pressure: give a number with a unit, {eg}")
+        value, unit = float(m.group(1).replace(" ", "")), m.group(2)
+    if unit and unit.lower() not in PRESSURE_UNITS:
+        raise ValueError(f"{text!r}: unknown pressure unit {unit!r}; use Pa, kPa or MPa, {eg}")
+    if not math.isfinite(value):
+        raise ValueError(f"{text!r} is not a finite pressure")
+    name, scale = PRESSURE_UNITS[(unit or bare_unit).lower()]
+    pa = value * scale
+    if not unit and pa < MIN_BARE_PRESSURE:
+        raise ValueError(f"{text!r} without a unit is read as {value:g} {name}, below 1 kPa: give the unit, {eg}")
+    return pa

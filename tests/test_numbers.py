@@ -30,3 +30,41 @@ def test_ranges_and_lists():
             parse_range(bad)
     with pytest.raises(ValueError, match="list"):
         parse_list("0,,1")
+
+
+@pytest.mark.parametrize("text,pa", [("75kPa", 75e3), ("0.075MPa", 75e3), ("75000Pa", 75e3), ("75 kpa", 75e3),
+                                     ("0.3 MPa", 3e5), ("1e5", 1e5), ("75000", 75e3), ("1000", 1e3), ("0Pa", 0.0)])
+def test_parse_pressure(text, pa):
+    from mpajax._numbers import parse_pressure
+
+    assert parse_pressure(text) == pytest.approx(pa, rel=1e-15)
+
+
+@pytest.mark.parametrize("text,words", [
+    ("0.075", ["'0.075' without a unit is read as 0.075 Pa", "below 1 kPa", "75kPa", "0.075MPa"]),
+    ("999", ["below 1 kPa"]), ("0", ["below 1 kPa"]), ("-5", ["below 1 kPa"]),
+    ("3bar", ["unknown pressure unit 'bar'", "Pa, kPa or MPa"]), ("kPa", ["not a pressure"]),
+    ("inf", ["not a pressure"]), ("1e999kPa", ["not a finite pressure"]),
+])
+def test_parse_pressure_refuses_a_bare_number_below_1_kpa_naming_the_unit(text, words):
+    from mpajax._numbers import parse_pressure
+
+    with pytest.raises(ValueError) as e:
+        parse_pressure(text)
+    for w in words:
+        assert w in str(e.value)
+
+
+def test_pressure_flags_take_units_and_refuse_a_bare_mpa_value(capsys):
+    from mpajax.cli import main
+
+    assert main(["simulate", "--preset", "exp16", "--A", "0.075", "--t-final", "0.1"]) == 2  # before any solve
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--A" in err[0] and "read as 0.075 Pa" in err[0] and "0.075MPa" in err[0]
+    for cmd in (["sweep", "--omega", "0:1:2", "--sigma", "0:1:2", "--phi0", "0"], ["stability", "--omega", "1",
+                                                                                   "--sigma", "0"]):
+        assert main([*cmd, "--A", "0.08"]) == 2 and "below 1 kPa" in capsys.readouterr().err
+    from mpajax.cli import build_parser
+
+    for cmd in (["simulate", "--preset", "exp16"], ["rig", "--port", "x"]):
+        assert build_parser().parse_args([*cmd, "--A", "0.075MPa"]).A == pytest.approx(75e3, rel=1e-15)

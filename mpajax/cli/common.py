@@ -10,10 +10,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .._numbers import parse_number
+from .._numbers import parse_number, parse_pressure
 
-__all__ = ["EXIT_USAGE", "UsageError", "Parser", "number", "key_value", "add_param_flags", "add_run_flags",
-           "add_output_flags", "base_params", "load_params_file", "params_file", "params_from_args",
+__all__ = ["EXIT_USAGE", "UsageError", "Parser", "number", "pressure", "key_value", "add_param_flags",
+           "add_run_flags", "add_output_flags", "base_params", "load_params_file", "params_file", "params_from_args",
            "resolve_params", "check_out", "check_out_dir", "add_limit_flags", "print_json",
            "join_negative_values"]
 
@@ -38,6 +38,15 @@ def number(text: str) -> float:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+def pressure(text: str) -> float:
+    """argparse type of a pressure flag, in Pa: ``75kPa``, ``0.075MPa``, ``75000Pa``; a bare number is Pa
+    and must be >= 1 kPa (``--A 0.075``, the paper's MPa without its unit, is refused naming the unit)."""
+    try:
+        return parse_pressure(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def key_value(text: str) -> tuple[str, float]:
     """argparse type of ``--set KEY=VALUE``."""
     key, sep, val = text.partition("=")
@@ -58,8 +67,9 @@ _PARAM_FLAGS: dict[str, dict] = {
     "--set": dict(action="append", default=[], metavar="KEY=VALUE", type=key_value,
                   help="any other parameter field in SI units, repeatable, e.g. --set braid_angle=25*pi/180 "
                        "--set C1=2e5; default: none"),
-    "--A": dict(type=number, help="pressure amplitude, Pa (P = A (1 - sin phi), peak 2A <= 0.9 MPa); default: "
-                                  "the --params file's or the preset's, else 0.08e6 Pa"),
+    "--A": dict(type=pressure, help="pressure amplitude with its unit, e.g. 75kPa, 0.075MPa or 75000Pa (a bare "
+                                    "number is Pa and must be >= 1 kPa; P = A (1 - sin phi), peak 2A <= 0.9 MPa); "
+                                    "default: the --params file's or the preset's, else 80kPa"),
     "--gamma": dict(type=number, help="MPA velocity coefficient, N s/m (<= 0); default: the --params file's, "
                                       "else -150 N s/m"),
     "--tension-model": dict(choices=["linear", "conservation"],
