@@ -82,7 +82,7 @@ def test_clock_wrap_missed_frames_and_completion(tmp_path):
     assert len(cmds) == len(log) + 3 and all(isinstance(c, Command) for c in cmds)
     assert [c.heartbeat for c in cmds[:len(log)]] == list(d["seq"])
     assert cmds[-3:] == [Command(0, 0, 0)] * 3  # zero at the end of the run
-    assert max(max(c.sp1, c.sp2) for c in cmds) <= make_config().code_for(0.3e6)
+    assert max(max(c.sp1, c.sp2) for c in cmds) <= make_config().p_max_code
     assert log.events[-1]["kind"] == "stop"
 
 

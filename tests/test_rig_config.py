@@ -24,7 +24,12 @@ def test_builtin_defaults_equal_hardware_rig_toml():
 @pytest.mark.parametrize("text, words", [
     ("[safety]\np_max = 1.2\n", ["safety.p_max = 1.2", "out of range", "(0, 0.9] MPa"]),
     ("[safety]\np_max = 0\n", ["safety.p_max = 0", "(0, 0.9] MPa"]),
-    ("[safety]\np_max = 'high'\n", ["safety.p_max = 'high'", "must be a number"]),
+    ("[safety]\np_max = 'high'\n", ["safety.p_max = 'high'", "not a pressure", "75kPa"]),
+    ("[safety]\np_max = 0.0005\n", ["safety.p_max = 0.0005", "read as 0.0005 MPa, below 1 kPa", "give the unit"]),
+    ("[safety]\np_max = '1200kPa'\n", ["safety.p_max = '1200kPa'", "out of range", "(0, 0.9] MPa"]),
+    ("[safety]\np_max = '3bar'\n", ["unknown pressure unit 'bar'", "Pa, kPa or MPa"]),
+    ("[safety]\ntension_min = 10.0\ntension_max = 5.0\n", ["tension_min = 10 must be below", "tension_max = 5"]),
+    ("[timing]\nmax_seq_gap = 2.5\n", ["timing.max_seq_gap", "must be an integer"]),
     ("[serial]\nbaudrate = 115200.5\n", ["serial.baudrate", "must be an integer", "[1200, 2e+06] baud"]),
     ("[timing]\nsensor_timeout = -1\n", ["timing.sensor_timeout = -1", "[0.005, 5] s"]),
     ("[safety]\ntheta_min = 1.0\ntheta_max = 0.5\n", ["theta_min = 1 must be below", "theta_max = 0.5"]),
@@ -61,6 +66,13 @@ def test_cli_rejects_bad_rig_flags(capsys):
     assert "--speed -2" in capsys.readouterr().err
     assert main(["rig", "--port", "/nonexistent/port", "--duration", "5"]) == 2
     assert "--port /nonexistent/port: cannot open it" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("text", ["0.075", "'75kPa'", "'0.075MPa'", "'75000Pa'", "'75 kpa'"])
+def test_a_pressure_in_the_config_takes_a_unit(tmp_path, text):
+    path = tmp_path / "rig.toml"
+    path.write_text(f"[safety]\np_max = {text}\n")
+    assert load_config(path)["safety"]["p_max"] == pytest.approx(0.075, rel=1e-12)  # stored in MPa
 
 
 def test_partial_config_keeps_other_defaults(tmp_path):

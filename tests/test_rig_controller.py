@@ -10,7 +10,9 @@ import pytest
 
 import mpajax
 from mpajax.rig.bridge import RigController
-from mpajax.rig.safety import angle_fault, safe_setpoints
+from mpajax.rig.config import make_config
+from mpajax.rig.protocol import Sensor
+from mpajax.rig.sample import sensor_fault, setpoint_code
 from mpajax.rig.virtual import Plant
 
 
@@ -66,15 +68,18 @@ def test_rig_controller_is_eq6_eq7():
     assert P1 == pytest.approx(75e3 * (1 - math.sin(phi1))) and P2 == pytest.approx(75e3 * (1 - math.sin(phi2)))
 
 
-def test_safe_setpoints():
-    assert safe_setpoints(0.1e6, 0.2e6, 0.3e6) == (0.1e6, 0.2e6, None)
-    assert safe_setpoints(-5.0, 0.5e6, 0.3e6) == (0.0, 0.3e6, None)
+def test_setpoint_code_and_sensor_fault():
+    cfg = make_config()
+    q = cfg.pressure_for(1)  # one DAC code, Pa
+    assert setpoint_code(0.1e6, cfg) == (round(0.1e6 / q), None)
+    assert setpoint_code(-5.0, cfg) == (0, None) and setpoint_code(0.5e6, cfg) == (cfg.p_max_code, None)
     for bad in (math.nan, math.inf, -math.inf):
-        p1, p2, why = safe_setpoints(bad, 0.1e6, 0.3e6)
-        assert (p1, p2) == (0.0, 0.0) and "not finite" in why
-    assert angle_fault(0.2, -1.4, 1.4) is None
-    assert "outside the safe range" in angle_fault(1.5, -1.4, 1.4)
-    assert angle_fault(math.nan, -1.4, 1.4) is not None
+        code, why = setpoint_code(bad, cfg)
+        assert code == 0 and "not finite" in why
+    ok = Sensor(0, 2100, 2200, 2048, 800, 800)
+    assert sensor_fault(ok, cfg, cfg.tension(1, 2100), cfg.tension(2, 2200), 0.0) is None
+    assert "outside the safe range" in sensor_fault(ok, cfg, 10.0, 10.0, 1.5)
+    assert sensor_fault(ok, cfg, 10.0, 10.0, math.nan) is not None
 
 
 def test_virtual_plant_snapshot_gives_bit_identical_physics():

@@ -7,105 +7,31 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 
+import _rig_pty
 import numpy as np
 import pytest
+from _rig_pty import CLI, VirtualRigProcess, bridge_cli, bridge_in_process
 
 import mpajax
 from mpajax.cli import main
-from mpajax.rig.bridge import open_port, run_bridge, wait_for_hello
-from mpajax.rig.config import load_config, make_config
+from mpajax.rig.config import make_config
+from mpajax.rig.protocol import FLAG_VENTED
 from mpajax.rig.replay import simulate_log
-from mpajax.rig.runlog import RunLog, load_log
-from mpajax.rig.virtual import FaultPlan, VirtualRig, open_pty
+from mpajax.rig.runlog import load_log
+from mpajax.rig.sample import vented_mask
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "openpty") or sys.platform == "win32",
                                 reason="needs POSIX pseudo-terminals")
 
-CLI = [sys.executable, "-m", "mpajax.cli"]
-SPEED = 5.0
-P_MAX_CODE = make_config().code_for(make_config().p_max_pa)
-
-
-class VirtualRigProcess:
-    def __init__(self, tmp, *args):
-        self.record = tmp / "commands.csv"
-        self.proc = subprocess.Popen([*CLI, "virtual-rig", "--speed", str(SPEED), "--record", str(self.record),
-                                      *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        self.port = self.proc.stdout.readline().strip()
-        if not self.port.startswith("/dev/"):
-            self.proc.kill()
-            raise AssertionError(f"virtual-rig did not print its port: {self.proc.communicate()[1][-2000:]}")
-
-    def stop(self) -> dict:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        _, err = self.proc.communicate(timeout=30)
-        lines = [ln for ln in err.splitlines() if ln.startswith("virtual-rig: stats ")]
-        assert lines, err[-2000:]
-        return json.loads(lines[-1].split("stats ", 1)[1])
-
-    def commands(self) -> np.ndarray:
-        """Every valid command the rig received: t (rig s), seq, sp1, sp2, heartbeat."""
-        return np.loadtxt(self.record, delimiter=",", skiprows=1, ndmin=2)
-
-
-class VirtualRigThread:
-    """The same virtual rig served from a thread of this process (saves a process start per test)."""
-
-    def __init__(self, tmp, seed=0, **faults):
-        self.record = tmp / "commands.csv"
-        self._fh = open(self.record, "w", buffering=1)  # noqa: SIM115
-        self._fh.write("t,seq,sp1,sp2,heartbeat\n")
-        self.rig = VirtualRig(mpajax.preset("exp16")[0], make_config(), speed=SPEED, seed=seed,
-                              faults=FaultPlan(**faults), record=self._fh)
-        self.master, self.slave, self.port = open_pty()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self.rig.serve, args=(self.master, self._stop.is_set), daemon=True)
-        self._thread.start()
-
-    def stop(self) -> dict:
-        self._stop.set()
-        self._thread.join(timeout=10)
-        for fd in (self.master, self.slave):
-            os.close(fd)
-        self._fh.close()
-        return json.loads(self.rig.stats_json())
-
-    commands = VirtualRigProcess.commands
-
-
-@pytest.fixture
-def rigs():
-    started = []
-
-    def start(tmp, *args, thread=False, **kw):
-        vr = VirtualRigThread(tmp, **kw) if thread else VirtualRigProcess(tmp, *args)
-        started.append(vr)
-        return vr
-
-    yield start
-    for vr in started:
-        if isinstance(vr, VirtualRigProcess) and vr.proc.poll() is None:
-            vr.proc.kill()
-            vr.proc.communicate()
-        elif isinstance(vr, VirtualRigThread) and not vr._stop.is_set():
-            vr.stop()
-
-
-@pytest.fixture
-def fast_config(tmp_path):
-    """The defaults, except that hello requests start at once (the virtual rig does not reset on open)."""
-    path = tmp_path / "fast.toml"
-    path.write_text("[serial]\nhello_request_after = 0.05\n")
-    return path
-
-
-def _bridge(port, log, duration, *extra, timeout=120):
-    return subprocess.run([*CLI, "rig", "--port", port, "--preset", "exp16", "--duration", str(duration),
-                           "--log", str(log), *map(str, extra)], capture_output=True, text=True, timeout=timeout)
+# The exp16 run checks physics against the simulation, so vents must stay rare: at 5x the firmware's 200 ms
+# command watchdog is 40 ms of wall time, which a bridge starved of CPU on a loaded machine misses (the
+# issue-13 measurement: 22-66 % vented); at 2x it is 100 ms.
+EXP16_SPEED = 2.0
+P_MAX_CODE = make_config().p_max_code
+rigs = pytest.fixture(_rig_pty.rigs_fixture, name="rigs")
+fast_config = pytest.fixture(_rig_pty.fast_config_fixture, name="fast_config")
 
 
 # -- the exp16 case of paper Sec. 4.2, with the built-in configuration but a 0.5 s sensor watchdog --------
@@ -119,9 +45,10 @@ def exp16(tmp_path_factory):
     cfg = tmp / "rig.toml"
     cfg.write_text("[timing]\nsensor_timeout = 0.5\n")
     # The firmware clock starts 20 s before its 2^32 us wrap, so the wrap falls inside most runs.
-    vr = VirtualRigProcess(tmp, "--preset", "exp16", "--seed", 1, "--micros-start", 2**32 - 20_000_000)
+    vr = VirtualRigProcess(tmp, "--preset", "exp16", "--seed", 1, "--micros-start", 2**32 - 20_000_000,
+                           speed=EXP16_SPEED)
     try:
-        r = _bridge(vr.port, tmp / "exp16.csv", 10, "--config", cfg)
+        r = bridge_cli(vr.port, tmp / "exp16.csv", 10, "--config", cfg)
     finally:
         stats = vr.stop()
     return {"run": r, "log": load_log(tmp / "exp16.csv"), "stats": stats, "cmds": vr.commands(),
@@ -157,11 +84,17 @@ def test_exp16_every_setpoint_within_range(exp16):
     assert np.all((cmds[:, 2:4] >= 0) & (cmds[:, 2:4] <= P_MAX_CODE))
     assert max(stats["max_sp"]) <= P_MAX_CODE
     assert np.all(cmds[-3:, 2:4] == 0) and stats["sp_final"] == [0, 0]  # zero at the end of the run
-    # The firmware applied what was sent: its echo is one of the last commands (how many frames back
-    # depends on the scheduling of two processes on a busy machine).
+    # The firmware applied what was sent, in order: the set-points it reports (outside its vents) are an
+    # ordered subsequence of the codes the bridge sent before each sample. How many frames back the echo is
+    # depends on the scheduling of two processes on a busy machine; the order does not.
     echo, sent = d["fw_sp1"], d["code1"]
-    hits = [echo[k] in sent[k - 10:k] for k in range(10, len(echo))]
-    assert np.mean(hits) > 0.9
+    j = 0
+    for k in np.flatnonzero((d["fw_flags"] & FLAG_VENTED) == 0):
+        while j < k and sent[j] != echo[k]:
+            j += 1
+        assert j < k, f"sample {k}: the firmware reports {echo[k]}, not a code sent before it (in order)"
+    vented = vented_mask(d["fw_flags"])
+    assert exp16["log"].end["vented"] == vented.sum()  # the bridge's count is the log's
 
 
 def test_exp16_phase_difference_moves_up_from_pi_2_as_in_the_simulation(exp16):
@@ -201,24 +134,9 @@ def test_replay_rejects_a_file_that_is_not_a_log(tmp_path, capsys):
 
 # -- faults -------------------------------------------------------------------------------------------------
 
-def _bridge_in_process(port, path, config, duration, step=mpajax.controller_step):
-    """open_port, wait_for_hello and run_bridge as `mpajax rig` does, in this process."""
-    cfg = load_config(config)
-    params, _ = mpajax.preset("exp16")
-    ser = open_port(port, cfg)
-    try:
-        hello = wait_for_hello(ser, cfg)
-        log = RunLog(path, {"params": params.to_dict()})
-        res = run_bridge(ser, cfg, params, duration, log, hello=hello, step=step, status=None)
-        log.close({"reason": res.reason, "fault": res.fault, **res.counters})
-    finally:
-        ser.close()
-    return res
-
-
 def test_injected_garbage_truncation_and_drops_are_skipped_and_counted(tmp_path, rigs, fast_config):
     vr = rigs(tmp_path, thread=True, seed=2, garbage=0.05, truncate=0.05, drop=0.03)
-    res = _bridge_in_process(vr.port, tmp_path / "log.csv", fast_config, 4.0)
+    res = bridge_in_process(vr.port, tmp_path / "log.csv", fast_config, 4.0)
     stats = vr.stop()
     assert res.reason == "completed", res.fault
     log = load_log(tmp_path / "log.csv")
@@ -237,7 +155,7 @@ def test_injected_garbage_truncation_and_drops_are_skipped_and_counted(tmp_path,
 
 def test_stalled_rig_trips_the_fault_and_the_last_commands_are_zero(tmp_path, rigs, fast_config):
     vr = rigs(tmp_path, thread=True, stall_after=1.0)
-    res = _bridge_in_process(vr.port, tmp_path / "log.csv", fast_config, 30.0)
+    res = bridge_in_process(vr.port, tmp_path / "log.csv", fast_config, 30.0)
     stats = vr.stop()
     assert res.reason == "fault" and res.exit_code == 1 and "no sensor frame for 100 ms" in res.fault
     log = load_log(tmp_path / "log.csv")
@@ -258,7 +176,7 @@ def test_controller_nan_never_reaches_the_wire(tmp_path, rigs, fast_config):
         phi1, phi2, P1, P2 = mpajax.controller_step(ctrl, phi1, phi2, f1, f2, theta, dt)
         return (phi1, phi2, P1, np.float64(math.nan)) if n[0] > 100 else (phi1, phi2, P1, P2)
 
-    res = _bridge_in_process(vr.port, tmp_path / "log.csv", fast_config, 10.0, step=nan_after_100)
+    res = bridge_in_process(vr.port, tmp_path / "log.csv", fast_config, 10.0, step=nan_after_100)
     stats = vr.stop()
     assert res.reason == "fault" and "not finite" in res.fault
     d = load_log(tmp_path / "log.csv").data

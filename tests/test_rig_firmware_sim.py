@@ -382,7 +382,7 @@ def test_the_bridge_runs_the_real_firmware_on_a_pty(sim, tmp_path):
     np.testing.assert_array_equal(d["pot"], counts[2])
     assert d["f1"][0] == pytest.approx(cfg.tension(1, counts[0])) and d["theta"][0] == pytest.approx(
         cfg.angle(counts[2]))
-    assert np.all((d["code1"] >= 0) & (d["code1"] <= cfg.code_for(cfg.p_max_pa)))
+    assert np.all((d["code1"] >= 0) & (d["code1"] <= cfg.p_max_code))
     assert d["code1"].max() > 0 and d["code2"].max() > 0  # the controller did command pressure
     # The firmware applied what was sent: the set-points it reports are the bridge's codes of the frame
     # before, or a few frames back when the host was slow to schedule the bridge.

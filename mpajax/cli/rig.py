@@ -33,6 +33,16 @@ def add_commands(sub) -> None:
     v.add_argument("--drop", type=number, default=0.0, help="probability per frame that it is not sent (1); "
                    "default: 0")
     v.add_argument("--stall-after", type=number, help="stop sending frames after S s of rig time; default: never")
+    v.add_argument("--duplicate", type=number, default=0.0, help="probability per frame that it is sent twice (1); "
+                   "default: 0")
+    v.add_argument("--stale", type=number, default=0.0, help="probability per frame that the frame 10 before it "
+                   "is sent again first (1); default: 0")
+    v.add_argument("--freeze-clock-after", type=number, help="the firmware clock stops S s (rig time) after the "
+                   "first command, frames keep coming; default: never")
+    v.add_argument("--seq-jump-after", type=number, help="seq jumps by 30000 S s after the first command; "
+                   "default: never")
+    v.add_argument("--rail-after", type=number, help="load cell 1 reads 0 counts S s after the first command; "
+                   "default: never")
     v.add_argument("--micros-start", type=int, default=0, help="firmware clock at start, us (to test its "
                    "wraparound); default: 0 us")
     v.add_argument("--record", type=Path, metavar="FILE.csv", help="write every command received here; default: "
@@ -96,15 +106,17 @@ def _run_virtual(args) -> int:
     cfg = _config(args.config)
     if not (math.isfinite(args.speed) and 0.01 <= args.speed <= 100):
         raise UsageError(f"--speed {args.speed:g}: must be in [0.01, 100] rig seconds per wall second")
-    if args.stall_after is not None:
-        check_duration("--stall-after", args.stall_after, allow_zero=True)
+    for flag in ("stall_after", "freeze_clock_after", "seq_jump_after", "rail_after"):
+        if getattr(args, flag) is not None:
+            check_duration(f"--{flag.replace('_', '-')}", getattr(args, flag), allow_zero=True)
     if not 0 <= args.seed < 2**63:
         raise UsageError(f"--seed {args.seed}: must be an integer in [0, 2^63)")
     check_out(args.record, None, "--record")
     if not 0 <= args.micros_start < 2**32:
         raise UsageError(f"--micros-start {args.micros_start}: must be in [0, 2^32) us")
     faults = FaultPlan(_rate("--garbage", args.garbage), _rate("--truncate", args.truncate),
-                       _rate("--drop", args.drop), args.stall_after)
+                       _rate("--drop", args.drop), args.stall_after, _rate("--duplicate", args.duplicate),
+                       _rate("--stale", args.stale), args.freeze_clock_after, args.seq_jump_after, args.rail_after)
     params = _plant_params(args)
     try:  # written as the commands arrive (a record of a live run, not a result written at the end)
         record = open(args.record, "w", buffering=1) if args.record else None  # noqa: SIM115
@@ -133,12 +145,9 @@ def _run_virtual(args) -> int:
 
 
 def _run_rig(args) -> int:
-    import serial
-
     from .._limits import check_duration
     from .._paramfile import CONTROLLER_KEYS
-    from ..rig.bridge import BridgeError, open_port, run_bridge, wait_for_hello
-    from ..rig.runlog import RunLog
+    from ..rig.bridge import StopRequest
     from .common import params_file, resolve_params
 
     cfg = _config(args.config)
@@ -154,6 +163,23 @@ def _run_rig(args) -> int:
     if peak > cfg.p_max_pa:
         print(f"mpajax: warning: 2A = {peak / 1e6:g} MPa exceeds safety.p_max = {cfg.p_max_pa / 1e6:g} MPa; "
               "set-points will be clamped", file=sys.stderr)
+    # SIGINT, SIGTERM and SIGHUP (Ctrl-C, kill, timeout, a service manager, a closed terminal) all stop the
+    # run the same way: zero pressure first, then a logged stop event (bridge.StopRequest).
+    stop = StopRequest()
+    restore = stop.install()
+    try:
+        return _rig_session(args, cfg, params, duration, log_path, stop)
+    finally:
+        restore()
+
+
+def _rig_session(args, cfg, params, duration, log_path, stop) -> int:
+    import serial
+
+    from ..rig.bridge import BridgeError, command_zero, open_port, run_bridge, wait_for_hello
+    from ..rig.protocol import Decoder
+    from ..rig.runlog import RunLog
+
     try:
         ser = open_port(args.port, cfg)
     except (serial.SerialException, OSError, ValueError) as e:
@@ -163,25 +189,40 @@ def _run_rig(args) -> int:
     # flushed and the loop must start at once, or it begins with a backlog of stale frames.
     meta = {"params": params.to_dict(), "preset": args.preset, "duration": duration, "port": args.port,
             "config": cfg.to_dict(), "config_source": cfg.source}
+    res = None
     try:
         try:
-            hello = wait_for_hello(ser, cfg)
-        except BridgeError as e:
+            hello = wait_for_hello(ser, cfg, stop=stop)
+        except (BridgeError, OSError) as e:  # serial.SerialException is an OSError
+            command_zero(ser, Decoder(), 0, confirm_s=0.0)  # nothing was commanded yet; zero all the same
             print(f"mpajax: error: {e}", file=sys.stderr)
-            return 1
+            return 1 if stop.signum is None else 128 + stop.signum
         log = RunLog(log_path, {**meta, "hello": vars(hello), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
-        res = None
         try:
-            res = run_bridge(ser, cfg, params, duration, log, hello=hello, status=None if args.quiet else sys.stderr)
+            res = run_bridge(ser, cfg, params, duration, log, hello=hello, status=None if args.quiet else sys.stderr,
+                             stop=stop)
         finally:
-            log.close({"reason": res.reason, "fault": res.fault, **res.counters} if res else {"reason": "error"})
+            log.close({"reason": res.reason, "fault": res.fault, "signal": res.signal, **res.counters}
+                      if res else {"reason": "error"})
     finally:
+        if res is None:  # an exception outside the loop (the loop commands zero itself)
+            command_zero(ser, Decoder(), 0, confirm_s=0.0)
         ser.close()
-    c = res.counters
-    print(f"rig: {res.reason}{': ' + res.fault if res.fault else ''}; {res.samples} samples, {c['missed']} missed, "
-          f"{c['bad']} bad frames; zero pressure {'confirmed' if res.zero_confirmed else 'sent'}; log {log_path}",
-          file=sys.stderr)
+    print(closing_line(res, log_path), file=sys.stderr)
     return res.exit_code
+
+
+def closing_line(res, log_path) -> str:
+    """The bridge's last line: how the run ended, its counters, the vents, and whether it is degraded."""
+    c = res.counters
+    how = res.reason + (f" by {res.signal}" if res.signal else "") + (f": {res.fault}" if res.fault else "")
+    drop = f", {c['duplicates']} duplicate and {c['stale']} stale frames dropped" if c["duplicates"] or c["stale"] \
+        else ""
+    vent = (f"{c['vented']} of {res.samples} samples vented ({100 * c['vented_share']:.1f} %, {c['vent_events']} "
+            f"watchdog vent(s))")
+    deg = f"; DEGRADED: {c['degraded_why']}" if c["degraded"] else ""
+    return (f"rig: {how}; {res.samples} samples, {c['missed']} missed, {c['bad']} bad frames{drop}; {vent}; "
+            f"zero pressure {'confirmed' if res.zero_confirmed else 'sent'}; log {log_path}{deg}")
 
 
 def _run_replay(args) -> int:
@@ -201,8 +242,12 @@ def _run_replay(args) -> int:
     if args.json:
         print_json(summary)
     else:
+        drop = (f", {summary['duplicates']} duplicate and {summary['stale']} stale frames dropped"
+                if summary["duplicates"] or summary["stale"] else "")
         print(f"{args.file}: {summary['samples']} samples over {summary['duration']:.2f} s "
               f"({'complete' if summary['complete'] else 'cut off'}; {summary['missed']} missed, "
-              f"{summary['bad']} bad frames); last {summary['window'][1] - summary['window'][0]:.1f} s: "
-              f"phi_bar rig {summary['phi_bar_rig']:.3f} vs simulation {summary['phi_bar_sim']:.3f} rad; plot {plot}")
+              f"{summary['bad']} bad frames{drop}; {summary['vented']} samples vented in {summary['vent_events']} "
+              f"watchdog vent(s)); last {summary['window'][1] - summary['window'][0]:.1f} s: "
+              f"phi_bar rig {summary['phi_bar_rig']:.3f} vs simulation {summary['phi_bar_sim']:.3f} rad; plot {plot}"
+              + (f"; DEGRADED: {summary['degraded_why']}" if summary["degraded"] else ""))
     return 0

@@ -224,20 +224,18 @@ def virtual_log(params: Params, duration: float, *, seed: int = 0, latency: floa
     """
     from collections import deque
 
-    from ..rig.bridge import RigController
     from ..rig.config import make_config
     from ..rig.protocol import Command
     from ..rig.runlog import COLUMNS, LoadedLog, RunLog, load_log
-    from ..rig.safety import angle_fault, safe_setpoints
+    from ..rig.sample import SampleStep
     from ..rig.virtual import VirtualRig
 
     cfg = make_config() if config is None else config
     rig = VirtualRig(params, cfg, seed=seed)
-    ctl = RigController(params.controller)
+    step = SampleStep(cfg, params.controller)  # the bridge's own per-sample step and safety rules
     rate, per = rig.rate, rig.frame_ticks
     lat = max(int(round(latency * rate)), 0)
     n = int(round(duration * rate / per)) + 1
-    p_max, s = cfg.p_max_pa, cfg["safety"]
     meta = {"params": params.to_dict(), "preset": preset, "duration": float(duration), "port": "in-process",
             "config": cfg.to_dict(), "config_source": cfg.source, "source": "mpajax.identify.virtual_log",
             "seed": int(seed), "latency": float(latency)}
@@ -253,32 +251,18 @@ def virtual_log(params: Params, duration: float, *, seed: int = 0, latency: floa
                 rig._advance(at)
                 rig.fw.command(at / rate, cmd)
             rig._advance(tick)
-            m = rig.sensor_frame()
-            dt = 0.0 if k == 0 else per / rate
-            f1, f2, theta = cfg.tension(1, m.lc1), cfg.tension(2, m.lc2), cfg.angle(m.pot)
-            phi1, phi2, P1, P2 = ctl.step(f1, f2, theta, dt)
-            p1, p2, why = safe_setpoints(P1, P2, p_max)
-            why = why or angle_fault(theta, s["theta_min"], s["theta_max"])
-            fault = fault or why is not None
-            if fault:
-                p1 = p2 = 0.0
-            c1, c2 = cfg.code_for(p1), cfg.code_for(p2)
-            row = {"seq": k & 0xFFFF, "t": tick / rate, "dt": dt, "t_us": m.t_us, "wall": 0.0, "theta": theta,
-                   "f1": f1, "f2": f2, "p1_ctrl": float(P1), "p2_ctrl": float(P2), "p1_cmd": cfg.pressure_for(c1),
-                   "p2_cmd": cfg.pressure_for(c2), "p1_meas": cfg.monitor_pressure(m.mon1),
-                   "p2_meas": cfg.monitor_pressure(m.mon2), "phi1": float(phi1), "phi2": float(phi2),
-                   "lc1": m.lc1, "lc2": m.lc2, "pot": m.pot, "mon1": m.mon1, "mon2": m.mon2, "code1": c1,
-                   "code2": c2, "fw_sp1": m.sp1, "fw_sp2": m.sp2, "fw_flags": m.flags, "missed": 0, "bad": 0,
-                   "fault": fault}
+            s = step.frame(k & 0xFFFF, rig.sensor_frame())
+            fault = step.fault is not None
+            row = s.row
             rows.append([float(row[c]) for c in COLUMNS])
             if writer is not None:
                 writer.row(**row)
-            queue.append((tick + lat, Command(c1, c2, k & 0xFFFF)))
+            queue.append((tick + lat, Command(*s.codes, k & 0xFFFF)))
             if fault:
                 break
     finally:
         if writer is not None:
-            writer.close({"reason": "fault" if fault else "completed", "samples": len(rows),
+            writer.close({"reason": "fault" if fault else "completed", "fault": step.fault, **step.counters(),
                           "plant_resets": rig.plant.resets})
     if path is not None:
         return load_log(path)
@@ -287,4 +271,5 @@ def virtual_log(params: Params, duration: float, *, seed: int = 0, latency: floa
     for c in ("seq", "t_us", "lc1", "lc2", "pot", "mon1", "mon2", "code1", "code2", "fw_sp1", "fw_sp2",
               "fw_flags", "missed", "bad", "fault"):
         data[c] = data[c].astype(np.int64)  # as load_log reads them
-    return LoadedLog(meta, data, [], {"reason": "fault" if fault else "completed", "samples": len(rows)})
+    return LoadedLog(meta, data, [], {"reason": "fault" if fault else "completed", "fault": step.fault,
+                                      **step.counters()})

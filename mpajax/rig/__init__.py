@@ -5,7 +5,6 @@ The only part of mpajax that imports ``serial`` (inside :func:`bridge.open_port`
 """
 
 from .bridge import BridgeResult as BridgeResult
-from .bridge import RigController as RigController
 from .bridge import run_bridge as run_bridge
 from .config import DEFAULTS as DEFAULTS
 from .config import ConfigError as ConfigError
@@ -19,4 +18,7 @@ from .protocol import HelloRequest as HelloRequest
 from .protocol import Sensor as Sensor
 from .protocol import encode as encode
 from .runlog import load_log as load_log
+from .sample import RigController as RigController
+from .sample import SampleStep as SampleStep
+from .sample import vent_summary as vent_summary
 from .virtual import VirtualRig as VirtualRig

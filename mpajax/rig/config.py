@@ -13,6 +13,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from .._numbers import parse_pressure
+
 __all__ = ["RigConfig", "ConfigError", "DEFAULTS", "load_config", "P_REGULATOR_MAX_MPA"]
 
 P_REGULATOR_MAX_MPA = 0.9  # SMC ITV1050 full scale
@@ -32,11 +34,15 @@ _SPEC: dict[str, dict[str, tuple]] = {
     "timing": {
         "sample_rate": (100.0, 1.0, 1000.0, False, "Hz"),
         "sensor_timeout": (0.1, 0.005, 5.0, False, "s"),
+        "max_seq_gap": (10, 0, 1000, False, "frames"),
     },
     "safety": {
         "p_max": (0.3, 0.0, P_REGULATOR_MAX_MPA, True, "MPa"),
         "theta_min": (-1.4, -math.pi, math.pi, False, "rad"),
         "theta_max": (1.4, -math.pi, math.pi, False, "rad"),
+        "tension_min": (-300.0, -1e4, 1e4, False, "N"),
+        "tension_max": (900.0, -1e4, 1e4, False, "N"),
+        "max_vented_share": (0.01, 0.0, 1.0, False, "(fraction of samples)"),
     },
     "adc": {
         "volts_per_count": (5.0 / 1024 / 4, 0.0, 1.0, True, "V/count"),
@@ -101,7 +107,8 @@ class RigConfig:
 
     # Set-points: Pa <-> DAC code.
     def code_for(self, p_pa: float) -> int:
-        """DAC code of a set-point in Pa (rounded, clipped to [0, max_code]); p must be finite."""
+        """DAC code of a set-point in Pa (rounded, clipped to [0, max_code]; no safety limit: the bridge
+        uses ``sample.setpoint_code``, which clamps to ``p_max_code``); p must be finite."""
         if not math.isfinite(p_pa):
             raise ValueError(f"set-point {p_pa!r} Pa is not finite")
         d, r = self.values["dac"], self.values["regulator"]
@@ -117,6 +124,17 @@ class RigConfig:
     def p_max_pa(self) -> float:
         return 1e6 * self.values["safety"]["p_max"]
 
+    @property
+    def p_max_code(self) -> int:
+        """The largest DAC code whose set-point (``pressure_for``) is at or below ``safety.p_max``."""
+        top, p_max = self.values["dac"]["max_code"], self.p_max_pa
+        c = self.code_for(p_max)
+        while c > 0 and self.pressure_for(c) > p_max:
+            c -= 1
+        while c < top and self.pressure_for(c + 1) <= p_max:
+            c += 1
+        return c
+
     def to_dict(self) -> dict:
         return {sec: dict(keys) for sec, keys in self.values.items()}
 
@@ -126,14 +144,22 @@ def _check_value(where: str, sec: str, key: str, value):
     name = f"{where}: {sec}.{key}"
     lo_s = "(" if lo_open else "["
     allowed = f"{lo_s}{lo:g}, {hi:g}] {unit}"
+    shown = value
+    if unit == "MPa" and isinstance(value, str | int | float) and not isinstance(value, bool):
+        # A pressure: a number in MPa, or a string with its unit ("300kPa", "0.3MPa", "300000Pa"); below
+        # 1 kPa is refused as a unit mistake (parse_pressure).
+        try:
+            value = parse_pressure(value, bare_unit="MPa") / 1e6
+        except ValueError as e:
+            raise ConfigError(f"{name} = {shown!r}: {e}; allowed {allowed}") from None
     if isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{name} = {value!r} must be an integer in {allowed}")
+            raise ConfigError(f"{name} = {shown!r} must be an integer in {allowed}")
     elif isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"{name} = {value!r} must be a number in {allowed}")
+        raise ConfigError(f"{name} = {shown!r} must be a number in {allowed}")
     v = float(value)
     if not math.isfinite(v) or (v <= lo if lo_open else v < lo) or v > hi:
-        raise ConfigError(f"{name} = {value!r} is out of range: allowed {allowed}")
+        raise ConfigError(f"{name} = {shown!r} is out of range: allowed {allowed}")
     return value if isinstance(default, int) else v
 
 
@@ -156,6 +182,9 @@ def make_config(overrides: dict | None = None, where: str = "config") -> RigConf
     if not s["theta_min"] < s["theta_max"]:
         raise ConfigError(f"{where}: safety.theta_min = {s['theta_min']:g} must be below "
                           f"safety.theta_max = {s['theta_max']:g} rad")
+    if not s["tension_min"] < s["tension_max"]:
+        raise ConfigError(f"{where}: safety.tension_min = {s['tension_min']:g} must be below "
+                          f"safety.tension_max = {s['tension_max']:g} N")
     return RigConfig(values, where)
 
 

@@ -12,9 +12,24 @@ import numpy as np
 
 from .._derivative import slope
 from .._paramfile import params_of_log
+from .config import DEFAULTS
 from .runlog import LoadedLog, load_log
 
-__all__ = ["initial_state_of", "simulate_log", "replay", "plot_replay"]
+__all__ = ["initial_state_of", "simulate_log", "replay", "plot_replay", "log_vents"]
+
+
+def log_vents(log: LoadedLog) -> dict:
+    """``sample.vent_summary`` of a log's rows, with the vent limit of the config it was run with."""
+    from .config import make_config
+    from .sample import vent_summary
+
+    cfg = log.meta.get("config")
+    try:  # a log from before the limit existed, or from another version: its known keys over the defaults
+        cfg = make_config({sec: {k: v for k, v in keys.items() if k in DEFAULTS.get(sec, {})}
+                           for sec, keys in cfg.items() if sec in DEFAULTS}, "the log's config")
+    except Exception:
+        cfg = make_config()
+    return vent_summary(log.data["fw_flags"], cfg)
 
 
 def initial_state_of(log: LoadedLog, n_fit: int = 5) -> np.ndarray:
@@ -60,9 +75,12 @@ def replay(path: str | Path, plot: str | Path | None = None, window: float = 10.
     phi_sim = np.asarray(sol.phi)
     lo = max(0.0, t_end - window)
     rig_w, sim_w = d["t"] >= lo, t_sim >= lo
+    end = log.end or {}
     summary = {
         "samples": len(log), "duration": t_end, "complete": log.complete,
         "missed": int(d["missed"][-1]), "bad": int(d["bad"][-1]),
+        "duplicates": end.get("duplicates"), "stale": end.get("stale"),  # dropped frames: only the end line has them
+        **log_vents(log),
         "fault": next((e["message"] for e in log.events if e.get("kind") == "fault"), None),
         "window": [lo, t_end],
         "phi_bar_rig": float(circular_mean(d["phi1"][rig_w] - d["phi2"][rig_w])[0]),

@@ -133,6 +133,12 @@ class FaultPlan:
     truncate: float = 0.0  # probability per sensor frame of a cut-short copy (then a delimiter) before it
     drop: float = 0.0  # probability per sensor frame that it is not sent (its seq is used up)
     stall_after: float | None = None  # s of rig time after the first command: then no more frames are sent
+    # A lying sender (the bridge must drop, or fault and vent; issue 13):
+    duplicate: float = 0.0  # probability per sensor frame that it is sent twice (bit-identical)
+    stale: float = 0.0  # probability per sensor frame that the frame sent 10 before it is sent again first
+    freeze_after: float | None = None  # s after the first command: t_us stops advancing (frames keep coming)
+    seq_jump_after: float | None = None  # s after the first command: seq jumps forward by 30000, once
+    rail_after: float | None = None  # s after the first command: load cell 1 reads 0 counts (disconnected)
     # Faults are injected only once a client drives the rig (after its first command), so that a test
     # can account for each one.
 
@@ -143,6 +149,8 @@ class Stats:
     dropped: int = 0
     garbage_bursts: int = 0
     truncated: int = 0
+    duplicates: int = 0
+    stale: int = 0
     tx_overflow: int = 0
     hellos: int = 0
     commands: int = 0
@@ -188,6 +196,9 @@ class VirtualRig:
         self.seq = 0
         self.tx_seq_hello = 0
         self.t_first_cmd: float | None = None
+        self._recent: list[bytes] = []  # the last 10 frames (for stale copies)
+        self._frozen_us: int | None = None
+        self._jumped = False
 
     # -- the plant and sensors ---------------------------------------------------------------
     def _advance(self, target_tick: int) -> None:
@@ -212,11 +223,20 @@ class VirtualRig:
         mon = [self._counts((p / 1e6 / r["monitor_mpa_per_volt"] + r["monitor_zero_volt"]) / a["volts_per_count"],
                             v["monitor_noise"]) for p in (p1, p2)]
         t_us = (self.micros_start + round(self.tick * 1e6 / self.rate)) % 2**32
+        if self._after(self.faults.freeze_after):
+            self._frozen_us = t_us if self._frozen_us is None else self._frozen_us
+            t_us = self._frozen_us
+        if self._after(self.faults.rail_after):
+            lc[0] = 0
         flags = self.fw.flags
         self.fw.flags &= ~FLAG_BOOT
         return Sensor(t_us, lc[0], lc[1], self._counts(theta / pot["rad_per_count"] + pot["zero_count"],
                                                        v["pot_noise"]), mon[0], mon[1], self.fw.sp[0],
                       self.fw.sp[1], self.fw.ack, flags, min(self.decoder.stats.bad, 255))
+
+    def _after(self, s: float | None) -> bool:
+        """Whether ``s`` s of rig time have passed since the first command (a fault's start)."""
+        return s is not None and self.t_first_cmd is not None and self.tick / self.rate - self.t_first_cmd >= s
 
     # -- the wire ------------------------------------------------------------------------------
     def _write(self, fd: int, data: bytes) -> None:
@@ -233,6 +253,10 @@ class VirtualRig:
     def _frame_bytes(self) -> bytes:
         """The bytes sent at a sample slot (with any injected faults), and the seq used up."""
         f, rng, st = self.faults, self.rng, self.stats
+        if self._after(f.seq_jump_after) and not self._jumped:
+            self._jumped = True
+            self.seq = (self.seq + 30000) & 0xFFFF
+            st.injected.append([self.seq, "seq_jump"])
         seq = self.seq
         wire = encode(self.sensor_frame(), seq)
         self.seq = (seq + 1) & 0xFFFF
@@ -252,12 +276,21 @@ class VirtualRig:
             out += wire[:int(rng.integers(1, len(wire) - 1))] + b"\x00"
             st.truncated += 1
             note("truncate")
+        if active and f.stale and len(self._recent) == 10 and rng.random() < f.stale:
+            out += self._recent[0]  # the frame of seq - 10 again, bit for bit
+            st.stale += 1
+            note("stale")
         if active and f.drop and rng.random() < f.drop:
             st.dropped += 1
             note("drop")
         else:
             out += wire
             st.frames_sent += 1
+            if active and f.duplicate and rng.random() < f.duplicate:
+                out += wire
+                st.duplicates += 1
+                note("duplicate")
+        self._recent = [*self._recent[-9:], wire]
         return out
 
     def _on_bytes(self, fd: int, data: bytes, t_now_tick: int) -> None:
@@ -320,12 +353,26 @@ class VirtualRig:
                     self._on_bytes(fd, data, max(t_tick, self.tick))
         except KeyboardInterrupt:
             pass
+        self._drain(fd, frame_tick, ticks_per_wall, w0)
         st.rx_bad = self.decoder.stats.bad
         st.vents = self.fw.vents
         st.plant_resets = self.plant.resets
         st.t_rig = self.tick / self.rate
         st.sp_final = list(self.fw.sp)
         return st
+
+    def _drain(self, fd: int, frame_tick: int, ticks_per_wall: float, w0: float) -> None:
+        """Take the commands already on the wire when serving stops (a client's last zero commands), as the
+        firmware would have before its next sample."""
+        try:
+            while select.select([fd], [], [], 0.0)[0]:
+                data = os.read(fd, 4096)
+                if not data:
+                    return
+                t_tick = min(int((time.monotonic() - w0) * ticks_per_wall), frame_tick)
+                self._on_bytes(fd, data, max(t_tick, self.tick))
+        except (OSError, KeyboardInterrupt):
+            return
 
     def stats_json(self) -> str:
         return json.dumps(vars(self.stats))

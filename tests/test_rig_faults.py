@@ -1,0 +1,133 @@
+"""The rig's safety over a real pseudo-terminal (issue 13): every stop signal vents before exit, a lying sender
+(duplicates, stale frames, a frozen clock, a sequence jump, a sensor at its rail) is dropped or trips a fault
+that vents, and no command goes above p_max on a sweep of limits. The virtual rig plays the firmware (in a
+thread of this process), the bridge is `mpajax rig` or run_bridge, in this process too."""
+
+import os
+import signal
+import sys
+import threading
+import time
+
+import _rig_pty
+import numpy as np
+import pytest
+from _rig_pty import bridge_in_process
+
+import mpajax
+from mpajax.cli import main
+from mpajax.rig.config import load_config
+from mpajax.rig.runlog import load_log
+
+pytestmark = pytest.mark.skipif(not hasattr(os, "openpty") or sys.platform == "win32",
+                                reason="needs POSIX pseudo-terminals")
+
+rigs = pytest.fixture(_rig_pty.rigs_fixture, name="rigs")
+fast_config = pytest.fixture(_rig_pty.fast_config_fixture, name="fast_config")
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGHUP"])
+def test_each_stop_signal_commands_zero_and_logs_the_stop_before_exit(tmp_path, rigs, fast_config, sig, capsys):
+    """What `kill`, `timeout`, a service manager (SIGTERM), a closed terminal (SIGHUP) and Ctrl-C (SIGINT)
+    send: the bridge commands zero, logs the stop with the signal, and exits 128 + the signal number.
+    `mpajax rig` runs in this process (test_rig_e2e sends SIGINT and SIGKILL to it as a process); the
+    signal comes from another thread once 100 rows are logged, and goes to the process, as `kill` does."""
+    vr = rigs(tmp_path, thread=True)
+    path = tmp_path / "log.csv"
+    done = threading.Event()
+    before = {s: signal.getsignal(getattr(signal, s)) for s in ("SIGINT", "SIGTERM", "SIGHUP")}
+
+    def kill_when_running():
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not done.is_set() and (
+                not path.exists() or path.read_text().count("\n") < 100):
+            time.sleep(0.02)
+        if not done.is_set():
+            os.kill(os.getpid(), getattr(signal, sig))
+
+    threading.Thread(target=kill_when_running, daemon=True).start()
+    try:
+        rc = main(["rig", "--port", vr.port, "--duration", "300", "--log", str(path), "--config", str(fast_config),
+                   "--quiet"])
+    finally:
+        done.set()
+    err = capsys.readouterr().err
+    stats = vr.stop()
+    assert rc == 128 + getattr(signal, sig), err
+    assert f"rig: interrupted by {sig};" in err and "samples vented" in err
+    assert {s: signal.getsignal(getattr(signal, s)) for s in before} == before  # handlers put back
+    log = load_log(path)
+    assert log.complete and log.end["reason"] == "interrupted" and log.end["signal"] == sig
+    stop = [e for e in log.events if e["kind"] == "stop"]
+    assert len(stop) == 1 and stop[0]["signal"] == sig and stop[0]["t"] == pytest.approx(log.data["t"][-1])
+    cmds = vr.commands()
+    assert np.any(cmds[:-3, 2:4] > 0)  # it was pressurising
+    assert np.all(cmds[-3:, 2:4] == 0) and stats["sp_final"] == [0, 0]  # and the last commands were zero
+    assert list(cmds[:-3, 4].astype(int)) == list(log.data["seq"][:len(cmds) - 3])  # one per row, then zeros
+
+
+def test_duplicates_and_stale_frames_are_dropped_and_leave_t_and_missed_alone(tmp_path, rigs, fast_config):
+    vr = rigs(tmp_path, thread=True, seed=3, duplicate=0.1, stale=0.1)
+    res = bridge_in_process(vr.port, tmp_path / "log.csv", fast_config, 3.0)
+    stats = vr.stop()
+    assert res.reason == "completed", res.fault
+    log = load_log(tmp_path / "log.csv")
+    d = log.data
+    first, last = int(d["seq"][0]), int(d["seq"][-1])
+    inj = stats["injected"]
+    dup = [s for s, k in inj if k == "duplicate" and s <= last]
+    stale = [s for s, k in inj if k == "stale" and s <= last]
+    assert len(dup) >= 10 and len(stale) >= 10
+    # every duplicate before the last row was read (one of the last row's may be left unread at the end)
+    assert len(dup) - 1 <= res.counters["duplicates"] <= len(dup) and res.counters["stale"] == len(stale)
+    assert log.end["duplicates"] == res.counters["duplicates"] and log.end["stale"] == len(stale)
+    assert list(d["seq"]) == list(range(first, last + 1))  # each frame once, in order
+    assert np.all(d["missed"] == 0)  # a duplicate leaves missed unchanged; a stale frame too
+    np.testing.assert_allclose(np.diff(d["t"]), 0.01, atol=1e-9)
+    assert np.all(d["fault"] == 0)
+
+
+@pytest.mark.parametrize("fault, words", [
+    ({"freeze_after": 0.5}, "the sensor clock did not advance"),
+    ({"seq_jump_after": 0.5}, "frames missing at once"),
+    ({"rail_after": 0.5}, "load cell 1 reads 0 counts, at the rail"),
+])
+def test_a_lying_sender_trips_a_fault_that_vents(tmp_path, rigs, fast_config, fault, words):
+    vr = rigs(tmp_path, thread=True, **fault)
+    res = bridge_in_process(vr.port, tmp_path / "log.csv", fast_config, 10.0)
+    stats = vr.stop()
+    assert res.reason == "fault" and res.exit_code == 1 and words in res.fault, res.fault
+    log = load_log(tmp_path / "log.csv")
+    d = log.data
+    assert any(e["kind"] == "fault" and words in e["message"] for e in log.events)
+    assert d["fault"][-1] == 1 and d["fault"][:-1].sum() == 0 and d["code1"][-1] == d["code2"][-1] == 0
+    cmds = vr.commands()
+    # The lie starts 0.5 s of rig time after the first command reached the rig (t_us is rig time here).
+    assert d["t_us"][-1] / 1e6 == pytest.approx(cmds[0, 0] + 0.5, abs=0.025) and d["missed"][-1] == 0
+    if "freeze_after" in fault:
+        assert d["t_us"][-1] == d["t_us"][-2] and d["t"][-1] == d["t"][-2]  # t did not move with the lie
+    if "seq_jump_after" in fault:
+        assert (d["seq"][-1] - d["seq"][-2]) % 65536 == 30001 and d["t"][-1] == d["t"][-2]
+    if "rail_after" in fault:
+        assert d["lc1"][-1] == 0 and np.all(d["lc1"][:-1] > 0)
+    assert np.any(cmds[:-4, 2:4] > 0)  # it was pressurising before the lie
+    assert np.all(cmds[-4:, 2:4] == 0) and stats["sp_final"] == [0, 0]  # the faulting row's zero, then 3
+
+
+@pytest.mark.parametrize("p_max", [0.1, 0.0505, 0.1234])
+def test_no_command_above_p_max_over_the_wire(tmp_path, rigs, p_max):
+    """fig7's A = 80 kPa asks for up to 160 kPa, above each limit: the clamp is hit, and no code the
+    virtual firmware received is above the limit."""
+    params = mpajax.preset("fig7")[0]
+    cfg_path = tmp_path / "rig.toml"
+    cfg_path.write_text(f'[serial]\nhello_request_after = 0.05\n[safety]\np_max = "{p_max * 1e3:g}kPa"\n')
+    cfg = load_config(cfg_path)
+    vr = rigs(tmp_path, thread=True, params=params)
+    res = bridge_in_process(vr.port, tmp_path / "log.csv", cfg_path, 1.5, params=params)
+    stats = vr.stop()
+    assert res.reason == "completed", res.fault
+    cmds = vr.commands()[:, 2:4]
+    assert cmds.max() == max(stats["max_sp"]) == cfg.p_max_code  # clamped to the limit's code...
+    assert cfg.pressure_for(int(cmds.max())) <= p_max * 1e6  # ...which is at or below it
+    d = load_log(tmp_path / "log.csv").data
+    assert d["p1_cmd"].max() <= p_max * 1e6 and d["p2_cmd"].max() <= p_max * 1e6
