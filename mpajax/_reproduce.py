@@ -27,7 +27,7 @@ from ._simulate import simulate
 from ._sweep import load_sweep
 
 __all__ = ["reproduce", "timeseries", "sweep_result", "stability_map", "boundaries_result", "lyapunov_map",
-           "continuation_result", "rig_log",
+           "continuation_result", "rig_log", "rig_attempts", "rig_lines", "RigCaseDegraded",
            "quick_mode", "default_out", "CLAIMS"]
 
 CLAIMS = {  # docs/claims.md, the paper's statements
@@ -428,19 +428,29 @@ def claims_table(paper: dict, circular: dict) -> list[str]:
     return lines
 
 
-def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed: float = 5.0, seed: int = 1,
-            base: Params | None = None) -> Path:
+class RigCaseDegraded(RuntimeError):
+    """A virtual-rig case stayed degraded (too many watchdog vents) in every attempt: it is not drawn."""
+
+
+def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed: float = 2.0, seed: int = 1,
+            base: Params | None = None, attempts: int = 3) -> Path:
     """A virtual-rig run of a Sec. 4.2 preset (on ``base``) through the real bridge over a pty, cached by its
     settings. Plant and controller share the parameters.
 
     The sensor watchdog is relaxed to 1 s here: these runs make figures and test data, and a loaded machine
-    must not cut them short (the watchdog's own tests use the built-in 100 ms).
+    must not cut them short (the watchdog's own tests use the built-in 100 ms). The firmware's 200 ms
+    command watchdog is not relaxed: a run whose bridge was starved for it is degraded (docs/rig.md) and is
+    rerun, up to ``attempts`` times in all, then refused (RigCaseDegraded). At ``speed`` 2 that watchdog is
+    100 ms of wall time. Each attempt's vent count is kept beside the log (``rig_attempts``).
     """
+    from .rig.replay import log_vents
+    from .rig.runlog import load_log
+
     out = default_out() if out is None else Path(out)
     p, _ = preset(name, base)
     spec = {"params": p.to_dict(), "duration": duration, "speed": speed, "seed": seed}
     path = out / "cache" / f"rig_{name}-{_key(spec)}.csv"
-    if path.exists():
+    if path.exists() and not log_vents(load_log(path))["degraded"]:
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
     cfg, pj = path.with_suffix(".toml"), path.with_suffix(".json")
@@ -448,20 +458,55 @@ def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed
     pj.write_text(json.dumps((base or Params()).to_dict()))
     common = ["--config", str(cfg), "--params", str(pj), "--preset", name]
     cli = [sys.executable, "-m", "mpajax.cli"]
-    vr = subprocess.Popen([*cli, "virtual-rig", "--speed", str(speed), "--seed", str(seed), *common],
-                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     tmp = path.with_suffix(".partial.csv")
-    try:
-        port = vr.stdout.readline().strip()
-        r = subprocess.run([*cli, "rig", "--port", port, *common, "--duration", str(duration), "--log", str(tmp),
-                            "--quiet"], capture_output=True, text=True, timeout=600)
-        if r.returncode != 0:
-            raise RuntimeError(f"rig run of {name} failed: {r.stderr.strip().splitlines()[-1:]}")
-    finally:
-        vr.terminate()
-        vr.wait(timeout=10)
-    os.replace(tmp, path)
-    return path
+    tried = []
+    for _ in range(max(1, attempts)):
+        vr = subprocess.Popen([*cli, "virtual-rig", "--speed", str(speed), "--seed", str(seed), *common],
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        try:
+            port = vr.stdout.readline().strip()
+            r = subprocess.run([*cli, "rig", "--port", port, *common, "--duration", str(duration), "--log",
+                                str(tmp), "--quiet"], capture_output=True, text=True, timeout=600)
+            if r.returncode != 0:
+                raise RuntimeError(f"rig run of {name} failed: {r.stderr.strip().splitlines()[-1:]}")
+        finally:
+            vr.terminate()
+            vr.wait(timeout=10)
+        v = log_vents(load_log(tmp))
+        tried.append({k: v[k] for k in ("vented", "vent_events", "vented_share", "degraded")})
+        path.with_suffix(".attempts.json").write_text(json.dumps(tried))
+        if not v["degraded"]:
+            os.replace(tmp, path)
+            return path
+    raise RigCaseDegraded(f"rig case {name}: degraded in all {attempts} runs (last: {v['degraded_why']}); not drawn")
+
+
+def rig_attempts(path: Path) -> list[dict]:
+    """The vent counts of each run ``rig_log`` made for a cached log (empty for a log cached before)."""
+    f = Path(path).with_suffix(".attempts.json")
+    return json.loads(f.read_text()) if f.exists() else []
+
+
+def rig_lines(cases: dict) -> list[str]:
+    """The report's section on the virtual-rig cases: samples, vents, reruns; a refused case says why."""
+    from .rig.replay import log_vents
+    from .rig.runlog import load_log
+
+    lines = ["## Virtual-rig runs", "", "Each Sec. 4.2 case through the real bridge over a pseudo-terminal "
+             "(docs/rig.md). A run with more than 1 % of its samples vented by the firmware's 200 ms command "
+             "watchdog is degraded: it is rerun, and drawn only if a run is not degraded.", "",
+             "| case | samples | vented samples | watchdog vents | runs (vented samples each) | drawn |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for name, res in cases.items():
+        if isinstance(res, Exception):
+            lines.append(f"| {name} | | | | | **no**: {res} |")
+            continue
+        log = load_log(res)
+        v, runs = log_vents(log), rig_attempts(res)
+        tries = ", ".join(str(a["vented"]) for a in runs) or "cached"
+        lines.append(f"| {name} | {len(log)} | {v['vented']} ({100 * v['vented_share']:.2f} %) | {v['vent_events']} | "
+                     f"{len(runs) or 1} ({tries}) | yes |")
+    return lines + [""]
 
 
 # -- figures ------------------------------------------------------------------------------------------
@@ -552,9 +597,15 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
     # The virtual-rig runs (rig and bridge processes, rig-time paced) go on beside everything else; their
     # plots are drawn at the end in this thread (pyplot is not thread-safe).
     rig_names, rig_duration = ("exp13", "exp14", "exp15", "exp16"), 20.0 if quick else 70.0
+
+    def rig_case(nm):  # a path, or the refusal of a case that stayed degraded
+        try:
+            return rig_log(nm, out, duration=rig_duration)
+        except RigCaseDegraded as e:
+            return e
+
     with ThreadPoolExecutor(1) as rig_pool:
-        rig_logs = rig_pool.submit(lambda: [rig_log(nm, out, duration=rig_duration) for nm in rig_names
-                                            if not (out / f"rig_{nm}.png").exists()])
+        rig_logs = rig_pool.submit(lambda: {nm: rig_case(nm) for nm in rig_names})
         log(f"reproduce: time series and claims C1-C4, virtual-rig runs of Sec. 4.2 beside them ({out})")
         figs = timeseries_figures(out)
         claims = {m: single_run_claims(out, m) for m in ("paper", "circular")}
@@ -572,13 +623,15 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
             bnd, lya, cont = (j.result() for j in jobs)
         extra += [bnd["png"], lya["png"], cont["png"]]
         log(f"reproduce: virtual-rig plots [{time.time() - t0:.0f} s]")
-        rig_logs.result()
+        rig_cases = rig_logs.result()
     for name in rig_names:
         path = out / f"rig_{name}.png"
-        if not path.exists():
+        if isinstance(rig_cases[name], Exception):  # refused: not drawn, the report says why
+            continue
+        if not path.exists() or path.stat().st_mtime < Path(rig_cases[name]).stat().st_mtime:
             from .rig.replay import replay
 
-            replay(rig_log(name, out, duration=rig_duration), plot=path)  # cached by now
+            replay(rig_cases[name], plot=path)
         extra.append(path)
     report = out / "report.md"
     lines = [f"# mpajax reproduction report ({'quick, ' if quick else ''}{n} x {n} sweeps)", "",
@@ -590,6 +643,7 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
     lines += ["", "Where a claim does not hold, the measured column says what the model does instead; "
               "docs/model.md (C1-C4), docs/sweep.md (C5-C8) and docs/rig.md (C9) discuss why.", ""]
     lines += beyond_paper_lines(bnd, lya, fig6, cont)
+    lines += rig_lines(rig_cases)
     lines += ["## Figures", ""]
     for p in [*figs, fig6["png"], fig10["png"], *extra]:
         rel = os.path.relpath(p, out)
@@ -601,7 +655,7 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
 
         gallery.mkdir(parents=True, exist_ok=True)
         by_stem = {Path(p).stem: Path(p) for p in [*figs, fig6["png"], fig10["png"], *extra]}
-        for stem in GALLERY:
+        for stem in (s for s in GALLERY if s in by_stem):  # a refused rig case has no figure
             shutil.copyfile(by_stem[stem], gallery / f"{stem}.png")
     log(f"reproduce: wrote {report} [{time.time() - t0:.0f} s]")
     return report

@@ -88,9 +88,12 @@ def rigs_fixture():
 
 
 def fast_config_fixture(tmp_path):
-    """The defaults, except that hello requests start at once (the virtual rig does not reset on open)."""
+    """The defaults, except that hello requests start at once (the virtual rig does not reset on open) and
+    the wall-clock sensor timeout is 1 s: on two cores shared by many processes either end can go
+    unscheduled for more than the built-in 100 ms, which is then (rightly) a fault. The tests that are about
+    that timeout set their own (test_rig_bridge checks the 100 ms one on a fake clock)."""
     path = tmp_path / "fast.toml"
-    path.write_text("[serial]\nhello_request_after = 0.05\n")
+    path.write_text("[serial]\nhello_request_after = 0.05\n[timing]\nsensor_timeout = 1.0\n")
     return path
 
 

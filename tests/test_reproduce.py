@@ -40,7 +40,18 @@ def test_report_lists_every_claim_with_a_measurement(quick_out):
     assert re.search(r"- symmetry-breaking pitchfork at sigma = -0\.0\d+", beyond)
     for img in re.findall(r"!\[[^]]*\]\(([^)]+)\)", text):
         assert (quick_out / img).stat().st_size > 10_000, img
-    assert {p.stem for p in (quick_out / "gallery").glob("*.png")} == set(GALLERY)
+    # The virtual-rig cases (issue 13): each drawn from a run that is not degraded, with its vent count, or
+    # refused with the reason (then it has no figure).
+    rig = text.split("## Virtual-rig runs", 1)[1].split("\n## ", 1)[0]
+    refused = set()
+    for name in ("exp13", "exp14", "exp15", "exp16"):
+        row = next(line for line in rig.splitlines() if line.startswith(f"| {name} |"))
+        if row.rstrip().endswith("| yes |"):
+            assert re.search(r"\| \d+ \| \d+ \(\d+\.\d\d %\) \| \d+ \| \d+ \(", row), row
+        else:
+            assert "degraded in all" in row, row
+            refused.add(f"rig_{name}")
+    assert {p.stem for p in (quick_out / "gallery").glob("*.png")} == set(GALLERY) - refused
 
 
 def test_rerun_reuses_arrays(quick_out):

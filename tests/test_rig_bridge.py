@@ -112,6 +112,49 @@ def test_controller_nan_becomes_zero_and_a_fault(tmp_path):
     assert cmds[19] == Command(0, 0, 19) and cmds[-1] == Command(0, 0, 0)
 
 
+def test_any_exception_in_the_loop_commands_zero_then_logs_the_stop(tmp_path):
+    calls = []
+
+    def broken_step(ctrl, phi1, phi2, f1, f2, theta, dt):
+        calls.append(1)
+        if len(calls) == 20:
+            raise ZeroDivisionError("a bug")
+        return mpajax.controller_step(ctrl, phi1, phi2, f1, f2, theta, dt)
+
+    frames = [(i, _sensor(10_000 * i)) for i in range(100)]
+    res, ser, log = _run(tmp_path, frames, step=broken_step)
+    assert res.reason == "fault" and res.fault == "internal error: ZeroDivisionError: a bug" and res.exit_code == 1
+    cmds = ser.commands()
+    assert len(cmds) == 19 + 3 and cmds[-3:] == [Command(0, 0, 0)] * 3 and any(c.sp1 for c in cmds[:19])
+    assert [e["kind"] for e in log.events] == ["fault", "stop"] and log.events[-1]["reason"] == "fault"
+
+
+def test_a_stop_request_commands_zero_and_names_the_signal(tmp_path):
+    import signal
+
+    from mpajax.rig.bridge import StopRequest
+
+    stop = StopRequest()
+    n = [0]
+
+    def step(ctrl, phi1, phi2, f1, f2, theta, dt):
+        n[0] += 1
+        if n[0] == 30:
+            stop(signal.SIGTERM)  # what the installed handler does when the signal arrives
+        return mpajax.controller_step(ctrl, phi1, phi2, f1, f2, theta, dt)
+
+    clock = Clock()
+    ser = FakeSerial([b"\x00"] + [encode(_sensor(10_000 * i), i) for i in range(100)], clock)
+    log = RunLog(tmp_path / "log.csv", {"params": mpajax.preset("exp16")[0].to_dict()})
+    res = run_bridge(ser, make_config(), mpajax.preset("exp16")[0], 5.0, log, step=step, status=None, clock=clock,
+                     stop=stop)
+    log.close({"reason": res.reason})
+    assert (res.reason, res.signal, res.exit_code) == ("interrupted", "SIGTERM", 143)
+    assert len(ser.commands()) == 30 + 3 and ser.commands()[-3:] == [Command(0, 0, 0)] * 3
+    assert load_log(tmp_path / "log.csv").events[-1] | {"zero_confirmed": None} == {
+        "kind": "stop", "reason": "interrupted", "signal": "SIGTERM", "zero_confirmed": None, "t": 0.29}
+
+
 def test_no_sensor_frame_for_100_ms_is_a_fault(tmp_path):
     frames = [(i, _sensor(10_000 * i)) for i in range(10)]
     res, ser, log = _run(tmp_path, frames, duration=5.0)

@@ -1,5 +1,6 @@
 """End to end over a real pseudo-terminal with real pyserial: `mpajax virtual-rig` plays the Arduino and the
-pendulum, `mpajax rig` (or run_bridge in-process) drives it. Rig time runs 5x faster than the wall clock."""
+pendulum, `mpajax rig` (or run_bridge in-process) drives it. Rig time runs 5x faster than the wall clock
+(the exp16 run: 1x)."""
 
 import json
 import math
@@ -27,8 +28,9 @@ pytestmark = pytest.mark.skipif(not hasattr(os, "openpty") or sys.platform == "w
 
 # The exp16 run checks physics against the simulation, so vents must stay rare: at 5x the firmware's 200 ms
 # command watchdog is 40 ms of wall time, which a bridge starved of CPU on a loaded machine misses (the
-# issue-13 measurement: 22-66 % vented); at 2x it is 100 ms.
-EXP16_SPEED = 2.0
+# issue-13 measurement: 22-66 % vented; 2x still vented at a load average of 27 on 2 cores). At 1x the
+# watchdog has the real rig's 200 ms: 10 s of wall time for the run.
+EXP16_SPEED = 1.0
 P_MAX_CODE = make_config().p_max_code
 rigs = pytest.fixture(_rig_pty.rigs_fixture, name="rigs")
 fast_config = pytest.fixture(_rig_pty.fast_config_fixture, name="fast_config")
@@ -155,9 +157,11 @@ def test_injected_garbage_truncation_and_drops_are_skipped_and_counted(tmp_path,
 
 def test_stalled_rig_trips_the_fault_and_the_last_commands_are_zero(tmp_path, rigs, fast_config):
     vr = rigs(tmp_path, thread=True, stall_after=1.0)
-    res = bridge_in_process(vr.port, tmp_path / "log.csv", fast_config, 30.0)
+    cfg = tmp_path / "stall.toml"  # 0.5 s: a loaded machine can hold either end for 100 ms before the stall
+    cfg.write_text("[serial]\nhello_request_after = 0.05\n[timing]\nsensor_timeout = 0.5\n")
+    res = bridge_in_process(vr.port, tmp_path / "log.csv", cfg, 30.0)
     stats = vr.stop()
-    assert res.reason == "fault" and res.exit_code == 1 and "no sensor frame for 100 ms" in res.fault
+    assert res.reason == "fault" and res.exit_code == 1 and "no sensor frame for 500 ms" in res.fault
     log = load_log(tmp_path / "log.csv")
     assert any(e["kind"] == "fault" and "no sensor frame" in e["message"] for e in log.events)
     cmds = vr.commands()
@@ -196,7 +200,7 @@ def test_killed_bridge_leaves_a_log_with_every_sample_up_to_the_kill(tmp_path, r
     p = subprocess.Popen([*CLI, "rig", "--port", vr.port, "--duration", "300", "--log", str(path), "--config",
                           str(fast_config), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 300  # a process start takes > 60 s at a load average of 30
         while time.monotonic() < deadline and (not path.exists() or path.read_text().count("\n") < 200):
             assert p.poll() is None, p.stderr.read()
             time.sleep(0.05)
@@ -224,12 +228,12 @@ def test_ctrl_c_commands_zero_then_closes(tmp_path, rigs, fast_config):
     p = subprocess.Popen([*CLI, "rig", "--port", vr.port, "--duration", "300", "--log", str(path), "--config",
                           str(fast_config), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 300  # a process start takes > 60 s at a load average of 30
         while time.monotonic() < deadline and (not path.exists() or path.read_text().count("\n") < 100):
             assert p.poll() is None, p.stderr.read()
             time.sleep(0.05)
         p.send_signal(signal.SIGINT)
-        _, err = p.communicate(timeout=20)
+        _, err = p.communicate(timeout=120)
     finally:
         if p.poll() is None:
             p.kill()

@@ -38,7 +38,7 @@ def test_each_stop_signal_commands_zero_and_logs_the_stop_before_exit(tmp_path, 
     before = {s: signal.getsignal(getattr(signal, s)) for s in ("SIGINT", "SIGTERM", "SIGHUP")}
 
     def kill_when_running():
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 300
         while time.monotonic() < deadline and not done.is_set() and (
                 not path.exists() or path.read_text().count("\n") < 100):
             time.sleep(0.02)
@@ -120,7 +120,8 @@ def test_no_command_above_p_max_over_the_wire(tmp_path, rigs, p_max):
     virtual firmware received is above the limit."""
     params = mpajax.preset("fig7")[0]
     cfg_path = tmp_path / "rig.toml"
-    cfg_path.write_text(f'[serial]\nhello_request_after = 0.05\n[safety]\np_max = "{p_max * 1e3:g}kPa"\n')
+    cfg_path.write_text(f'[serial]\nhello_request_after = 0.05\n[timing]\nsensor_timeout = 1.0\n'
+                        f'[safety]\np_max = "{p_max * 1e3:g}kPa"\n')
     cfg = load_config(cfg_path)
     vr = rigs(tmp_path, thread=True, params=params)
     res = bridge_in_process(vr.port, tmp_path / "log.csv", cfg_path, 1.5, params=params)

@@ -9,7 +9,9 @@ hardware/PROTOCOL.md's, not the firmware's source.
 import os
 import select
 import shutil
+import signal
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -34,6 +36,7 @@ from mpajax.rig.protocol import (
     encode,
 )
 from mpajax.rig.runlog import load_log
+from mpajax.rig.sample import vented_mask
 from mpajax.rig.virtual import open_pty
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "hardware" / "firmware"
@@ -327,10 +330,11 @@ def test_a_hung_loop_is_reset_by_the_hardware_watchdog_and_boots_vented(sim):
 FW_ADC = (2700, 2600, 2500, 1000, 1000)  # ~96 N and ~54 N, theta ~0, both regulators at 0 MPa
 
 
-def _bridge_on_firmware(sim, tmp_path, duration, *harness_args, until=lambda msgs: False):
+def _bridge_on_firmware(sim, tmp_path, duration, *harness_args, until=lambda msgs: False, kill_after_rows=None):
     """`mpajax rig` (in-process) on a pty whose other end is the harness, paced to the wall clock. Returns
     the bridge's exit code, its log, every message the firmware sent after the bridge let go (read until
-    ``until(messages)`` or 5 s), and the harness's stderr."""
+    ``until(messages)`` or 5 s), and the harness's stderr. ``kill_after_rows``: (rows, signal) sends the
+    signal to this process once the log has that many rows, as `kill` would."""
     harness, elf = sim
     master, slave, port = open_pty()
     p = subprocess.Popen([str(harness), "--adc", ",".join(map(str, FW_ADC)), "--realtime", "--ms", "60000",
@@ -341,8 +345,22 @@ def _bridge_on_firmware(sim, tmp_path, duration, *harness_args, until=lambda msg
         log_path = tmp_path / "fw.csv"
         cfg_path = tmp_path / "rig.toml"  # a 0.5 s sensor watchdog, as in test_rig_e2e's exp16 run: on shared CI
         cfg_path.write_text("[timing]\nsensor_timeout = 0.5\n")  # cores 100 ms of wall time can pass unscheduled
-        rc = main(["rig", "--port", port, "--preset", "exp16", "--duration", str(duration), "--log", str(log_path),
-                   "--config", str(cfg_path), "--quiet"])
+        done = threading.Event()
+        if kill_after_rows is not None:
+            def kill():
+                deadline = time.monotonic() + 120
+                while time.monotonic() < deadline and not done.is_set() and (
+                        not log_path.exists() or log_path.read_text().count("\n") < kill_after_rows[0]):
+                    time.sleep(0.02)
+                if not done.is_set():
+                    os.kill(os.getpid(), kill_after_rows[1])
+
+            threading.Thread(target=kill, daemon=True).start()
+        try:
+            rc = main(["rig", "--port", port, "--preset", "exp16", "--duration", str(duration), "--log",
+                       str(log_path), "--config", str(cfg_path), "--quiet"])
+        finally:
+            done.set()
         dec, after = Decoder(), []
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline and not until(after):
@@ -384,15 +402,20 @@ def test_the_bridge_runs_the_real_firmware_on_a_pty(sim, tmp_path):
         cfg.angle(counts[2]))
     assert np.all((d["code1"] >= 0) & (d["code1"] <= cfg.p_max_code))
     assert d["code1"].max() > 0 and d["code2"].max() > 0  # the controller did command pressure
-    # The firmware applied what was sent: the set-points it reports are the bridge's codes of the frame
-    # before, or a few frames back when the host was slow to schedule the bridge.
-    lag = [next((j for j in range(1, 11) if (d["fw_sp1"][k], d["fw_sp2"][k]) == (d["code1"][k - j], d["code2"][k - j])),
-                None) for k in range(10, len(d["seq"]))]
-    assert None not in lag and np.mean([j == 1 for j in lag]) > 0.5, lag
-    # VENTED from boot until the first command lands (a frame or a few in), then never: the command
-    # watchdog did not fire during the run
-    vented_rows = np.flatnonzero(d["fw_flags"] & FLAG_VENTED)
-    assert vented_rows[0] == 0 and np.array_equal(vented_rows, np.arange(vented_rows.size)) and vented_rows.size <= 10
+    # The firmware applied what was sent, in order: outside its vents, the set-points it reports are the
+    # bridge's codes of an earlier frame (the frame before, or a few back when the host was slow to schedule
+    # the bridge), and they come in the order sent. Load-independent: a lag or a vent does not break it.
+    j = 0
+    for k in np.flatnonzero((d["fw_flags"] & FLAG_VENTED) == 0):
+        while j < k and (d["code1"][j], d["code2"][j]) != (d["fw_sp1"][k], d["fw_sp2"][k]):
+            j += 1
+        assert j < k, f"sample {k}: the firmware reports {d['fw_sp1'][k]}, {d['fw_sp2'][k]}, not sent before it"
+    # VENTED from boot until the first command lands (a frame or a few in). A vent later in the run (the
+    # bridge starved for 200 ms on a loaded machine) is counted and reported by the bridge.
+    boot = np.argmin((d["fw_flags"] & FLAG_VENTED) != 0)  # the first row without VENTED
+    assert d["fw_flags"][0] & FLAG_VENTED and 1 <= boot <= 10 and not d["fw_flags"][boot] & FLAG_VENTED
+    assert log.end["vented"] == vented_mask(d["fw_flags"]).sum()
+    print(f"vented during the run: {log.end['vented']} samples")
     assert after and (after[0].sp1, after[0].sp2) == (0, 0), after[:3]
     vented = next(m for m in after if m.flags & FLAG_VENTED)
     assert all(not m.flags & FLAG_VENTED for m in after if m.t_us < vented.t_us)
@@ -419,3 +442,20 @@ def test_a_firmware_hang_mid_run_ends_the_run_and_the_watchdog_zeroes_the_valves
         assert d["fw_flags"][-1] & FLAG_BOOT and (d["fw_sp1"][-1], d["fw_sp2"][-1]) == (0, 0)
     sensors = [m for m in after if isinstance(m, Sensor)]
     assert len(sensors) >= 30 and all((m.sp1, m.sp2) == (0, 0) for m in sensors)
+
+
+def test_sigterm_to_the_bridge_zeroes_the_real_firmware_at_once(sim, tmp_path):
+    """SIGTERM mid-run (what `kill`, `timeout` and service managers send): the bridge commands zero before
+    it exits, so the real firmware's next frames show both set-points at 0 and ack 0, the heartbeat of the
+    zero commands (so they came as commands, not from the 200 ms watchdog, which leaves ack alone), and the
+    log's stop event names the signal."""
+    rc, log, after, _ = _bridge_on_firmware(sim, tmp_path, 60, kill_after_rows=(150, signal.SIGTERM),
+                                            until=lambda msgs: sum(isinstance(m, Sensor) for m in msgs) >= 5)
+    assert rc == 128 + signal.SIGTERM
+    assert log.complete and log.end["reason"] == "interrupted" and log.end["signal"] == "SIGTERM"
+    assert log.events[-1]["kind"] == "stop" and log.events[-1]["signal"] == "SIGTERM"
+    d = log.data
+    assert d["code1"].max() > 0 and len(d["seq"]) < 1000  # it was commanding pressure, and stopped early
+    sensors = [m for m in after if isinstance(m, Sensor)]
+    assert sensors and all((m.sp1, m.sp2) == (0, 0) for m in sensors), sensors[:3]
+    assert sensors[0].ack == 0 and d["seq"][-1] > 0  # zeroed by the bridge's zero commands

@@ -19,6 +19,7 @@ from mpajax.identify import (
     delayed,
     estimate_lag,
     identify_split,
+    report_markdown,
     sim_to_real,
     virtual_log,
     with_log_controller,
@@ -100,6 +101,8 @@ def test_vented_spans_are_left_out_and_lag_is_estimated(logs):
     vlog = type(log)(log.meta, data, log.events, log.end)
     res = sim_to_real(vlog, before_of(log), before_of(log))
     assert (res["restarts"], res["restarts_vented"], res["vented_heldout"]) == (5, 1, 1)
+    assert (res["vents"]["vented"], res["vents"]["degraded"]) == (1, False)  # the run's own vent count (issue 13)
+    assert "Watchdog vents: 1 of " in report_markdown(res)
 
 
 def test_bad_split_and_short_heldout_are_refused(logs):

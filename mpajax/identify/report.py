@@ -37,6 +37,17 @@ def to_json(res: dict) -> dict:
 
     return clean({k: v for k, v in res.items() if k != "series"})
 
+def _vent_note(res: dict) -> list[str]:
+    """The report's line on the firmware's watchdog vents (docs/rig.md): how many, and whether degraded."""
+    v = res.get("vents")
+    if v is None:
+        return []
+    n = res["n_id"] + res["n_heldout"]
+    return [f"Watchdog vents: {v['vented']} of {n} samples vented ({v['vent_events']} vent(s), "
+            f"{res['vented_heldout']} in the held-out part)"
+            + (f"; **degraded**: {v['degraded_why']}." if v["degraded"] else "."), ""]
+
+
 def report_markdown(res: dict, title: str = "Sim-to-real report", notes: list[str] | None = None) -> str:
     """A short Markdown table of the held-out errors, one column per parameter set."""
     names = list(res["summary"])
@@ -50,7 +61,7 @@ def report_markdown(res: dict, title: str = "Sim-to-real report", notes: list[st
              f"{res['window']:.3g} s. Open-loop replay: driven by the "
              f"{'set-points in force (firmware codes)' if res['setpoints'] == 'fw_sp' else 'commanded set-points'}"
              f" shifted by {res['delay'] * 1e3:.1f} ms through a regulator lag of {res['tau'] * 1e3:.1f} ms, both "
-             "estimated on the identification part and the same for every parameter set.", "",
+             "estimated on the identification part and the same for every parameter set.", "", *_vent_note(res),
              "| error (held-out) | " + " | ".join(names) + " |", "| --- |" + " --- |" * len(names)]
     for key, label, unit in METRICS:
         vals = " | ".join(f"{res['summary'][n][key]:.4g}" for n in names)

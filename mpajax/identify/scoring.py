@@ -97,6 +97,12 @@ def _features(t, theta, phi, edges):
         rows.append([m, R, float(np.ptp(theta[w]) / 2), float(np.mean(theta[w]))])
     return np.asarray(rows)
 
+def _log_vents(log) -> dict:
+    from ..rig.replay import log_vents
+
+    return log_vents(log)
+
+
 def sim_to_real(log, params_before: Params, params_after: Params, *, split: float = 0.5, horizon: float = 1.5,
                 window: float | None = None, tau: float | tuple[float, float] | None = None,
                 log_controller: bool = True, extra: dict[str, Params] | None = None) -> dict:
@@ -202,6 +208,7 @@ def sim_to_real(log, params_before: Params, params_after: Params, *, split: floa
         "split": float(split), "n_id": int(n_id), "n_heldout": int(N - n_id), "t_split": float(t[n_id]),
         "t_end": float(t[-1]), "horizon": float(m * dt), "restarts": int(ks.size),
         "restarts_vented": int((~keep).sum()), "vented_heldout": int(vent[n_id:].sum()),
+        "vents": _log_vents(log),  # the whole run's watchdog vents and whether it is degraded (docs/rig.md)
         "tau": float(tau), "delay": float(delay * dt), "setpoints": u_source, "window": float(window),
         "controller": {k: float(getattr(sets["before"].controller, k)) for k in CONTROLLER_KEYS},
         "params": {k: v.to_dict() for k, v in sets.items()},

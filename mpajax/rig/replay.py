@@ -18,18 +18,23 @@ from .runlog import LoadedLog, load_log
 __all__ = ["initial_state_of", "simulate_log", "replay", "plot_replay", "log_vents"]
 
 
-def log_vents(log: LoadedLog) -> dict:
-    """``sample.vent_summary`` of a log's rows, with the vent limit of the config it was run with."""
+def log_vents(log) -> dict:
+    """``sample.vent_summary`` of a log's rows (a LoadedLog, or its data dict), with the vent limit of the
+    config it was run with (the defaults for a log without one)."""
+    import numpy as np
+
     from .config import make_config
     from .sample import vent_summary
 
-    cfg = log.meta.get("config")
+    data = log.data if hasattr(log, "data") else log
+    cfg = (getattr(log, "meta", None) or {}).get("config")
     try:  # a log from before the limit existed, or from another version: its known keys over the defaults
         cfg = make_config({sec: {k: v for k, v in keys.items() if k in DEFAULTS.get(sec, {})}
                            for sec, keys in cfg.items() if sec in DEFAULTS}, "the log's config")
     except Exception:
         cfg = make_config()
-    return vent_summary(log.data["fw_flags"], cfg)
+    flags = data["fw_flags"] if "fw_flags" in data else np.zeros(len(data["t"]), np.int64)
+    return vent_summary(flags, cfg)
 
 
 def initial_state_of(log: LoadedLog, n_fit: int = 5) -> np.ndarray:
