@@ -64,7 +64,7 @@ def test_pressure_flags_take_units_and_refuse_a_bare_mpa_value(capsys):
     for cmd in (["sweep", "--omega", "0:1:2", "--sigma", "0:1:2", "--phi0", "0"], ["stability", "--omega", "1",
                                                                                    "--sigma", "0"]):
         assert main([*cmd, "--A", "0.08"]) == 2 and "below 1 kPa" in capsys.readouterr().err
-    from mpajax.cli import build_parser
+    from mpajax.cli.main import build_parser
 
     for cmd in (["simulate", "--preset", "exp16"], ["rig", "--port", "x"]):
         assert build_parser().parse_args([*cmd, "--A", "0.075MPa"]).A == pytest.approx(75e3, rel=1e-15)
