@@ -432,7 +432,7 @@ class RigCaseDegraded(RuntimeError):
     """A virtual-rig case stayed degraded (too many watchdog vents) in every attempt: it is not drawn."""
 
 
-def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed: float = 2.0, seed: int = 1,
+def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed: float = 1.0, seed: int = 1,
             base: Params | None = None, attempts: int = 3) -> Path:
     """A virtual-rig run of a Sec. 4.2 preset (on ``base``) through the real bridge over a pty, cached by its
     settings. Plant and controller share the parameters.
@@ -440,8 +440,10 @@ def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed
     The sensor watchdog is relaxed to 1 s here: these runs make figures and test data, and a loaded machine
     must not cut them short (the watchdog's own tests use the built-in 100 ms). The firmware's 200 ms
     command watchdog is not relaxed: a run whose bridge was starved for it is degraded (docs/rig.md) and is
-    rerun, up to ``attempts`` times in all, then refused (RigCaseDegraded). At ``speed`` 2 that watchdog is
-    100 ms of wall time. Each attempt's vent count is kept beside the log (``rig_attempts``).
+    rerun, up to ``attempts`` times in all, then refused (RigCaseDegraded). At ``speed`` 1 that watchdog has
+    the real rig's 200 ms of wall time (at 5x, 40 ms: 22-66 % of samples vented on a loaded machine, and 2x
+    still vented at a load average of 27 on 2 cores). Each attempt's vent count is kept beside the log
+    (``rig_attempts``).
     """
     from .rig.replay import log_vents
     from .rig.runlog import load_log

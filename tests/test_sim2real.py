@@ -141,7 +141,7 @@ def test_cli_report(logs, tmp_path, capsys):
 
     # the held-out rows of the file corrupted: --split fits exactly the same; --report refuses to score them
     lines = path.read_text().split("\n")
-    cols = lines[1].split(",")
+    cols = next(ln for ln in lines if ln and not ln.startswith("#")).split(",")  # the column header
     rows = [i for i, ln in enumerate(lines) if ln and not ln.startswith("#")][1:]  # data rows after the header
     for i in rows[1000:]:
         parts = lines[i].split(",")
