@@ -61,6 +61,7 @@ def test_exp16_run_completes_with_a_status_line(exp16):
     r, log = exp16["run"], exp16["log"]
     assert r.returncode == 0, r.stderr[-2000:]
     assert "rig: completed" in r.stderr and "zero pressure confirmed" in r.stderr
+    assert f"{log.end['vented']} of {len(log)} samples vented" in r.stderr  # the closing line counts the vents
     assert " theta " in r.stderr and "frames " in r.stderr  # the live status line
     assert log.complete and log.end["reason"] == "completed"
     assert log.data["t"][-1] >= 10.0 and len(log) >= 1000
@@ -124,6 +125,12 @@ def test_replay_plots_the_run_over_the_simulation(exp16, capsys):
     assert png.is_file() and png.stat().st_size > 10_000
     assert summary["samples"] == len(exp16["log"]) and summary["complete"] and summary["missed"] == 0
     assert abs(summary["phi_bar_rig"] - summary["phi_bar_sim"]) < 0.3
+    end = exp16["log"].end  # the vents, as the bridge counted them (issue 13)
+    assert (summary["vented"], summary["vent_events"], summary["degraded"]) == (end["vented"], end["vent_events"],
+                                                                               end["degraded"])
+    assert (summary["duplicates"], summary["stale"]) == (0, 0)
+    assert main(["replay", str(exp16["path"]), "--plot", str(png)]) == 0
+    assert f"{end['vented']} samples vented in {end['vent_events']} watchdog vent(s)" in capsys.readouterr().out
 
 
 def test_replay_rejects_a_file_that_is_not_a_log(tmp_path, capsys):

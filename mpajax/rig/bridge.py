@@ -54,6 +54,10 @@ class StopRequest:
         return None if self.signum is None else signal.Signals(self.signum).name
 
     def install(self):
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():  # only the main thread may; the
+            return lambda: None  # loop still stops on KeyboardInterrupt and commands zero on every exit
         sigs = [getattr(signal, n) for n in self.SIGNALS if hasattr(signal, n)]
         old = {s: signal.signal(s, self) for s in sigs}
 
