@@ -257,11 +257,14 @@ class _Store:
         arrays = {k: np.asarray(out[k]) for k in self.keys}
         digest = _digest(index, arrays)
         name = f"c{index[0]:09d}-{index[-1]:09d}.npz"
-        with atomic_path(self.path / name) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, index=index, **arrays, _key=np.array(self.key), _spec=np.array(_canon(self.spec)),
-                     _digest=np.array(digest))
-        with _locked(self.path / ".lock"), open(self.journal, "a") as fh:
-            fh.write(json.dumps({"file": name, "digest": digest}) + "\n")
+        # The rename and its journal line under one lock: two writers of one chunk (two runs of one spec) leave
+        # the journal's last line for a file matching the file that won.
+        with _locked(self.path / ".lock"):
+            with atomic_path(self.path / name) as tmp, open(tmp, "wb") as fh:
+                np.savez(fh, index=index, **arrays, _key=np.array(self.key), _spec=np.array(_canon(self.spec)),
+                         _digest=np.array(digest))
+            with open(self.journal, "a") as fh:
+                fh.write(json.dumps({"file": name, "digest": digest}) + "\n")
 
     def gather(self) -> dict:
         """{key: (n_cells, ...)} from the verified chunks; refuses while a cell is missing."""
