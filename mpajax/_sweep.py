@@ -244,7 +244,8 @@ def auto_jobs(n_cells: int, lanes: int, stream=None) -> int:
     except AttributeError:  # pragma: no cover - not Linux
         cores = os.cpu_count() or 1
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float(cores)
-    idle = max(1, min(cores, int(cores - load + 0.5)))
+    # a core counts as idle when less than 0.75 of it is busy (a 1-minute average lags: 0.5 just after a run)
+    idle = max(1, min(cores, int(cores - load + 0.75)))
     jobs = idle if n_cells >= 8 * lanes * idle else 1
     if stream is not None:
         print(f"sweep: {jobs} process{'es' if jobs > 1 else ''} ({cores} cores, load average {load:.1f} at start, "
