@@ -104,8 +104,8 @@ def test_cli_dynamic_report_split(logs, tmp_path, capsys):
     assert d["heldout_rms_after"] < 0.5 * d["heldout_rms_base"]  # the defaults' S1..S4, gamma are far off
 
     lines = path.read_text().split("\n")
-    cols = lines[1].split(",")
-    rows = [i for i, ln in enumerate(lines) if ln and not ln.startswith("#")][1:]
+    cols = next(ln for ln in lines if ln and not ln.startswith("#")).split(",")  # the column header
+    rows = [i for i, ln in enumerate(lines) if ln and not ln.startswith("#")][1:]  # data rows after the header
     for i in rows[350:]:
         parts = lines[i].split(",")
         for c in ("theta", "f1", "f2", "p1_meas", "p2_meas"):
