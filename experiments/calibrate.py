@@ -47,7 +47,7 @@ CELLS = {
     "amp_iii_0.8": (0.8 * PI, -0.020), "amp_iii_1.4": (1.4 * PI, -0.020),
 }
 TARGET_AMP = {"amp_i": PI / 3, "amp_iii": PI / 6}
-AMP_TOL = 0.3  # relative: the tolerance of C7's amplitude steps in mpajax._reproduce.sweep_claims
+AMP_TOL = 0.3  # relative: the tolerance of C7's amplitude steps in mpajax._claims.sweep_claims
 
 
 def fig6b_checks(f: dict) -> dict:

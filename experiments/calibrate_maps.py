@@ -9,8 +9,9 @@ defaults, the ``--top`` best distinct stage-1 sets and every stage-2 end point g
 set, coarse Fig. 6 (phi0 = pi/2) and Fig. 10 (phi0 = 0, pi) maps on an n x n (omega, sigma) grid, all
 sets and layers in one sweep call batched over the unknowns (braid angle, wall, C1, C2, gamma, A as
 extra leaves), resumable through a chunk store. C1-C4 are re-measured for every set in the same run,
-C5-C8 come from the maps with the same code as ``mpajax reproduce`` (mpajax._reproduce.sweep_claims), C9
-from the four rig cases simulated on the set (mpajax._reproduce.rig_claim). ``--params`` adds parameter files.
+C5-C8 come from the maps with the same code as ``mpajax reproduce`` (mpajax._claims.sweep_claims), C9
+from the four rig cases simulated on the set (mpajax._reproduce.rig_claim, judged by
+mpajax._claims.claim_c9). ``--params`` adds parameter files.
 
 Writes calibration_maps.json (per set: values, claims C1-C9 with measured values), calibration_maps.md
 (the table) and calibration_maps.npz (the maps).
@@ -191,12 +192,13 @@ def table_lines(rows, n) -> list[str]:
 
 def score_rows(sets, feats, res, out_dir=None) -> list[dict]:
     """Per set: C1-C4 and the Fig. 6b numbers from its runs' features (calibrate.score: the current claim
-    code), C5-C8 from its maps (mpajax._reproduce.sweep_claims), C9 from the rig cases simulated on the set
+    code), C5-C8 from its maps (mpajax._claims.sweep_claims), C9 from the rig cases simulated on the set
     (mpajax._reproduce.rig_claim, cached under out_dir), the circular C1-C4 beside them."""
     from calibrate import score, score_circular
 
     import mpajax as mp
-    from mpajax._reproduce import rig_claim, sweep_claims
+    from mpajax._claims import sweep_claims
+    from mpajax._reproduce import rig_claim
 
     rows = []
     q = ("phi_mean", "phi_bar", "phi_R", "amplitude", "alternation", "recurrence")

@@ -9,7 +9,8 @@ coarse 21 x 21 grids and ``results/reproduce-quick``).
     f6 = R.sweep_result("fig6")           # the Fig. 6 sweep (mpajax.load_sweep's arrays)
 """
 
-from ._reproduce import CLAIMS as CLAIMS
+from ._claims import CLAIMS as CLAIMS
+from ._claims import sweep_claims as sweep_claims
 from ._reproduce import boundaries_result as boundaries_result
 from ._reproduce import continuation_result as continuation_result
 from ._reproduce import default_out as default_out
@@ -18,7 +19,6 @@ from ._reproduce import quick_mode as quick_mode
 from ._reproduce import rig_log as rig_log
 from ._reproduce import single_run_claims as single_run_claims
 from ._reproduce import stability_map as stability_map
-from ._reproduce import sweep_claims as sweep_claims
 from ._reproduce import sweep_result as sweep_result
 from ._reproduce import timeseries as timeseries
 
