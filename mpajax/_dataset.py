@@ -1,15 +1,20 @@
 """A sweep file as a labelled data set: arrays on the (phi0, omega, sigma) grid with coordinates, units,
 category names and the parameters that made it (``mpajax.load_sweep``).
 
-``SweepData`` keeps the plain dict access the rest of the code uses (``res["mode"]``, ``"motion" in res``,
-``res | {...}``) and adds attribute access, ``.to_xarray()`` and ``.to_dataframe()`` (optional extra
+``mpajax.sweep`` returns one and ``mpajax.load_sweep`` opens one. ``SweepData`` keeps the dict access of the
+dict a sweep used to return (``res["mode"]``, ``"motion" in res``, ``res["x"] = ...``, ``res | {...}``,
+``np.savez(f, **res)``) and adds attribute access, ``.to_xarray()`` and ``.to_dataframe()`` (optional extra
 ``mpajax[data]``: xarray, pandas).
+
+``read_sweep`` (the file's arrays as a dict, older files brought up to date) lives here, not in ``_sweep``, so
+``_sweep`` can build a ``SweepData`` without an import cycle.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator, Mapping
+import warnings
+from collections.abc import Iterator, Mapping, MutableMapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -19,7 +24,7 @@ if TYPE_CHECKING:  # optional extra `data`
     import pandas
     import xarray
 
-__all__ = ["SweepData", "load_sweep", "DIMS"]
+__all__ = ["SweepData", "load_sweep", "read_sweep", "DIMS"]
 
 DIMS = ("phi0", "omega", "sigma")  # the array layout of every sweep file (mpajax._sweep.AXES)
 _COORD_UNITS = {"phi0": "rad", "omega": "rad/s", "sigma": "rad s^-1 N^-1"}
@@ -43,7 +48,7 @@ _DESCRIPTIONS = {
 _INFO = ("params_json", "sweep_json", "summary_json")
 
 
-class SweepData(Mapping):
+class SweepData(MutableMapping):
     """One sweep (``mpajax sweep`` / ``mpajax.sweep`` file) with its labels.
 
     Attributes
@@ -65,6 +70,11 @@ class SweepData(Mapping):
     ``ds["mode"]``, ``"phi_mean" in ds``, ``ds | {...}`` (a plain dict) work as on the dict the file holds;
     ``ds.phi_mean`` is ``ds["phi_mean"]``. ``ds.to_xarray()`` gives a labelled ``xarray.Dataset``, so
     ``ds.to_xarray().phi_mean.sel(phi0=np.pi / 2, method="nearest").plot()`` draws a map.
+
+    It is a mutable mapping, as the dict ``mpajax.sweep`` returned before: ``ds["speed_diff"] = a`` adds an
+    array (shaped like the grid, it joins ``data`` and the xarray / pandas views); ``coords``, ``data``,
+    ``categories``, ``params`` and ``settings`` are views of the arrays, recomputed on every access. A
+    coordinate cannot be deleted, and one can only be replaced by an array of the same length.
     """
 
     def __init__(self, arrays: Mapping[str, Any], path: str | Path | None = None):
@@ -72,25 +82,61 @@ class SweepData(Mapping):
         self.path = None if path is None else Path(path)
         missing = [d for d in DIMS if d not in self._raw]
         if missing:
-            where = f"{self.path}: " if self.path else ""
-            raise ValueError(f"{where}not a sweep file: no coordinate {', '.join(missing)} "
+            raise ValueError(f"{self._where()}not a sweep file: no coordinate {', '.join(missing)} "
                              f"(a sweep file holds {', '.join(DIMS)} and arrays shaped by them)")
-        self.coords = {d: np.asarray(self._raw[d], dtype=float) for d in DIMS}
-        shape = tuple(c.size for c in self.coords.values())
+
+    def _where(self) -> str:
+        return f"{self.path}: " if self.path else ""
+
+    # -- views of the arrays ----------------------------------------------------------------------------
+    @property
+    def coords(self) -> dict[str, np.ndarray]:
+        return {d: np.asarray(self._raw[d], dtype=float) for d in DIMS}
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(np.size(self._raw[d]) for d in DIMS)
+
+    @property
+    def categories(self) -> dict[str, list[str]]:
         # X_names names the codes of X; the divergence codes are named by cause_names
-        self.categories = {("divergence" if k == "cause_names" else k[:-6]): [str(x) for x in np.asarray(v).ravel()]
-                           for k, v in self._raw.items() if k.endswith("_names")}
-        self.data = {k: np.asarray(v) for k, v in self._raw.items()
-                     if k not in DIMS and not k.endswith("_names") and k not in _INFO
-                     and np.ndim(v) >= 3 and np.shape(v)[:3] == shape}
-        self.params = json.loads(str(self._raw["params_json"])) if "params_json" in self._raw else {}
+        return {("divergence" if k == "cause_names" else k[:-6]): [str(x) for x in np.asarray(v).ravel()]
+                for k, v in self._raw.items() if k.endswith("_names")}
+
+    @property
+    def data(self) -> dict[str, np.ndarray]:
+        shape = self.shape
+        return {k: np.asarray(v) for k, v in self._raw.items()
+                if k not in DIMS and not k.endswith("_names") and k not in _INFO
+                and np.ndim(v) >= 3 and np.shape(v)[:3] == shape}
+
+    @property
+    def params(self) -> dict:
+        return json.loads(str(self._raw["params_json"])) if "params_json" in self._raw else {}
+
+    @property
+    def settings(self) -> dict:
         info = json.loads(str(self._raw["sweep_json"])) if "sweep_json" in self._raw else {}
-        self.settings = dict(info.get("settings", {}))
-        self.units = {**_COORD_UNITS, **{k: _UNITS.get(k, "") for k in self.data}}
+        return dict(info.get("settings", {}))
+
+    @property
+    def units(self) -> dict[str, str]:
+        return {**_COORD_UNITS, **{k: _UNITS.get(k, "") for k in self.data}}
 
     # -- the dict the file holds ------------------------------------------------------------------------
     def __getitem__(self, key: str):
         return self._raw[key]
+
+    def __setitem__(self, key: str, value) -> None:
+        if key in DIMS and np.size(value) != np.size(self._raw[key]):
+            raise ValueError(f"{self._where()}coordinate {key} has {np.size(self._raw[key])} values; "
+                             f"a replacement needs as many, got {np.size(value)}")
+        self._raw[key] = value
+
+    def __delitem__(self, key: str) -> None:
+        if key in DIMS:
+            raise KeyError(f"{key} is a coordinate of the sweep ({', '.join(DIMS)}); it cannot be deleted")
+        del self._raw[key]
 
     def __iter__(self) -> Iterator[str]:
         return iter(self._raw)
@@ -108,17 +154,13 @@ class SweepData(Mapping):
         raise AttributeError(f"{type(self).__name__} has no array {name!r}; arrays: {', '.join(sorted(raw or {}))}")
 
     def __repr__(self) -> str:
-        shape = " x ".join(f"{d} {c.size}" for d, c in self.coords.items())
+        shape = " x ".join(f"{d} {n}" for d, n in zip(DIMS, self.shape, strict=True))
         src = f" from {self.path}" if self.path else ""
         return f"<SweepData{src}: {shape}; arrays {', '.join(self.data)}>"
 
-    @property
-    def shape(self) -> tuple[int, int, int]:
-        return tuple(c.size for c in self.coords.values())
-
     def labels(self, key: str) -> np.ndarray:
         """The names of a categorical array's codes, e.g. ``ds.labels("mode")`` -> array of "IIIa", ...."""
-        return np.asarray(self.categories[key], dtype=object)[self.data[key]]
+        return np.asarray(self.categories[key], dtype=object)[np.asarray(self._raw[key])]
 
     # -- labelled views ---------------------------------------------------------------------------------
     def to_xarray(self) -> xarray.Dataset:
@@ -166,17 +208,51 @@ class SweepData(Mapping):
         return pd.DataFrame(cols)
 
 
+def read_sweep(path: str | Path) -> dict:
+    """The arrays of a sweep file as a plain dict (no checks of the layout). A file written before a metric or
+    label existed gets it derived where it can be (the motion and region labels) and NaN where it cannot
+    (phi_mean), with a warning."""
+    from ._modes import (
+        AMP_REGION_NAMES,
+        MOTION_NAMES,
+        REGION_NAMES,
+        classify_amp_region,
+        classify_motion,
+        classify_region,
+    )
+
+    with np.load(path, allow_pickle=False) as z:
+        res = {k: (str(z[k]) if z[k].dtype.kind == "U" and z[k].ndim == 0 else z[k]) for k in z.files}
+    has_phi_mean = "phi_mean" in res
+    if not has_phi_mean and "phi_bar" in res:
+        # A file written before phi_mean (the paper's plain mean) cannot give it: it needs the window's
+        # samples. NaN, never a stand-in such as phi_bar; rerun the sweep to fill it.
+        warnings.warn(f"{path}: written before phi_mean existed; phi_mean and phi_mean_raw are NaN "
+                      "(rerun the sweep to compute them)", stacklevel=3)
+        for k in ("phi_mean", "phi_mean_raw"):
+            res[k] = np.full(np.shape(res["phi_bar"]), np.nan)
+    if "motion" not in res and "sweep_json" in res:  # a file written before the motion label: derive it
+        w0, w1 = json.loads(res["sweep_json"])["settings"]["window"]
+        res["motion"] = classify_motion(res, w1 - w0)
+        res["motion_names"] = np.array(MOTION_NAMES)
+    need = ("phi_mean", "alternation", "amplitude", "divergence", "result", "omega", "sigma")
+    if "region" not in res and has_phi_mean and all(k in res for k in need):  # a file written before the region labels
+        res["region"] = classify_region(res)
+        res["amp_region"] = classify_amp_region(res, res["omega"], res["sigma"])
+        res["region_names"], res["amp_region_names"] = np.array(REGION_NAMES), np.array(AMP_REGION_NAMES)
+    return res
+
+
 def load_sweep(path: str | Path) -> SweepData:
     """Open a sweep file (``mpajax sweep --out FILE.npz``, ``mpajax.sweep(..., out=FILE.npz)``).
 
-    Returns a :class:`SweepData`: the arrays shaped (phi0, omega, sigma), the coordinates, units, category
-    names and the parameters, with dict access as before (``res["mode"]``) and ``.to_xarray()`` /
-    ``.to_dataframe()`` when the ``data`` extra is installed. Files written before a metric or label existed
-    get it derived where it can be (the motion label) and NaN where it cannot, with a warning.
+    Returns a :class:`SweepData`, the same object ``mpajax.sweep`` returns: the arrays shaped (phi0, omega,
+    sigma), the coordinates, units, category names and the parameters, with dict access (``res["mode"]``)
+    and ``.to_xarray()`` / ``.to_dataframe()`` when the ``data`` extra is installed. Files written before a
+    metric or label existed get it derived where it can be (the motion label) and NaN where it cannot, with
+    a warning.
     """
-    from ._sweep import load_sweep as _load_raw
-
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"{p}: no such sweep file")
-    return SweepData(_load_raw(p), path=p)
+    return SweepData(read_sweep(p), path=p)

@@ -17,13 +17,15 @@ import math
 import os
 import sys
 import time
-import warnings
+from collections.abc import Mapping
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._dataset import SweepData
+from ._dataset import load_sweep as _load_sweep
 from ._dynamics import initial_state
 from ._fixedstep import METHODS as FIXED_METHODS
 from ._fixedstep import fixed_batch
@@ -485,13 +487,15 @@ def _run_jobs(cells, params, store, jobs, opts, progress):
     return sweep_cells(cells, base, store=store, process_index=0, process_count=1, **opts)  # only gathers
 
 
-def sweep(omega, sigma, phi0, params: Params | None = None, *, extra: dict | None = None, out=None, **kw) -> dict:
+def sweep(omega, sigma, phi0, params: Params | None = None, *, extra: dict | None = None, out=None,
+          **kw) -> SweepData | None:
     """Sweep the (omega, sigma, phi0) grid; arrays shaped (phi0, omega, sigma).
 
     ``out`` (FILE.npz): stream batches to ``FILE.chunks/`` (resumable: rerun to continue) and write the
     assembled FILE.npz (under ``jax.distributed``: process 0 writes it). Other keywords go to
-    :func:`sweep_cells`. Returns the assembled dict (None for an independent process of a
-    multi-process run whose partners are not finished).
+    :func:`sweep_cells`. Returns a :class:`~mpajax.SweepData`, the object ``load_sweep(out)`` gives (its
+    arrays are those the file holds; dict access as the dict this returned before), or None for an
+    independent process of a multi-process run whose partners are not finished.
     """
     base = Params() if params is None else params
     cells, shape = grid_cells(omega, sigma, phi0, extra)
@@ -523,7 +527,7 @@ def sweep(omega, sigma, phi0, params: Params | None = None, *, extra: dict | Non
     # Under jax.distributed every process holds the result; process 0 writes the file.
     if out is not None and (kw.get("process_count") is not None or jax.process_index() == 0):
         save_sweep(out, res)
-    return res
+    return SweepData(res, path=out)
 
 
 def _chunk_dir(out) -> Path:
@@ -531,7 +535,7 @@ def _chunk_dir(out) -> Path:
     return out.with_name(out.name[:-4] + ".chunks" if out.name.endswith(".npz") else out.name + ".chunks")
 
 
-def save_sweep(path, res: dict) -> None:
+def save_sweep(path, res: Mapping) -> None:
     """Write the assembled sweep atomically (it appears whole or not at all)."""
     arrays = {k: np.asarray(v) for k, v in res.items()}
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
@@ -544,26 +548,10 @@ def _add_regions(res: dict) -> None:
     res["amp_region"] = classify_amp_region(res, res["omega"], res["sigma"])
 
 
-def load_sweep(path) -> dict:
-    with np.load(path, allow_pickle=False) as z:
-        res = {k: (str(z[k]) if z[k].dtype.kind == "U" and z[k].ndim == 0 else z[k]) for k in z.files}
-    has_phi_mean = "phi_mean" in res
-    if not has_phi_mean and "phi_bar" in res:
-        # A file written before phi_mean (the paper's plain mean) cannot give it: it needs the window's
-        # samples. NaN, never a stand-in such as phi_bar; rerun the sweep to fill it.
-        warnings.warn(f"{path}: written before phi_mean existed; phi_mean and phi_mean_raw are NaN "
-                      "(rerun the sweep to compute them)", stacklevel=2)
-        for k in ("phi_mean", "phi_mean_raw"):
-            res[k] = np.full(np.shape(res["phi_bar"]), np.nan)
-    if "motion" not in res and "sweep_json" in res:  # a file written before the motion label: derive it
-        w0, w1 = json.loads(res["sweep_json"])["settings"]["window"]
-        res["motion"] = classify_motion(res, w1 - w0)
-        res["motion_names"] = np.array(MOTION_NAMES)
-    need = ("phi_mean", "alternation", "amplitude", "divergence", "result", "omega", "sigma")
-    if "region" not in res and has_phi_mean and all(k in res for k in need):  # a file written before the region labels
-        _add_regions(res)
-        res["region_names"], res["amp_region_names"] = np.array(REGION_NAMES), np.array(AMP_REGION_NAMES)
-    return res
+def load_sweep(path) -> SweepData:
+    """The sweep file as a :class:`~mpajax.SweepData` (``mpajax.load_sweep``; kept here for the callers of the
+    private name)."""
+    return _load_sweep(path)
 
 
 def _local_cpu_devices(n: int | None) -> None:

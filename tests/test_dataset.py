@@ -12,11 +12,43 @@ PI = math.pi
 
 
 @pytest.fixture(scope="module")
-def sweep_file(tmp_path_factory):
-    """2 phi0 x 2 omega x 3 sigma cells over 6 s (window: the last 10 s, here the whole run)."""
+def swept(tmp_path_factory):
+    """2 phi0 x 2 omega x 3 sigma cells over 6 s (window: the last 10 s, here the whole run): what
+    ``mpajax.sweep`` returned and the file it wrote."""
     out = tmp_path_factory.mktemp("sweep") / "small.npz"
-    mpajax.sweep([0.2 * PI, 1.0 * PI], [-0.1, 0.0, 0.05], [0.0, PI / 2], t_final=6.0, out=out)
-    return out
+    res = mpajax.sweep([0.2 * PI, 1.0 * PI], [-0.1, 0.0, 0.05], [0.0, PI / 2], t_final=6.0, out=out)
+    return res, out
+
+
+@pytest.fixture(scope="module")
+def sweep_file(swept):
+    return swept[1]
+
+
+def test_sweep_returns_what_load_sweep_opens(swept):
+    res, out = swept
+    ds = mpajax.load_sweep(out)
+    assert isinstance(res, mpajax.SweepData) and res.path == out
+    assert set(res) == set(ds) and res.shape == ds.shape == (2, 2, 3)
+    for k in ds:
+        np.testing.assert_array_equal(np.asarray(res[k]), np.asarray(ds[k]), err_msg=k)
+    assert res.categories == ds.categories and res.params == ds.params and res.settings == ds.settings
+    np.testing.assert_array_equal(res.labels("region"), ds.labels("region"))
+
+
+def test_sweep_data_stays_a_mutable_mapping(swept, tmp_path):
+    """Callers of the dict ``sweep`` used to return may add arrays; a grid-shaped one joins the labelled views."""
+    ds = mpajax.load_sweep(swept[1])  # a fresh copy: the fixture's objects are shared between tests
+    ds["speed_diff"] = ds["speed1"] - ds["speed2"]
+    assert "speed_diff" in ds.data and ds.units["speed_diff"] == ""
+    np.savez(tmp_path / "again.npz", **ds)
+    assert "speed_diff" in mpajax.load_sweep(tmp_path / "again.npz")
+    del ds["speed_diff"]
+    assert "speed_diff" not in ds.data
+    with pytest.raises(KeyError, match="sigma is a coordinate"):
+        del ds["sigma"]
+    with pytest.raises(ValueError, match="coordinate omega has 2 values"):
+        ds["omega"] = np.zeros(5)
 
 
 def test_load_sweep_keeps_dict_access_and_labels(sweep_file):

@@ -165,7 +165,21 @@ def draw_phi_mean(ax, res, k, title):
     cb.set_label("φ_mean, plain mean of φ mod 2π (rad)")
     _axes(ax, title + " (grey, hatched: diverged)")
     if "region" in res:
-        label_regions(ax, res, k, key="region", skip=("diverged",))
+        outline_regions(ax, res, k)
+        label_regions(ax, res, k, key="region", skip=("diverged",), min_frac=0.008)  # IIIa: thin strips
+
+
+def outline_regions(ax, res, k, key="region", skip=("diverged",)):
+    """Thin white lines between the paper's regions: IIIa and IIIb share the colour of pi, only the line and
+    the label tell them apart."""
+    names = [str(x) for x in res[f"{key}_names"]]
+    lab = res[key][k]
+    for code, name in enumerate(names):
+        sel = lab == code
+        if name in skip or not sel.any() or sel.all():
+            continue
+        ax.contour(res["sigma"], res["omega"] / np.pi, sel.astype(float), levels=[0.5], colors="w",
+                   linewidths=0.5, alpha=0.8)
 
 
 def draw_locking(ax, res, k, title):
@@ -181,12 +195,18 @@ def draw_locking(ax, res, k, title):
     _axes(ax, title + " (grey, hatched: diverged)")
 
 
-def draw_amplitude(ax, res, k, title):
+def amplitude_top(res, layers=None) -> float:
+    """The top of the amplitude colour scale over the given phi0 layers (all by default), so panels of one
+    figure share it; an all-zero map (phi0 = 0) keeps [0, 0.1] rad instead of matplotlib's symmetric scale."""
+    layers = range(len(res["phi0"])) if layers is None else layers
+    tops = [np.nanmax(np.where(res["diverged"][k], np.nan, res["amplitude"][k]), initial=0.0) for k in layers]
+    return max(0.1, *tops)
+
+
+def draw_amplitude(ax, res, k, title, vmax=None):
     amp = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["amplitude"][k]), res["amplitude"][k])
-    top = float(amp.max()) if amp.count() else 0.0
-    # an all-zero map (phi0 = 0) keeps a [0, 0.1] rad scale instead of matplotlib's symmetric one
     im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, amp, cmap="viridis", shading="nearest", vmin=0,
-                       vmax=max(top, 0.1))
+                       vmax=amplitude_top(res, [k]) if vmax is None else vmax)
     ax.figure.colorbar(im, ax=ax).set_label("amplitude (rad)")
     ax.set_facecolor(_DIVERGED)
     _hatch_diverged(ax, res, k)
@@ -199,19 +219,19 @@ def draw_amplitude(ax, res, k, title):
 
 
 def draw_motion(ax, res, k, title):
-    """The motion label as a categorical map, with each label's share of the grid in the legend."""
+    """The motion label as a categorical map; its colour bar (the same place as the other panels' bars, so the
+    panels of a figure line up) names each label with its share of the grid."""
     from matplotlib.colors import BoundaryNorm, ListedColormap
-    from matplotlib.patches import Patch
 
     names = [str(x) for x in res["motion_names"]]
     motion = res["motion"][k]
     cmap = ListedColormap([MOTION_COLORS[n] for n in names])
-    ax.pcolormesh(res["sigma"], res["omega"] / np.pi, motion, cmap=cmap, shading="nearest",
-                  norm=BoundaryNorm(np.arange(len(names) + 1) - 0.5, len(names)))
+    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, motion, cmap=cmap, shading="nearest",
+                       norm=BoundaryNorm(np.arange(len(names) + 1) - 0.5, len(names)))
     _hatch_diverged(ax, res, k)
-    ax.legend([Patch(color=MOTION_COLORS[n]) for n in names],
-              [f"{n} {100 * (motion == c).mean():.1f} %" for c, n in enumerate(names)],
-              fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    cb = ax.figure.colorbar(im, ax=ax, ticks=np.arange(len(names)))
+    cb.ax.set_yticklabels([f"{n} {100 * (motion == c).mean():.1f} %" for c, n in enumerate(names)], fontsize=8)
+    cb.ax.tick_params(length=0)
     _axes(ax, title)
 
 
@@ -227,20 +247,28 @@ def _axes(ax, title):
     ax.set_title(title, fontsize=9)
 
 
+def plot(res, path) -> None:
+    """fig6.png from a sweep holding phi0 = pi/2 (its first layer): e.g. ``plot(mpajax.load_sweep(F), "f.png")``."""
+    import matplotlib.pyplot as plt
+
+    n = f"{len(res['sigma'])}×{len(res['omega'])}"
+    fig, axs = plt.subplots(2, 2, figsize=(12.5, 9), constrained_layout=True)
+    draw_phi_mean(axs[0, 0], res, 0, f"(a) average phase difference φ_mean, φ0 = π/2 ({n})")
+    draw_amplitude(axs[0, 1], res, 0, "(b) amplitude (mean of θ peaks), φ0 = π/2")
+    draw_locking(axs[1, 0], res, 0, "(c) locking φ_R, φ0 = π/2")
+    draw_motion(axs[1, 1], res, 0, "(d) motion of φ, φ0 = π/2")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main(argv=None):
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     args = parse(argv, "results/fig6")
     res = run_sweep([np.pi / 2], args, "fig6")
-    fig, axs = plt.subplots(2, 2, figsize=(12.5, 9), constrained_layout=True)
-    draw_phi_mean(axs[0, 0], res, 0, f"(a) average phase difference φ_mean, φ0 = π/2 ({args.n}×{args.n})")
-    draw_amplitude(axs[0, 1], res, 0, "(b) amplitude (mean of θ peaks), φ0 = π/2")
-    draw_locking(axs[1, 0], res, 0, "(c) locking φ_R, φ0 = π/2")
-    draw_motion(axs[1, 1], res, 0, "(d) motion of φ, φ0 = π/2")
-    fig.savefig(args.out_dir / "fig6.png", dpi=120)
+    plot(res, args.out_dir / "fig6.png")
     print(f"wrote {args.out_dir}/fig6.npz and fig6.png\n{summarize(res, 0)}", file=sys.stderr)
 
 
