@@ -8,14 +8,16 @@ imports no JAX: ``mpajax --help`` builds every parser from it; the model loads w
 from __future__ import annotations
 
 import argparse
+import re
 from pathlib import Path
 
 from .._numbers import parse_number, parse_pressure
 
 __all__ = ["EXIT_USAGE", "UsageError", "Parser", "number", "pressure", "key_value", "add_param_flags",
            "add_run_flags", "add_output_flags", "base_params", "load_params_file", "params_file", "params_from_args",
+           "plant_from_args",
            "resolve_params", "check_out", "check_out_dir", "add_limit_flags", "print_json",
-           "join_negative_values"]
+           "join_negative_values", "PRESSURE_KEYS"]
 
 EXIT_USAGE = 2
 DEFAULT_T_FINAL = 80.0  # s, the paper's runs (Figs. 5-9)
@@ -47,13 +49,21 @@ def pressure(text: str) -> float:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+# Parameter fields whose value is a pressure: through --set they take a unit exactly as --A does
+# (parse_pressure: 75kPa, 0.075MPa, 75000Pa; a bare number is Pa and must be >= 1 kPa). Every other field
+# is a plain number with pi allowed (angles: --set braid_angle=25*pi/180, --set phi0=pi/2).
+PRESSURE_KEYS = ("A", "C1", "C2")
+
+
 def key_value(text: str) -> tuple[str, float]:
-    """argparse type of ``--set KEY=VALUE``."""
+    """argparse type of ``--set KEY=VALUE``: a pressure key (``PRESSURE_KEYS``) with its unit, any other
+    key a number (pi allowed)."""
     key, sep, val = text.partition("=")
-    if not sep or not key.strip():
-        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. C1=2e5)")
+    key = key.strip()
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. C1=200kPa, braid_angle=25*pi/180)")
     try:
-        return key.strip(), parse_number(val)
+        return key, (parse_pressure(val) if key in PRESSURE_KEYS else parse_number(val))
     except ValueError as e:
         raise argparse.ArgumentTypeError(f"{key}: {e}") from None
 
@@ -66,7 +76,7 @@ _PARAM_FLAGS: dict[str, dict] = {
                           "identify --out`); default: the built-in parameters (docs/model.md)"),
     "--set": dict(action="append", default=[], metavar="KEY=VALUE", type=key_value,
                   help="any other parameter field in SI units, repeatable, e.g. --set braid_angle=25*pi/180 "
-                       "--set C1=2e5; default: none"),
+                       "--set C1=200kPa; a pressure (A, C1, C2) takes its unit as --A does; default: none"),
     "--A": dict(type=pressure, help="pressure amplitude with its unit, e.g. 75kPa, 0.075MPa or 75000Pa (a bare "
                                     "number is Pa and must be >= 1 kPa; P = A (1 - sin phi), peak 2A <= 0.9 MPa); "
                                     "default: the --params file's or the preset's, else 80kPa"),
@@ -172,6 +182,19 @@ def params_from_args(args, base=None, *, run_flags: bool = True):
     return base.replace(**over) if over else base
 
 
+def plant_from_args(args, base):
+    """``base`` with the plant flags given (``--set``, ``--gamma``, ``--slack``) applied: a subcommand whose
+    controller settings come from elsewhere (``identify``: from the log). ``--set`` of a controller key
+    (omega, sigma, phi0, A) is refused, naming where those come from."""
+    over = _flag_values(args, run_flags=False)
+    ctrl = [k for k in over if k in ("omega", "sigma", "phi0", "A")]
+    if ctrl:
+        raise UsageError(f"--set {ctrl[0]}=...: the controller settings (omega, sigma, phi0, A) come from the log "
+                         "(or the --params file of a log without them); --set, --gamma and --slack set the plant "
+                         "the fit starts from")
+    return base.replace(**over) if over else base
+
+
 def resolve_params(args):
     """Params and t_final of one run, lowest precedence first: defaults < --params FILE < --preset < flags
     (docs/cli.md, "Parameters"). omega, sigma and phi0 must each come from one of them."""
@@ -215,23 +238,24 @@ def print_json(obj):
     print(dumps(obj))
 
 
+# A value that starts with a sign and then a digit, a point, pi, or inf/nan: a negative number, pressure
+# (-5kPa), range (-2pi:2pi:5) or list (-pi,0), or a malformed one whose own error should be the one shown.
+_SIGNED_VALUE = re.compile(r"^-\s*(?:\d|\.\d|pi|inf|nan)", re.IGNORECASE)
+
+
 def join_negative_values(argv: list[str]) -> list[str]:
-    """``--omega -0.2pi`` -> ``--omega=-0.2pi``: argparse would read ``-0.2pi`` as an option. Any long flag
-    followed by a number, range or list that starts with a sign is joined (no positional takes a number)."""
+    """``--omega -0.2pi`` -> ``--omega=-0.2pi``, ``--A -5kPa`` -> ``--A=-5kPa``: argparse would read the value
+    as an option and say "expected one argument". Any long flag followed by a token that starts with a sign
+    and a digit, point or pi is joined (no option is spelt that way and no positional takes a number), so the
+    value gets its own error (a range error for ``--A -5kPa``, as ``--A=-5kPa`` gives)."""
     out, i = [], 0
     while i < len(argv):
         tok = argv[i]
         nxt = argv[i + 1] if i + 1 < len(argv) else ""
-        if tok.startswith("--") and len(tok) > 2 and "=" not in tok and nxt.startswith("-") and len(nxt) > 1:
-            try:
-                parse_number(nxt)
-                is_num = True
-            except ValueError:
-                is_num = ":" in nxt or "," in nxt  # ranges and lists start with a sign too
-            if is_num:
-                out.append(f"{tok}={nxt}")
-                i += 2
-                continue
+        if tok.startswith("--") and len(tok) > 2 and "=" not in tok and _SIGNED_VALUE.match(nxt):
+            out.append(f"{tok}={nxt}")
+            i += 2
+            continue
         out.append(tok)
         i += 1
     return out

@@ -14,6 +14,7 @@ from .common import (
     check_out_dir,
     load_params_file,
     number,
+    plant_from_args,
     print_json,
 )
 
@@ -46,9 +47,14 @@ def add_commands(sub) -> None:
                    help="sim-to-real report on the held-out part: DIR/sim2real.png, .json and .md, the "
                         "--params (default: the built-in defaults) before and the fitted parameters after; "
                         "default: no report")
-    add_param_flags(p, "--params", helps={"--params": "the simulator's parameters before identification (JSON "
-                                          "file; the log's controller settings are kept); default: the log's "
-                                          "parameters, or with --report the built-in defaults"})
+    add_param_flags(p, "--params", "--set", "--gamma", "--slack",
+                    helps={"--params": "the simulator's parameters before identification (JSON file; the log's "
+                                       "controller settings are kept); default: the log's parameters, or with "
+                                       "--report the built-in defaults",
+                           "--gamma": "MPA velocity coefficient before identification, N s/m (<= 0); default: "
+                                      "the --params file's, else the log's (with --report the built-in -150)",
+                           "--slack": "clamp each tension at 0 N in the parameters before identification; "
+                                      "default: the --params file's, else the log's"})
     p.add_argument("--horizon", type=number, default=1.5,
                    help="--report: length of each prediction from the measured state, s; default: 1.5 s")
     add_output_flags(p, json_help="print the fit as one JSON object")
@@ -106,6 +112,7 @@ def _run(args) -> int:
         base = with_log_controller(Params(), log)
     else:
         base = logged
+    base = plant_from_args(args, base)  # flags last: defaults or the log < --params < --set/--gamma/--slack
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
