@@ -344,7 +344,10 @@ def _bridge_on_firmware(sim, tmp_path, duration, *harness_args, until=lambda msg
     try:
         log_path = tmp_path / "fw.csv"
         cfg_path = tmp_path / "rig.toml"  # a 0.5 s sensor watchdog, as in test_rig_e2e's exp16 run: on shared CI
-        cfg_path.write_text("[timing]\nsensor_timeout = 0.5\n")  # cores 100 ms of wall time can pass unscheduled
+        cfg_path.write_text("[timing]\nsensor_timeout = 0.5\n"  # cores 100 ms of wall time can pass unscheduled
+                            # No plant: the monitors read a fixed 0 MPa whatever is commanded, which the
+                            # pressure-tracking check would (rightly) stop after 1 s.
+                            "[safety]\npressure_error_time = 3600.0\n")
         done = threading.Event()
         if kill_after_rows is not None:
             def kill():

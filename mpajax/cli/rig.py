@@ -43,6 +43,8 @@ def add_commands(sub) -> None:
                    "default: never")
     v.add_argument("--rail-after", type=number, help="load cell 1 reads 0 counts S s after the first command; "
                    "default: never")
+    v.add_argument("--leak-after", type=number, help="MPA 1 loses its pressure S s after the first command (a "
+                   "leak, a burst MPA or no supply: its pressure falls to 0 whatever the set-point); default: never")
     v.add_argument("--micros-start", type=int, default=0, help="firmware clock at start, us (to test its "
                    "wraparound); default: 0 us")
     v.add_argument("--record", type=Path, metavar="FILE.csv", help="write every command received here; default: "
@@ -58,6 +60,9 @@ def add_commands(sub) -> None:
     add_param_flags(r)
     r.add_argument("--duration", type=number, help="run length, s of rig time; default: the preset's t_final")
     r.add_argument("--log", type=Path, metavar="FILE.csv", help="run log; default: rig-YYYYmmdd-HHMMSS.csv")
+    r.add_argument("--json", action="store_true", help="also print the closing summary (samples, missed, vented, "
+                   "dropped frames, degraded and why, how the run ended, exit code) as one JSON object on stdout "
+                   "(docs/rig.md); default: off, the closing line on stderr only")
     add_output_flags(r, quiet_help="no live status line")
     r.set_defaults(run=_run_rig)
 
@@ -106,7 +111,7 @@ def _run_virtual(args) -> int:
     cfg = _config(args.config)
     if not (math.isfinite(args.speed) and 0.01 <= args.speed <= 100):
         raise UsageError(f"--speed {args.speed:g}: must be in [0.01, 100] rig seconds per wall second")
-    for flag in ("stall_after", "freeze_clock_after", "seq_jump_after", "rail_after"):
+    for flag in ("stall_after", "freeze_clock_after", "seq_jump_after", "rail_after", "leak_after"):
         if getattr(args, flag) is not None:
             check_duration(f"--{flag.replace('_', '-')}", getattr(args, flag), allow_zero=True)
     if not 0 <= args.seed < 2**63:
@@ -116,7 +121,8 @@ def _run_virtual(args) -> int:
         raise UsageError(f"--micros-start {args.micros_start}: must be in [0, 2^32) us")
     faults = FaultPlan(_rate("--garbage", args.garbage), _rate("--truncate", args.truncate),
                        _rate("--drop", args.drop), args.stall_after, _rate("--duplicate", args.duplicate),
-                       _rate("--stale", args.stale), args.freeze_clock_after, args.seq_jump_after, args.rail_after)
+                       _rate("--stale", args.stale), args.freeze_clock_after, args.seq_jump_after, args.rail_after,
+                       args.leak_after)
     params = _plant_params(args)
     try:  # written as the commands arrive (a record of a live run, not a result written at the end)
         record = open(args.record, "w", buffering=1) if args.record else None  # noqa: SIM115
@@ -196,7 +202,10 @@ def _rig_session(args, cfg, params, duration, log_path, stop) -> int:
         except (BridgeError, OSError) as e:  # serial.SerialException is an OSError
             command_zero(ser, Decoder(), 0, confirm_s=0.0)  # nothing was commanded yet; zero all the same
             print(f"mpajax: error: {e}", file=sys.stderr)
-            return 1 if stop.signum is None else 128 + stop.signum
+            code = 1 if stop.signum is None else 128 + stop.signum
+            if args.json:
+                print_json(closing_summary(None, None, error=str(e), sig=stop.name, exit_code=code))
+            return code
         log = RunLog(log_path, {**meta, "hello": vars(hello), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
         try:
             res = run_bridge(ser, cfg, params, duration, log, hello=hello, status=None if args.quiet else sys.stderr,
@@ -209,7 +218,25 @@ def _rig_session(args, cfg, params, duration, log_path, stop) -> int:
             command_zero(ser, Decoder(), 0, confirm_s=0.0)
         ser.close()
     print(closing_line(res, log_path), file=sys.stderr)
+    if args.json:
+        print_json(closing_summary(res, log_path))
     return res.exit_code
+
+
+def closing_summary(res, log_path, *, error: str | None = None, sig: str | None = None,
+                    exit_code: int | None = None) -> dict:
+    """The closing line's facts as one JSON object (docs/rig.md, "rig --json"). ``res`` None: the run never
+    started (no hello); ``error`` says why."""
+    if res is None:
+        return {"reason": "error", "fault": error, "signal": sig, "exit_code": exit_code, "samples": 0,
+                "missed": 0, "bad": 0, "duplicates": 0, "stale": 0, "dropped": 0, "vented": 0, "vent_events": 0,
+                "vented_share": 0.0, "degraded": False, "degraded_why": None, "zero_confirmed": False, "log": None}
+    c = res.counters
+    return {"reason": res.reason, "fault": res.fault, "signal": res.signal, "exit_code": res.exit_code,
+            "samples": res.samples, "missed": c["missed"], "bad": c["bad"], "duplicates": c["duplicates"],
+            "stale": c["stale"], "dropped": c["duplicates"] + c["stale"], "vented": c["vented"],
+            "vent_events": c["vent_events"], "vented_share": c["vented_share"], "degraded": c["degraded"],
+            "degraded_why": c["degraded_why"], "zero_confirmed": res.zero_confirmed, "log": str(log_path)}
 
 
 def closing_line(res, log_path) -> str:

@@ -43,6 +43,8 @@ _SPEC: dict[str, dict[str, tuple]] = {
         "tension_min": (-300.0, -1e4, 1e4, False, "N"),
         "tension_max": (900.0, -1e4, 1e4, False, "N"),
         "max_vented_share": (0.01, 0.0, 1.0, False, "(fraction of samples)"),
+        "pressure_tolerance": (0.05, 0.0, P_REGULATOR_MAX_MPA, True, "MPa"),
+        "pressure_error_time": (1.0, 0.01, 3600.0, False, "s"),
     },
     "adc": {
         "volts_per_count": (5.0 / 1024 / 4, 0.0, 1.0, True, "V/count"),

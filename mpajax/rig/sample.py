@@ -21,7 +21,7 @@ import numpy as np
 
 from .._oscillator import controller_step
 from .._params import Controller
-from .config import RigConfig
+from .config import P_REGULATOR_MAX_MPA, RigConfig
 from .protocol import FLAG_BOOT, FLAG_VENTED, Hello, Sensor
 
 __all__ = ["RigController", "SampleStep", "Sample", "setpoint_code", "sensor_fault", "hello_fault",
@@ -88,6 +88,17 @@ def sensor_fault(m: Sensor, cfg: RigConfig, f1: float, f2: float, theta: float) 
     return None
 
 
+def pressure_range_fault(i: int, p_meas: float, cfg: RigConfig) -> str | None:
+    """A message if regulator ``i``'s monitor reads a pressure outside the sensor's range (0 .. 0.9 MPa, the
+    ITV1050's monitor) by more than ``safety.pressure_tolerance`` (a disconnected or faulty monitor), else None."""
+    tol = 1e6 * cfg["safety"]["pressure_tolerance"]
+    top = 1e6 * P_REGULATOR_MAX_MPA
+    if math.isfinite(p_meas) and -tol <= p_meas <= top + tol:
+        return None
+    return (f"regulator {i}'s monitor reads {p_meas / 1e3:.1f} kPa, outside its 0 .. {top / 1e3:.0f} kPa range by more "
+            f"than safety.pressure_tolerance = {tol / 1e3:g} kPa (monitor disconnected or faulty): stopped")
+
+
 def hello_fault(hello: Hello, cfg: RigConfig) -> str | None:
     """A message if the firmware's hello does not match the config (DAC and ADC full scale, sample period)."""
     if hello.dac_max != cfg["dac"]["max_code"]:
@@ -138,6 +149,7 @@ class SampleStep:
         self._window: deque = deque()  # (steps, us) of recent accepted frames
         self._commanded = False  # a frame without VENTED has been seen: from then on VENTED is a vent
         self._was_vented = False
+        self._p_off_since: list[float | None] = [None, None]  # t at which each regulator went out of tolerance
 
     @property
     def t(self) -> float:
@@ -196,7 +208,8 @@ class SampleStep:
             self._window.append((self._steps, self._us))
         f1, f2 = cfg.tension(1, m.lc1), cfg.tension(2, m.lc2)
         theta = cfg.angle(m.pot)
-        why = why or sensor_fault(m, cfg, f1, f2, theta)
+        p_meas = (cfg.monitor_pressure(m.mon1), cfg.monitor_pressure(m.mon2))
+        why = why or sensor_fault(m, cfg, f1, f2, theta) or self._pressure_fault(m, p_meas)
         phi1, phi2, P1, P2 = self.ctl.step(f1, f2, theta, dt)  # Eqs. 6-7
         (c1, w1), (c2, w2) = setpoint_code(P1, cfg), setpoint_code(P2, cfg)
         why = why or w1 or w2
@@ -215,11 +228,37 @@ class SampleStep:
         self._was_vented = vent
         row = dict(seq=seq, t=self.t, dt=dt, t_us=m.t_us, wall=wall, theta=theta, f1=f1, f2=f2,
                    p1_ctrl=float(P1), p2_ctrl=float(P2), p1_cmd=cfg.pressure_for(c1), p2_cmd=cfg.pressure_for(c2),
-                   p1_meas=cfg.monitor_pressure(m.mon1), p2_meas=cfg.monitor_pressure(m.mon2),
+                   p1_meas=p_meas[0], p2_meas=p_meas[1],
                    phi1=float(phi1), phi2=float(phi2), lc1=m.lc1, lc2=m.lc2, pot=m.pot, mon1=m.mon1, mon2=m.mon2,
                    code1=c1, code2=c2, fw_sp1=m.sp1, fw_sp2=m.sp2, fw_flags=m.flags, missed=self.missed, bad=bad,
                    fault=self.fault is not None)
         return Sample(row, (c1, c2), why if first else None)
+
+    def _pressure_fault(self, m: Sensor, p_meas: tuple[float, float]) -> str | None:
+        """The monitor readings' plausibility: each within its sensor's range (``pressure_range_fault``), and
+        not further than ``safety.pressure_tolerance`` from the set-point the firmware reports in force
+        (``sp1``, ``sp2``: vents and clamping included) for longer than ``safety.pressure_error_time`` of rig
+        time at a stretch. The regulator's own lag (about 0.1 s) stays far inside that; a leak, a burst MPA, a
+        lost supply or a stuck regulator does not."""
+        s = self.cfg["safety"]
+        tol, hold = 1e6 * s["pressure_tolerance"], s["pressure_error_time"]
+        for i, p, sp in ((1, p_meas[0], m.sp1), (2, p_meas[1], m.sp2)):
+            why = pressure_range_fault(i, p, self.cfg)
+            if why:
+                return why
+            want = self.cfg.pressure_for(sp)
+            if abs(p - want) <= tol:
+                self._p_off_since[i - 1] = None
+                continue
+            since = self._p_off_since[i - 1]
+            if since is None:
+                self._p_off_since[i - 1] = self.t
+            elif self.t - since > hold:
+                return (f"regulator {i} measures {p / 1e3:.1f} kPa against its set-point {want / 1e3:.1f} kPa, more "
+                        f"than safety.pressure_tolerance = {tol / 1e3:g} kPa off for {self.t - since:.2f} s (limit "
+                        f"safety.pressure_error_time = {hold:g} s): a leak, a burst MPA, no supply or a stuck "
+                        "regulator: stopped")
+        return None
 
     def counters(self) -> dict:
         """The run's counters and its vent summary (``vent_summary``'s keys)."""

@@ -9,7 +9,9 @@ with the counts quantised as the firmware sums 4 ADC conversions (plus Gaussian 
 watchdog that vents (0 set-point) when no valid command arrives.
 
 Rig time runs ``speed`` times faster than the wall clock; commands are applied at the rig time they
-arrive. Fault injection: garbage bursts, truncated frames, dropped frames, a stall (no more frames).
+arrive. Fault injection: garbage bursts, truncated frames, dropped frames, a stall (no more frames), and
+the lies and failures of ``FaultPlan`` (duplicates, stale frames, a frozen clock, a seq jump, a load cell at
+its rail, a leaking MPA).
 """
 
 from __future__ import annotations
@@ -139,6 +141,8 @@ class FaultPlan:
     freeze_after: float | None = None  # s after the first command: t_us stops advancing (frames keep coming)
     seq_jump_after: float | None = None  # s after the first command: seq jumps forward by 30000, once
     rail_after: float | None = None  # s after the first command: load cell 1 reads 0 counts (disconnected)
+    leak_after: float | None = None  # s after the first command: MPA 1 loses its pressure (a leak, a burst MPA
+    # or no supply): its regulator drives it towards 0 whatever the set-point; the monitor reads what is there
     # Faults are injected only once a client drives the rig (after its first command), so that a test
     # can account for each one.
 
@@ -205,6 +209,8 @@ class VirtualRig:
         while self.tick < target_tick:
             self.fw.tick(self.tick / self.rate)
             u1, u2 = (self.cfg.pressure_for(c) for c in self.fw.sp)
+            if self._after(self.faults.leak_after):
+                u1 = 0.0
             self.plant.step(u1, u2)
             self.tick += 1
 
