@@ -172,3 +172,23 @@ def test_leak_after_is_checked_like_the_other_fault_flags(cli_run):
     r = cli_run(["virtual-rig", "--leak-after", "-1"])
     assert r.returncode == 2 and r.stdout == "" and len(r.stderr.strip().splitlines()) == 1
     assert "--leak-after" in r.stderr
+
+
+@needs_pty
+def test_rig_json_summary_when_the_run_never_starts(tmp_path, capsys):
+    """No hello on the port (nobody serves the pty): exit 1, and --json still prints one object saying why."""
+    from mpajax.rig.virtual import open_pty
+
+    master, slave, port = open_pty()
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text("[serial]\nhello_timeout = 0.2\nhello_request_after = 0.05\n")
+    try:
+        rc = main(["rig", "--port", port, "--duration", "1", "--log", str(tmp_path / "log.csv"), "--config",
+                   str(cfg), "--quiet", "--json"])
+    finally:
+        os.close(master)
+        os.close(slave)
+    out, err = capsys.readouterr()
+    s = json.loads(out)
+    assert rc == 1 and s["exit_code"] == 1 and s["reason"] == "error" and s["samples"] == 0 and s["log"] is None
+    assert "no hello frame" in s["fault"] and f"mpajax: error: {s['fault']}" in err
