@@ -1,6 +1,7 @@
 """Gradient calibration: a smooth loss on a few representative runs, minimised through the solve (issue 12, item 6).
 
-    python experiments/calibrate_grad.py [--from results/cal_pm*.npz] [--starts 4] [--steps 40]
+    python experiments/calibrate_grad.py [--from results/cal_pm*.npz | --wide results/cal_wide_linear/wide.npz]
+                                         [--starts 4] [--steps 40] [--skip-defaults]
                                          [--out results/calibration_grad.json] [--quick]
 
 The random search (experiments/calibrate.py) scores every set by the claim code (mpajax/_claims.py),
@@ -257,12 +258,17 @@ def parse(argv):
     ap.add_argument("--starts", type=int, default=4, help="best distinct sets to start from (plus the defaults)")
     ap.add_argument("--steps", type=int, default=40, help="BFGS steps per start")
     ap.add_argument("--params", nargs="*", default=[], help="parameter files (.json) to start from too")
+    ap.add_argument("--wide", nargs="*", default=[], help="experiments/calibrate_wide.py outputs (wide.npz): start "
+                    "from their --starts best sets (instead of the random-search files)")
+    ap.add_argument("--skip-defaults", action="store_true", help="do not start from the shipped defaults")
     ap.add_argument("--out", type=Path, default=Path("results/calibration_grad.json"))
     ap.add_argument("--quick", action="store_true", help="the defaults only, 3 steps, 20 s runs (also MPAJAX_QUICK=1)")
     a = ap.parse_args(argv)
     a.quick = a.quick or os.environ.get("MPAJAX_QUICK", "0") not in ("", "0")
     if a.steps < 0 or a.starts < 0:
         ap.error("--steps and --starts must be >= 0")
+    if a.sources is None and a.wide:
+        a.sources = []
     if a.sources is None:
         import glob
 
@@ -274,9 +280,13 @@ def main(argv=None) -> int:
     a = parse(argv)
     from calibrate_maps import defaults_set
 
-    starts = [defaults_set() | {"source": "defaults"}]
+    starts = [] if a.skip_defaults and not a.quick else [defaults_set() | {"source": "defaults"}]
     if not a.quick and a.sources:
         starts += start_sets(a.sources, a.starts)
+    if not a.quick and a.wide:
+        from calibrate_maps import wide_sets
+
+        starts += wide_sets(a.wide, a.starts)
     if not a.quick:
         from calibrate import params_file_set
 
