@@ -12,6 +12,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -68,43 +69,107 @@ def timeseries(name: str, out: Path | None = None, *, base: Params | None = None
     return d
 
 
-def sweep_result(script: str, out: Path | None = None, *, n: int | None = None) -> dict:
-    """Arrays of mpajax.experiments.<script> at n x n (quick: 21, else 201), running it if needed."""
+# The maps' integrator: the fixed-step RK4 path of `mpajax sweep` (mpajax/_fixedstep.py); "adaptive" is the
+# reference solve of simulate (docs/sweep.md, "Fixed-step maps", for their agreement).
+MAP_METHODS = ("rk4", "adaptive")
+
+
+def map_settings(res: dict) -> dict:
+    """The solver settings a sweep file records (its ``sweep_json``): method ("adaptive" when the file names
+    none), step (rk4) or rtol/atol (adaptive)."""
+    s = json.loads(str(res["sweep_json"]))["settings"] if "sweep_json" in res else {}
+    return {"method": "adaptive"} | s
+
+
+def map_method_text(res: dict) -> str:
+    """How a sweep file's cells were integrated, in words for the report."""
+    s = map_settings(res)
+    if s["method"] == "adaptive":
+        return f"adaptive Tsit5 (rtol {s.get('rtol', float('nan')):g}, atol {s.get('atol', float('nan')):g})"
+    return f"fixed-step {s['method'].upper()} (step {s['step']:g} s)"
+
+
+def sweep_result(script: str, out: Path | None = None, *, n: int | None = None, method: str = "rk4",
+                 inprocess: bool | None = None) -> dict:
+    """Arrays of mpajax.experiments.<script> at n x n (quick: 21, else 201), running it if needed.
+
+    ``method``: the maps' integrator (MAP_METHODS); a cached file of the other method is recomputed.
+    ``inprocess``: run the experiment in this process (default: its own process)."""
+    if method not in MAP_METHODS:
+        raise ValueError(f"method {method!r}: allowed {', '.join(MAP_METHODS)}")
     out = default_out() if out is None else Path(out)
     n = (21 if quick_mode() else 201) if n is None else n
     d = out / f"{script}_n{n}"
     path = d / f"{script}.npz"
     if path.exists():
         with np.load(path) as z:
-            stale = "region" not in z.files  # written before phi_mean and the paper's regions: recompute
+            # written before phi_mean and the paper's regions, or by the other method: recompute
+            stale = "region" not in z.files or map_settings(z)["method"] != method
         if stale:
+            import shutil
+
             path.unlink()
+            shutil.rmtree(d / f"{script}.chunks", ignore_errors=True)  # its store has the other spec
     if not path.exists():
-        # the full maps on every core as processes (--jobs); a quick map is too small to repay the extra compile
-        jobs = 1 if n < 101 else (os.cpu_count() or 1)
-        _script(script, d, ["--n", str(n), "--jobs", str(jobs)])
+        # a quick map is too small to repay a second process; the full maps on the idle cores (auto_jobs)
+        if n < 101:
+            jobs = 1
+        else:
+            from ._sweep import FIXED_LANES, auto_jobs
+
+            jobs = auto_jobs(n * n * (2 if script == "fig10" else 1), FIXED_LANES, stream=sys.stderr)
+        _script(script, d, ["--n", str(n), "--jobs", str(jobs), "--method", method],
+                inprocess=bool(inprocess))
     return load_sweep(path) | {"png": d / f"{script}.png"}
 
 
-def stability_map(out: Path | None = None, *, n: int | None = None) -> dict:
+def _fresh(path: Path, deps) -> bool:
+    """``path`` exists and is not older than any of the files ``deps`` that exist (the sweeps it was drawn
+    from: a map recomputed by the other method redraws what compares with it)."""
+    if not path.exists():
+        return False
+    t = path.stat().st_mtime_ns
+    return all(not Path(p).exists() or Path(p).stat().st_mtime_ns <= t for p in deps)
+
+
+def stability_map(out: Path | None = None, *, n: int | None = None, inprocess: bool | None = None) -> dict:
     """Arrays of experiments/stability.py at n x n (quick: 21, else 201), compared with this OUT's sweeps."""
     out = default_out() if out is None else Path(out)
     n = (21 if quick_mode() else 201) if n is None else n
     d = out / f"stability_n{n}"
     path = d / "stability.npz"
-    if not path.exists():
-        sweeps = [str(out / f"fig6_n{n}" / "fig6.npz"), str(out / f"fig10_n{n}" / "fig10.npz")]
-        _script("stability", d, ["--n", str(n), "--sweep", *sweeps])
+    sweeps = [str(out / f"fig6_n{n}" / "fig6.npz"), str(out / f"fig10_n{n}" / "fig10.npz")]
+    if not _fresh(path, sweeps):
+        _script("stability", d, ["--n", str(n), "--sweep", *sweeps],
+                inprocess=bool(inprocess))
     with np.load(path) as z:
         return {k: z[k] for k in z.files} | {"png": d / "stability.png"}
 
 
 # -- claims C5-C9 from the arrays ----------------------------------------------------------------------
 
-def _script(script: str, d: Path, args: list[str]) -> None:
+_INPROCESS = threading.Lock()  # one in-process experiment at a time: pyplot is not thread-safe
+
+
+def _script(script: str, d: Path, args: list[str], inprocess: bool = False) -> None:
     """Run the experiment mpajax.experiments.<script> (experiments/<script>.py in a checkout) in its own
-    process: it ships with the package, so this works from an installed wheel too."""
-    subprocess.run([sys.executable, "-m", f"mpajax.experiments.{script}", "--out-dir", str(d), *args], check=True)
+    process: it ships with the package, so this works from an installed wheel too. The processes run at
+    once on the cores (the full maps). ``inprocess``: call its ``main(argv)`` here instead (the quick
+    products: no interpreter start, JAX import or compile per experiment; the quick maps share a compile),
+    one at a time."""
+    argv = ["--out-dir", str(d), *args]
+    if not inprocess:
+        subprocess.run([sys.executable, "-m", f"mpajax.experiments.{script}", *argv], check=True)
+        return
+    import importlib
+
+    with _INPROCESS:
+        try:
+            rc = importlib.import_module(f"mpajax.experiments.{script}").main(argv)
+        except SystemExit as e:  # argparse
+            rc = e.code
+    if rc not in (None, 0):
+        raise RuntimeError(f"experiment {script} {' '.join(argv)} exited with {rc}")
 
 
 def _sweep_paths(out: Path, quick: bool) -> list[str]:
@@ -118,7 +183,7 @@ def boundaries_result(out: Path | None = None, *, n: int | None = None, quick: b
     quick = quick_mode() if quick is None else quick
     n = (41 if quick else 201) if n is None else n
     d = out / f"boundaries_n{n}"
-    if not (d / "boundaries.json").exists():
+    if not _fresh(d / "boundaries.json", _sweep_paths(out, quick)):
         _script("boundaries", d, ["--n", str(n), "--sweep", *_sweep_paths(out, quick)])
     with np.load(d / "boundaries.npz") as z:
         res = {k: z[k] for k in z.files}
@@ -131,7 +196,7 @@ def lyapunov_map(out: Path | None = None, *, n: int | None = None, quick: bool |
     quick = quick_mode() if quick is None else quick
     n = (11 if quick else 51) if n is None else n
     d = out / f"lyapunov_n{n}"
-    if not (d / "lyapunov.npz").exists():
+    if not _fresh(d / "lyapunov.npz", _sweep_paths(out, quick)[:1]):
         _script("lyapunov", d, ["--n", str(n), "--sweep", _sweep_paths(out, quick)[0]])
     with np.load(d / "lyapunov.npz") as z:
         return {k: z[k] for k in z.files} | {"png": d / "lyapunov.png"}
@@ -176,7 +241,7 @@ def continuation_result(out: Path | None = None, *, quick: bool | None = None) -
     out = default_out() if out is None else Path(out)
     quick = quick_mode() if quick is None else quick
     d = out / ("continuation_quick" if quick else "continuation")
-    if not (d / "continuation.npz").exists():
+    if not _fresh(d / "continuation.npz", _sweep_paths(out, quick)):
         _script("continuation", d, (["--quick", "--seeds", "-0.07"] if quick else [])
                 + ["--sweep", *reversed(_sweep_paths(out, quick))])
     with np.load(d / "continuation.npz") as z:
@@ -369,13 +434,22 @@ def fig8_speeds(out: Path, path: Path):
 
 # -- the report ---------------------------------------------------------------------------------------
 
+# Seconds of each virtual-rig case in a quick reproduce (the full one runs the paper's 70 s).
+RIG_QUICK_S = 20.0
+
 GALLERY = ("fig5", "fig7", "fig8", "fig9", "fig6", "fig10", "stability", "boundaries", "lyapunov", "continuation",
            "rig_exp16")
 
 
 def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = False, gallery: Path | None = None,
-              log=print) -> Path:
-    """Run everything (cached), write OUT/report.md, return its path; copy the key figures to ``gallery``."""
+              log=print, method: str = "rk4", rig_duration: float | None = None) -> Path:
+    """Run everything (cached), write OUT/report.md, return its path; copy the key figures to ``gallery``.
+
+    ``method``: the integrator of the Fig. 6 / Fig. 10 maps (MAP_METHODS: "rk4", the fixed-step path of
+    `mpajax sweep`, or "adaptive", the reference solve); the report names it. ``rig_duration``: seconds of
+    each virtual-rig case (default 70, the paper's; quick: RIG_QUICK_S)."""
+    if method not in MAP_METHODS:
+        raise ValueError(f"method {method!r}: allowed {', '.join(MAP_METHODS)}")
     import shutil
 
     out = default_out(quick) if out is None else Path(out)
@@ -390,7 +464,9 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
     # machine, in-process threads and host devices do not; docs/sweep.md); threads here only wait on them.
     # The virtual-rig runs (rig and bridge processes, rig-time paced) go on beside everything else; their
     # plots are drawn at the end in this thread (pyplot is not thread-safe).
-    rig_names, rig_duration = ("exp13", "exp14", "exp15", "exp16"), 20.0 if quick else 70.0
+    rig_names = ("exp13", "exp14", "exp15", "exp16")
+    if rig_duration is None:
+        rig_duration = RIG_QUICK_S if quick else 70.0
 
     def rig_case(nm):  # a path, or the refusal of a case that stayed degraded
         try:
@@ -405,7 +481,7 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
         claims = {m: single_run_claims(out, m) for m in ("paper", "circular")}
         log(f"reproduce: sweeps {n} x {n} (Fig. 6, Fig. 10, in parallel) [{time.time() - t0:.0f} s]")
         with ThreadPoolExecutor(2) as pool:
-            fig6, fig10 = pool.map(lambda s: sweep_result(s, out, n=n), ("fig6", "fig10"))
+            fig6, fig10 = pool.map(lambda s: sweep_result(s, out, n=n, method=method), ("fig6", "fig10"))
         c9 = rig_claim(out)  # the direction phi moves: the same under either measure
         for m in claims:
             claims[m] |= sweep_claims(fig6, fig10, m) | {"C9": c9}
@@ -428,8 +504,12 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
             replay(rig_cases[name], plot=path)
         extra.append(path)
     report = out / "report.md"
-    lines = [f"# mpajax reproduction report ({'quick, ' if quick else ''}{n} x {n} sweeps)", "",
-             f"Generated {time.strftime('%Y-%m-%d %H:%M')} by `mpajax reproduce{' --quick' if quick else ''}`. "
+    flags = (" --quick" if quick else "") + ("" if method == "rk4" else f" --method {method}")
+    maps = {map_method_text(fig6), map_method_text(fig10)}
+    lines = [f"# mpajax reproduction report ({'quick, ' if quick else ''}{n} x {n} sweeps, {method})", "",
+             f"Generated {time.strftime('%Y-%m-%d %H:%M')} by `mpajax reproduce{flags}`. "
+             f"The Fig. 6 and Fig. 10 maps (claims C5-C8) are integrated by {' / '.join(sorted(maps))}; "
+             "`--method adaptive` gives the reference solve of the single runs (docs/sweep.md). "
              "Claim tests are defined in mpajax/_claims.py and mpajax/_reproduce.py; thresholds in docs/model.md "
              "and docs/sweep.md. Each claim is judged under the paper's measure (its average phase difference "
              "phi_mean, the plain mean of phi mod 2 pi, and its regions) and, beside it, under the circular one "

@@ -45,7 +45,8 @@ from ._params import Params
 from ._simulate import DIVERGENCE_CAUSES, _solve, make_solver
 from ._store import _progress, _Store, map_rows  # noqa: F401 - map_rows: re-exported
 
-__all__ = ["sweep", "sweep_cells", "auto_jobs", "distributed_init", "grid_cells", "window_times", "chunk_lanes",
+__all__ = ["sweep", "sweep_cells", "auto_jobs", "idle_cores", "jobs_for", "distributed_init", "grid_cells",
+           "window_times", "chunk_lanes",
            "default_vmap_width", "save_sweep", "load_sweep", "METRIC_KEYS", "STORE_VERSION"]
 
 AXES = ("phi0", "omega", "sigma")  # array layout of the sweep file
@@ -236,21 +237,70 @@ _LANE_ALIGN = 32  # 4 AVX-512 vectors of float64 (also covers AVX2 and its unrol
 METHODS = ("adaptive", *FIXED_METHODS)
 
 
-def auto_jobs(n_cells: int, lanes: int, stream=None) -> int:
-    """Local processes for a CPU sweep, from a measurement at start-up: one per core that the one-minute
-    load average shows idle, when the grid has at least 8 chunks per process (each process pays ~5 s
-    of CPU to start: interpreter, import, compile). Two processes measured 1.41-1.65x on the idle
-    2-core machine and 0.79x with a test suite running beside them (benchmarks/README.md)."""
+# A core counts as free for a second process when at least this share of it was idle at start-up.
+IDLE_SHARE = 0.5
+IDLE_INTERVAL_S = 0.2  # how long auto_jobs watches the CPU counters
+
+
+def _proc_stat_times(path: str = "/proc/stat") -> tuple[int, int] | None:
+    """(idle, total) jiffies of all CPUs from the ``cpu`` line of /proc/stat (Linux), or None elsewhere.
+    Idle is idle + iowait; total is user, nice, system, idle, iowait, irq, softirq and steal (guest time is
+    already inside user). Time of niced processes counts as busy."""
+    try:
+        with open(path) as fh:
+            fields = fh.readline().split()
+    except OSError:
+        return None
+    if not fields or fields[0] != "cpu" or len(fields) < 5:
+        return None
+    vals = [int(x) for x in fields[1:9]]
+    return vals[3] + (vals[4] if len(vals) > 4 else 0), sum(vals)
+
+
+def idle_cores(interval: float = IDLE_INTERVAL_S, read=_proc_stat_times, sleep=time.sleep,
+               n_cpus: int | None = None) -> tuple[float, str] | None:
+    """Idle CPUs measured now: the idle share of the CPU counters over ``interval`` s (``read`` twice,
+    ``sleep`` between) times the CPU count, with the source in words; None when the counters cannot be
+    read (not Linux) or did not move."""
+    a = read()
+    if a is None:
+        return None
+    sleep(interval)
+    b = read()
+    if b is None or b[1] <= a[1]:
+        return None
+    n = n_cpus if n_cpus is not None else (os.cpu_count() or 1)
+    share = min(1.0, max(0.0, (b[0] - a[0]) / (b[1] - a[1])))
+    return share * n, f"{share * n:.1f} of {n} CPUs idle over {interval:g} s"
+
+
+def jobs_for(n_cells: int, lanes: int, cores: int, idle: float) -> int:
+    """The decision of auto_jobs: one process per free core (a core with at least IDLE_SHARE of it idle),
+    at least one, at most ``cores``; one when the grid has fewer than 8 chunks per process (each process
+    pays ~5 s of CPU to start: interpreter, import, compile)."""
+    free = max(1, min(cores, int(math.floor(idle + 1.0 - IDLE_SHARE + 1e-9))))
+    return free if n_cells >= 8 * lanes * free else 1
+
+
+def auto_jobs(n_cells: int, lanes: int, stream=None, *, idle=None) -> int:
+    """Local processes for a CPU sweep, from a measurement at start-up: the idle CPU time over 0.2 s
+    (``idle_cores``: /proc/stat on Linux; elsewhere the one-minute load average, which lags: it reads
+    0.5 just after a run), then ``jobs_for``. ``idle``: a reading (idle CPUs, source) to use instead
+    (tests). Two processes measured 1.41-1.65x on the idle 2-core machine and 0.79x with a test suite
+    running beside them (benchmarks/README.md)."""
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
         cores = os.cpu_count() or 1
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float(cores)
-    # a core counts as idle when less than 0.75 of it is busy (a 1-minute average lags: 0.5 just after a run)
-    idle = max(1, min(cores, int(cores - load + 0.75)))
-    jobs = idle if n_cells >= 8 * lanes * idle else 1
+    reading = idle if idle is not None else idle_cores()
+    if reading is None:
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+        # the load average lags (0.5 just after a run): 0.25 of a core added, so a core counts as free
+        # when less than 0.75 of it is busy
+        reading = (cores - load + 0.25, f"load average {load:.1f}")
+    jobs = jobs_for(n_cells, lanes, cores, reading[0])
     if stream is not None:
-        print(f"sweep: {jobs} process{'es' if jobs > 1 else ''} ({cores} cores, load average {load:.1f} at start, "
+        print(f"sweep: {jobs} process{'es' if jobs > 1 else ''} ({cores} cores, {reading[1]} at start, "
               f"{n_cells} cells)", file=stream, flush=True)
     return jobs
 

@@ -73,6 +73,18 @@ def pytest_collection_modifyitems(config, items):
         item.add_marker(pytest.mark.xdist_group(root.split(":", 1)[1].replace("/", ".")))
 
 
+# -- the quick reproduce ----------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="session")
+def quick_reproduce(tmp_path_factory):
+    """One `mpajax reproduce --quick` (with --gallery) for every test that reads it: its OUT folder."""
+    from mpajax.cli import main
+
+    out = tmp_path_factory.mktemp("reproduce")
+    assert main(["reproduce", "--quick", "--out", str(out), "--gallery", str(out / "gallery")]) == 0
+    return out
+
+
 # -- in-process CLI calls --------------------------------------------------------------------------------------
 
 def _cli_run(argv):

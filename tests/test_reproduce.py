@@ -1,25 +1,30 @@
 """`mpajax reproduce --quick` and every notebook, top to bottom, in quick mode (issue 6)."""
 
+import json
 import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import nbformat
+import numpy as np
 import pytest
 from nbclient import NotebookClient
 
-from mpajax._reproduce import CLAIMS, GALLERY
+from mpajax._reproduce import CLAIMS, GALLERY, sweep_claims
+from mpajax._sweep import sweep
 from mpajax.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+PI = np.pi
 
 
-@pytest.fixture(scope="module")
-def quick_out(tmp_path_factory):
-    out = tmp_path_factory.mktemp("reproduce")
-    assert main(["reproduce", "--quick", "--out", str(out), "--gallery", str(out / "gallery")]) == 0
-    return out
+@pytest.fixture
+def quick_out(quick_reproduce):
+    """The session's one quick reproduce (tests/conftest.py)."""
+    return quick_reproduce
 
 
 def test_report_lists_every_claim_with_a_measurement(quick_out):
@@ -52,6 +57,13 @@ def test_report_lists_every_claim_with_a_measurement(quick_out):
             assert "degraded in all" in row, row
             refused.add(f"rig_{name}")
     assert {p.stem for p in (quick_out / "gallery").glob("*.png")} == set(GALLERY) - refused
+    # the maps' integrator: the rk4 default, named in the report and recorded in the map files
+    assert "(quick, 21 x 21 sweeps, rk4)" in text.splitlines()[0]
+    assert "maps (claims C5-C8) are integrated by fixed-step RK4 (step 0.025 s)" in text
+    for name in ("fig6", "fig10"):
+        with np.load(quick_out / f"{name}_n21" / f"{name}.npz") as z:
+            settings = json.loads(str(z["sweep_json"]))["settings"]
+        assert settings["method"] == "rk4" and settings["step"] == 0.025, settings
 
 
 def test_rerun_reuses_arrays(quick_out):
@@ -78,3 +90,65 @@ def test_notebook_runs(path, quick_out, monkeypatch):
 def test_notebooks_exist_per_figure_group():
     assert {p.stem for p in NOTEBOOKS} >= {"timeseries", "maps", "stability", "rig"}
     assert os.path.exists(ROOT / "tools" / "make_notebooks.py")
+
+
+# -- the maps' integrator: rk4 (the default) against the adaptive reference -------------------------------------
+
+# A 9 x 9 subgrid of the 81 x 81 Fig. 6 grid (every 8th omega, every 5th sigma) around region IIIa, the
+# smallest region (2.4 % of the map): its adaptive phi0 = pi/2 map holds I 25, II 35, IIIa 10, IIIb 10 and
+# one diverged cell (measured).
+OMEGA_CLAIMS, SIGMA_CLAIMS = np.linspace(-0.4 * PI, 1.2 * PI, 9), np.linspace(-0.105, 0.095, 9)
+# Labels may differ only on cells next to a cell of another label in the reference map (a boundary
+# cell), and on at most this share of them.
+MAX_BOUNDARY_SHARE = 0.05
+
+
+def _boundary(label: np.ndarray) -> np.ndarray:
+    """Cells with a 4-neighbour of another label (per 2-D layer)."""
+    b = np.zeros(label.shape, bool)
+    b[..., 1:, :] |= label[..., 1:, :] != label[..., :-1, :]
+    b[..., :-1, :] |= label[..., 1:, :] != label[..., :-1, :]
+    b[..., :, 1:] |= label[..., :, 1:] != label[..., :, :-1]
+    b[..., :, :-1] |= label[..., :, 1:] != label[..., :, :-1]
+    return b
+
+
+def test_map_claims_from_rk4_agree_with_adaptive():
+    """What the report reads from the maps (C5-C8 verdicts, the region, amplitude-region, mode and motion
+    labels) comes out the same from the rk4 maps reproduce draws by default and from the adaptive
+    reference, but for cells on a label boundary."""
+    omega, sigma = OMEGA_CLAIMS, SIGMA_CLAIMS
+    maps = {m: (sweep(omega, sigma, [PI / 2], method=m), sweep(omega, sigma, [0.0, PI], method=m))
+            for m in ("adaptive", "rk4")}
+    regions = {str(n) for n in maps["adaptive"][0]["region_names"]}
+    assert {"I", "II", "IIIa", "IIIb"} <= {str(maps["adaptive"][0]["region_names"][c])
+                                           for c in np.unique(maps["adaptive"][0]["region"])} <= regions
+    for ref, fast in zip(maps["adaptive"], maps["rk4"], strict=True):
+        np.testing.assert_array_equal(ref["divergence"], fast["divergence"])
+        for key in ("region", "amp_region", "mode", "motion"):
+            diff = ref[key] != fast[key]
+            assert not (diff & ~_boundary(ref[key])).any(), (key, np.argwhere(diff & ~_boundary(ref[key])))
+            assert diff.sum() <= MAX_BOUNDARY_SHARE * diff.size, (key, np.argwhere(diff))
+    for measure in ("paper", "circular"):
+        ref, fast = sweep_claims(*maps["adaptive"], measure), sweep_claims(*maps["rk4"], measure)
+        assert {c: v[0] for c, v in ref.items()} == {c: v[0] for c, v in fast.items()}, (measure, ref, fast)
+
+
+def test_fig6_as_a_module_process_and_its_method_flag(tmp_path):
+    """`python -m mpajax.experiments.fig6` (how the full reproduce starts it, from an installed package too)
+    writes the map with its integrator recorded; --method adaptive selects the reference solve."""
+    from mpajax.experiments import fig6
+
+    args = ["--n", "3", "--t-final", "12"]
+    r = subprocess.run([sys.executable, "-m", "mpajax.experiments.fig6", "--out-dir", str(tmp_path / "rk4"), *args],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "(fixed-step RK4, step 0.025 s, 12 s cells)" in r.stderr
+    fig6.main(["--out-dir", str(tmp_path / "adaptive"), *args, "--method", "adaptive"])
+    got = {}
+    for m in ("rk4", "adaptive"):
+        assert (tmp_path / m / "fig6.png").stat().st_size > 10_000
+        with np.load(tmp_path / m / "fig6.npz") as z:
+            got[m] = json.loads(str(z["sweep_json"]))["settings"]
+    assert got["rk4"]["method"] == "rk4" and got["rk4"]["step"] == 0.025
+    assert "method" not in got["adaptive"] and got["adaptive"]["rtol"] == 1e-8

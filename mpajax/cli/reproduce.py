@@ -1,4 +1,4 @@
-"""``mpajax reproduce [--quick] [--out DIR] [--force]``."""
+"""``mpajax reproduce [--quick] [--out DIR] [--force] [--method rk4|adaptive] [--gallery DIR]``."""
 
 from __future__ import annotations
 
@@ -18,6 +18,9 @@ def add_commands(sub) -> None:
                    "results/reproduce-quick with --quick")
     p.add_argument("--force", action="store_true", help="recompute everything instead of reusing cached arrays; "
                    "default: reuse")
+    p.add_argument("--method", choices=("rk4", "adaptive"), default="rk4", help="integrator of the Fig. 6 / "
+                   "Fig. 10 maps: rk4, the fixed-step path of mpajax sweep (step 0.025 s), or adaptive, the "
+                   "reference Tsit5 solve (rtol 1e-8, several times slower); default: rk4")
     p.add_argument("--gallery", type=Path, metavar="DIR", help="also copy the key figures here (the README's "
                    "docs/figures); default: not copied")
     add_output_flags(p, quiet_help="no progress lines on stderr")
@@ -29,7 +32,7 @@ def _run(args) -> int:
 
     check_out_dir(args.out, "--out")
     check_out_dir(args.gallery, "--gallery")
-    report = reproduce(args.out, quick=args.quick, force=args.force, gallery=args.gallery,
+    report = reproduce(args.out, quick=args.quick, force=args.force, gallery=args.gallery, method=args.method,
                        log=(lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr)))
     print(report)
     return 0

@@ -1,6 +1,6 @@
 """Paper Fig. 10: the Fig. 6 grid with phi0 = 0 and phi0 = pi.
 
-    python experiments/fig10.py [--n 201] [--out-dir results/fig10] [--jobs 2]
+    python experiments/fig10.py [--n 201] [--out-dir results/fig10] [--jobs 2] [--method rk4|adaptive]
 
 Writes fig10.npz (arrays shaped (phi0, omega, sigma)) and fig10.png, one column per phi0 (the paper's (a) 0 and
 (b) pi), one row per panel of fig6.png: the paper's average phase difference phi_mean with its regions, the
@@ -13,7 +13,17 @@ import sys
 
 import numpy as np
 
-from .fig6 import amplitude_top, draw_amplitude, draw_locking, draw_motion, draw_phi_mean, parse, run_sweep, summarize
+from .fig6 import (
+    amplitude_top,
+    draw_amplitude,
+    draw_locking,
+    draw_motion,
+    draw_phi_mean,
+    method_text,
+    parse,
+    run_sweep,
+    summarize,
+)
 
 
 def plot(res, path) -> None:
@@ -30,6 +40,8 @@ def plot(res, path) -> None:
         draw_amplitude(axs[1, k], res, k, f"amplitude (mean of θ peaks), φ0 = {lab}", vmax=top)
         draw_locking(axs[2, k], res, k, f"locking φ_R, φ0 = {lab}")
         draw_motion(axs[3, k], res, k, f"motion of φ, φ0 = {lab}")
+    if method_text(res):
+        fig.suptitle(f"fig10 (paper Fig. 10): {method_text(res)}", fontsize=10)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -42,7 +54,7 @@ def main(argv=None):
     args = parse(argv, "results/fig10")
     res = run_sweep([0.0, np.pi], args, "fig10")
     plot(res, args.out_dir / "fig10.png")
-    print(f"wrote {args.out_dir}/fig10.npz and fig10.png", file=sys.stderr)
+    print(f"wrote {args.out_dir}/fig10.npz and fig10.png ({method_text(res)})", file=sys.stderr)
     for k in range(len(res["phi0"])):
         print(summarize(res, k), file=sys.stderr)
 

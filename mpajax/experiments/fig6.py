@@ -1,6 +1,6 @@
 """Paper Fig. 6: phi0 = pi/2 over omega in [-2pi, 2pi] rad/s and sigma in [-0.2, 0.2] rad/(s N).
 
-    python experiments/fig6.py [--n 201] [--out-dir results/fig6] [--jobs 2]
+    python experiments/fig6.py [--n 201] [--out-dir results/fig6] [--jobs 2] [--method rk4|adaptive]
 
 Writes fig6.npz (the `mpajax sweep` file contract) and fig6.png, drawn as the paper draws it: (a) the paper's
 average phase difference phi_mean on its 0..2 pi range (cyclic colormap) with the paper's regions I, II, IIIa,
@@ -33,9 +33,9 @@ def parse(argv, default_out: str):
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default 1)")
     ap.add_argument("--jobs", type=int, default=1, help="local processes sharing the chunk store (2 cores: "
                     "--jobs 2 measured 1.41x; benchmarks/parallel.py)")
-    ap.add_argument("--method", choices=["adaptive", "rk4"], default="adaptive",
-                    help="adaptive: the solve of simulate (the reference); rk4: the fixed-step map path "
-                    "(mpajax sweep --method rk4; docs/sweep.md)")
+    ap.add_argument("--method", choices=["rk4", "adaptive"], default="rk4",
+                    help="rk4 (default): the fixed-step map path of mpajax sweep, step 0.025 s; adaptive: the "
+                    "solve of simulate, Tsit5 rtol 1e-8 (the reference; docs/sweep.md)")
     args = ap.parse_args(argv)
     if args.n < 2:
         ap.error("--n must be >= 2")
@@ -52,7 +52,20 @@ def run_sweep(phi0, args, name):
     sigma = np.linspace(-0.2, 0.2, args.n)
     args.out_dir.mkdir(parents=True, exist_ok=True)
     return _sweep.sweep(omega, sigma, phi0, out=args.out_dir / f"{name}.npz", t_final=args.t_final, progress=True,
-                        jobs=args.jobs, **({"method": args.method} if args.method != "adaptive" else {}))
+                        jobs=args.jobs, method=args.method)
+
+
+def method_text(res) -> str:
+    """How the map's cells were integrated, from the settings its file records (sweep_json); "" for a file
+    that records none."""
+    import json
+
+    if "sweep_json" not in res:
+        return ""
+    s = json.loads(str(res["sweep_json"]))["settings"]
+    how = (f"adaptive Tsit5, rtol {s['rtol']:g}" if s.get("method", "adaptive") == "adaptive" else
+           f"fixed-step {s['method'].upper()}, step {s['step']:g} s")
+    return f"{how}, {s['t_final']:g} s cells"
 
 
 def label_regions(ax, res, k, min_frac=0.02, key="mode", skip=()):
@@ -257,6 +270,8 @@ def plot(res, path) -> None:
     draw_amplitude(axs[0, 1], res, 0, "(b) amplitude (mean of θ peaks), φ0 = π/2")
     draw_locking(axs[1, 0], res, 0, "(c) locking φ_R, φ0 = π/2")
     draw_motion(axs[1, 1], res, 0, "(d) motion of φ, φ0 = π/2")
+    if method_text(res):
+        fig.suptitle(f"fig6 (paper Fig. 6): {method_text(res)}", fontsize=10)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -269,7 +284,7 @@ def main(argv=None):
     args = parse(argv, "results/fig6")
     res = run_sweep([np.pi / 2], args, "fig6")
     plot(res, args.out_dir / "fig6.png")
-    print(f"wrote {args.out_dir}/fig6.npz and fig6.png\n{summarize(res, 0)}", file=sys.stderr)
+    print(f"wrote {args.out_dir}/fig6.npz and fig6.png ({method_text(res)})\n{summarize(res, 0)}", file=sys.stderr)
 
 
 if __name__ == "__main__":
