@@ -258,8 +258,13 @@ def main(argv=None) -> int:
     rows: list[dict] = []
     if out.exists():
         with np.load(out) as z:
-            if json.loads(str(z["config_json"])) == json.loads(json.dumps(config)):
+            stored = json.loads(str(z["config_json"]))
+            # a Sobol sequence's first points do not depend on how many are drawn: a longer or shorter
+            # search over the same design resumes from the sets done (and stops at its own n)
+            if {k: v for k, v in stored.items() if k != "n"} == {k: v for k, v in json.loads(
+                    json.dumps(config)).items() if k != "n"}:
                 rows = json.loads(str(z["rows_json"]))
+                sets = sobol_sets(max(a.n, len(rows)), a.seed)
                 print(f"calibrate_wide: resuming, {len(rows)}/{a.n} sets run, "
                       f"{sum(r['maps'] is not None for r in rows)} mapped", file=sys.stderr)
     if a.rescore:
@@ -276,7 +281,7 @@ def main(argv=None) -> int:
               file=sys.stderr, flush=True)
     t1 = time.time()
     top = a.n if a.map_top is None else min(a.map_top, a.n)
-    order = sorted(range(len(rows)), key=lambda i: (-screen_rank(rows[i]), i))[:top]
+    order = sorted(range(min(len(rows), a.n)), key=lambda i: (-screen_rank(rows[i]), i))[:top]
     todo = [i for i in order if rows[i]["maps"] is None]
     print(f"calibrate_wide: maps {a.map} x {a.map} x 2 layers for {top} sets ({len(todo)} to do)", file=sys.stderr)
     for s in range(0, len(todo), a.chunk):  # phase 2: maps of the best `top` sets by their runs
@@ -291,7 +296,7 @@ def main(argv=None) -> int:
         print(f"calibrate_wide: maps {done}/{len(todo)} sets saved; {rate * 60:.1f} sets/min, "
               f"ETA {(len(todo) - done) / rate / 60:.1f} min (load {os.getloadavg()[0]:.1f})",
               file=sys.stderr, flush=True)
-    lines = summary(sets, rows) + [f"wall {time.time() - t0:.0f} s this call; load {os.getloadavg()[0]:.1f}"]
+    lines = summary(sets, rows[: a.n]) + [f"wall {time.time() - t0:.0f} s this call; load {os.getloadavg()[0]:.1f}"]
     (a.out_dir / "wide.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

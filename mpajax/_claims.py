@@ -77,6 +77,21 @@ def _recurrence(t, x, lags=(0.3, 10.0), window=(67.0, 80.0)):
     return best
 
 
+_LINEAR_COEFFS = None
+
+
+def _linear_coefficients(mpa):
+    """linear_coefficients (Eq. 18's S1..S4) under jit: one compile for every MPA of the same structure."""
+    global _LINEAR_COEFFS
+    if _LINEAR_COEFFS is None:
+        import jax
+
+        from ._tension import linear_coefficients
+
+        _LINEAR_COEFFS = jax.jit(linear_coefficients)
+    return _LINEAR_COEFFS(mpa)
+
+
 def run_features(t, y, params, window=(70.0, 80.0)) -> dict:
     """Measured quantities of one run (samples t, y on a uniform grid reaching at least window[1])."""
     t, y = np.asarray(t), np.asarray(y)
@@ -84,8 +99,11 @@ def run_features(t, y, params, window=(70.0, 80.0)) -> dict:
     if not ok.all() or t[-1] < window[1] - 1e-9:
         return {"diverged": True}
     m = {k: float(v) for k, v in window_metrics(t, y, window).items()}
-    s = signals(y, params)
-    dy = np.asarray(vector_field(0.0, y, params))
+    # S1..S4 once (compiled), not by an eager jax.grad at each of the four tension evaluations: that
+    # took ~1 s of every run's features, 20x the rest
+    coeffs = _linear_coefficients(params.mpa) if params.mpa.tension_model == "linear" else None
+    s = signals(y, params, coeffs)
+    dy = np.asarray(vector_field(0.0, y, params, coeffs))
     sel = (t >= window[0]) & (t <= window[1])
     sp1, sp2 = dy[sel, 2], dy[sel, 3]
     fast, slow = np.maximum(np.abs(sp1), np.abs(sp2)), np.minimum(np.abs(sp1), np.abs(sp2))
