@@ -52,6 +52,7 @@ def parse(argv):
 
 def band_grid(omega, sigma, phi0=math.pi / 2, params=None, eps=EPS):
     """The per-cell sensitivities on the grid omega x sigma (leaves shaped (len(omega), len(sigma)))."""
+    import diffrax as dfx
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -59,6 +60,7 @@ def band_grid(omega, sigma, phi0=math.pi / 2, params=None, eps=EPS):
     from mpajax._dynamics import initial_state
     from mpajax._metrics import circular_mean, plain_mean
     from mpajax._params import Params
+    from mpajax._results import Divergence
     from mpajax._simulate import _solve, make_solver
     from mpajax._sweep import window_times
 
@@ -69,7 +71,7 @@ def band_grid(omega, sigma, phi0=math.pi / 2, params=None, eps=EPS):
     def run(p, y0):
         _, ys, _, div, res, _ = _solve(p, y0, ts, jnp.asarray(0.0), jnp.asarray(81.0), solver, 1e-8, 1e-9,
                                        jnp.asarray(1e-3), 2**20)
-        return ys, (div != 0) | (res._value != 0)
+        return ys, (div != Divergence.none) | (res != dfx.RESULTS.successful)
 
     def cell(os):
         p = base.replace(omega=os[0], sigma=os[1], phi0=phi0)

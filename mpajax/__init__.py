@@ -33,7 +33,8 @@ _EXPORTS = {
     "_periodic": ("Orbit", "continue_orbit", "find_orbit", "orbit_guess"),
     "_presets": ("PRESETS", "preset"),
     "identify": ("sim_to_real",),
-    "_simulate": ("DIVERGENCE_CAUSES", "Solution", "simulate"),
+    "_results": ("DIVERGENCE_CAUSES", "Divergence", "SOLVER_RESULTS"),
+    "_simulate": ("Solution", "simulate"),
     "_stability": ("Stability", "stability", "stability_grid", "stability_summary"),
     "_sweep": ("SweepJobError", "grid_cells", "sweep", "sweep_cells"),
     "_tension": ("G1", "G2", "conservation_tension", "elastic_energy", "linear_coefficients", "linear_tension",
@@ -106,7 +107,9 @@ if TYPE_CHECKING:
     from ._periodic import orbit_guess as orbit_guess
     from ._presets import PRESETS as PRESETS
     from ._presets import preset as preset
-    from ._simulate import DIVERGENCE_CAUSES as DIVERGENCE_CAUSES
+    from ._results import DIVERGENCE_CAUSES as DIVERGENCE_CAUSES
+    from ._results import SOLVER_RESULTS as SOLVER_RESULTS
+    from ._results import Divergence as Divergence
     from ._simulate import Solution as Solution
     from ._simulate import simulate as simulate
     from ._stability import Stability as Stability

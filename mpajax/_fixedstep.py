@@ -23,13 +23,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._dynamics import initial_state, vector_field
+from ._results import SOLVER_RESULTS, divergence_code
 from ._simulate import _classify, _diverging
 from ._tension import linear_coefficients
 
 __all__ = ["METHODS", "step_plan", "fixed_batch"]
 
 METHODS = ("rk4",)
-_EVENT = int(dfx.RESULTS.event_occurred._value)
+_EVENT = SOLVER_RESULTS.index("event_occurred")  # the stored result code (_results)
 
 
 def step_plan(ts: np.ndarray, t_final: float, h: float) -> tuple[float, int, np.ndarray, int]:
@@ -136,5 +137,6 @@ def fixed_batch(cells: dict, base, ts: np.ndarray, t_final: float, h: float, met
     t_end = jnp.where(alive, jnp.asarray(float(t_final)), num_steps.astype(hh.dtype) * hh)
     result = jnp.where(alive, 0, _EVENT)
     # the cause from the frozen state, as simulate's _classify reads it after the event
-    div = jax.vmap(lambda y, q: _classify(y, dfx.RESULTS.successful, q), in_axes=(0, axes))(yT_end.T, p)
+    div = jax.vmap(lambda y, q: divergence_code(_classify(y, dfx.RESULTS.successful, q)),
+                   in_axes=(0, axes))(yT_end.T, p)
     return ys, t_end, div, result, num_steps

@@ -38,6 +38,7 @@ import numpy as np
 
 from ._dynamics import initial_state, vector_field
 from ._params import Params
+from ._results import divergence_code, result_code
 from ._simulate import _classify, _diverging, make_solver
 from ._variational import variational_rhs
 
@@ -65,8 +66,8 @@ class Lyapunov(eqx.Module):
     lle_mean: jax.Array  # 1/s: (log|v(t_total)| - log|v(t_transient)|) / (t_total - t_transient) (Benettin)
     spread: jax.Array  # 1/s: |slope over the first half of the window - slope over the second half|
     history: jax.Array  # (n_intervals,) running lle_mean over [t_transient, t_k], 1/s; NaN before t_transient
-    result: jax.Array  # diffrax RESULTS code of the first failing interval; 0 = every solve succeeded
-    divergence: jax.Array  # code into _simulate.DIVERGENCE_CAUSES (0 = none)
+    result: jax.Array  # stored RESULTS code (_results.SOLVER_RESULTS) of the first failing interval; 0 = all succeeded
+    divergence: jax.Array  # stored cause code (_results.DIVERGENCE_CAUSES; 0 = none)
     t_end: jax.Array  # s: time reached (t_total unless it failed)
     y_end: jax.Array  # (4,) state at t_end
     num_steps: jax.Array  # accepted + rejected steps over all intervals
@@ -166,13 +167,13 @@ def lyapunov(params: Params, *, t_transient: float = T_TRANSIENT, t_total: float
         y1, v1 = sol.ys[0][last], sol.ys[1][last]
         logs = jnp.log(norm(sol.ys[1][:n_sub]))  # log |v| at the sub-samples; v(t0) has norm 1
         n = norm(v1)
-        code = sol.result._value
+        code = result_code(sol.result)
         good = ok & (code == 0) & jnp.all(jnp.isfinite(logs)) & jnp.all(jnp.isfinite(y1)) & (n > 0)
         first_fail = ok & ~good
         res = jnp.where(first_fail, code, res).astype(_INT)
         # A successful solve with a finite state but a non-finite tangent counts as non-finite (code 3).
         div = jnp.where(first_fail, jnp.where((code == 0) & jnp.all(jnp.isfinite(y1)), 3,
-                                              _classify(y1, sol.result, params)), div).astype(_INT)
+                                              divergence_code(_classify(y1, sol.result, params))), div).astype(_INT)
         t_end = jnp.where(good, t1, jnp.where(first_fail, sol.ts[last], t_end))
         steps = steps + jnp.where(ok, sol.stats["num_steps"], 0).astype(_INT)
         # Next interval's first step: this interval's mean step (the controller corrects it).

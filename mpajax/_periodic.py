@@ -61,6 +61,7 @@ import optimistix as optx
 
 from ._dynamics import vector_field
 from ._params import Params
+from ._results import result_code
 from ._simulate import make_solver
 from ._stability import NEUTRAL
 from ._variational import variational_rhs
@@ -150,8 +151,8 @@ class _Corrected(eqx.Module):
     Phi_T: jax.Array  # (4, 5) at T
     f0: jax.Array  # F(y0)
     fT: jax.Array  # F(y(T))
-    result: jax.Array  # optimistix RESULTS code (0 = successful)
-    ode_result: jax.Array  # diffrax RESULTS code of the final evaluation
+    result: jax.Array  # optimistix RESULTS as its stored code (_results.SOLVER_RESULTS; 0 = successful)
+    ode_result: jax.Array  # diffrax RESULTS code (_results.SOLVER_RESULTS) of the final evaluation
     steps: jax.Array  # Newton iterations
 
 
@@ -172,8 +173,8 @@ def _correct(X0, a, b, params, cfg, newton_tol, newton_steps):
     yE, PhiE, frac = (ys[N_SAMPLES // 2], Phi_h, 0.5) if symmetric else (ode.ys[0][-1], Phi_T, 1.0)
     _, JR = _rows(y0, yE, PhiE, F(0.0, yE, p), frac, symmetric, winding)
     J = jnp.concatenate([JR, jnp.eye(6, dtype=X.dtype)[section][None], a[None]], axis=0)
-    return _Corrected(X, J, ys, Phi_h, Phi_T, F(0.0, y0, p), F(0.0, ode.ys[0][-1], p), sol.result._value,
-                      ode.result._value, sol.stats["num_steps"])
+    return _Corrected(X, J, ys, Phi_h, Phi_T, F(0.0, y0, p), F(0.0, ode.ys[0][-1], p), result_code(sol.result),
+                      result_code(ode.result), sol.stats["num_steps"])
 
 
 def shooting_residual(params: Params, y0, T, *, param: str = "sigma", winding=(1, 1), section: int = 2,

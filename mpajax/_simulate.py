@@ -13,11 +13,9 @@ import numpy as np
 from ._dynamics import initial_state, signals, vector_field
 from ._params import Params
 from ._pendulum import mpa_lengths
+from ._results import DIVERGENCE_CAUSES, Divergence, cause_name
 
-__all__ = ["Solution", "simulate", "DIVERGENCE_CAUSES", "make_solver"]
-
-# Index = the code stored in Solution.divergence.
-DIVERGENCE_CAUSES = ("none", "over_the_top", "overstretched", "non_finite", "solver_failure")
+__all__ = ["Solution", "simulate", "DIVERGENCE_CAUSES", "Divergence", "make_solver"]
 
 
 class Solution(eqx.Module):
@@ -27,7 +25,7 @@ class Solution(eqx.Module):
     t: jax.Array  # (T,)
     y: jax.Array  # (T, 4): theta, theta_dot, phi1, phi2
     t_end: jax.Array  # time reached (t_final unless a divergence event stopped the solve)
-    divergence: jax.Array  # int code into DIVERGENCE_CAUSES
+    divergence: Divergence  # why the solve left the model's domain (Divergence.none if it did not)
     result: dfx.RESULTS
     num_steps: jax.Array
 
@@ -54,11 +52,12 @@ class Solution(eqx.Module):
 
     @property
     def diverged(self) -> jax.Array:
-        return self.divergence != 0
+        return self.divergence != Divergence.none
 
     @property
     def cause(self) -> str:
-        return DIVERGENCE_CAUSES[int(self.divergence)]
+        """The divergence's name (``_results.DIVERGENCE_CAUSES``), e.g. "over_the_top"."""
+        return cause_name(self.divergence)
 
     def signals(self) -> dict:
         """Pressures, lengths, contraction velocities and tensions on the sample grid."""
@@ -74,14 +73,17 @@ def _diverging(t, y, args, **kw):
             | ~jnp.all(jnp.isfinite(y)))
 
 
-def _classify(y_end, result, params: Params):
+def _classify(y_end, result, params: Params) -> Divergence:
+    """The cause read from the state where the solve stopped (the checks of ``_diverging``, first match wins);
+    a solver failure with the state still inside the domain is ``solver_failure``."""
     L1, L2 = mpa_lengths(params.pendulum, y_end[0])
     event = result == dfx.RESULTS.event_occurred
-    code = jnp.where(~jnp.all(jnp.isfinite(y_end)), 3,
-           jnp.where(jnp.abs(y_end[0]) > jnp.pi, 1,
-           jnp.where(jnp.maximum(L1, L2) >= params.mpa.b, 2, 0)))
     failed = (result != dfx.RESULTS.successful) & ~event
-    return jnp.where(failed & (code == 0), 4, code)
+    D = Divergence
+    cause = D.where(failed, D.solver_failure, D.none)
+    cause = D.where(jnp.maximum(L1, L2) >= params.mpa.b, D.overstretched, cause)
+    cause = D.where(jnp.abs(y_end[0]) > jnp.pi, D.over_the_top, cause)
+    return D.where(~jnp.all(jnp.isfinite(y_end)), D.non_finite, cause)
 
 
 def make_solver(name: str = "tsit5"):

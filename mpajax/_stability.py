@@ -31,6 +31,7 @@ import numpy as np
 
 from ._dynamics import vector_field
 from ._params import Params
+from ._results import result_code
 from ._simulate import make_solver
 from ._variational import variational_rhs
 
@@ -142,7 +143,7 @@ def flow(params: Params, y0, T, *, rtol=1e-12, atol=1e-12, solver="dopri8", max_
     sol = dfx.diffeqsolve(
         dfx.ODETerm(vector_field), make_solver(solver), t0=0.0, t1=T, dt0=None, y0=y0, args=params,
         stepsize_controller=dfx.PIDController(rtol=rtol, atol=atol), max_steps=max_steps, throw=False)
-    return sol.ys[-1], sol.result._value
+    return sol.ys[-1], result_code(sol.result)
 
 
 def _variational_field(t, state, params):
@@ -163,7 +164,7 @@ def monodromy(params: Params, y0, T, *, rtol=1e-12, atol=1e-12, solver="dopri8",
         dfx.ODETerm(_variational_field), make_solver(solver), t0=0.0, t1=T, dt0=None, y0=(y0, jnp.eye(4)),
         args=params, stepsize_controller=dfx.PIDController(rtol=rtol, atol=atol), max_steps=max_steps,
         throw=False)
-    return sol.ys[1][-1], sol.result._value
+    return sol.ys[1][-1], result_code(sol.result)
 
 
 def _split(M):

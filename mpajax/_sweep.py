@@ -20,6 +20,7 @@ import time
 from collections.abc import Mapping
 from pathlib import Path
 
+import diffrax as dfx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -42,7 +43,8 @@ from ._modes import (
     classify_region,
 )
 from ._params import Params
-from ._simulate import DIVERGENCE_CAUSES, _solve, make_solver
+from ._results import DIVERGENCE_CAUSES, Divergence, divergence_code, result_code
+from ._simulate import _solve, make_solver
 from ._store import _progress, _Store, map_rows  # noqa: F401 - map_rows: re-exported
 
 __all__ = ["sweep", "sweep_cells", "auto_jobs", "idle_cores", "jobs_for", "distributed_init", "grid_cells",
@@ -115,14 +117,14 @@ def _cell(cell: dict, base: Params, ts, t_final, solver, rtol, atol, max_steps, 
     else:
         w0 = ts[:1]
         _, y1, t1, div1, res1, n1 = _solve(p, y0, w0, jnp.asarray(0.0), w0[0], solver, rtol, atol, dt0, max_steps)
-        ok = (div1 == 0) & (res1._value == 0)
+        ok = (div1 == Divergence.none) & (res1 == dfx.RESULTS.successful)
         _, ys2, t2, div2, res2, n2 = _solve(p, jnp.where(ok, y1[0], y0), ts, w0[0], t_end_all, solver, rtol, atol,
                                             dt0, max_steps)
         ys = jnp.where(ok, ys2, jnp.inf)
-        t_end, div, nsteps = jnp.where(ok, t2, t1), jnp.where(ok, div2, div1), n1 + jnp.where(ok, n2, 0)
-        res = jnp.where(ok, res2._value, res1._value)
+        t_end, nsteps = jnp.where(ok, t2, t1), n1 + jnp.where(ok, n2, 0)
+        div, res = Divergence.where(ok, div2, div1), dfx.RESULTS.where(ok, res2, res1)
     out = _window_outputs(ts, ys, p, window)
-    out.update(t_end=t_end, divergence=div, result=res if two_phase else res._value, num_steps=nsteps)
+    out.update(t_end=t_end, divergence=divergence_code(div), result=result_code(res), num_steps=nsteps)
     return out
 
 
@@ -372,22 +374,20 @@ def distributed_init(coordinator: str | None = None, num_processes: int | None =
                                process_id=process_id, initialization_timeout=int(timeout_s))
 
 
-def _distributed_client():
-    """The coordination-service client when ``jax.distributed`` is initialised, else None."""
-    try:
-        from jax._src import distributed
-    except ImportError:  # pragma: no cover - layout of a future jax
-        return None
-    return getattr(distributed.global_state, "client", None)
-
-
 _BARRIERS = [0]
 
 
 def _barrier(key: str, timeout_s: float) -> None:
-    """Wait until every process of the ``jax.distributed`` job has reached this point."""
+    """Wait until every process of the ``jax.distributed`` job has reached this point.
+
+    jax's public barrier (``multihost_utils.sync_global_devices``, a collective over every process's
+    devices). It takes no timeout: ``timeout_s`` (``sweep_cells(barrier_timeout_s=)``) is kept in the
+    signature but not used, and a lost process stalls the others until jax's own collective timeout."""
+    from jax.experimental import multihost_utils
+
+    del timeout_s
     _BARRIERS[0] += 1
-    _distributed_client().wait_at_barrier(f"mpajax-sweep-{key}-{_BARRIERS[0]}", int(timeout_s * 1000))
+    multihost_utils.sync_global_devices(f"mpajax-sweep-{key}-{_BARRIERS[0]}")
 
 
 def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, window=None, dt=0.01, solver="tsit5",
@@ -606,8 +606,10 @@ def load_sweep(path) -> SweepData:
 
 def _local_cpu_devices(n: int | None) -> None:
     """Ask for ``n`` host devices before the backend starts (CPU only; a no-op once it has started)."""
-    from jax._src import xla_bridge
-
-    if n is not None and not xla_bridge.backends_are_initialized():
+    if n is None:
+        return
+    try:
         jax.config.update("jax_num_cpu_devices", int(n))
+    except RuntimeError:  # jax refuses a new count once the backend has started: keep the one it has
+        pass
 

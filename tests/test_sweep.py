@@ -37,7 +37,7 @@ def test_cell_equals_simulate(full):
             # array leaves: one compile for all cells (Python floats would be static, same numbers)
             p = mpajax.Params().replace(omega=jnp.asarray(om), sigma=jnp.asarray(sg), phi0=jnp.asarray(PI / 2))
             sol = mpajax.simulate(p, 80.0)
-            assert int(sol.divergence) == full["divergence"][0, i, j]
+            assert sol.cause == mpajax.DIVERGENCE_CAUSES[full["divergence"][0, i, j]]  # the stored code's name
             assert int(sol.num_steps) == full["num_steps"][0, i, j]
             if sol.diverged:
                 assert float(sol.t_end) == pytest.approx(full["t_end"][0, i, j], abs=1e-9)

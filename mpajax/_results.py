@@ -1,0 +1,74 @@
+"""Why a solve stopped, as enumerations in the style of diffrax's ``RESULTS``, and the integers files store.
+
+Inside jit a failure is data, never an exception: a solve returns an ``eqx.Enumeration`` item
+(``Divergence`` for the model's domain, diffrax's ``RESULTS`` for the solver), compared with ``==``,
+combined with ``Enumeration.where`` and named in messages through ``Divergence[item]`` (its text).
+
+Arrays written to files (sweeps, Lyapunov and stability maps) hold integer codes, one per cell. The code of
+an item is its index in a tuple of names written here, so a file stays readable without this package:
+
+- ``divergence``: index into ``DIVERGENCE_CAUSES`` (0 "none", 1 "over_the_top", 2 "overstretched",
+  3 "non_finite", 4 "solver_failure"); sweep files also store the tuple as ``cause_names``.
+- ``result``: index into ``SOLVER_RESULTS``, the names of diffrax's ``RESULTS`` (0 "successful",
+  11 "event_occurred", ...), in diffrax's own order so files written before this module read the same;
+  optimistix's ``RESULTS`` (root finds, fits), which diffrax's extends, share the table.
+
+The codes are computed through the public comparison (``item == Enumeration.name``), never from an
+enumeration's private value; ``tests/test_results.py`` checks that every stored integer maps back to its name.
+"""
+
+from __future__ import annotations
+
+import diffrax as dfx
+import equinox as eqx
+import jax.numpy as jnp
+import optimistix as optx
+
+__all__ = ["Divergence", "DIVERGENCE_CAUSES", "SOLVER_RESULTS", "divergence_code", "result_code", "cause_name"]
+
+
+class Divergence(eqx.Enumeration):
+    """Why a solve left the model's domain (the divergence event of ``simulate``), or ``none``."""
+
+    none = "stayed in the model's domain"
+    over_the_top = "over the top (|theta| > pi)"
+    overstretched = "an MPA stretched to its braid length (L >= b, where Eq. 16 is singular)"
+    non_finite = "a non-finite state"
+    solver_failure = "the solver failed inside the model's domain"
+
+
+# The stored code of each cause: its index here (the file contract above).
+DIVERGENCE_CAUSES = ("none", "over_the_top", "overstretched", "non_finite", "solver_failure")
+
+# diffrax's RESULTS names in diffrax's order (0.7): the stored ``result`` code of each is its index here.
+SOLVER_RESULTS = ("successful", "max_steps_reached", "singular", "breakdown", "stagnation", "conlim",
+                  "nonfinite_input", "nonlinear_max_steps_reached", "nonlinear_divergence", "nonfinite",
+                  "dt_min_reached", "event_occurred", "max_steps_rejected", "internal_error")
+
+
+def _code(item, enum, names):
+    """Index into ``names`` of ``item`` (any batch shape), -1 for a name not listed; public ``==`` only."""
+    code = None
+    for i, name in enumerate(names):
+        hit = item == getattr(enum, name)
+        code = jnp.where(hit, i, -1 if code is None else code).astype(jnp.int32)
+    return code
+
+
+def divergence_code(item) -> jnp.ndarray:
+    """The stored integer of a ``Divergence`` item (index into ``DIVERGENCE_CAUSES``)."""
+    return _code(item, Divergence, DIVERGENCE_CAUSES)
+
+
+def result_code(item) -> jnp.ndarray:
+    """The stored integer of a diffrax ``RESULTS`` item (index into ``SOLVER_RESULTS``; -1 for a name a newer
+    diffrax added and this tuple lacks). An optimistix ``RESULTS`` item (a root find, a least-squares fit) is
+    promoted to diffrax's, which extends it, so both share one code table."""
+    if isinstance(item, optx.RESULTS):
+        item = dfx.RESULTS.promote(item)
+    return _code(item, dfx.RESULTS, SOLVER_RESULTS)
+
+
+def cause_name(item) -> str:
+    """The name of a concrete (not traced, scalar) ``Divergence`` item, e.g. "over_the_top"."""
+    return DIVERGENCE_CAUSES[int(divergence_code(item))]
