@@ -178,9 +178,9 @@ def make_loss(cells: dict = CELLS, *, t_final=80.0, window=WINDOW, rtol=1e-7, at
 
     def residuals(z):
         v = to_values(z)
-        # lax.map, not vmap: reverse mode through a vmapped batch of these solves (cells that take different
-        # numbers of steps) gave a gradient whose directional derivative disagreed with finite differences
-        # (-10 against +4 on the 7 CELLS), while each cell alone agrees to 1e-4 (docs/model.md)
+        # The cells in sequence. A vmapped batch gives the same gradient (to 1e-6 on the 7 CELLS at the
+        # defaults; tests/test_batched_grad.py): the sign disagreement once blamed on vmap came from the
+        # old loss (the peak mean jumps), docs/sweep.md "Gradients through a batch of solves"
         f = jax.lax.map(lambda c: one(v, c[0], c[1]), (om, sg))
         return residuals_of(f, names)
 
