@@ -28,6 +28,7 @@ import numpy as np
 import mpajax as mp
 from mpajax._batch import simulate_batch
 from mpajax._claims import claim_checks, run_features
+from mpajax._results import divergence_code
 
 RANGES = {  # name: (lo, hi, log?)
     "braid_deg": (15.0, 35.0, False),
@@ -154,7 +155,7 @@ def evaluate(c, model, slack, chunk=48, rtol=1e-7, atol=1e-8):
         sl = {k: v[s:s + chunk] for k, v in c.items()}
         m = len(sl["A"])
         _, ys, _, div, _, _ = simulate_batch(batched_params(sl, model, slack), ts, 80.0, rtol=rtol, atol=atol)
-        ys = np.asarray(ys)
+        ys, div = np.asarray(ys), np.asarray(divergence_code(div))  # Divergence items -> stored codes
         k = len(CELLS)
         for i in range(m):
             f = {"A": float(sl["A"][i])}

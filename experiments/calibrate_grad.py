@@ -50,6 +50,7 @@ from calibrate import AMP_TOL, CELLS, RANGES, TARGET_AMP  # noqa: E402  (the ran
 import mpajax as mp  # noqa: E402  (float64 on import)
 from mpajax._dynamics import initial_state, vector_field  # noqa: E402
 from mpajax._metrics import circular_mean, window_metrics  # noqa: E402
+from mpajax._results import Divergence  # noqa: E402
 from mpajax._simulate import _solve, make_solver  # noqa: E402
 
 PI = math.pi
@@ -172,7 +173,7 @@ def make_loss(cells: dict = CELLS, *, t_final=80.0, window=WINDOW, rtol=1e-7, at
         p = cell_params(v, omega, sigma, model=model, slack=slack)
         _, ys, t_end, div, _, _ = _solve(p, initial_state(p, jnp), ts, jnp.asarray(0.0), jnp.asarray(t_final),
                                          solver, rtol, atol, jnp.asarray(1e-3), max_steps)
-        finite = jnp.all(jnp.isfinite(ys)) & (div == 0) & (t_end >= t_final - 1e-9)
+        finite = jnp.all(jnp.isfinite(ys)) & (div == Divergence.none) & (t_end >= t_final - 1e-9)
         ys = jnp.where(jnp.isfinite(ys), ys, 0.0)  # a NaN in a discarded branch would poison the gradient
         return smooth_features(ts, ys, p, finite, window)
 

@@ -16,6 +16,7 @@ import pytest
 import mpajax as mp
 from mpajax._batch import simulate_batch
 from mpajax._dynamics import initial_state
+from mpajax._results import divergence_code
 from mpajax._simulate import _solve, make_solver
 
 PI = math.pi
@@ -69,7 +70,7 @@ def test_vmapped_reverse_gradient_equals_per_cell_and_finite_differences(x0):
     (val, (t_end, div, nsteps)), g = vg(x0)
     # the batch is what it is meant to be: two cells run to the end in different numbers of steps,
     # the third stops at its divergence event inside the window
-    assert list(np.asarray(div) != 0) == [False, False, True]
+    assert list(np.asarray(divergence_code(div)) != 0) == [False, False, True]
     assert TS[0] < float(t_end[2]) < TS[-1] and np.all(np.asarray(t_end[:2]) == T_FINAL)
     assert len(set(np.asarray(nsteps).tolist())) == 3
 
