@@ -7,7 +7,7 @@ The real rig: the virtual rig (``mpajax.rig.virtual``: the plant of Eqs. 1-5 in 
 regulator lag at 1 kHz, the firmware, sensors quantised with noise) under the bridge's control loop, run with
 ``REAL``: the conservation-law tension model (Eq. 14) with a braid angle of 31.5 deg (default 28.5),
 C1 = 0.39 MPa (0.30) and gamma = -80 N s/m (-150). By default it is stepped in this process with a 2 ms
-command latency (``mpajax.identify.virtual_log``: deterministic, independent of the machine's load); with
+command latency (``mpajax.rig.virtual_log``: deterministic, independent of the machine's load); with
 ``--pty`` it runs as ``mpajax virtual-rig`` + ``mpajax rig`` over a pseudo-terminal at 5x speed
 (``mpajax._reproduce.rig_log``), where a loaded machine delays commands and can trip the firmware's 200 ms
 watchdog (vented stretches are left out of the scores).

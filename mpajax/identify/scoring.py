@@ -21,7 +21,8 @@ Error measures on the held-out part (all in rad):
 theta' of a measured state is the least-squares slope over 5 samples centred on it (inside the held-out
 part). The regulator lag and command delay for (b) are estimated from the identification part
 (``estimate_lag``) and are the same for every parameter set, so the comparison is about the parameters alone.
-``virtual_log`` makes a deterministic virtual-rig log in-process (tests, experiments/sim2real.py).
+``virtual_log`` (re-exported from ``mpajax.rig.harness``) makes a deterministic virtual-rig log in-process
+(tests, experiments/sim2real.py).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ import numpy as np
 from .._derivative import centred_slopes
 from .._params import Params
 from .._simulate import simulate
+from ..rig.harness import virtual_log  # noqa: F401 - re-exported (mpajax.identify.virtual_log)
 from .logdata import (
     CONTROLLER_KEYS,
     Sim2RealError,
@@ -216,67 +218,3 @@ def sim_to_real(log, params_before: Params, params_after: Params, *, split: floa
         "series": {"t": t, "theta": theta, "phi": phi, "t_pred": tq, "t_restart": t[ks], "edges": edges,
                    "features_meas": feat_meas, "t_free": t_free, **series},
     }
-
-
-# -- an in-process virtual rig run (no pty, no wall clock): deterministic logs for tests and quick reports --
-
-def virtual_log(params: Params, duration: float, *, seed: int = 0, latency: float = 0.002, config=None,
-                path=None, preset: str | None = None):
-    """A run of the virtual rig's plant and firmware (``mpajax.rig.virtual``) under the bridge's loop,
-    stepped in one process in rig time: the same physics, sensor quantisation and noise, controller,
-    set-point rules and log columns as ``mpajax rig`` against ``mpajax virtual-rig``, but each command
-    reaches the firmware a fixed ``latency`` s after its sensor frame (no pty, no load-dependent delays or
-    watchdog vents). ``params``: the rig's plant and controller. ``path``: also write it as a run log.
-    Returns a LoadedLog.
-    """
-    from collections import deque
-
-    from ..rig.config import make_config
-    from ..rig.protocol import Command
-    from ..rig.runlog import COLUMNS, LoadedLog, RunLog, load_log
-    from ..rig.sample import SampleStep
-    from ..rig.virtual import VirtualRig
-
-    cfg = make_config() if config is None else config
-    rig = VirtualRig(params, cfg, seed=seed)
-    step = SampleStep(cfg, params.controller)  # the bridge's own per-sample step and safety rules
-    rate, per = rig.rate, rig.frame_ticks
-    lat = max(int(round(latency * rate)), 0)
-    n = int(round(duration * rate / per)) + 1
-    meta = {"params": params.to_dict(), "preset": preset, "duration": float(duration), "port": "in-process",
-            "config": cfg.to_dict(), "config_source": cfg.source, "source": "mpajax.identify.virtual_log",
-            "seed": int(seed), "latency": float(latency)}
-    writer = RunLog(path, meta) if path is not None else None
-    rows = []
-    queue = deque()
-    fault = False
-    try:
-        for k in range(n):
-            tick = k * per
-            while queue and queue[0][0] <= tick:
-                at, cmd = queue.popleft()
-                rig._advance(at)
-                rig.fw.command(at / rate, cmd)
-            rig._advance(tick)
-            s = step.frame(k & 0xFFFF, rig.sensor_frame())
-            fault = step.fault is not None
-            row = s.row
-            rows.append([float(row[c]) for c in COLUMNS])
-            if writer is not None:
-                writer.row(**row)
-            queue.append((tick + lat, Command(*s.codes, k & 0xFFFF)))
-            if fault:
-                break
-    finally:
-        if writer is not None:
-            writer.close({"reason": "fault" if fault else "completed", "fault": step.fault, **step.counters(),
-                          "plant_resets": rig.plant.resets})
-    if path is not None:
-        return load_log(path)
-    arr = np.asarray(rows, float)
-    data = {c: arr[:, i] for i, c in enumerate(COLUMNS)}
-    for c in ("seq", "t_us", "lc1", "lc2", "pot", "mon1", "mon2", "code1", "code2", "fw_sp1", "fw_sp2",
-              "fw_flags", "missed", "bad", "fault"):
-        data[c] = data[c].astype(np.int64)  # as load_log reads them
-    return LoadedLog(meta, data, [], {"reason": "fault" if fault else "completed", "fault": step.fault,
-                                      **step.counters()})

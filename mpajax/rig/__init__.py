@@ -11,6 +11,7 @@ from .config import ConfigError as ConfigError
 from .config import RigConfig as RigConfig
 from .config import load_config as load_config
 from .crc import crc16 as crc16
+from .harness import virtual_log as virtual_log
 from .protocol import Command as Command
 from .protocol import Decoder as Decoder
 from .protocol import Hello as Hello

@@ -6,7 +6,7 @@ slow, fast or jumping clock or sequence is a fault), counts -> SI with the confi
 plausibility checks (counts at the ADC rails, tensions and angle outside the configured ranges), one
 ``controller_step`` (Eqs. 6-7), the set-point rules (quantise, then clamp to the largest DAC code at or
 below ``safety.p_max``; a non-finite output is a fault) and the log row. ``mpajax.rig.bridge.run_bridge`` and
-``mpajax.identify.virtual_log`` both call it, so the safety rules exist once. A fault latches: that frame
+``mpajax.rig.virtual_log`` both call it, so the safety rules exist once. A fault latches: that frame
 and every later one get zero set-points. Watchdog vents reported by the firmware are counted here too
 (``vent_summary`` gives the same numbers from a log).
 """
