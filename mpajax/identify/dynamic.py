@@ -8,6 +8,7 @@ and the open-loop errors a parameter set leaves on a stretch of a log (``replay_
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import equinox as eqx
 import jax
@@ -155,7 +156,40 @@ def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | Non
     held instead, and ``extra["prior_chi2"]`` how far the dynamics moved them (a note where p < 0.001).
     """
     d, log = log_data(data), data
-    sl = slice(start, stop)
+    st = _stretch(d, log, slice(start, stop), segment, setpoints_pa)
+    free = (0, 1) + ((2,) if fit_delay else ()) + ((3,) if fit_offset else ())
+    warm, tau0, delay0, g0, gvec = _start_values(st, params, free, init, tau0, gamma0, delay0)
+    pa = _explicit_S(params)
+    prior = _static_prior(static, pa, st.notes) if static is not None else None
+    prob = _Shooting(st, pa, free, gvec, prior)
+    x, sigma = _initial_unknowns(prob, st, gvec, init if warm else None)
+    x, r, J, sigma, iterations = _fit_noise_levels(prob, x, sigma)
+    return _dynamic_result(prob, st, x, r, J, sigma, iterations, tau0=tau0, delay0=delay0, g0=g0)
+
+
+@dataclass
+class _Stretch:
+    """The fitted stretch of a log, cut to whole shooting segments."""
+
+    t: np.ndarray  # sample times, s
+    u1: np.ndarray  # set-points driving the plant, Pa
+    u2: np.ndarray
+    fill: list  # theta, p1_meas, p2_meas with NaN samples interpolated (start values only)
+    finite: list  # where theta, p1_meas, p2_meas are finite (the residual mask)
+    dt: float  # median sample period, s
+    per: int  # samples per segment
+    nseg: int
+    n_used: int  # samples fitted: nseg * per + 1
+    idx: np.ndarray  # (nseg, per + 1) sample index of each segment's samples, ends shared
+    mask: np.ndarray  # (nseg, 3, per + 1) residual weights: finite, a shared end counted once
+    drive: str  # where the set-points came from (logdata.setpoints)
+    notes: list
+
+
+def _stretch(d: dict, log, sl: slice, segment: float, setpoints_pa) -> _Stretch:
+    """Step 1 of ``fit_dynamic``: samples ``sl`` of the log cut to whole ``segment``-s shooting segments, the
+    drive (the firmware's set-points in force, the commands, or ``setpoints_pa``), and the residual mask (NaN
+    samples of theta or the monitored pressures left out, interpolated for the start values only)."""
     t = np.asarray(d["t"], float)[sl]
     if setpoints_pa is None:
         U1, U2, drive = setpoints(log)
@@ -184,90 +218,117 @@ def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | Non
                                       "or p2_meas")
         notes.append(f"dynamic fit: {n_bad} NaN/inf values of theta, p1_meas, p2_meas left out of the residuals")
     fill = [np.interp(t, t[f], a[f]) for f, a in zip(finite, (theta_m, pm1, pm2), strict=True)]
-    free = (0, 1) + ((2,) if fit_delay else ()) + ((3,) if fit_offset else ())
+    idx = np.arange(nseg)[:, None] * per + np.arange(per + 1)[None, :]  # segment samples, ends shared
+    mask = np.stack([f.astype(float)[idx] for f in finite], 1)  # (nseg, 3, per + 1)
+    mask[:-1, :, -1] = 0.0  # a shared end sample counts once, in the later segment
+    return _Stretch(t, u1, u2, fill, finite, dt, per, nseg, n_used, idx, mask, drive, notes)
+
+
+def _start_values(st: _Stretch, params: Params, free, init, tau0, gamma0, delay0):
+    """Step 2: start values of gamma, tau, the delay and the offset. From ``init`` when it is a dynamic fit of
+    the same stretch with the same unknowns (``warm``), else gamma from ``gamma0`` or ``params``, tau and the
+    delay from ``estimate_lag`` unless given, the offset 0. Returns (warm, tau0, delay0 (s), gamma0,
+    gvec = the scaled globals (gamma / 100, log tau, delay in samples, offset))."""
     nf = len(free)
     warm = (init is not None and init.model == "dynamic" and init.unknowns is not None
             and init.names[:nf] == tuple(DYNAMIC_NAMES[i] for i in free)
-            and init.fixed.get("segments") == nseg and init.extra.get("samples") == n_used)
+            and init.fixed.get("segments") == st.nseg and init.extra.get("samples") == st.n_used)
     if warm:
         v0 = {**init.fixed, **init.values}
         tau0, delay0 = (v0["tau"] if tau0 is None else tau0), (v0["delay"] if delay0 is None else delay0)
         gamma0 = v0["gamma"] if gamma0 is None else gamma0
     elif tau0 is None or delay0 is None:
         try:
-            tau_e, d_e = estimate_lag({"t": t, "p1_meas": fill[1], "p2_meas": fill[2]}, setpoints_pa=(u1, u2))
+            tau_e, d_e = estimate_lag({"t": st.t, "p1_meas": st.fill[1], "p2_meas": st.fill[2]},
+                                      setpoints_pa=(st.u1, st.u2))
         except Sim2RealError as e:
             raise IdentificationError(f"dynamic fit: {e}") from None
         tau0 = tau_e if tau0 is None else tau0
-        delay0 = d_e * dt if delay0 is None else delay0
+        delay0 = d_e * st.dt if delay0 is None else delay0
     g0 = float(params.mpa.gamma) if gamma0 is None else float(gamma0)
     off0 = float({**init.fixed, **init.values}.get("theta_offset", 0.0)) if warm else 0.0
-    gvec = np.array([g0 / 100.0, math.log(tau0), delay0 / dt, off0])
-    idx = np.arange(nseg)[:, None] * per + np.arange(per + 1)[None, :]  # segment samples, ends shared
-    mask = np.stack([f.astype(float)[idx] for f in finite], 1)  # (nseg, 3, per + 1)
-    mask[:-1, :, -1] = 0.0  # a shared end sample counts once, in the later segment
-    pa = _explicit_S(params)
+    return warm, tau0, delay0, g0, np.array([g0 / 100.0, math.log(tau0), delay0 / st.dt, off0])
+
+
+@dataclass
+class _Prior:
+    """The static fit as a prior on the tension parameters (``fit_dynamic(static=)``)."""
+
+    names: tuple
+    z_hat: np.ndarray  # its values
+    z_se: np.ndarray  # its standard errors
+    W: np.ndarray  # whitens the fitted zeta by the static fit's correlation
+    pos: np.ndarray  # positive parameters (C1, C2), fitted in logs
+    z_slog: np.ndarray  # per error, the step of log z (se / z_hat, at most 1), 0 where not positive
+
+
+def _static_prior(static: FitResult, pa: Params, notes: list) -> _Prior:
+    """Step 3: the static fit's values and (marginal) covariance, less gamma, as the prior; C1 and C2 stay
+    positive (log z = log z_hat + s zeta with s = se / z_hat, at most 1: a factor e per error)."""
     model = pa.mpa.tension_model
-    z_hat, nz = _static_values(pa), len(STATIC_NAMES[model])
-    joint = static is not None
-    if joint:  # the static fit as a prior on the tension parameters: its values and (marginal) covariance
-        znames = STATIC_NAMES[model]
-        if static.cov is None or static.model != model or not set(znames) <= set(static.names):
-            raise IdentificationError(f"static = a {static.model} fit without its covariance: pass the {model} "
-                                      "fit that gave params")
-        iz = [static.names.index(nm) for nm in znames]
-        z_hat = np.array([static.values[nm] for nm in znames])
-        z_se = np.array([static.stderr[nm] for nm in znames])
-        W = np.linalg.inv(np.linalg.cholesky(np.asarray(static.cov)[np.ix_(iz, iz)] / np.outer(z_se, z_se)))
-        # C1, C2 stay positive, as in the static fit (fitted in logs, its errors through the delta method):
-        # log z = log z_hat + s zeta with s = se / z_hat, at most 1 (a factor e per error)
-        pos = np.array([nm in POSITIVE for nm in znames])
-        z_slog = np.where(pos, np.minimum(z_se / np.where(pos, z_hat, 1.0), 1.0), 0.0)
-        if np.any(pos & (z_se > z_hat)):
-            notes.append("prior of " + ", ".join(nm for nm, p, a, b in zip(znames, pos, z_se, z_hat, strict=True)
-                                                 if p and a > b)
-                         + ": the static fit's error exceeds the value, so it is narrowed to a factor e")
-    nzf = nz if joint else 0
-    n_x = nf + nzf + 4 * nseg
-    if warm and init.unknowns.size == n_x:
-        x = np.asarray(init.unknowns, float).copy()
-        sigma = np.asarray([init.extra["sigma_theta"], init.extra["sigma_p"]])
-        if joint and all(nm in init.values for nm in znames):  # in units of this prior
-            zp = np.array([init.values[nm] for nm in znames])
-            ratio = np.where(pos, np.maximum(zp, 1e-300) / np.where(pos, z_hat, 1.0), 1.0)
-            x[nf: nf + nz] = np.where(pos, np.log(ratio) / np.where(pos, z_slog, 1.0), (zp - z_hat) / z_se)
-    else:
-        thd = centred_slopes(t, fill[0])
-        x = np.concatenate([gvec[list(free)], np.zeros(nzf), (np.stack([fill[0], thd, fill[1], fill[2]], 1)[idx[:, 0]]
-                                                               / _STATE_SCALE).ravel()])
-        sigma = np.array([1e-3, 1e3])
-    args = {"free": free, "g0": jnp.asarray(gvec), "params": pa, "u1": jnp.asarray(u1),
-            "u2": jnp.asarray(u2), "ts": jnp.asarray(t[idx]), "kk": jnp.asarray(idx[:, :-1]),
-            "theta": jnp.asarray(fill[0][idx]), "p1": jnp.asarray(fill[1][idx]), "p2": jnp.asarray(fill[2][idx]),
-            "mask": jnp.asarray(mask)}
-    R = 3 * (per + 1)
-    n_data = int(mask.sum())
+    znames = STATIC_NAMES[model]
+    if static.cov is None or static.model != model or not set(znames) <= set(static.names):
+        raise IdentificationError(f"static = a {static.model} fit without its covariance: pass the {model} "
+                                  "fit that gave params")
+    iz = [static.names.index(nm) for nm in znames]
+    z_hat = np.array([static.values[nm] for nm in znames])
+    z_se = np.array([static.stderr[nm] for nm in znames])
+    W = np.linalg.inv(np.linalg.cholesky(np.asarray(static.cov)[np.ix_(iz, iz)] / np.outer(z_se, z_se)))
+    pos = np.array([nm in POSITIVE for nm in znames])
+    z_slog = np.where(pos, np.minimum(z_se / np.where(pos, z_hat, 1.0), 1.0), 0.0)
+    if np.any(pos & (z_se > z_hat)):
+        notes.append("prior of " + ", ".join(nm for nm, p, a, b in zip(znames, pos, z_se, z_hat, strict=True)
+                                             if p and a > b)
+                     + ": the static fit's error exceeds the value, so it is narrowed to a factor e")
+    return _Prior(znames, z_hat, z_se, W, pos, z_slog)
 
-    def z_of(xv):  # the tension parameters: fitted in units of their static errors, or held
-        if not joint:
-            return z_hat
-        zeta = xv[nf: nf + nz]
-        return np.where(pos, z_hat * np.exp(np.clip(z_slog * zeta, -50.0, 50.0)), z_hat + z_se * zeta)
 
-    def dz(xv):  # d z / d zeta
-        return np.where(pos, z_of(xv) * z_slog, z_se)
+class _Shooting:
+    """Step 4: the multiple-shooting least-squares problem. Unknowns x = (fitted globals, the tension
+    parameters in units of their prior's errors when ``prior`` is given, each segment's start state /
+    _STATE_SCALE); ``evaluate`` gives the weighted residuals (data, continuity gaps, prior) and their
+    Jacobian, assembled from the per-segment blocks of the compiled kernel."""
 
-    def evaluate(xv, sig, jumps):
+    def __init__(self, st: _Stretch, pa: Params, free, gvec, prior: _Prior | None):
+        self.st, self.free, self.prior = st, free, prior
+        self.nf = len(free)
+        self.model = pa.mpa.tension_model
+        self.z_hat = _static_values(pa) if prior is None else prior.z_hat
+        self.nz = len(STATIC_NAMES[self.model])
+        self.nzf = self.nz if prior is not None else 0
+        self.n_x = self.nf + self.nzf + 4 * st.nseg
+        self.R = 3 * (st.per + 1)  # data residuals per segment
+        self.n_data = int(st.mask.sum())
+        i, f = st.idx, st.fill
+        self.args = {"free": free, "g0": jnp.asarray(gvec), "params": pa, "u1": jnp.asarray(st.u1),
+                     "u2": jnp.asarray(st.u2), "ts": jnp.asarray(st.t[i]), "kk": jnp.asarray(i[:, :-1]),
+                     "theta": jnp.asarray(f[0][i]), "p1": jnp.asarray(f[1][i]), "p2": jnp.asarray(f[2][i]),
+                     "mask": jnp.asarray(st.mask)}
+
+    def z_of(self, xv):
+        """The tension parameters: fitted in units of their static errors, or held."""
+        pr = self.prior
+        if pr is None:
+            return self.z_hat
+        zeta = xv[self.nf: self.nf + self.nz]
+        return np.where(pr.pos, pr.z_hat * np.exp(np.clip(pr.z_slog * zeta, -50.0, 50.0)), pr.z_hat + pr.z_se * zeta)
+
+    def dz(self, xv):
+        """d z / d zeta."""
+        return np.where(self.prior.pos, self.z_of(xv) * self.prior.z_slog, self.prior.z_se)
+
+    def evaluate(self, xv, sig, jumps):
         """(weighted residuals, Jacobian, None) with the segments' Jacobians put in place."""
-        a = args | {"sigma": jnp.asarray(sig), "jumps": jumps}
-        out, Jb = _dyn_blocks_jit(jnp.asarray(np.concatenate([xv[:nf], z_of(xv)])),
+        nf, nz, nzf, nseg, R = self.nf, self.nz, self.nzf, self.st.nseg, self.R
+        a = self.args | {"sigma": jnp.asarray(sig), "jumps": jumps}
+        out, Jb = _dyn_blocks_jit(jnp.asarray(np.concatenate([xv[:nf], self.z_of(xv)])),
                                   jnp.asarray(xv[nf + nzf:].reshape(nseg, 4)), a)
         out, Jb = np.asarray(out), np.array(Jb)
-        if joint:
-            Jb[:, :, nf: nf + nz] *= dz(xv)
+        if self.prior is not None:
+            Jb[:, :, nf: nf + nz] *= self.dz(xv)
         w4 = GAP_WEIGHT * np.array([1 / sig[0], 0.1 / sig[0], 1 / sig[1], 1 / sig[1]])
         rows = nseg * R + 4 * (nseg - 1) + nzf
-        r, J = np.zeros(rows), np.zeros((rows, n_x))
+        r, J = np.zeros(rows), np.zeros((rows, self.n_x))
         for j in range(nseg):
             rs, c = slice(j * R, (j + 1) * R), nf + nzf + 4 * j
             r[rs], J[rs, : nf + nzf], J[rs, c: c + 4] = out[j, :R], Jb[j, :R, : nf + nzf], Jb[j, :R, nf + nz:]
@@ -277,26 +338,55 @@ def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | Non
                 J[gs, : nf + nzf] = w4[:, None] * Jb[j, R:, : nf + nzf]
                 J[gs, c: c + 4] = w4[:, None] * Jb[j, R:, nf + nz:]
                 J[gs, c + 4: c + 8] = -np.diag(w4 * _STATE_SCALE)
-        if joint:  # the prior: the static fit's estimate, whitened by its covariance
-            r[-nz:], J[-nz:, nf: nf + nz] = W @ xv[nf: nf + nz], W
+        if self.prior is not None:  # the prior: the static fit's estimate, whitened by its covariance
+            r[-nz:], J[-nz:, nf: nf + nz] = self.prior.W @ xv[nf: nf + nz], self.prior.W
         return r, J, None
 
-    def jumps_for(xv):  # the solver steps to every sample time and to the drive's switch inside each interval
-        dl = float(args["g0"][2]) if 2 not in free else float(xv[free.index(2)])
-        return jnp.asarray(np.stack([_jump_times(t[i], dl) for i in idx]))
+    def jumps_for(self, xv):
+        """The solver steps to every sample time and to the drive's switch inside each interval."""
+        dl = float(self.args["g0"][2]) if 2 not in self.free else float(xv[self.free.index(2)])
+        return jnp.asarray(np.stack([_jump_times(self.st.t[i], dl) for i in self.st.idx]))
 
-    def noise(r, sig):  # residual RMS per channel (rad, Pa)
-        rr = (r[: nseg * R].reshape(nseg, 3, per + 1) ** 2).sum(axis=(0, 2))
-        n_ch = mask.sum(axis=(0, 2))
+    def noise(self, r, sig):
+        """Residual RMS per channel (rad, Pa)."""
+        st = self.st
+        rr = (r[: st.nseg * self.R].reshape(st.nseg, 3, st.per + 1) ** 2).sum(axis=(0, 2))
+        n_ch = st.mask.sum(axis=(0, 2))
         return np.array([math.sqrt(rr[0] / n_ch[0]) * sig[0],
                          math.sqrt((rr[1] + rr[2]) / (n_ch[1] + n_ch[2])) * sig[1]])
 
+
+def _initial_unknowns(prob: _Shooting, st: _Stretch, gvec, init: FitResult | None):
+    """Step 5: the unknowns and noise levels to start from: a warm ``init``'s (its prior-unit tension
+    parameters converted to this prior's units), else the start globals, the prior's values and each
+    segment's measured start state (theta' by ``centred_slopes``), with nominal levels 1e-3 rad, 1 kPa."""
+    nf, nz, pr = prob.nf, prob.nz, prob.prior
+    if init is not None and init.unknowns.size == prob.n_x:
+        x = np.asarray(init.unknowns, float).copy()
+        sigma = np.asarray([init.extra["sigma_theta"], init.extra["sigma_p"]])
+        if pr is not None and all(nm in init.values for nm in pr.names):  # in units of this prior
+            zp = np.array([init.values[nm] for nm in pr.names])
+            ratio = np.where(pr.pos, np.maximum(zp, 1e-300) / np.where(pr.pos, pr.z_hat, 1.0), 1.0)
+            x[nf: nf + nz] = np.where(pr.pos, np.log(ratio) / np.where(pr.pos, pr.z_slog, 1.0),
+                                      (zp - pr.z_hat) / pr.z_se)
+        return x, sigma
+    thd = centred_slopes(st.t, st.fill[0])
+    x = np.concatenate([gvec[list(prob.free)], np.zeros(prob.nzf),
+                        (np.stack([st.fill[0], thd, st.fill[1], st.fill[2]], 1)[st.idx[:, 0]]
+                         / _STATE_SCALE).ravel()])
+    return x, np.array([1e-3, 1e3])
+
+
+def _fit_noise_levels(prob: _Shooting, x, sigma):
+    """Step 6: Levenberg-Marquardt in the current noise units, repeated with the residual RMS per channel as
+    the new levels until they change by less than 10 % (at most 4 fits). Returns (x, r, J in the final
+    units, sigma, iterations)."""
     iterations = 0
     for _ in range(4):
-        jumps = jumps_for(x)
-        x, r, J, _, it = _lm(lambda xv, s=sigma, jm=jumps: evaluate(xv, s, jm), x)
+        jumps = prob.jumps_for(x)
+        x, r, J, _, it = _lm(lambda xv, s=sigma, jm=jumps: prob.evaluate(xv, s, jm), x)
         iterations += it
-        new = noise(r, sigma)
+        new = prob.noise(r, sigma)
         if not np.all(np.isfinite(new) & (new > 0)):
             raise IdentificationError(f"the dynamic fit's residuals are degenerate (angle {new[0]:g} rad, "
                                       f"pressure {new[1]:g} Pa)")
@@ -304,20 +394,29 @@ def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | Non
         sigma = new
         if change < 0.1:
             break
-    r, J, _ = evaluate(x, sigma, jumps_for(x))  # in the final noise units
-    names = tuple(DYNAMIC_NAMES[i] for i in free)
+    r, J, _ = prob.evaluate(x, sigma, prob.jumps_for(x))  # in the final noise units
+    return x, r, J, sigma, iterations
+
+
+def _dynamic_result(prob: _Shooting, st: _Stretch, x, r, J, sigma, iterations, *, tau0, delay0, g0) -> FitResult:
+    """Step 7: the FitResult: values, standard errors (cov = s^2 (J^T J)^-1, of the reported values through
+    their scales), the errors with the tension parameters held, the residuals' lag-1 autocorrelation, the
+    prior's chi-square, and the notes."""
+    nf, nz, nzf, n_x, nseg, R, per, dt = prob.nf, prob.nz, prob.nzf, prob.n_x, st.nseg, prob.R, st.per, st.dt
+    joint, model, notes = prob.prior is not None, prob.model, st.notes
+    names = tuple(DYNAMIC_NAMES[i] for i in prob.free)
     znames_fit = STATIC_NAMES[model] if joint else ()
     names_all = names + znames_fit + tuple(
         f"seg{j}_{k}" for j in range(nseg) for k in ("theta", "theta_dot", "P1", "P2"))
-    cond = _check_identifiable(J, names_all, n_data)
-    s2 = float(r[: nseg * R] @ r[: nseg * R]) / max(n_data + nzf - n_x, 1)
+    cond = _check_identifiable(J, names_all, prob.n_data)
+    s2 = float(r[: nseg * R] @ r[: nseg * R]) / max(prob.n_data + nzf - n_x, 1)
     cov = s2 * np.linalg.inv(J.T @ J)
-    gamma, tau, dl, off = (float(v) for v in _dyn_globals(jnp.asarray(x[:nf]), args))
+    gamma, tau, dl, off = (float(v) for v in _dyn_globals(jnp.asarray(x[:nf]), prob.args))
     full = {"gamma": gamma, "tau": tau, "delay": dl * dt, "theta_offset": off}
     if joint:
-        full |= dict(zip(znames_fit, z_of(x).tolist(), strict=True))
+        full |= dict(zip(znames_fit, prob.z_of(x).tolist(), strict=True))
     scale = np.array([{"gamma": 100.0, "tau": tau, "delay": dt, "theta_offset": 1.0}[nm] for nm in names]
-                     + (dz(x).tolist() if joint else []))
+                     + (prob.dz(x).tolist() if joint else []))
     cov_r = cov[: nf + nzf, : nf + nzf] * np.outer(scale, scale)  # of the reported values
     se = dict(zip(names + znames_fit, np.sqrt(np.maximum(np.diag(cov_r), 0.0)).tolist(), strict=True))
     keep = np.r_[np.arange(nf), np.arange(nf + nzf, n_x)]  # the tension parameters taken as exact
@@ -330,9 +429,9 @@ def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | Non
         notes.append(f"the angle residuals are strongly correlated (lag-1 autocorrelation {rho:.2f}): a model error "
                      "rather than sensor noise, so the fitted values compensate for it and the standard errors "
                      "are too small")
-    notes.append(f"multiple shooting over {nseg} segments of {per * dt:.3g} s ({n_used} samples), driven by the "
+    notes.append(f"multiple shooting over {nseg} segments of {per * dt:.3g} s ({st.n_used} samples), driven by the "
                  + {"fw_sp": "set-points the firmware reports", "p_cmd": "commanded set-points",
-                    "given": "given set-points"}[drive])
+                    "given": "given set-points"}[st.drive])
     prior_chi2 = None
     if joint:
         notes.append(f"{', '.join(znames_fit)} refitted jointly, with the {model} static fit as their prior")
@@ -343,12 +442,12 @@ def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | Non
             notes.append(f"the log's dynamics disagree with the static fit (chi-square {prior_chi2:.3g} for {nz} "
                          f"values, p < 0.001): a model error, which the refitted values compensate for")
     names_out = names + znames_fit
-    return FitResult("dynamic", names_out, {nm: full[nm] for nm in names_out}, se, cond, float(sigma[0]), n_data, r,
-                     fixed={"segment": float(per * dt), "segments": nseg, **held}, notes=notes,
-                     extra={"sigma_theta": float(sigma[0]), "sigma_p": float(sigma[1]), "s2": s2, "drive": drive,
-                            "samples": n_used, "iterations": iterations, "residual_autocorr": rho,
-                            "prior_chi2": prior_chi2, "tau_start": float(tau0), "delay_start": float(delay0),
-                            "gamma_start": g0, "stderr_given_static": se_given},
+    return FitResult("dynamic", names_out, {nm: full[nm] for nm in names_out}, se, cond, float(sigma[0]),
+                     prob.n_data, r, fixed={"segment": float(per * dt), "segments": nseg, **held}, notes=notes,
+                     extra={"sigma_theta": float(sigma[0]), "sigma_p": float(sigma[1]), "s2": s2,
+                            "drive": st.drive, "samples": st.n_used, "iterations": iterations,
+                            "residual_autocorr": rho, "prior_chi2": prior_chi2, "tau_start": float(tau0),
+                            "delay_start": float(delay0), "gamma_start": g0, "stderr_given_static": se_given},
                      cov=cov_r, unknowns=x)
 
 def dynamic_params(params: Params, dyn: FitResult) -> Params:
