@@ -63,6 +63,7 @@ from ._dynamics import vector_field
 from ._params import Params
 from ._results import result_code
 from ._simulate import make_solver
+from ._simulate import traced as _traced
 from ._stability import NEUTRAL
 from ._variational import variational_rhs
 
@@ -318,12 +319,6 @@ def _orbit_from_(c: _Corrected, params, cfg, tol) -> Orbit:
                  ode_result=int(c.ode_result), newton_steps=int(c.steps), jacobian=np.asarray(c.J), param=pname,
                  winding=tuple(int(v) for v in k), half_winding=tuple(winding) if symmetric else ab, section=section,
                  symmetric=symmetric, tol=tol, ode=tuple(cfg[4:]))
-
-
-def _traced(params: Params) -> Params:
-    """Params with every numeric leaf a float64 array: filter_jit traces arrays but treats Python floats as
-    static, so without this each new parameter value would compile a new program."""
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), params)
 
 
 def _run(X0, a, b, params, cfg, newton_tol, tol, newton_steps=NEWTON_STEPS) -> Orbit:

@@ -15,7 +15,7 @@ from ._params import Params
 from ._pendulum import mpa_lengths
 from ._results import DIVERGENCE_CAUSES, Divergence, cause_name
 
-__all__ = ["Solution", "simulate", "DIVERGENCE_CAUSES", "Divergence", "make_solver"]
+__all__ = ["Solution", "simulate", "DIVERGENCE_CAUSES", "Divergence", "make_solver", "traced"]
 
 
 class Solution(eqx.Module):
@@ -86,6 +86,13 @@ def _classify(y_end, result, params: Params) -> Divergence:
     return D.where(~jnp.all(jnp.isfinite(y_end)), D.non_finite, cause)
 
 
+def traced(params: Params) -> Params:
+    """Params with every numeric leaf a float64 array. ``eqx.filter_jit`` traces arrays but treats Python
+    floats as static, so without this each new parameter value compiles a new program (~4 s of CPU for a
+    simulate); the static fields (tension_model, slack) stay static."""
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), params)
+
+
 def make_solver(name: str = "tsit5"):
     solvers = {"tsit5": dfx.Tsit5, "dopri5": dfx.Dopri5, "dopri8": dfx.Dopri8, "kvaerno5": dfx.Kvaerno5}
     try:
@@ -138,6 +145,6 @@ def simulate(params: Params, t_final: float = 80.0, *, dt: float = 0.01, ts=None
     y0 = jnp.asarray(y0, dtype=float)
     if isinstance(solver, str):
         solver = make_solver(solver)
-    t, y, t_end, div, res, nsteps = _solve(params, y0, ts, jnp.asarray(0.0), jnp.asarray(float(t_final)),
+    t, y, t_end, div, res, nsteps = _solve(traced(params), y0, ts, jnp.asarray(0.0), jnp.asarray(float(t_final)),
                                            solver, rtol, atol, jnp.asarray(1e-3), max_steps)
     return Solution(params, t, y, t_end, div, res, nsteps)
