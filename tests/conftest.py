@@ -2,7 +2,10 @@ import contextlib
 import importlib
 import importlib.util
 import io
+import os
+import shutil
 import subprocess
+import tempfile
 from pathlib import Path
 
 import jax
@@ -10,6 +13,28 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
+
+# -- one compilation cache for the whole run -------------------------------------------------------------------
+#
+# Both xdist workers and every subprocess a test starts (mpajax sweep, virtual-rig, reproduce's experiments)
+# compile many of the same programs; JAX's persistent cache lets the first process that compiles one serve it to
+# the others. It starts empty in a fresh temporary folder (so a run measures a cold start, and nothing of an
+# earlier run or of the user's own cache is read) and is removed when the run ends. The folder is made by the
+# first process to load this file (the xdist controller, or the only process with -n 0) and handed on by the
+# environment, which the workers and subprocesses inherit. A user's own JAX_COMPILATION_CACHE_DIR is left alone.
+_CACHE_ENV = "MPAJAX_TEST_JAX_CACHE"
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ or _CACHE_ENV in os.environ:
+    if _CACHE_ENV not in os.environ:
+        os.environ[_CACHE_ENV] = tempfile.mkdtemp(prefix="mpajax-test-jax-cache-")
+        _OWN_CACHE = os.environ[_CACHE_ENV]  # this process made it: it removes it at the end
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ[_CACHE_ENV]
+    jax.config.update("jax_compilation_cache_dir", os.environ[_CACHE_ENV])
+
+
+def pytest_unconfigure(config):
+    own = globals().get("_OWN_CACHE")
+    if own and not hasattr(config, "workerinput"):
+        shutil.rmtree(own, ignore_errors=True)
 
 import mpajax  # noqa: E402,F401  (after the config, as a user script would)
 
