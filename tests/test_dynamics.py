@@ -24,12 +24,12 @@ def random_states(seed, n=25):
 def test_mirror_symmetry(model, slack):
     """theta -> -theta with MPA1 <-> MPA2 maps the vector field onto itself."""
     p = params(model, slack=slack, sigma=-0.12)
-    for y in random_states(0):
-        y = jnp.asarray(y)
-        Sy = jnp.asarray([-y[0], -y[1], y[3], y[2]])
-        F, FS = mp.vector_field(0.0, y, p), mp.vector_field(0.0, Sy, p)
-        np.testing.assert_allclose(np.asarray(FS), np.asarray([-F[0], -F[1], F[3], F[2]]), rtol=1e-12,
-                                   atol=1e-10)
+    field = jax.jit(jax.vmap(lambda y: mp.vector_field(0.0, y, p)))  # one compile, not 50 eager evaluations
+    ys = random_states(0)
+    Sys = np.stack([-ys[:, 0], -ys[:, 1], ys[:, 3], ys[:, 2]], axis=1)
+    F, FS = np.asarray(field(jnp.asarray(ys))), np.asarray(field(jnp.asarray(Sys)))
+    for f, fs in zip(F, FS, strict=True):  # state by state, as before
+        np.testing.assert_allclose(fs, [-f[0], -f[1], f[3], f[2]], rtol=1e-12, atol=1e-10)
 
 
 @pytest.mark.parametrize("model", MODELS)
