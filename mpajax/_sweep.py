@@ -44,7 +44,7 @@ from ._modes import (
 )
 from ._params import Params
 from ._results import DIVERGENCE_CAUSES, Divergence, divergence_code, result_code
-from ._simulate import _solve, make_solver
+from ._simulate import _solve, make_solver, traced
 from ._store import _progress, _Store, map_rows  # noqa: F401 - map_rows: re-exported
 
 __all__ = ["sweep", "sweep_cells", "auto_jobs", "idle_cores", "jobs_for", "distributed_init", "grid_cells",
@@ -157,26 +157,30 @@ def default_vmap_width(devices, lanes: int) -> int:
     return 1 if devices[0].platform == "cpu" else lanes
 
 
-def _batch_fn(base, ts, settings, devices, vmap_width):
-    """jit(shard_map(lax.map(vmap(cell)))) over the devices; one compile per sweep.
+def _batch_fn(ts, settings, devices, vmap_width):
+    """jit(shard_map(lax.map(vmap(cell)))) over the devices; returns (run(cells, base), sharding).
 
     ``lax.map`` with ``batch_size`` runs ``vmap_width`` cells at a time vectorised, the groups in a
-    loop; width 1 is the scalar solve of ``simulate`` itself."""
+    loop; width 1 is the scalar solve of ``simulate`` itself. The base parameters are an argument with
+    every numeric leaf traced (``_simulate.traced``), as ``simulate`` passes them: so a cell runs the same
+    program as ``simulate`` on its parameters, and sweeps that differ only in their base values (a
+    calibration's parameter sets) share one compile."""
     solver = make_solver(settings["solver"])
     window = tuple(settings["window"])
     fixed = settings.get("method", "adaptive") != "adaptive"
 
-    def one(c):
+    def one(c, base):
         return _cell(c, base, jnp.asarray(ts), settings["t_final"], solver, settings["rtol"], settings["atol"],
                      settings["max_steps"], window, settings.get("two_phase", False))
 
-    def local(cells):
+    def local(cells, base):
         if fixed:  # all lanes of the batch in one loop
             return _fixed_batch_cells(cells, base, ts, settings)
-        return jax.lax.map(one, cells, batch_size=vmap_width if vmap_width > 1 else None)
+        return jax.lax.map(lambda c: one(c, base), cells, batch_size=vmap_width if vmap_width > 1 else None)
 
     if len(devices) == 1:
-        return jax.jit(local), None
+        fn = jax.jit(local)
+        return (lambda cells, base: fn(cells, traced(base))), None
     mode = os.environ.get("MPAJAX_SWEEP_SHARDING", "dispatch")
     if mode == "dispatch":
         # The single-device program on each device's slice, dispatched asynchronously so the devices
@@ -185,21 +189,21 @@ def _batch_fn(base, ts, settings, devices, vmap_width):
         # 1-device arrays bit for bit.
         fn = jax.jit(local)
 
-        def run(cells):
-            n = len(devices)
+        def run(cells, base):
+            n, tb = len(devices), traced(base)
             parts = [jax.device_put(jax.tree.map(lambda a, i=i: a[i::n], cells), d) for i, d in enumerate(devices)]
-            outs = jax.device_get([fn(p) for p in parts])
+            outs = jax.device_get([fn(p, jax.device_put(tb, d)) for p, d in zip(parts, devices, strict=True)])
             return jax.tree.map(lambda *a: np.stack(a, 1).reshape(-1, *a[0].shape[1:]), *outs)
 
         return run, None
     if mode == "pmap":
         # pmap compiles the single-device program once per device: the same rounding as 1 device.
-        pm = jax.pmap(local, devices=devices)
+        pm = jax.pmap(local, devices=devices, in_axes=(0, None))
 
-        def run(cells):
+        def run(cells, base):
             n = len(devices)
             x = jax.tree.map(lambda a: a.reshape(n, -1, *a.shape[1:]), cells)
-            return jax.tree.map(lambda a: a.reshape(-1, *a.shape[2:]), pm(x))
+            return jax.tree.map(lambda a: a.reshape(-1, *a.shape[2:]), pm(x, traced(base)))
 
         return run, None
     from jax.sharding import Mesh, NamedSharding
@@ -207,21 +211,21 @@ def _batch_fn(base, ts, settings, devices, vmap_width):
 
     mesh = Mesh(np.asarray(devices), ("cells",))
     # check_vma off: diffrax's while loops carry unbatched counters next to per-cell state.
-    f = jax.shard_map(local, mesh=mesh, in_specs=P("cells"), out_specs=P("cells"), check_vma=False)
-    return jax.jit(f), NamedSharding(mesh, P("cells"))
+    f = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(P("cells"), P()), out_specs=P("cells"), check_vma=False))
+    return (lambda cells, base: f(cells, traced(base))), NamedSharding(mesh, P("cells"))
 
 
 _FN_CACHE: dict = {}
 
 
-def _cached_batch_fn(base, ts, settings, devices, vmap_width):
-    """Reuse the compiled batch function across calls with the same base, settings and devices."""
-    key = (json.dumps(base.to_dict(), sort_keys=True), json.dumps(settings, sort_keys=True), ts.size,
-           tuple(d.id for d in devices), vmap_width)
+def _cached_batch_fn(ts, settings, devices, vmap_width):
+    """Reuse the compiled batch function across calls with the same settings and devices (any base: its
+    values are arguments, its static fields part of jit's own key)."""
+    key = (json.dumps(settings, sort_keys=True), ts.size, tuple(d.id for d in devices), vmap_width)
     if key not in _FN_CACHE:
         if len(_FN_CACHE) > 8:
             _FN_CACHE.clear()
-        _FN_CACHE[key] = _batch_fn(base, ts, settings, devices, vmap_width)
+        _FN_CACHE[key] = _batch_fn(ts, settings, devices, vmap_width)
     return _FN_CACHE[key]
 
 
@@ -468,7 +472,7 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
     # every cell exactly once.
     own = np.arange(process_index, n, process_count)
     todo = own[~done[own]]
-    fn, sharding = _cached_batch_fn(base, ts, settings, devices, vmap_width) if todo.size else (None, None)
+    fn, sharding = _cached_batch_fn(ts, settings, devices, vmap_width) if todo.size else (None, None)
     results = {}
     t0, computed, stream = time.perf_counter(), 0, sys.stderr
     tag = f"[process {process_index}/{process_count}] " if process_count > 1 else ""
@@ -478,7 +482,7 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
         x = {k: jnp.asarray(v[idx]) for k, v in cells.items()}
         if sharding is not None:
             x = jax.device_put(x, sharding)
-        y = jax.device_get(fn(x))
+        y = jax.device_get(fn(x, base))
         out = {k: np.asarray(y[k])[: need.size].astype(_INT_KEYS.get(k, np.float64)) for k in METRIC_KEYS}
         if st:
             st.write(need, out)
