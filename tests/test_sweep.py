@@ -61,7 +61,7 @@ def test_paper_cells_and_labels(full):
 
 def test_phi0_zero_stays_synchronous():
     """C5: phi0 = 0 gives phi_bar = 0 and amplitude 0 in every cell (the phi = 0 subspace is invariant)."""
-    r = sweep(np.linspace(-2 * PI, 2 * PI, 3), np.linspace(-0.2, 0.2, 3), [0.0], lanes=9, **SHORT)
+    r = sweep(np.linspace(-2 * PI, 2 * PI, 3), np.linspace(-0.2, 0.2, 3), [0.0], lanes=2, **SHORT)
     assert np.all(r["divergence"] == 0)
     assert np.all(_circ(r["phi_bar"], 0.0) == 0.0)
     assert np.all(r["amplitude"] == 0.0)
@@ -81,7 +81,7 @@ def test_two_phase_error_bound():
     the same metrics to 1e-6 on locked cells; a cell diverging before the window ends exactly where
     the one-phase solve does (the steps before the window start are the same)."""
     om, sg = np.array([-2 * PI, 0.2 * PI, PI]), np.array([-0.075, -0.03, 0.0, 0.05])
-    kw = dict(SHORT, lanes=6)
+    kw = dict(SHORT, lanes=2)  # the lanes of the other SHORT sweeps: one compile of the one-phase path
     a = sweep(om, sg, [PI / 2], **kw)
     b = sweep(om, sg, [PI / 2], two_phase=True, **kw)
     assert json.loads(b["sweep_json"])["settings"]["two_phase"] is True
