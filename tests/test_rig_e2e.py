@@ -216,7 +216,11 @@ def test_killed_bridge_leaves_a_log_with_every_sample_up_to_the_kill(tmp_path, r
     finally:
         if p.poll() is None:
             p.kill()
-    time.sleep(0.2)  # > 200 ms of rig time: the firmware's watchdog vents
+    # Until the firmware's watchdog has vented (200 ms of rig time without a command): polled, not a fixed
+    # sleep, since a starved rig thread re-anchors its clock and rig time can lag the wall clock.
+    deadline = time.monotonic() + 60
+    while vr.rig.fw.vents < 1 and time.monotonic() < deadline:
+        time.sleep(0.02)
     stats = vr.stop()
     log = load_log(path)
     d = log.data
