@@ -22,7 +22,11 @@ def test_batched_over_unknowns_equals_one_sweep_per_set(tmp_path):
         p = mp.Params().replace(**CM.leaf_values(s))
         one = sweep(res["omega"], res["sigma"], res["phi0"], p, **kw)
         # Same cells in differently shaped batches: equal to rounding (as sweep vs simulate, 1e-9).
-        for key in ("phi_bar", "amplitude", "speed1", "speed2"):
+        # phi_bar is an angle in [0, 2 pi): a cell locked at 0 may read 6e-16 in one and 2 pi - 1e-15 in the
+        # other, so it is compared by its distance on the circle.
+        d = np.abs(np.angle(np.exp(1j * (res["phi_bar"][k] - one["phi_bar"]))))
+        assert np.all(d <= 1e-9 + 1e-9 * np.abs(one["phi_bar"])), (k, d.max())  # assert_allclose's bound
+        for key in ("amplitude", "speed1", "speed2"):
             np.testing.assert_allclose(res[key][k], one[key], rtol=1e-9, atol=1e-9, err_msg=f"set {k}, {key}")
         np.testing.assert_array_equal(res["mode"][k], one["mode"])
     assert res["mode"].shape == (2, 3, 2, 2)
