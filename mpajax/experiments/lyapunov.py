@@ -83,13 +83,14 @@ def compute(n: int = 51, phi0: float = math.pi / 2, *, chunks: int = 8, stream=s
             "t_total": float(kw.get("t_total", ly.T_TOTAL))}
 
 
-def load_layer(path: Path, phi0: float):
-    """(omega, sigma, mode, names) of the sweep's layer at ``phi0``, or None if it has none."""
+def load_layer(path: Path, phi0: float, key: str = "mode"):
+    """(omega, sigma, labels, names) of the sweep's layer at ``phi0`` (``key``: mode, or region, the paper's
+    regions), or None if it has none (or no such label)."""
     d = np.load(path)
     k = np.flatnonzero(np.isclose(d["phi0"], phi0, atol=1e-9))
-    if k.size == 0:
+    if k.size == 0 or key not in d.files:
         return None
-    return d["omega"], d["sigma"], d["mode"][k[0]], [str(x) for x in d["mode_names"]]
+    return d["omega"], d["sigma"], d[key][k[0]], [str(x) for x in d[f"{key}_names"]]
 
 
 def _sub_index(coarse, fine):
@@ -135,19 +136,6 @@ def summarise(res, layer=None) -> list[str]:
     return lines
 
 
-def _pi_ticks(ax, lo=-2.0, hi=2.0, step=0.5):
-    ticks = np.arange(lo, hi + 1e-9, step)
-    ax.set_yticks(ticks * np.pi)
-
-    def lab(t):
-        if abs(t) < 1e-12:
-            return "0"
-        s = f"{t:g}"
-        return {"1": "", "-1": "-"}.get(s, s) + "\u03c0"
-
-    ax.set_yticklabels([lab(t) for t in ticks])
-
-
 def plot(res, path, layer=None):
     """LLE map (and convergence spread) to ``path``; ``layer`` from :func:`load_layer` adds IIIa/IIIb outlines."""
     import matplotlib
@@ -159,7 +147,7 @@ def plot(res, path, layer=None):
 
     from mpajax import _style as sty
 
-    S, O = res["sigma"], res["omega"]
+    S, O = res["sigma"], res["omega"] / np.pi  # the house axes: omega in units of pi rad/s
     lle = np.ma.masked_invalid(res["lle"])
     fig, axes = plt.subplots(1, 2, figsize=(11.5, 4.8), constrained_layout=True,
                              gridspec_kw={"width_ratios": [1.25, 1]})
@@ -181,14 +169,13 @@ def plot(res, path, layer=None):
             color = sty.color_of(name)
             if name in names and np.any(mode == names.index(name)):
                 for ax in axes:
-                    ax.contour(sg, om, (mode == names.index(name)).astype(float), levels=[0.5], colors=color,
-                               linewidths=0.9)
+                    ax.contour(sg, om / np.pi, (mode == names.index(name)).astype(float), levels=[0.5],
+                               colors=color, linewidths=0.9)
                 handles.append(Line2D([], [], color=color, lw=0.9, label=f"sweep {name}"))
     for ax in axes:
         ax.set_facecolor(sty.MODE_COLORS["diverged"])
         ax.set_xlabel(sty.LABELS["sigma"])
-        ax.set_ylabel("ω (rad/s)")  # omega in rad/s here, ticks at multiples of π
-        _pi_ticks(ax)
+        ax.set_ylabel(sty.LABELS["omega"])
         if handles:
             ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.8)
     fig.savefig(path, dpi=sty.DPI)
@@ -209,7 +196,9 @@ def main(argv=None) -> int:
     if args.sweep is not None and layer is None:
         print(f"{args.sweep}: no layer at phi0 = {args.phi0:g}; no outlines", file=sys.stderr)
     lines = summarise(res, layer)
-    write_outputs(args.out_dir, "lyapunov", res, lambda path: plot(res, path, layer), lines)
+    # outlines of the paper's regions IIIa / IIIb (read from phi_mean) where the sweep has them, else its modes
+    outline = (load_layer(args.sweep, args.phi0, "region") or layer) if args.sweep is not None else None
+    write_outputs(args.out_dir, "lyapunov", res, lambda path: plot(res, path, outline), lines)
     return 0
 
 
