@@ -142,7 +142,7 @@ def lyapunov(params: Params, *, t_transient: float = T_TRANSIENT, t_total: float
     w = jnp.stack([one, tau, one, one])  # scaled tangent = w * v
 
     def norm(v):
-        return jnp.sqrt(jnp.sum((w * v) ** 2, axis=-1))
+        return jnp.sqrt(jnp.sum((jnp.broadcast_to(w, v.shape) * v) ** 2, axis=-1))  # v: (4,) or (n, 4)
 
     v_init = jnp.asarray(_V0) / w
     v_init = v_init / norm(v_init)
@@ -193,7 +193,7 @@ def lyapunov(params: Params, *, t_transient: float = T_TRANSIENT, t_total: float
     n_avg = n_all - n_tr
     before = jnp.concatenate([jnp.zeros((1,)), jnp.cumsum(logs[:, -1])[:-1]])  # growth of earlier intervals
     L = jnp.concatenate([jnp.zeros((1,)), (before[:, None] + logs).ravel()])
-    t = renorm * jnp.concatenate([jnp.zeros((1,)), (jnp.arange(n_avg, dtype=float)[:, None] + frac).ravel()])
+    t = renorm * jnp.concatenate([jnp.zeros((1,)), (jnp.arange(n_avg, dtype=float)[:, None] + frac[None, :]).ravel()])
     h = (n_avg // 2) * n_sub  # index of the window's mid point (an interval end)
     lle = _slope(t, L)
     spread = jnp.abs(_slope(t[:h + 1], L[:h + 1]) - _slope(t[h:], L[h:]))
