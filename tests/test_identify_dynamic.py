@@ -53,8 +53,8 @@ def test_dynamic_fit_recovers_virtual_rig(logs, model, seed):
     """Static fit, then the dynamic fit of the same 3 s (jointly with the static fit as the prior of the
     tension parameters); each true value within 3 standard errors.
 
-    Measured: linear plant with a 0.01 rad offset (2 rounds of static refit), |z| <= 2.55 over the 12
-    values; conservation plant, |z| <= 2.49. With the static values held instead of refitted (the errors
+    Measured: linear plant with a 0.01 rad offset (2 rounds of static refit), |z| <= 2.57 over the 12
+    values; conservation plant, |z| <= 2.51. With the static values held instead of refitted (the errors
     then conditional on them), tau and the delay came out 8.6 and 10.8 of those errors off (linear, seed 1).
     """
     log = logs[model, seed]

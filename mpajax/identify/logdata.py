@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from .._derivative import centred_slopes
 from .._params import Params
 from .._pendulum import contraction_velocities, mpa_lengths
 
@@ -135,12 +136,14 @@ def delayed(u, d: float):
 def samples_from_log(data: dict, params: Params, *, pressure: str = "meas"):
     """(P, L, v, f) of both MPAs from a rig log's columns (t, theta, f1, f2, p{1,2}_{meas|cmd}).
 
-    L and v come from the logged angle through Eqs. 3-4; theta' by central differences of theta in t.
+    L and v come from the logged angle through Eqs. 3-4; theta' by the one estimator the dynamic fit and the
+    sim-to-real scores use (``_derivative.centred_slopes``: the least-squares slope of 5 samples centred on
+    each, one-sided at the ends).
     """
     t, theta = np.asarray(data["t"], float), np.asarray(data["theta"], float)
     if t.size < 3:
         raise IdentificationError(f"{t.size} samples in the log: need at least 3 to estimate theta'")
-    theta_dot = np.gradient(theta, t)
+    theta_dot = centred_slopes(t, theta)
     L1, L2 = mpa_lengths(params.pendulum, theta)
     v1, v2 = contraction_velocities(params.pendulum, theta, theta_dot)
     P1, P2 = np.asarray(data[f"p1_{pressure}"], float), np.asarray(data[f"p2_{pressure}"], float)
