@@ -5,6 +5,7 @@ pendulum, `mpajax rig` (or run_bridge in-process) drives it. Rig time runs 5x fa
 import json
 import math
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -216,10 +217,15 @@ def test_killed_bridge_leaves_a_log_with_every_sample_up_to_the_kill(tmp_path, r
     finally:
         if p.poll() is None:
             p.kill()
-    # Until the firmware's watchdog has vented (200 ms of rig time without a command): polled, not a fixed
-    # sleep, since a starved rig thread re-anchors its clock and rig time can lag the wall clock.
+    # Until the rig has read every command the killed bridge left on the wire and its watchdog has vented
+    # after the last one (200 ms of rig time without a command), seen on two polls 0.1 s apart: polled, not a
+    # fixed sleep, since a starved rig thread reads late (a gap between two buffered commands can vent
+    # before the next is read) and re-anchors its clock, so rig time can lag the wall clock.
+    def settled():
+        return bool(vr.rig.fw.flags & FLAG_VENTED) and not select.select([vr.master], [], [], 0)[0]
+
     deadline = time.monotonic() + 60
-    while vr.rig.fw.vents < 1 and time.monotonic() < deadline:
+    while time.monotonic() < deadline and not (settled() and time.sleep(0.1) is None and settled()):
         time.sleep(0.02)
     stats = vr.stop()
     log = load_log(path)
