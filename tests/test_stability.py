@@ -23,7 +23,6 @@ def _p(omega, sigma, **kw):
 
 
 _stab = jax.jit(st.stability)
-_stab_solver = jax.jit(st.stability, static_argnames=("solver",))
 _mono = jax.jit(st.monodromy)
 _flow = jax.jit(lambda p, y, T: st.flow(p, y, T, rtol=1e-13, atol=1e-13)[0])
 
@@ -73,10 +72,10 @@ def test_trivial_multiplier_and_invariant_manifold(omega, sigma):
 
 def test_solver_names_are_simulates():
     """One solver table: stability takes every solver name simulate does, and they agree."""
-    p = _p(0.2 * PI, -0.17)
-    ref = _stab(p)  # the default solver (dopri8): the program the other tests compiled
+    p = Params().replace(omega=0.2 * PI, sigma=-0.17)
+    ref = st.stability(p)
     for name in ("dopri5", "tsit5"):
-        r = _stab_solver(p, solver=name)
+        r = st.stability(p, solver=name)
         np.testing.assert_allclose(np.asarray(r.multipliers), np.asarray(ref.multipliers), atol=1e-6, err_msg=name)
     with pytest.raises(ValueError, match="unknown solver 'rk4': allowed"):
         st.stability(p, solver="rk4")
