@@ -1,12 +1,14 @@
 """What `mpajax reproduce` reads from its maps, from rk4 maps against adaptive ones, on an n x n grid.
 
-    python benchmarks/reproduce_maps.py [--n 21] [--store DIR]
+    python benchmarks/reproduce_maps.py [--n 21] [--store DIR] [--reference FIG6.npz FIG10.npz]
 
 Runs the Fig. 6 (phi0 pi/2) and Fig. 10 (phi0 0, pi) maps of the reproduce grid at n x n by both
 methods, then prints per label (region, amp_region, mode, motion) the cells that differ and how many of
 them lie on a boundary of the adaptive map (a 4-neighbour of another label), the region counts by method,
 and the C5-C8 verdicts and measurements of `_reproduce.sweep_claims` under both measures. ``--store``
-keeps the maps (chunk stores resume). CPU seconds per method (the machine may be shared).
+keeps the maps (chunk stores resume); ``--reference`` takes the adaptive maps from existing files (a
+reproduce's fig6_nN/fig6.npz and fig10_nN/fig10.npz on the same grid and default parameters). CPU seconds per
+method (the machine may be shared).
 """
 
 from __future__ import annotations
@@ -34,13 +36,29 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=21)
     ap.add_argument("--store", type=Path, default=None)
+    ap.add_argument("--reference", type=Path, nargs=2, default=None, metavar=("FIG6", "FIG10"))
     a = ap.parse_args(argv)
+    import json
+
+    from mpajax._params import Params
     from mpajax._reproduce import sweep_claims
-    from mpajax._sweep import sweep
+    from mpajax._sweep import load_sweep, sweep
 
     om, sg = np.linspace(-2 * np.pi, 2 * np.pi, a.n), np.linspace(-0.2, 0.2, a.n)
     maps = {}
+    if a.reference:
+        ref = tuple(load_sweep(f) for f in a.reference)
+        for f, r in zip(a.reference, ref, strict=True):
+            s = json.loads(str(r["sweep_json"]))["settings"]
+            same = (np.array_equal(r["omega"], om) and np.array_equal(r["sigma"], sg)
+                    and json.loads(str(r["params_json"])) == Params().to_dict())
+            if s.get("method", "adaptive") != "adaptive" or not same:
+                ap.error(f"--reference {f}: not an adaptive map of this grid with the default parameters")
+        maps["adaptive"] = ref
+        print(f"adaptive: from {a.reference[0]}, {a.reference[1]}", flush=True)
     for m in ("adaptive", "rk4"):
+        if m in maps:
+            continue
         c0 = time.process_time()
         out = {f: a.store / f"{f}_{m}_n{a.n}.npz" if a.store else None for f in ("fig6", "fig10")}
         maps[m] = (sweep(om, sg, [np.pi / 2], method=m, out=out["fig6"]),

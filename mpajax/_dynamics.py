@@ -26,18 +26,27 @@ def initial_state(params: Params, xp=None) -> Array:
 def signals(y, params: Params, coeffs=None) -> dict[str, Array]:
     """Derived signals at state(s) y (last axis = 4): pressures (Eq. 7), MPA lengths (Eq. 3),
     contraction velocities (Eq. 4) and tensions (Eq. 5 or 14)."""
+    xp = namespace(y)
     theta, theta_dot, phi1, phi2 = (y[..., i] for i in range(4))
-    P1 = pressure(params.controller, phi1)
-    P2 = pressure(params.controller, phi2)
+    P1, P2 = pressure(params.controller, xp.stack([phi1, phi2]))  # one expression for both: see _pair
     return _plant_signals(params, theta, theta_dot, P1, P2, coeffs) | {"p1": P1, "p2": P2}
 
 
 def _plant_signals(params, theta, theta_dot, P1, P2, coeffs=None) -> dict[str, Array]:
+    xp = namespace(theta, theta_dot, P1, P2)
     L1, L2 = mpa_lengths(params.pendulum, theta)
     v1, v2 = contraction_velocities(params.pendulum, theta, theta_dot)
-    f1 = tension(params.mpa, P1, L1, v1, coeffs)
-    f2 = tension(params.mpa, P2, L2, v2, coeffs)
+    f1, f2 = tension(params.mpa, *_pair(xp, (P1, P2), (L1, L2), (v1, v2)), coeffs)
     return {"L1": L1, "L2": L2, "v1": v1, "v2": v2, "f1": f1, "f2": f2}
+
+
+def _pair(xp, *pairs):
+    """Each (MPA1, MPA2) pair stacked on a new leading axis (broadcast to one shape first), so that one
+    elementwise expression computes both sides. Written as two calls, a compiler may contract the two
+    into fused multiply-adds differently, and the mirror-symmetric phi0 = 0 solution (bitwise equal
+    sides, claim C5) then picks up a 1e-16 asymmetry that its unstable cells amplify to O(1)."""
+    flat = xp.broadcast_arrays(*(xp.asarray(a) for pair in pairs for a in pair))
+    return tuple(xp.stack(flat[2 * i:2 * i + 2]) for i in range(len(pairs)))
 
 
 def vector_field(t, y, params: Params, coeffs=None) -> Array:
@@ -49,8 +58,7 @@ def vector_field(t, y, params: Params, coeffs=None) -> Array:
     return xp.stack([
         theta_dot,
         angular_acceleration(params.pendulum, theta, s["f1"], s["f2"]),  # Eq. 1
-        phase_velocity(params.controller, s["f1"], theta),  # Eq. 6
-        phase_velocity(params.controller, s["f2"], theta),
+        *phase_velocity(params.controller, xp.stack([s["f1"], s["f2"]]), theta),  # Eq. 6, both at once
     ], axis=-1)
 
 

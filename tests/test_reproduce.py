@@ -152,3 +152,15 @@ def test_fig6_as_a_module_process_and_its_method_flag(tmp_path):
             got[m] = json.loads(str(z["sweep_json"]))["settings"]
     assert got["rk4"]["method"] == "rk4" and got["rk4"]["step"] == 0.025
     assert "method" not in got["adaptive"] and got["adaptive"]["rtol"] == 1e-8
+
+
+def test_rk4_keeps_the_mirror_symmetric_solution():
+    """Claim C5 (phi0 = 0: phi stays 0) on cells where phi = 0 is unstable: the rk4 map must keep the two
+    sides bitwise equal, as the adaptive solve does. With each side's expression compiled on its own, fused
+    multiply-adds left a 1e-16 asymmetry that these cells grew to phi_mean ~3 rad (81 x 81: 115 cells)."""
+    cells = {"omega": np.array([-2.0, -1.7, 1.3, 1.9]) * PI, "sigma": np.array([0.1, 0.16, -0.195, -0.11]),
+             "phi0": np.zeros(4)}
+    from mpajax._sweep import sweep_cells
+
+    m = sweep_cells(cells, method="rk4")
+    assert np.all(m["phi_mean"] == 0) and np.all(m["amplitude"] == 0) and np.all(m["divergence"] == 0), m
