@@ -94,7 +94,7 @@ def sweep_result(script: str, out: Path | None = None, *, n: int | None = None, 
     """Arrays of mpajax.experiments.<script> at n x n (quick: 21, else 201), running it if needed.
 
     ``method``: the maps' integrator (MAP_METHODS); a cached file of the other method is recomputed.
-    ``inprocess``: run the experiment in this process (default: its own process)."""
+    ``inprocess`` (default: for a quick-sized map, n < 101): run the experiment in this process."""
     if method not in MAP_METHODS:
         raise ValueError(f"method {method!r}: allowed {', '.join(MAP_METHODS)}")
     out = default_out() if out is None else Path(out)
@@ -119,7 +119,7 @@ def sweep_result(script: str, out: Path | None = None, *, n: int | None = None, 
 
             jobs = auto_jobs(n * n * (2 if script == "fig10" else 1), FIXED_LANES, stream=sys.stderr)
         _script(script, d, ["--n", str(n), "--jobs", str(jobs), "--method", method],
-                inprocess=bool(inprocess))
+                inprocess=n < 101 if inprocess is None else inprocess)
     return load_sweep(path) | {"png": d / f"{script}.png"}
 
 
@@ -141,7 +141,7 @@ def stability_map(out: Path | None = None, *, n: int | None = None, inprocess: b
     sweeps = [str(out / f"fig6_n{n}" / "fig6.npz"), str(out / f"fig10_n{n}" / "fig10.npz")]
     if not _fresh(path, sweeps):
         _script("stability", d, ["--n", str(n), "--sweep", *sweeps],
-                inprocess=bool(inprocess))
+                inprocess=n < 101 if inprocess is None else inprocess)
     with np.load(path) as z:
         return {k: z[k] for k in z.files} | {"png": d / "stability.png"}
 
@@ -184,7 +184,7 @@ def boundaries_result(out: Path | None = None, *, n: int | None = None, quick: b
     n = (41 if quick else 201) if n is None else n
     d = out / f"boundaries_n{n}"
     if not _fresh(d / "boundaries.json", _sweep_paths(out, quick)):
-        _script("boundaries", d, ["--n", str(n), "--sweep", *_sweep_paths(out, quick)])
+        _script("boundaries", d, ["--n", str(n), "--sweep", *_sweep_paths(out, quick)], inprocess=quick)
     with np.load(d / "boundaries.npz") as z:
         res = {k: z[k] for k in z.files}
     return res | json.loads((d / "boundaries.json").read_text()) | {"png": d / "boundaries.png"}
@@ -197,7 +197,7 @@ def lyapunov_map(out: Path | None = None, *, n: int | None = None, quick: bool |
     n = (11 if quick else 51) if n is None else n
     d = out / f"lyapunov_n{n}"
     if not _fresh(d / "lyapunov.npz", _sweep_paths(out, quick)[:1]):
-        _script("lyapunov", d, ["--n", str(n), "--sweep", _sweep_paths(out, quick)[0]])
+        _script("lyapunov", d, ["--n", str(n), "--sweep", _sweep_paths(out, quick)[0]], inprocess=quick)
     with np.load(d / "lyapunov.npz") as z:
         return {k: z[k] for k in z.files} | {"png": d / "lyapunov.png"}
 
@@ -243,7 +243,7 @@ def continuation_result(out: Path | None = None, *, quick: bool | None = None) -
     d = out / ("continuation_quick" if quick else "continuation")
     if not _fresh(d / "continuation.npz", _sweep_paths(out, quick)):
         _script("continuation", d, (["--quick", "--seeds", "-0.07"] if quick else [])
-                + ["--sweep", *reversed(_sweep_paths(out, quick))])
+                + ["--sweep", *reversed(_sweep_paths(out, quick))], inprocess=quick)
     with np.load(d / "continuation.npz") as z:
         return {k: z[k] for k in z.files} | {"png": d / "continuation.png", "txt": d / "continuation.txt"}
 
@@ -434,7 +434,10 @@ def fig8_speeds(out: Path, path: Path):
 
 # -- the report ---------------------------------------------------------------------------------------
 
-# Seconds of each virtual-rig case in a quick reproduce (the full one runs the paper's 70 s).
+# Seconds of each virtual-rig case in a quick reproduce (the full one runs the paper's 70 s). Not shorter: a
+# case costs ~10 CPU-s at 20 s, and the degraded rule (over 1 % of the samples vented) must stay judgeable. At
+# 10 s two watchdog vents (about 10 samples each at load ~18) are over 1 % of 1,001 samples, so a loaded machine
+# reruns the case: measured at load ~18, a 10 s case took 3 runs and 36.8 CPU-s, a 20 s one 1 run, 9.8 CPU-s.
 RIG_QUICK_S = 20.0
 
 GALLERY = ("fig5", "fig7", "fig8", "fig9", "fig6", "fig10", "stability", "boundaries", "lyapunov", "continuation",
