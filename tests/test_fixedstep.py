@@ -162,3 +162,20 @@ def test_cell_independent_of_its_lane():
     b = sweep_cells({k: v[perm] for k, v in cells.items()}, lanes=3, **kw)
     for k in a:
         np.testing.assert_array_equal(a[k][perm], b[k], err_msg=k)
+
+
+def test_phi0_zero_stays_exactly_symmetric_where_the_orbit_is_unstable():
+    """Mirror symmetry (MPA 1 <-> MPA 2, theta -> -theta) makes phi = 0, theta = 0 an invariant set: from
+    phi0 = 0 the rk4 path must keep it to the last bit, also where it is an unstable orbit, since any
+    rounding asymmetry there grows to O(1) in 80 s. These nine cells of the omega = -1.92 pi row of the
+    201 x 201 Fig. 10 map left it (amplitude up to 0.8 rad) while the base parameters were compile-time
+    constants of the rk4 batch; the adaptive path kept them at 0."""
+    from mpajax._sweep import sweep_cells
+
+    sigma = np.linspace(-0.2, 0.2, 201)[[147, 149, 158, 167, 172, 186, 191, 194, 195]]
+    cells = {"omega": np.full(sigma.size, -1.92 * PI), "sigma": sigma, "phi0": np.zeros(sigma.size)}
+    r = sweep_cells(cells, t_final=80.0, method="rk4")
+    assert np.all(np.asarray(r["divergence"]) == 0), r["divergence"]
+    np.testing.assert_array_equal(r["amplitude"], 0.0)
+    np.testing.assert_array_equal(np.minimum(r["phi_bar"], 2 * PI - r["phi_bar"]), 0.0)
+    np.testing.assert_array_equal(r["phi_mean"], 0.0)
