@@ -184,7 +184,8 @@ def boundaries_result(out: Path | None = None, *, n: int | None = None, quick: b
     n = (41 if quick else 201) if n is None else n
     d = out / f"boundaries_n{n}"
     if not _fresh(d / "boundaries.json", _sweep_paths(out, quick)):
-        _script("boundaries", d, ["--n", str(n), "--sweep", *_sweep_paths(out, quick)], inprocess=quick)
+        _script("boundaries", d, ["--n", str(n), *(["--quick"] if quick else []), "--sweep", *_sweep_paths(out, quick)],
+                inprocess=quick)
     with np.load(d / "boundaries.npz") as z:
         res = {k: z[k] for k in z.files}
     return res | json.loads((d / "boundaries.json").read_text()) | {"png": d / "boundaries.png"}
@@ -326,22 +327,26 @@ def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed
             port = vr.stdout.readline().strip()
             r = subprocess.run([*cli, "rig", "--port", port, *common, "--duration", str(duration), "--log",
                                 str(tmp), "--quiet"], capture_output=True, text=True, timeout=600)
-            if r.returncode != 0:
-                raise RuntimeError(f"rig run of {name} failed: {r.stderr.strip().splitlines()[-1:]}")
         finally:
             vr.terminate()
             vr.wait(timeout=10)
-        v = log_vents(load_log(tmp))
-        tried.append({k: v[k] for k in ("vented", "vent_events", "vented_share", "degraded")})
+        if r.returncode != 0:  # a fault stop (e.g. a starved virtual rig's sensor timeout): a failed attempt
+            why = (r.stderr.strip().splitlines() or [f"exit {r.returncode}"])[-1]
+            tried.append({"failed": why, "exit": r.returncode, "degraded": True})
+        else:
+            v = log_vents(load_log(tmp))
+            why = v["degraded_why"]
+            tried.append({k: v[k] for k in ("vented", "vent_events", "vented_share", "degraded")})
         path.with_suffix(".attempts.json").write_text(json.dumps(tried))
-        if not v["degraded"]:
+        if not tried[-1]["degraded"]:
             os.replace(tmp, path)
             return path
-    raise RigCaseDegraded(f"rig case {name}: degraded in all {attempts} runs (last: {v['degraded_why']}); not drawn")
+    raise RigCaseDegraded(f"rig case {name}: failed or degraded in all {len(tried)} runs (last: {why}); not drawn")
 
 
 def rig_attempts(path: Path) -> list[dict]:
-    """The vent counts of each run ``rig_log`` made for a cached log (empty for a log cached before)."""
+    """The vent counts of each run ``rig_log`` made for a cached log (a fault stop as {"failed": its line};
+    empty for a log cached before)."""
     f = Path(path).with_suffix(".attempts.json")
     return json.loads(f.read_text()) if f.exists() else []
 
@@ -353,7 +358,8 @@ def rig_lines(cases: dict) -> list[str]:
 
     lines = ["## Virtual-rig runs", "", "Each Sec. 4.2 case through the real bridge over a pseudo-terminal "
              "(docs/rig.md). A run with more than 1 % of its samples vented by the firmware's 200 ms command "
-             "watchdog is degraded: it is rerun, and drawn only if a run is not degraded.", "",
+             "watchdog is degraded, and a run the bridge stopped on a fault failed: either is rerun, and a case is "
+             "drawn only from a run that is neither.", "",
              "| case | samples | vented samples | watchdog vents | runs (vented samples each) | drawn |",
              "| --- | --- | --- | --- | --- | --- |"]
     for name, res in cases.items():
@@ -362,7 +368,7 @@ def rig_lines(cases: dict) -> list[str]:
             continue
         log = load_log(res)
         v, runs = log_vents(log), rig_attempts(res)
-        tries = ", ".join(str(a["vented"]) for a in runs) or "cached"
+        tries = ", ".join(str(a["vented"]) if "vented" in a else "fault stop" for a in runs) or "cached"
         lines.append(f"| {name} | {len(log)} | {v['vented']} ({100 * v['vented_share']:.2f} %) | {v['vent_events']} | "
                      f"{len(runs) or 1} ({tries}) | yes |")
     return lines + [""]

@@ -164,3 +164,37 @@ def test_rk4_keeps_the_mirror_symmetric_solution():
 
     m = sweep_cells(cells, method="rk4")
     assert np.all(m["phi_mean"] == 0) and np.all(m["amplitude"] == 0) and np.all(m["divergence"] == 0), m
+
+
+def test_rig_case_fault_stop_is_a_failed_attempt_not_a_crash(tmp_path, monkeypatch):
+    """A bridge that stops on a fault (a virtual rig starved on a loaded machine: 'no sensor frame') is one
+    failed attempt: rig_log reruns it, records each attempt, and after the last refuses the case with the
+    fault's line (RigCaseDegraded, which reproduce reports) instead of aborting the whole reproduction."""
+    import io
+
+    from mpajax import _reproduce
+
+    class FakeRig:  # the virtual rig: prints its port, then waits to be terminated
+        def __init__(self, *a, **k):
+            self.stdout = io.StringIO("/dev/pts/none\n")
+
+        def terminate(self):
+            pass
+
+        def wait(self, timeout=None):
+            return 0
+
+    calls = []
+
+    def bridge(cmd, **kw):
+        calls.append(cmd)
+        return subprocess.CompletedProcess(cmd, 1, "", "rig: fault: no sensor frame for 1000 ms; vented\n")
+
+    monkeypatch.setattr(_reproduce.subprocess, "Popen", FakeRig)
+    monkeypatch.setattr(_reproduce.subprocess, "run", bridge)
+    with pytest.raises(_reproduce.RigCaseDegraded, match="failed or degraded in all 3 runs.*no sensor frame"):
+        _reproduce.rig_log("exp13", tmp_path, duration=1.0, attempts=3)
+    assert len(calls) == 3
+    (attempts,) = tmp_path.joinpath("cache").glob("*.attempts.json")
+    runs = json.loads(attempts.read_text())
+    assert [r["exit"] for r in runs] == [1, 1, 1] and all("no sensor frame" in r["failed"] for r in runs)
