@@ -14,6 +14,29 @@ import pytest
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
+# -- one core per xdist worker ----------------------------------------------------------------------------------
+#
+# Each worker (and every subprocess it starts, which inherits the mask) runs on its own core. A wall-clock rig
+# test (bridge and virtual rig on a pty, paced at 1x) then shares its core only with the worker that waits for
+# it, never with the other worker's JAX compile, whose threads would otherwise take both cores and starve the
+# bridge past the firmware's 200 ms command watchdog (vented runs, degraded rig cases). Set before JAX starts
+# its thread pools; every thread already running is moved too.
+def _pin_worker_to_a_core():
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    if not (worker.startswith("gw") and worker[2:].isdigit() and hasattr(os, "sched_setaffinity")):
+        return
+    cores = sorted(os.sched_getaffinity(0))
+    n_workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0") or 0)
+    if len(cores) < 2 or n_workers > len(cores):
+        return
+    core = {cores[int(worker[2:]) % len(cores)]}
+    for tid in os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else [0]:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(int(tid), core)
+
+
+_pin_worker_to_a_core()
+
 # -- one compilation cache for the whole run -------------------------------------------------------------------
 #
 # Both xdist workers and every subprocess a test starts (mpajax sweep, virtual-rig, reproduce's experiments)

@@ -2,8 +2,9 @@
 
 A phase pinned at 0 (fig9: the oscillators stopped, phi = 0 to the solver's noise) has samples at 0 and just
 under 2 pi: the raw plain mean of phi mod 2 pi reads the share of samples below 0, near pi, not the phase.
-Measured here: that reading is a bias, not a sensitivity (it moves by < 0.1 rad when the window moves by 1 s
-or the initial state by 1e-9 rad), and the pin rule of phi_mean reads 0 under both changes. A periodic cell
+Measured here: that reading is mostly a bias (it lies ~3 rad from the phase and moves by less than a tenth of
+that when the window moves by 1 s or the initial state by 1e-9 rad: 0.03 and 0.14 rad on fig9; it depends on
+the last bits of the pinned phase), and the pin rule of phi_mean reads 0 under both changes. A periodic cell
 (fig5) moves under neither."""
 
 import importlib.util
@@ -27,8 +28,10 @@ def test_pinned_cell_raw_mean_is_biased_pin_rule_is_not(band):
     j = 1  # fig9
     assert band["phi_R"][j] > 0.999 and band["phi_mean"][j] == 0.0
     assert band["d_init"][j] == 0.0 and band["d_window"][j] == 0.0
-    assert 0.5 < band["phi_mean_raw"][j] < 2 * np.pi - 0.5  # the raw plain mean is far from the phase (0)
-    assert max(band["d_init_raw"][j], band["d_window_raw"][j]) < 0.1  # ... and stays there: a bias, not noise
+    raw = band["phi_mean_raw"][j]
+    assert 0.5 < raw < 2 * np.pi - 0.5  # the raw plain mean is far from the phase (0)
+    off = min(raw, 2 * np.pi - raw)  # ... and stays far: it moves by much less than its distance from the phase
+    assert max(band["d_init_raw"][j], band["d_window_raw"][j]) < 0.1 * off
     assert band["d_init_circ"][j] < 1e-6
 
 

@@ -124,7 +124,9 @@ def test_no_command_above_p_max_over_the_wire(tmp_path, rigs, p_max):
                         f'[safety]\np_max = "{p_max * 1e3:g}kPa"\n')
     cfg = load_config(cfg_path)
     vr = rigs(tmp_path, thread=True, params=params)
-    res = bridge_in_process(vr.port, tmp_path / "log.csv", cfg_path, 1.5, params=params)
+    # 3 s: under load the firmware's watchdog may vent for a while, and a vented stretch holds the phases back;
+    # 1.5 s once ended with the highest demand at 112 kPa, below the 123.4 kPa limit (no clamp to check)
+    res = bridge_in_process(vr.port, tmp_path / "log.csv", cfg_path, 3.0, params=params)
     stats = vr.stop()
     assert res.reason == "completed", res.fault
     cmds = vr.commands()[:, 2:4]
