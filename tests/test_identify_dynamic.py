@@ -53,9 +53,9 @@ def test_dynamic_fit_recovers_virtual_rig(logs, model, seed):
     """Static fit, then the dynamic fit of the same 3 s (jointly with the static fit as the prior of the
     tension parameters); each true value within 3 standard errors.
 
-    Measured: linear plant with a 0.01 rad offset (2 rounds of static refit), |z| <= 2.57 over the 12
-    values; conservation plant, |z| <= 2.51. With the static values held instead of refitted (the errors
-    then conditional on them), tau and the delay came out 8.6 and 10.8 of those errors off (linear, seed 1).
+    Measured: linear plant with a 0.01 rad offset (2 rounds of static refit), |z| <= 2.60 over the 12
+    values; conservation plant, |z| <= 2.44. With the static values held instead of refitted (the errors
+    then conditional on them), tau and the delay came out 9.0 and 11.2 of those errors off (linear, seed 1).
     """
     log = logs[model, seed]
     data = {k: np.array(v) for k, v in log.data.items()}
@@ -117,3 +117,34 @@ def test_cli_dynamic_report_split(logs, tmp_path, capsys):
     assert "the held-out part holds NaN: the open-loop prediction error is not scored" in capsys.readouterr().out
     d2 = json.loads(pj2.read_text())["dynamic"]
     assert d2["values"] == d["values"] and d2["stderr"] == d["stderr"] and d2["heldout_rms_after"] is None
+
+
+def test_delay_tangent_matches_finite_differences():
+    """The replay's forward-mode derivative with respect to the delay equals central differences of the
+    replay (step grid rebuilt for each delay, as the fit does) on a drive with a set-point step in every
+    interval. The pressures have a kink at each switch; a solver stage evaluated on it took the tangent
+    of one side or the other by the last bit of t - t_k, and this tangent was 25 % off (linear seed 1 fit),
+    which moved the dynamic fit's standard errors by 3-7 % between two solutions 1e-8 apart."""
+    import jax
+    import jax.numpy as jnp
+
+    from mpajax.identify.replay import _explicit_S, _jump_times, _replay_exact
+
+    params = _explicit_S(mp.Params().replace(tension_model="linear", gamma=-80.0))
+    n = 12
+    ts = jnp.asarray(0.01 * np.arange(n + 1))
+    rng = np.random.default_rng(0)
+    w1, w2 = (jnp.asarray(rng.uniform(2e4, 1.2e5, n + 4)) for _ in range(2))
+    y0 = jnp.asarray([0.2, -0.5, 6e4, 7e4])
+    kk = jnp.arange(2, n + 2)
+
+    def out(d, jumps):
+        ys, P = _replay_exact(params, 0.05, d, y0, ts, kk, w1, w2, jumps)
+        return jnp.concatenate([ys[:, 0], ys[:, 1]])
+
+    for d0 in (-0.8, -0.137, 0.31):
+        tangent = jax.jacfwd(out)(jnp.asarray(d0), jnp.asarray(_jump_times(np.asarray(ts), d0)))
+        h = 1e-6
+        fd = (out(jnp.asarray(d0 + h), jnp.asarray(_jump_times(np.asarray(ts), d0 + h)))
+              - out(jnp.asarray(d0 - h), jnp.asarray(_jump_times(np.asarray(ts), d0 - h)))) / (2 * h)
+        assert float(jnp.linalg.norm(tangent - fd) / jnp.linalg.norm(fd)) < 1e-5, d0

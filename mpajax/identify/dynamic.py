@@ -14,6 +14,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.optimize import least_squares
 
 from .._derivative import centred_slopes
 from .._params import Params
@@ -88,35 +89,31 @@ def _dyn_blocks(gz, S, args):
 _dyn_blocks_jit = eqx.filter_jit(_dyn_blocks)
 
 
-def _lm(evaluate, x, *, max_iter: int = 100, ftol: float = 1e-10):
-    """Levenberg-Marquardt (Marquardt's diagonal scaling) on ``evaluate(x) -> (r, J, aux)``, in NumPy: the
-    Jacobian comes assembled from the per-segment blocks. Returns (x, r, J, aux, iterations)."""
-    r, J, aux = evaluate(x)
-    cost = float(r @ r)
-    if not math.isfinite(cost):
-        raise IdentificationError("the dynamic fit's start values give a non-finite residual")
-    lam = 1e-3
-    for it in range(1, max_iter + 1):
-        A, g = J.T @ J, J.T @ r
-        D = np.where(np.diag(A) > 0, np.diag(A), 1.0)
-        while True:
-            try:
-                dx = -np.linalg.solve(A + lam * np.diag(D), g)
-                rn, Jn, auxn = evaluate(x + dx)
-                cn = float(rn @ rn)
-            except np.linalg.LinAlgError:
-                cn = math.inf
-            if math.isfinite(cn) and cn <= cost:
-                break
-            lam *= 10.0
-            if lam > 1e10:  # no step lowers the cost: a minimum to working precision
-                return x, r, J, aux, it
-        done = cost - cn <= ftol * cost or np.max(np.abs(dx)) <= 1e-12 * (1.0 + np.max(np.abs(x)))
-        x, r, J, aux, cost = x + dx, rn, Jn, auxn, cn
-        lam = max(lam / 10.0, 1e-9)
-        if done:
-            return x, r, J, aux, it
-    raise IdentificationError(f"the dynamic fit did not converge in {max_iter} iterations")
+def _lm(evaluate, x, *, max_nfev: int = 300, tol: float = 1e-10):
+    """Levenberg-Marquardt on ``evaluate(x) -> (r, J, aux)``: scipy's ``least_squares(method="lm")``
+    (MINPACK's lmder, Marquardt's scaling by the Jacobian's column norms, ``x_scale="jac"``) given our
+    Jacobian, assembled in NumPy from the per-segment blocks of the compiled kernel. Returns (x, r, J,
+    aux, iterations: Jacobian evaluations). A non-finite trial point counts as a huge residual, so its
+    step is rejected."""
+    memo: dict = {}
+
+    def at(xv):  # one kernel call gives both r and J; lmder asks for J only at accepted points
+        key = xv.tobytes()
+        if key not in memo:
+            memo.clear()
+            r, J, aux = evaluate(np.array(xv))
+            if not memo and xv is x and not np.all(np.isfinite(r)):
+                raise IdentificationError("the dynamic fit's start values give a non-finite residual")
+            memo[key] = (np.where(np.isfinite(r), r, 1e100), J, aux)
+        return memo[key]
+
+    at(x)
+    res = least_squares(lambda xv: at(xv)[0], x, jac=lambda xv: at(xv)[1], method="lm", x_scale="jac",
+                        ftol=tol, xtol=tol, gtol=tol, max_nfev=max_nfev)
+    if res.status <= 0:
+        raise IdentificationError(f"the dynamic fit did not converge in {max_nfev} evaluations ({res.message})")
+    r, J, aux = at(res.x)
+    return res.x, r, J, aux, int(res.njev)
 
 def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | None = None,
                 gamma0: float | None = None, delay0: float | None = None, setpoints_pa=None, start: int = 0,
@@ -383,8 +380,8 @@ def _fit_noise_levels(prob: _Shooting, x, sigma):
     units, sigma, iterations)."""
     iterations = 0
     for _ in range(4):
-        jumps = prob.jumps_for(x)
-        x, r, J, _, it = _lm(lambda xv, s=sigma, jm=jumps: prob.evaluate(xv, s, jm), x)
+        # the step grid follows the delay at every point, so r and J are of one function
+        x, r, J, _, it = _lm(lambda xv, s=sigma: prob.evaluate(xv, s, prob.jumps_for(xv)), x)
         iterations += it
         new = prob.noise(r, sigma)
         if not np.all(np.isfinite(new) & (new > 0)):

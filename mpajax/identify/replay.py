@@ -90,8 +90,8 @@ def _replay_exact(params, tau, d, y0, tseg, kk, w1, w2, jumps):
 
     The lag is solved exactly per interval, switch included, and the pressures between samples are its
     closed form, so only the mechanics (theta, theta') go to the solver: Tsit5, stepping from one of
-    ``jumps`` to the next (``_jump_times``: each sample time, then the interval's switch, where the
-    pressures have kinks). P(t) is continuous, so a stage at a step's end sees the right pressure (with
+    ``jumps`` to the next (``_jump_times``: each sample time, then either side of the interval's switch,
+    where the pressures have kinks). P(t) is continuous, so a stage at a step's end sees the right pressure (with
     a set-point held per sample and looked up by time, it would see the next one)."""
     b1, a1, c = _lag_pieces(w1, kk, d)
     b2, a2, _ = _lag_pieces(w2, kk, d)
@@ -110,16 +110,21 @@ def _replay_exact(params, tau, d, y0, tseg, kk, w1, w2, jumps):
                           args=(params, tau, sw, tseg, P, ub, ua), saveat=dfx.SaveAt(steps=True),
                           stepsize_controller=dfx.StepTo(ts=jumps), max_steps=jumps.shape[-1] - 1,
                           throw=False, adjoint=dfx.ForwardMode())
-    return jnp.concatenate([y0[None, :2], sol.ys[1::2]]), P  # every second step ends on a sample
+    return jnp.concatenate([y0[None, :2], sol.ys[2::3]]), P  # every third step ends on a sample
 
 def _jump_times(tseg, c0):
-    """The solver's step ends: each sample time, then c0 of the way into its interval (the drive's
-    switch; mid-interval where c0 is about 0)."""
+    """The solver's step ends: each sample time, then the floats just before and just after c0 of the
+    way into its interval (the drive's switch; mid-interval where c0 is about 0). Three steps per
+    interval, the middle one two ulps long: no stage is evaluated at the switch itself, where the
+    pressure is continuous but its derivative with respect to the switch time (the delay) is one-sided,
+    so a stage there would give the delay's tangent a branch chosen by the last bit of t - t_k (seen as
+    a 5 % change of the standard errors between fits 1e-8 apart)."""
     tseg = np.asarray(tseg, float)
     c0 = c0 - math.floor(c0)
     c0 = 0.5 if min(c0, 1.0 - c0) < 1e-3 else c0
-    out = np.empty(2 * tseg.size - 1)
-    out[0::2], out[1::2] = tseg, tseg[:-1] + c0 * np.diff(tseg)
+    sw = tseg[:-1] + c0 * np.diff(tseg)
+    out = np.empty(3 * tseg.size - 2)
+    out[0::3], out[1::3], out[2::3] = tseg, np.nextafter(sw, -np.inf), np.nextafter(sw, np.inf)
     return out
 
 
