@@ -48,6 +48,13 @@ _DESCRIPTIONS = {
 _INFO = ("params_json", "sweep_json", "summary_json")
 
 
+
+def map_settings(res) -> dict:
+    """The solver settings a sweep file records (its ``sweep_json``): method ("adaptive" when the file names
+    none), step (rk4) or rtol/atol (adaptive), t_final; {"method": "adaptive"} for a file that records none."""
+    s = json.loads(str(res["sweep_json"]))["settings"] if "sweep_json" in res else {}
+    return {"method": "adaptive"} | s
+
 class SweepData(MutableMapping):
     """One sweep (``mpajax sweep`` / ``mpajax.sweep`` file) with its labels.
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ._claims import CLAIMS, RIG_CASES, claim_c9, claims_c1_c4, claims_table, run_features, sweep_claims
+from ._dataset import map_settings
 from ._io import atomic_path
 from ._params import Params
 from ._presets import preset
@@ -72,13 +73,6 @@ def timeseries(name: str, out: Path | None = None, *, base: Params | None = None
 # The maps' integrator: the fixed-step RK4 path of `mpajax sweep` (mpajax/_fixedstep.py); "adaptive" is the
 # reference solve of simulate (docs/sweep.md, "Fixed-step maps", for their agreement).
 MAP_METHODS = ("rk4", "adaptive")
-
-
-def map_settings(res: dict) -> dict:
-    """The solver settings a sweep file records (its ``sweep_json``): method ("adaptive" when the file names
-    none), step (rk4) or rtol/atol (adaptive)."""
-    s = json.loads(str(res["sweep_json"]))["settings"] if "sweep_json" in res else {}
-    return {"method": "adaptive"} | s
 
 
 def map_method_text(res: dict) -> str:

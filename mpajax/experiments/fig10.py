@@ -22,6 +22,7 @@ from .fig6 import (
     method_text,
     parse,
     run_sweep,
+    save_map,
     summarize,
 )
 
@@ -40,10 +41,7 @@ def plot(res, path) -> None:
         draw_amplitude(axs[1, k], res, k, f"amplitude (mean of θ peaks), φ0 = {lab}", vmax=top)
         draw_locking(axs[2, k], res, k, f"locking φ_R, φ0 = {lab}")
         draw_motion(axs[3, k], res, k, f"motion of φ, φ0 = {lab}")
-    if method_text(res):
-        fig.suptitle(f"fig10 (paper Fig. 10): {method_text(res)}", fontsize=10)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_map(fig, res, "fig10 (paper Fig. 10)", path)
 
 
 def main(argv=None):

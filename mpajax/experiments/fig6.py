@@ -58,11 +58,11 @@ def run_sweep(phi0, args, name):
 def method_text(res) -> str:
     """How the map's cells were integrated, from the settings its file records (sweep_json); "" for a file
     that records none."""
-    import json
+    from mpajax._dataset import map_settings
 
     if "sweep_json" not in res:
         return ""
-    s = json.loads(str(res["sweep_json"]))["settings"]
+    s = map_settings(res)
     how = (f"adaptive Tsit5, rtol {s['rtol']:g}" if s.get("method", "adaptive") == "adaptive" else
            f"fixed-step {s['method'].upper()}, step {s['step']:g} s")
     return f"{how}, {s['t_final']:g} s cells"
@@ -270,8 +270,15 @@ def plot(res, path) -> None:
     draw_amplitude(axs[0, 1], res, 0, "(b) amplitude (mean of θ peaks), φ0 = π/2")
     draw_locking(axs[1, 0], res, 0, "(c) locking φ_R, φ0 = π/2")
     draw_motion(axs[1, 1], res, 0, "(d) motion of φ, φ0 = π/2")
+    save_map(fig, res, "fig6 (paper Fig. 6)", path)
+
+
+def save_map(fig, res, name: str, path) -> None:
+    """Title a map figure with how its cells were integrated (when the file records it), save, close."""
+    import matplotlib.pyplot as plt
+
     if method_text(res):
-        fig.suptitle(f"fig6 (paper Fig. 6): {method_text(res)}", fontsize=10)
+        fig.suptitle(f"{name}: {method_text(res)}", fontsize=10)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
