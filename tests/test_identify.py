@@ -2,6 +2,7 @@
 
 import json
 
+import equinox as eqx
 import numpy as np
 import pytest
 
@@ -160,10 +161,66 @@ def test_dynamic_fit_recovers_lag_damping_and_offset():
     t = np.round(np.arange(0, 3.0, 0.01), 10)
     u1 = 75e3 * (1 - np.sin(2.5 * t + 1.6)) + 20e3 * (np.sin(7 * t) > 0)
     u2 = 75e3 * (1 - np.sin(2.5 * t))
-    ys = np.asarray(replay_plant(p, jnp.asarray(0.05), jnp.asarray([0.0, 0.0, 0.0, 0.0]), jnp.asarray(t),
-                                 jnp.asarray(u1), jnp.asarray(u2), jnp.asarray(t)))
+    ys = np.asarray(replay_plant(p, jnp.asarray(0.05), jnp.asarray([0.0, 0.0, 0.0, 0.0]), t, u1, u2))
     data = {"t": t, "theta": ys[:, 0] + 0.01 + rng.normal(0, 7e-4, t.size), "p1_cmd": u1, "p2_cmd": u2,
             "p1_meas": ys[:, 2] + rng.normal(0, 1e3, t.size), "p2_meas": ys[:, 3] + rng.normal(0, 1e3, t.size)}
     fit = fit_dynamic(data, p.replace(gamma=-50.0))
     within(fit, {"gamma": float(p.mpa.gamma), "tau": 0.05, "theta_offset": 0.01})
+
+
+def test_replay_plant_lag_delay_tangents_and_one_compile():
+    """The public replay (the dynamic fit's model): with delay 0 the pressures are the exact first-order lag of
+    set-points held per sample, P[k+1] = u[k] + (P[k] - u[k]) exp(-h / tau); a delay of one whole sample is
+    the same drive shifted by a sample; forward-mode derivatives with respect to tau, the start state and
+    gamma match central differences; and another log of the same length (other set-points, lag, delay,
+    gamma) reuses the compiled replay."""
+    import jax
+    import jax.monitoring
+    import jax.numpy as jnp
+
+    p, _ = mp.preset("exp16")
+    rng = np.random.default_rng(3)
+    n, tau = 40, 0.05
+    t = 0.01 * np.arange(n)
+    u1, u2 = rng.uniform(2e4, 1.4e5, n), rng.uniform(2e4, 1.4e5, n)
+    y0 = np.array([0.1, -0.3, 6e4, 8e4])
+    ys = np.asarray(replay_plant(p, tau, y0, t, u1, u2))
+    assert ys.shape == (n, 4) and np.all(np.isfinite(ys))
+    P = [y0[2:]]
+    for k in range(n - 1):
+        u = np.array([u1[k], u2[k]])
+        P.append(u + (P[-1] - u) * np.exp(-(t[k + 1] - t[k]) / tau))
+    np.testing.assert_allclose(ys[:, 2:], np.array(P), rtol=1e-10)
+    shifted = np.asarray(replay_plant(p, tau, y0, t, np.r_[u1[0], u1[:-1]], np.r_[u2[0], u2[:-1]]))
+    np.testing.assert_allclose(np.asarray(replay_plant(p, tau, y0, t, u1, u2, delay=0.01)), shifted, rtol=1e-9)
+
+    pe = p.replace(S_fit=[float(s) for s in mp.linear_coefficients(p.mpa)])
+
+    def theta_of(x):  # x = (tau, theta0, theta_dot0, P1_0 / 1e5, gamma / 100)
+        q = eqx.tree_at(lambda q: q.mpa.gamma, pe, 100.0 * x[4])
+        y = jnp.stack([x[1], x[2], 1e5 * x[3], jnp.asarray(y0[3])])
+        return replay_plant(q, x[0], y, t, u1, u2, delay=-0.004)[:, :3].ravel()
+
+    x0 = jnp.asarray([tau, 0.1, -0.3, 0.6, float(p.mpa.gamma) / 100.0])
+    J = np.asarray(jax.jacfwd(theta_of)(x0))
+    for i, h in enumerate((1e-6, 1e-6, 1e-6, 1e-6, 1e-6)):
+        e = np.zeros(5)
+        e[i] = h
+        fd = (np.asarray(theta_of(x0 + e)) - np.asarray(theta_of(x0 - e))) / (2 * h)
+        assert np.linalg.norm(J[:, i] - fd) < 1e-5 * np.linalg.norm(fd), i
+
+    traces = []
+
+    def listener(event, duration, **kw):
+        if event == "/jax/core/compile/jaxpr_trace_duration":
+            traces.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        replay_plant(p.replace(gamma=-90.0), 0.03, y0, t + 5.0, u2, u1, delay=0.013)
+        assert traces == [], len(traces)
+        jax.jit(lambda x: x + 1)(np.ones(3))  # a new function does trace: the listener sees it
+        assert traces
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
 

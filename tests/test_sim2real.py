@@ -19,6 +19,7 @@ from mpajax.identify import (
     delayed,
     estimate_lag,
     identify_split,
+    replay_error,
     report_markdown,
     sim_to_real,
     virtual_log,
@@ -68,6 +69,9 @@ def test_identification_reduces_heldout_error(logs, seed):
     assert a["free_swing_err"] < b["free_swing_err"]
     # every restart, not just the total
     assert np.all(res["series"]["after"]["err_open_loop"] < res["series"]["before"]["err_open_loop"])
+    if seed == 1:  # one replay model: the report's whole-half replay is the dynamic fit's replay_error
+        assert a["replay_theta_rms"] == pytest.approx(
+            replay_error(log, after, res["tau"], start=n_id, delay=res["delay"]), rel=1e-9)
 
 
 def test_fit_never_sees_the_heldout_part(logs):

@@ -1,9 +1,11 @@
 """The open-loop plant replayed against a log: Eqs. 1-5 driven by the set-points through a first-order
 regulator lag (P_i' = (u_i - P_i) / tau), from a measured state (theta, theta', P1, P2).
 
-:func:`replay_plant` holds the set-points per sample and lets Tsit5 step to every sample time;
-:func:`_replay_exact` (the dynamic fit's, and its scores') solves the lag exactly per interval, a delay of a
-fraction of a sample included, and integrates only the mechanics.
+One replay model serves the dynamic fit, its errors (``replay_error``, ``prediction_error``) and the
+sim-to-real scores (``scoring``): the set-points per sample, delayed by d samples (fractional, either sign:
+the drive switches inside the interval; d = 0 holds each sample's set-point over its interval), the lag
+solved exactly per interval, switch included, and only the mechanics (theta, theta') integrated, by Tsit5
+(``_replay_exact``). :func:`replay_plant` is its public form.
 """
 
 from __future__ import annotations
@@ -31,36 +33,6 @@ def _explicit_S(p: Params) -> Params:
         p = p.replace(S_fit=[float(s) for s in linear_coefficients(p.mpa)])
     # Python floats are static to equinox's jit (a compile per value): make every leaf an array.
     return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), p)
-
-def _plant_rhs(t, y, args):
-    """Eqs. 1-5 with the regulator lag P_i' = (u_i - P_i) / tau; u_i held over each sample interval
-    [t_k, t_k+1), k at most kmax (the last interval the solve needs)."""
-    params, tau, t_grid, u1, u2, kmax = args
-    k = jnp.clip(jnp.searchsorted(t_grid, t, side="right") - 1, 0, kmax)
-    th_d, th_dd, _, _ = plant_vector_field(y[0], y[1], y[2], y[3], params)
-    return jnp.stack([th_d, th_dd, (u1[k] - y[2]) / tau, (u2[k] - y[3]) / tau])
-
-def replay_plant(params: Params, tau, y0, t_grid, u1, u2, ts, *, dt=None):
-    """Integrate the plant from y0 = (theta, theta', P1, P2) at ts[0] over ts, driven by the set-points
-    u1, u2 (Pa) held per sample: u(t) = u[k] on [t_grid[k], t_grid[k+1]).
-
-    The solver (Tsit5) steps to every sample time (diffrax ``jump_ts``: to just before it, then on from
-    just after it), with steps of at most ``dt`` (default: the median sample interval) in between, so no
-    stage of a step sees the next sample's set-point. (A constant half-sample step evaluated its last
-    stages at t_k+1 itself, where Tsit5 weights them by 2.3: the next set-point leaked in about one
-    sample early, which a fitted lag absorbed as ~14 ms of extra lag.)
-    """
-    t_grid, ts = jnp.asarray(t_grid), jnp.asarray(ts)
-    if dt is None:
-        dt = float(np.median(np.diff(np.asarray(t_grid))))
-    kmax = jnp.maximum(jnp.searchsorted(t_grid, ts[-1], side="left") - 1, 0)
-    # Tolerances this loose accept every step: the step is dtmax except where clipped at a sample time.
-    ctrl = dfx.ClipStepSizeController(dfx.PIDController(rtol=1e6, atol=1e6, dtmax=dt), jump_ts=t_grid)
-    sol = dfx.diffeqsolve(dfx.ODETerm(_plant_rhs), dfx.Tsit5(), ts[0], ts[-1], dt, y0,
-                          args=(params, tau, t_grid, u1, u2, kmax), saveat=dfx.SaveAt(ts=ts),
-                          stepsize_controller=ctrl, max_steps=100_000, throw=False,
-                          adjoint=dfx.ForwardMode())  # LM takes Jacobians by forward mode
-    return sol.ys
 
 def _lag_pieces(w, kk, d):
     """Set-points per sample ``w`` delayed by d samples (fractional, either sign): over interval k (from
@@ -129,3 +101,28 @@ def _jump_times(tseg, c0):
 
 
 _replay_exact_jit = eqx.filter_jit(_replay_exact)
+
+
+def replay_plant(params: Params, tau, y0, t, u1, u2, *, delay: float = 0.0, start: int = 0):
+    """The open-loop plant from y0 = (theta, theta', P1, P2) at t[0]: (theta, theta', P1, P2) at the
+    sample times ``t``, shape (len(t), 4).
+
+    ``u1``, ``u2``: the set-points (Pa) per sample of the log whose sample ``start`` is t[0] (default 0:
+    one per sample of ``t``); indices past either end of them hold the end value. With ``delay`` 0 the
+    interval [t_k, t_k+1) is driven by u[k]; ``delay`` (s, either sign, a number: the step grid follows it)
+    shifts the drive by delay / dt samples, dt the median interval of ``t``, switching inside an interval
+    where that is fractional. The lag ``tau`` (s) is solved exactly per interval and only the mechanics
+    go to Tsit5, stepping to every sample time and either side of each switch (the dynamic fit's model,
+    ``_replay_exact``). Forward-mode derivatives (``jax.jacfwd``) with respect to ``params``, ``tau`` and
+    ``y0``; one compile per length of ``t`` and parameter structure (a linear set gets S1..S4 written out,
+    ``_explicit_S``, so every linear set shares one).
+    """
+    t = np.asarray(t, float)
+    if t.ndim != 1 or t.size < 2 or not np.all(np.diff(t) > 0):
+        raise ValueError(f"t: must be at least 2 increasing sample times, got shape {t.shape}")
+    d = float(delay) / float(np.median(np.diff(t)))
+    ys, P = _replay_exact_jit(_explicit_S(params), jnp.asarray(tau, dtype=float), jnp.asarray(d),
+                              jnp.asarray(y0, dtype=float), jnp.asarray(t), jnp.arange(start, start + t.size - 1),
+                              jnp.asarray(u1, dtype=float), jnp.asarray(u2, dtype=float),
+                              jnp.asarray(_jump_times(t, d)))
+    return jnp.concatenate([ys, P], axis=1)

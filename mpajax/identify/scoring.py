@@ -10,8 +10,8 @@ Error measures on the held-out part (all in rad):
   is re-initialised from the measured state and run for ``horizon`` s, then compared with the log.
   (a) closed loop, ``mpajax.simulate`` with the log's controller settings from (theta, theta', phi1, phi2):
   RMS error of theta and of the wrapped phase difference phi = phi1 - phi2;
-  (b) open loop, ``replay.replay_plant`` driven by the set-points in force (``setpoints``) through a first-order
-  regulator lag, from (theta, theta', P1, P2 measured): RMS error of theta.
+  (b) open loop, the dynamic fit's replay model (``replay``: the set-points in force, ``setpoints``, delayed
+  and lagged, the lag solved exactly per interval), from (theta, theta', P1, P2 measured): RMS error of theta.
   A span holding a watchdog-vented sample (``vented``) is left out: the simulator cannot vent.
 - **free run**: the closed loop from the measured state at the split over the whole held-out part, compared
   per window by features that survive phase drift: the circular mean and resultant length of phi, the swing
@@ -39,7 +39,6 @@ from ..rig.harness import virtual_log  # noqa: F401 - re-exported (mpajax.identi
 from .logdata import (
     CONTROLLER_KEYS,
     Sim2RealError,
-    delayed,
     estimate_lag,
     log_data,
     setpoints,
@@ -47,7 +46,7 @@ from .logdata import (
     vented,
     with_log_controller,
 )
-from .replay import _explicit_S, replay_plant
+from .replay import _explicit_S, _jump_times, _replay_exact_jit
 
 __all__ = ["check_split", "sim_to_real", "virtual_log", "MIN_RESTARTS"]
 
@@ -115,10 +114,11 @@ def sim_to_real(log, params_before: Params, params_after: Params, *, split: floa
     ``horizon``: s per k-second-ahead prediction; restarts every ``horizon`` s from 2 samples after the
     split; a restart whose span holds a vented sample is left out (the simulator cannot vent), and at least
     2 must remain. ``window``: s per feature window of the free run (default: the held-out part in 4).
-    ``tau``: regulator lag (s) of the open-loop replay, or a pair (tau, delay in samples); default
-    ``estimate_lag`` on the identification part. ``log_controller``: run the closed loop with the log's
-    controller settings (meta params) rather than the ones in the given parameter sets. ``extra``: more
-    labelled parameter sets scored the same way (e.g. the true plant of a virtual rig).
+    ``tau``: regulator lag (s) of the open-loop replay, or a pair (tau, delay in samples; a lone tau: delay
+    0, each sample's set-point held over its interval); default ``estimate_lag`` on the identification
+    part. ``log_controller``: run the closed loop with the log's controller settings (meta params) rather
+    than the ones in the given parameter sets. ``extra``: more labelled parameter sets scored the same way
+    (e.g. the true plant of a virtual rig).
 
     Returns a dict with ``summary`` (per set: the scalar errors), ``series`` (time series for the figure)
     and the settings used; ``to_json`` drops the series.
@@ -176,14 +176,25 @@ def sim_to_real(log, params_before: Params, params_after: Params, *, split: floa
     edges = t[k0] + window * np.arange(n_win + 1)
     feat_meas = _features(t_free, th_free_m, ph_free_m, edges)
 
-    tg = jnp.asarray(t)
-    U1, U2 = jnp.asarray(delayed(u1, delay)), jnp.asarray(delayed(u2, delay))
+    # The open-loop runs: from each start over len(g) samples of the log (times past its end extended by dt,
+    # set-points held there), one shape for every start and set, hence one compile per log length.
+    n_g = g.size
+    t_ext = np.concatenate([t, t[-1] + dt * np.arange(1, n_g + 1)])
+    U1, U2 = jnp.asarray(u1, dtype=float), jnp.asarray(u2, dtype=float)
+    seg = {int(k): (jnp.asarray(t_ext[k: k + n_g]), jnp.arange(k, k + n_g - 1),
+                    jnp.asarray(_jump_times(t_ext[k: k + n_g], delay))) for k in starts}
+
+    def open_loop(p, k):  # theta on t[k] + g
+        ts, kk, jumps = seg[int(k)]
+        ys, _ = _replay_exact_jit(p, jnp.asarray(tau, dtype=float), jnp.asarray(float(delay)),
+                                  jnp.asarray([theta[k], thd[k], pm1[k], pm2[k]]), ts, kk, U1, U2, jumps)
+        return np.interp(t[k] + g, t_ext[k: k + n_g], np.asarray(ys[:, 0]))
+
     summary, series = {}, {}
     for name, p in runs.items():
         cl = [simulate(p, float(g[-1]), ts=g, y0=[theta[k], thd[k], phi1[k], phi2[k]]) for k in starts]
         # a loop, not vmap: the batched solve took 3x longer to compile than it saves
-        ol = np.stack([np.asarray(replay_plant(p, jnp.asarray(tau), jnp.asarray([theta[k], thd[k], pm1[k], pm2[k]]),
-                                               tg, U1, U2, jnp.asarray(t[k] + g))[:, 0]) for k in starts])
+        ol = np.stack([open_loop(p, k) for k in starts])
         th_cl = np.stack([np.asarray(cl[row[int(k)]].theta[: m + 1]) for k in ks])
         ph_cl = np.stack([np.asarray(cl[row[int(k)]].phi[: m + 1]) for k in ks])
         th_ol = np.stack([ol[row[int(k)], : m + 1] for k in ks])
