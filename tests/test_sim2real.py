@@ -49,7 +49,7 @@ def before_of(log):
 def test_identification_reduces_heldout_error(logs, seed):
     """Static linear fit on the first half; every held-out error at least a clear margin lower.
 
-    Measured (seeds 1-3): after / before = 0.24-0.28 for the open-loop 1.5 s predictions, 0.27-0.31 for the
+    Measured (seeds 1-3): after / before = 0.24-0.28 for the open-loop 1.5 s predictions, 0.26-0.31 for the
     open-loop replay of the whole held-out half, 0.43-0.44 (closed loop, theta), 0.56-0.58 (closed loop,
     phi). The thresholds leave more than 0.15 of headroom over these, yet demand at least halving the
     open-loop errors (the measure that isolates the plant parameters: the replay is driven by the logged
