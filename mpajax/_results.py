@@ -13,6 +13,9 @@ an item is its index in a tuple of names written here, so a file stays readable 
   11 "event_occurred", ...), in diffrax's own order so files written before this module read the same;
   optimistix's ``RESULTS`` (root finds, fits), which diffrax's extends, share the table.
 
+The fits of ``mpajax.identify`` end in a ``FitOutcome`` the same way (``FitResult.outcome``, written by name
+in its JSON: ``FIT_OUTCOMES``), and a refused fit's ``IdentificationError`` carries one too.
+
 The codes are computed through the public comparison (``item == Enumeration.name``), never from an
 enumeration's private value; ``tests/test_results.py`` checks that every stored integer maps back to its name.
 """
@@ -24,7 +27,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import optimistix as optx
 
-__all__ = ["Divergence", "DIVERGENCE_CAUSES", "SOLVER_RESULTS", "divergence_code", "result_code", "cause_name"]
+__all__ = ["Divergence", "DIVERGENCE_CAUSES", "SOLVER_RESULTS", "divergence_code", "result_code", "cause_name",
+           "FitOutcome", "FIT_OUTCOMES", "fit_outcome_name"]
 
 
 class Divergence(eqx.Enumeration):
@@ -36,6 +40,21 @@ class Divergence(eqx.Enumeration):
     non_finite = "a non-finite state"
     solver_failure = "the solver failed inside the model's domain"
 
+
+class FitOutcome(eqx.Enumeration):
+    """How a least-squares fit of ``mpajax.identify`` ended (``FitResult.outcome``), or why it was refused
+    (``IdentificationError.outcome``)."""
+
+    converged = "the fit converged"
+    max_evaluations = ("the fit stopped at its limit of evaluations before converging: its values and errors are "
+                       "those of its last point, not of a minimum")
+    failed = "the least-squares solver failed"
+    not_identifiable = ("the data do not identify the parameters (too few samples, a parameter never excited, or "
+                        "collinear parameters)")
+
+
+# A fit outcome's name, as JSON writes it: its index here.
+FIT_OUTCOMES = ("converged", "max_evaluations", "failed", "not_identifiable")
 
 # The stored code of each cause: its index here (the file contract above).
 DIVERGENCE_CAUSES = ("none", "over_the_top", "overstretched", "non_finite", "solver_failure")
@@ -72,3 +91,8 @@ def result_code(item) -> jnp.ndarray:
 def cause_name(item) -> str:
     """The name of a concrete (not traced, scalar) ``Divergence`` item, e.g. "over_the_top"."""
     return DIVERGENCE_CAUSES[int(divergence_code(item))]
+
+
+def fit_outcome_name(item) -> str:
+    """The name of a concrete ``FitOutcome`` item, e.g. "max_evaluations" (``FIT_OUTCOMES``)."""
+    return FIT_OUTCOMES[int(_code(item, FitOutcome, FIT_OUTCOMES))]

@@ -58,6 +58,27 @@ def test_bad_data_is_refused_with_the_reason():
         fit_linear(np.full_like(P, np.nan), L, v, f)
 
 
+def test_static_fit_outcomes_by_name():
+    """A static fit ends converged, or stopped by its step limit (max_evaluations: its last point, with a note);
+    a refused one raises with the outcome not_identifiable. Each by name, in the result's JSON or the error."""
+    from mpajax.identify import FIT_OUTCOMES, FitOutcome, fit_outcome_name
+
+    assert FIT_OUTCOMES == ("converged", "max_evaluations", "failed", "not_identifiable") == tuple(
+        fit_outcome_name(getattr(FitOutcome, n)) for n in FIT_OUTCOMES)
+    P, L, v, f = synthetic(0, "linear", n=200)
+    done = fit_linear(P, L, v, f)
+    assert done.converged and done.to_dict()["outcome"] == "converged"
+    short = fit_linear(P, L, v, f, max_steps=1)
+    assert not short.converged and bool(short.outcome == FitOutcome.max_evaluations)
+    assert json.loads(json.dumps(short.to_dict()))["outcome"] == "max_evaluations"
+    assert any("stopped after 1 step(s)" in n for n in short.notes)
+    assert max(abs(short.values[k] - done.values[k]) / done.stderr[k] for k in done.names) > 10  # not the minimum
+    for bad in ((np.full_like(P, 5e4), L, v, f), (P[:6], L[:6], v[:6], f[:6]), (P, L, np.zeros_like(v), f)):
+        with pytest.raises(IdentificationError) as e:
+            fit_linear(*bad)
+        assert fit_outcome_name(e.value.outcome) == "not_identifiable"
+
+
 
 def test_static_fits_compile_once_per_size_class():
     """Other data, starting values and sample counts of one size class: the compiled fit is reused."""
@@ -120,6 +141,7 @@ def test_identify_virtual_rig_log(tmp_path, capsys, model, rig_logs):
     assert main(["identify", str(log), "--model", model, "--out", str(out), "--plot", str(tmp_path / "r.png")]) == 0
     res = json.loads(out.read_text())
     fit = res["fit"]
+    assert fit["outcome"] == "converged"
     truth = S_TRUE if model == "linear" else {"braid_angle": float(TRUE.braid_angle), "C1": float(TRUE.C1),
                                                "C2": float(TRUE.C2)}
     # Over fresh logs the fits scatter up to 1.45x their reported errors (C1/C2; 12 seeds per model,
@@ -140,6 +162,23 @@ def test_identify_virtual_rig_log(tmp_path, capsys, model, rig_logs):
         assert p["S3"] == pytest.approx(fit["values"]["S3"])
     else:
         assert p["C1"] == pytest.approx(fit["values"]["C1"])
+
+
+def test_identify_cli_refuses_an_unconverged_fit(tmp_path, capsys, rig_logs, monkeypatch):
+    """A fit that stopped at its limit (unreachable here with the default limits, so its outcome is set on the
+    real fit's result) is not written: exit 2, one line naming the outcome, no output file."""
+    import dataclasses
+
+    import mpajax.identify as ident
+
+    real = ident.fit_static
+    monkeypatch.setattr(ident, "fit_static", lambda *a, **k: dataclasses.replace(
+        real(*a, **k), outcome=ident.FitOutcome.max_evaluations))
+    out = tmp_path / "id.json"
+    assert main(["identify", str(rig_logs["linear"]), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "linear fit did not converge (max_evaluations)" in err, err
+    assert not out.exists()
 
 
 def test_identify_cli_errors(tmp_path, capsys):

@@ -64,6 +64,7 @@ def test_dynamic_fit_recovers_virtual_rig(logs, model, seed):
     base = with_log_controller(mp.Params().replace(tension_model=model), log)
     params, static, dyn, offsets = fit_static_dynamic(log, base, model=model, stop=N_FIT)
     assert dyn.fixed["segments"] == 3 and dyn.extra["samples"] == N_FIT and dyn.extra["drive"] == "fw_sp"
+    assert dyn.to_dict()["outcome"] == static.to_dict()["outcome"] == "converged"
     truth = TRUTH | {"theta_offset": OFFSET[model]}
     for k, v in truth.items():
         assert abs(dyn.values[k] - v) < 3 * dyn.stderr[k], (k, dyn.values[k], v, dyn.stderr[k])
@@ -117,6 +118,23 @@ def test_cli_dynamic_report_split(logs, tmp_path, capsys):
     assert "the held-out part holds NaN: the open-loop prediction error is not scored" in capsys.readouterr().out
     d2 = json.loads(pj2.read_text())["dynamic"]
     assert d2["values"] == d["values"] and d2["stderr"] == d["stderr"] and d2["heldout_rms_after"] is None
+
+
+def test_dynamic_fit_outcomes_by_name(logs):
+    """A dynamic fit stopped by a tiny max_nfev reports max_evaluations (in its JSON, with a note, no further
+    offset round), and a non-finite start raises with the outcome failed. The shapes are those of the fits
+    above: no new compile."""
+    from mpajax.identify import FitOutcome, IdentificationError, fit_outcome_name
+
+    log = logs["linear", 1]
+    base = with_log_controller(mp.Params().replace(tension_model="linear"), log)
+    _, static, dyn, offsets = fit_static_dynamic(log, base, model="linear", stop=N_FIT, max_nfev=3)
+    assert static.converged and not dyn.converged and bool(dyn.outcome == FitOutcome.max_evaluations)
+    assert json.loads(json.dumps(dyn.to_dict(), default=float))["outcome"] == "max_evaluations"
+    assert any("stopped at its limit of evaluations" in n for n in dyn.notes) and len(offsets) == 1
+    with pytest.raises(IdentificationError, match="non-finite residual") as e:
+        fit_static_dynamic(log, base, model="linear", stop=N_FIT, gamma0=math.nan)
+    assert fit_outcome_name(e.value.outcome) == "failed"
 
 
 def test_delay_tangent_matches_finite_differences():

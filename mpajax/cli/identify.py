@@ -128,6 +128,7 @@ def _run(args) -> int:
                 params = identified_params(base, fit)
         except (IdentificationError, Sim2RealError) as e:
             raise UsageError(f"{args.log}: {e}") from None
+    _refuse_unconverged(fit, f"{args.log}: the {fit.model} fit")
     notes = pre_notes + [str(w.message) for w in caught] + fit.notes
     out = {"params": params.to_dict(), "fit": fit.to_dict() | {"notes": notes}, "log": str(args.log)}
     if split is not None:
@@ -228,6 +229,8 @@ def _dynamic(log, base, params, fit, args, n_id):
         tau_e, d_e = estimate_lag(log, held)  # the lag the "before" sets are replayed with
     except (IdentificationError, Sim2RealError) as e:
         raise UsageError(f"--dynamic: {e}") from None
+    _refuse_unconverged(static, f"--dynamic: the {static.model} static refit")
+    _refuse_unconverged(dyn, "--dynamic: the dynamic fit")
     dt = float(np.median(np.diff(t)))
     v = dyn.values | {k: dyn.fixed[k] for k in ("tau", "delay", "theta_offset") if k in dyn.fixed}
 
@@ -244,6 +247,14 @@ def _dynamic(log, base, params, fit, args, n_id):
         "heldout_rms_after": score(p_dyn, v["tau"], v["delay"], v["theta_offset"]),
         "offset_rounds": offsets, "static_refit": static.to_dict(), "params": p_dyn.to_dict()}
     return out, p_dyn
+
+
+def _refuse_unconverged(fit, what: str) -> None:
+    """A fit that stopped short is not written out (its values are not a minimum): exit 2, naming the outcome."""
+    from ..identify import FitOutcome, fit_outcome_name
+
+    if not fit.converged:
+        raise UsageError(f"{what} did not converge ({fit_outcome_name(fit.outcome)}): {FitOutcome[fit.outcome]}")
 
 
 def _print_dynamic(d, model, base):

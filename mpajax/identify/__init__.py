@@ -11,8 +11,15 @@ Layers, each importing only those above it in this list:
 - :mod:`.scoring`: the held-out sim-to-real errors before and after identification; the in-process
   virtual-rig log;
 - :mod:`.report`: its JSON, Markdown and figure.
+
+Every fit returns a :class:`FitResult` whose ``outcome`` is a :class:`FitOutcome` (``converged``, or
+``max_evaluations``: stopped at its limit); a refused fit raises :class:`IdentificationError` with its
+``outcome`` (``not_identifiable``, ``failed``).
 """
 
+from .._results import FIT_OUTCOMES as FIT_OUTCOMES
+from .._results import FitOutcome as FitOutcome
+from .._results import fit_outcome_name as fit_outcome_name
 from .dynamic import dynamic_params as dynamic_params
 from .dynamic import fit_dynamic as fit_dynamic
 from .dynamic import fit_static_dynamic as fit_static_dynamic

@@ -18,6 +18,7 @@ from scipy.optimize import least_squares
 
 from .._derivative import centred_slopes
 from .._params import Params
+from .._results import FitOutcome
 from .logdata import IdentificationError, Sim2RealError, estimate_lag, log_data, samples_from_log, setpoints
 from .replay import _explicit_S, _jump_times, _replay_exact, _replay_exact_jit
 from .static import FitResult, _check_identifiable, fit_static, identified_params
@@ -93,8 +94,9 @@ def _lm(evaluate, x, *, max_nfev: int = 300, tol: float = 1e-10):
     """Levenberg-Marquardt on ``evaluate(x) -> (r, J, aux)``: scipy's ``least_squares(method="lm")``
     (MINPACK's lmder, Marquardt's scaling by the Jacobian's column norms, ``x_scale="jac"``) given our
     Jacobian, assembled in NumPy from the per-segment blocks of the compiled kernel. Returns (x, r, J,
-    aux, iterations: Jacobian evaluations). A non-finite trial point counts as a huge residual, so its
-    step is rejected."""
+    aux, iterations: Jacobian evaluations, outcome: a FitOutcome, converged or max_evaluations where
+    ``max_nfev`` residual evaluations ran out; MINPACK's improper-input status raises as failed). A
+    non-finite trial point counts as a huge residual, so its step is rejected."""
     memo: dict = {}
 
     def at(xv):  # one kernel call gives both r and J; lmder asks for J only at accepted points
@@ -103,22 +105,23 @@ def _lm(evaluate, x, *, max_nfev: int = 300, tol: float = 1e-10):
             memo.clear()
             r, J, aux = evaluate(np.array(xv))
             if not memo and xv is x and not np.all(np.isfinite(r)):
-                raise IdentificationError("the dynamic fit's start values give a non-finite residual")
+                raise IdentificationError("the dynamic fit's start values give a non-finite residual",
+                                          FitOutcome.failed)
             memo[key] = (np.where(np.isfinite(r), r, 1e100), J, aux)
         return memo[key]
 
     at(x)
     res = least_squares(lambda xv: at(xv)[0], x, jac=lambda xv: at(xv)[1], method="lm", x_scale="jac",
                         ftol=tol, xtol=tol, gtol=tol, max_nfev=max_nfev)
-    if res.status <= 0:
-        raise IdentificationError(f"the dynamic fit did not converge in {max_nfev} evaluations ({res.message})")
+    if res.status < 0:
+        raise IdentificationError(f"the dynamic fit failed: {res.message}", FitOutcome.failed)
     r, J, aux = at(res.x)
-    return res.x, r, J, aux, int(res.njev)
+    return res.x, r, J, aux, int(res.njev), FitOutcome.converged if res.status > 0 else FitOutcome.max_evaluations
 
 def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | None = None,
                 gamma0: float | None = None, delay0: float | None = None, setpoints_pa=None, start: int = 0,
                 stop: int | None = None, fit_delay: bool = True, fit_offset: bool = True,
-                static: FitResult | None = None, init: FitResult | None = None) -> FitResult:
+                static: FitResult | None = None, init: FitResult | None = None, max_nfev: int = 300) -> FitResult:
     """Fit gamma, the regulator lag tau, the set-points' delay and the angle-sensor offset to a log by
     multiple shooting through the open-loop plant (Eqs. 1-5 + a first-order regulator lag).
 
@@ -151,6 +154,10 @@ def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | Non
     uncertain, and the errors carry that uncertainty. With the prior, the tension parameters are in
     ``values`` too; ``extra["stderr_given_static"]`` holds the errors of the dynamic parameters with them
     held instead, and ``extra["prior_chi2"]`` how far the dynamics moved them (a note where p < 0.001).
+
+    ``max_nfev``: residual evaluations per Levenberg-Marquardt pass at most. ``outcome`` of the result is
+    ``FitOutcome.converged``, or ``FitOutcome.max_evaluations`` where a pass ran out (the noise levels are
+    then not refined further, and the values and errors are those of its last point, with a note).
     """
     d, log = log_data(data), data
     st = _stretch(d, log, slice(start, stop), segment, setpoints_pa)
@@ -160,8 +167,8 @@ def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | Non
     prior = _static_prior(static, pa, st.notes) if static is not None else None
     prob = _Shooting(st, pa, free, gvec, prior)
     x, sigma = _initial_unknowns(prob, st, gvec, init if warm else None)
-    x, r, J, sigma, iterations = _fit_noise_levels(prob, x, sigma)
-    return _dynamic_result(prob, st, x, r, J, sigma, iterations, tau0=tau0, delay0=delay0, g0=g0)
+    x, r, J, sigma, iterations, outcome = _fit_noise_levels(prob, x, sigma, max_nfev)
+    return _dynamic_result(prob, st, x, r, J, sigma, iterations, outcome, tau0=tau0, delay0=delay0, g0=g0)
 
 
 @dataclass
@@ -374,15 +381,18 @@ def _initial_unknowns(prob: _Shooting, st: _Stretch, gvec, init: FitResult | Non
     return x, np.array([1e-3, 1e3])
 
 
-def _fit_noise_levels(prob: _Shooting, x, sigma):
+def _fit_noise_levels(prob: _Shooting, x, sigma, max_nfev: int = 300):
     """Step 6: Levenberg-Marquardt in the current noise units, repeated with the residual RMS per channel as
-    the new levels until they change by less than 10 % (at most 4 fits). Returns (x, r, J in the final
-    units, sigma, iterations)."""
+    the new levels until they change by less than 10 % (at most 4 fits), or until a fit runs out of its
+    ``max_nfev`` evaluations. Returns (x, r, J in the final units, sigma, iterations, outcome)."""
     iterations = 0
     for _ in range(4):
         # the step grid follows the delay at every point, so r and J are of one function
-        x, r, J, _, it = _lm(lambda xv, s=sigma: prob.evaluate(xv, s, prob.jumps_for(xv)), x)
+        x, r, J, _, it, outcome = _lm(lambda xv, s=sigma: prob.evaluate(xv, s, prob.jumps_for(xv)), x,
+                                      max_nfev=max_nfev)
         iterations += it
+        if outcome != FitOutcome.converged:
+            return x, r, J, sigma, iterations, outcome
         new = prob.noise(r, sigma)
         if not np.all(np.isfinite(new) & (new > 0)):
             raise IdentificationError(f"the dynamic fit's residuals are degenerate (angle {new[0]:g} rad, "
@@ -392,15 +402,18 @@ def _fit_noise_levels(prob: _Shooting, x, sigma):
         if change < 0.1:
             break
     r, J, _ = prob.evaluate(x, sigma, prob.jumps_for(x))  # in the final noise units
-    return x, r, J, sigma, iterations
+    return x, r, J, sigma, iterations, outcome
 
 
-def _dynamic_result(prob: _Shooting, st: _Stretch, x, r, J, sigma, iterations, *, tau0, delay0, g0) -> FitResult:
+def _dynamic_result(prob: _Shooting, st: _Stretch, x, r, J, sigma, iterations, outcome, *, tau0, delay0,
+                    g0) -> FitResult:
     """Step 7: the FitResult: values, standard errors (cov = s^2 (J^T J)^-1, of the reported values through
     their scales), the errors with the tension parameters held, the residuals' lag-1 autocorrelation, the
     prior's chi-square, and the notes."""
     nf, nz, nzf, n_x, nseg, R, per, dt = prob.nf, prob.nz, prob.nzf, prob.n_x, st.nseg, prob.R, st.per, st.dt
     joint, model, notes = prob.prior is not None, prob.model, st.notes
+    if outcome != FitOutcome.converged:
+        notes.append(f"dynamic fit: {FitOutcome[outcome]} ({iterations} Jacobian evaluations)")
     names = tuple(DYNAMIC_NAMES[i] for i in prob.free)
     znames_fit = STATIC_NAMES[model] if joint else ()
     names_all = names + znames_fit + tuple(
@@ -445,7 +458,7 @@ def _dynamic_result(prob: _Shooting, st: _Stretch, x, r, J, sigma, iterations, *
                             "drive": st.drive, "samples": st.n_used, "iterations": iterations,
                             "residual_autocorr": rho, "prior_chi2": prior_chi2, "tau_start": float(tau0),
                             "delay_start": float(delay0), "gamma_start": g0, "stderr_given_static": se_given},
-                     cov=cov_r, unknowns=x)
+                     cov=cov_r, unknowns=x, outcome=outcome)
 
 def dynamic_params(params: Params, dyn: FitResult) -> Params:
     """``params`` with a dynamic fit's gamma, and its tension parameters where it refitted them."""
@@ -485,8 +498,8 @@ def fit_static_dynamic(data, base: Params, *, model: str = "linear", stop: int |
         fit = first if first is not None and off == 0.0 else fit_static(P, L, v, f, base, model)
         params = identified_params(base, fit)
         dyn = fit_dynamic(data, params, stop=dyn_stop, static=fit, init=dyn, **dynamic_kw)
-        if "theta_offset" not in dyn.values:
-            break
+        if "theta_offset" not in dyn.values or not (fit.converged and dyn.converged):
+            break  # no offset to refine, or a fit stopped short: the rounds would build on its last point
         new = dyn.values["theta_offset"]
         if abs(new - off) < dyn.stderr["theta_offset"]:  # a change within its noise moves the static fit by
             break  # far less than its own errors (an offset of 0.01 rad moves S1..S4 by about 1 error)

@@ -22,7 +22,14 @@ CONTROLLER_KEYS = ("omega", "sigma", "A", "phi0")
 
 
 class IdentificationError(ValueError):
-    """The data cannot determine the model (too few samples, NaNs everywhere, collinear regressors)."""
+    """The data cannot determine the model (too few samples, NaNs everywhere, collinear regressors).
+
+    ``outcome``: the ``FitOutcome`` of a refused fit (``not_identifiable``, ``failed``), None where the input
+    was refused before any fit."""
+
+    def __init__(self, message: str, outcome=None):
+        super().__init__(message)
+        self.outcome = outcome
 
 
 class Sim2RealError(ValueError):

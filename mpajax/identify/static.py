@@ -15,6 +15,7 @@ import dataclasses
 import math
 import warnings
 from dataclasses import dataclass, field
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -23,6 +24,7 @@ import numpy as np
 import optimistix as optx
 
 from .._params import MPA, Params
+from .._results import FitOutcome, fit_outcome_name
 from .._tension import conservation_tension
 from .logdata import IdentificationError, log_data, samples_from_log, split_index
 
@@ -45,10 +47,17 @@ class FitResult:
     extra: dict = field(default_factory=dict)  # fit-specific diagnostics (the dynamic fit's noise levels)
     cov: np.ndarray | None = field(default=None, repr=False)  # covariance of the values, in ``names`` order
     unknowns: np.ndarray | None = field(default=None, repr=False)  # the dynamic fit's solution vector
+    # how the fit ended, a FitOutcome item (converged, or max_evaluations: its values are the last point's)
+    outcome: Any = field(default_factory=lambda: FitOutcome.converged)
+
+    @property
+    def converged(self) -> bool:
+        return bool(self.outcome == FitOutcome.converged)
 
     def to_dict(self) -> dict:
-        out = {"model": self.model, "values": self.values, "stderr": self.stderr, "cond": self.cond,
-               "rms": self.rms, "n": self.n, "fixed": self.fixed, "notes": self.notes}
+        out = {"model": self.model, "outcome": fit_outcome_name(self.outcome), "values": self.values,
+               "stderr": self.stderr, "cond": self.cond, "rms": self.rms, "n": self.n, "fixed": self.fixed,
+               "notes": self.notes}
         return out | ({"extra": self.extra} if self.extra else {})
 
 def _clean(P, L, v, f):
@@ -63,11 +72,13 @@ def _clean(P, L, v, f):
 def _check_identifiable(J, names, n):
     p = len(names)
     if n < 2 * p:
-        raise IdentificationError(f"{n} usable samples for {p} parameters ({', '.join(names)}): need >= {2 * p}")
+        raise IdentificationError(f"{n} usable samples for {p} parameters ({', '.join(names)}): need >= {2 * p}",
+                                  FitOutcome.not_identifiable)
     scale = np.linalg.norm(J, axis=0)
     dead = [nm for nm, s in zip(names, scale, strict=True) if not s > 0]
     if dead:
-        raise IdentificationError(f"unidentifiable: {', '.join(dead)} (the data never excite them)")
+        raise IdentificationError(f"unidentifiable: {', '.join(dead)} (the data never excite them)",
+                                  FitOutcome.not_identifiable)
     Js = J / scale
     _, sv, Vt = np.linalg.svd(Js, full_matrices=False)
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
@@ -77,7 +88,7 @@ def _check_identifiable(J, names, n):
                           key=names.index)
         raise IdentificationError(
             f"unidentifiable from these data: {', '.join(involved)} are collinear (condition number "
-            f"{cond:.2g} > {COND_LIMIT:g}); vary the pressure and the length over the log")
+            f"{cond:.2g} > {COND_LIMIT:g}); vary the pressure and the length over the log", FitOutcome.not_identifiable)
     return cond
 
 # The residuals and transforms are module-level and the data travel in ``args`` as arrays, padded to a
@@ -116,18 +127,24 @@ def _jacobian(residual, y, args):
     return jax.jacfwd(residual)(y, args)
 
 @eqx.filter_jit
-def _least_squares(residual, transform, y0, args):
+def _least_squares(residual, transform, y0, args, max_steps):
     sol = optx.least_squares(residual, optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10), y0, args,
-                             max_steps=2000, throw=False)
+                             max_steps=max_steps, throw=False)
     y = sol.value
     return (sol.result, residual(y, args), jax.jacfwd(residual)(y, args), transform(y),
             jax.jacfwd(transform)(y))
 
-def _solve(residual, y0, args, names, n, transform):
-    """LM fit, then standard errors of the reported parameters (delta method through ``transform``)."""
-    result, r, J, vals, T = _least_squares(residual, transform, y0, args)
-    if result != optx.RESULTS.successful:
-        raise IdentificationError(f"the least-squares fit did not converge ({result})")
+def _solve(residual, y0, args, names, n, transform, max_steps):
+    """LM fit, then standard errors of the reported parameters (delta method through ``transform``), and the
+    FitOutcome: converged, or max_evaluations (stopped at ``max_steps``: the last point's values); a solver
+    failure raises."""
+    result, r, J, vals, T = _least_squares(residual, transform, y0, args, int(max_steps))
+    if result == optx.RESULTS.successful:
+        outcome = FitOutcome.converged
+    elif result == optx.RESULTS.nonlinear_max_steps_reached:
+        outcome = FitOutcome.max_evaluations
+    else:
+        raise IdentificationError(f"the least-squares fit failed: {optx.RESULTS[result]}", FitOutcome.failed)
     r, J, vals, T = np.asarray(r)[:n], np.asarray(J)[:n], np.asarray(vals), np.asarray(T)  # less the padding
     cond = _check_identifiable(J, names, n)
     dof = max(n - len(names), 1)
@@ -135,22 +152,29 @@ def _solve(residual, y0, args, names, n, transform):
     cov = s2 * np.linalg.inv(J.T @ J)
     cov = T @ cov @ T.T
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    return vals, se, cond, r, cov
+    return vals, se, cond, r, cov, outcome
 
-def fit_linear(P, L, v, f, *, L_tilde: float = 0.3) -> FitResult:
-    """Fit S1..S4 and gamma of Eq. 18 to samples (Pa, m, m/s, N). ``L_tilde`` is recorded only."""
+
+def _outcome_notes(outcome, steps) -> list[str]:
+    return [] if outcome == FitOutcome.converged else [f"stopped after {steps} step(s): {FitOutcome[outcome]}"]
+
+def fit_linear(P, L, v, f, *, L_tilde: float = 0.3, max_steps: int = 2000) -> FitResult:
+    """Fit S1..S4 and gamma of Eq. 18 to samples (Pa, m, m/s, N). ``L_tilde`` is recorded only.
+    ``max_steps``: Levenberg-Marquardt steps at most (then ``outcome`` is ``FitOutcome.max_evaluations``)."""
     P, L, v, f = _clean(P, L, v, f)
     names = ("S1", "S2", "S3", "S4", "gamma")
     args = _padded(P, L, v, f)
     y0 = jnp.zeros(5)
     _check_identifiable(np.asarray(_jacobian(_linear_residual, y0, args))[: P.size], names, P.size)
-    vals, se, cond, r, cov = _solve(_linear_residual, y0, args, names, P.size, _linear_transform)
+    vals, se, cond, r, cov, outcome = _solve(_linear_residual, y0, args, names, P.size, _linear_transform, max_steps)
     return FitResult("linear", names, dict(zip(names, vals.tolist(), strict=True)),
                      dict(zip(names, se.tolist(), strict=True)), cond, float(np.sqrt(np.mean((r * 10) ** 2))),
-                     int(P.size), r * 10.0, fixed={"L_tilde": float(L_tilde)}, cov=cov)
+                     int(P.size), r * 10.0, fixed={"L_tilde": float(L_tilde)},
+                     notes=_outcome_notes(outcome, max_steps), cov=cov, outcome=outcome)
 
-def fit_conservation(P, L, v, f, mpa: MPA | None = None) -> FitResult:
-    """Fit braid_angle, C1, C2, gamma of Eq. 14 (wall, hence V_r, held: only V_r C1, V_r C2 are identifiable)."""
+def fit_conservation(P, L, v, f, mpa: MPA | None = None, *, max_steps: int = 2000) -> FitResult:
+    """Fit braid_angle, C1, C2, gamma of Eq. 14 (wall, hence V_r, held: only V_r C1, V_r C2 are identifiable).
+    ``max_steps``: as in :func:`fit_linear`."""
     mpa = MPA(tension_model="conservation") if mpa is None else mpa
     P, L, v, f = _clean(P, L, v, f)
     names = ("braid_angle", "C1", "C2", "gamma")
@@ -162,11 +186,13 @@ def fit_conservation(P, L, v, f, mpa: MPA | None = None) -> FitResult:
                         dataclasses.replace(mpa, S_fit=None, tension_model="conservation", slack=False))
     args = (*_padded(P, L, v, f), geom)
     _check_identifiable(np.asarray(_jacobian(_conservation_residual, y0, args))[: P.size], names, P.size)
-    vals, se, cond, r, cov = _solve(_conservation_residual, y0, args, names, P.size, _conservation_transform)
+    vals, se, cond, r, cov, outcome = _solve(_conservation_residual, y0, args, names, P.size,
+                                             _conservation_transform, max_steps)
     return FitResult("conservation", names, dict(zip(names, vals.tolist(), strict=True)),
                      dict(zip(names, se.tolist(), strict=True)), cond, float(np.sqrt(np.mean((r * 10) ** 2))),
                      int(P.size), r * 10.0, fixed={"wall": float(mpa.wall)},
-                     notes=["V_r enters Eq. 16 only as V_r C1 and V_r C2: wall held at its given value"], cov=cov)
+                     notes=["V_r enters Eq. 16 only as V_r C1 and V_r C2: wall held at its given value",
+                            *_outcome_notes(outcome, max_steps)], cov=cov, outcome=outcome)
 
 def fit_static(P, L, v, f, base: Params, model: str = "linear") -> FitResult:
     """The static fit of ``model``: :func:`fit_linear` (Eq. 18) or :func:`fit_conservation` (Eq. 14), from
