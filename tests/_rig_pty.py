@@ -57,6 +57,10 @@ class VirtualRigThread:
         self._thread = threading.Thread(target=self.rig.serve, args=(self.master, self._stop.is_set), daemon=True)
         self._thread.start()
 
+    def state(self) -> str:
+        """For a failure message: is the serving thread alive, and the rig's counters so far."""
+        return f"rig thread alive: {self._thread.is_alive()}, stats: {self.rig.stats_json()}"
+
     def stop(self) -> dict:
         self._stop.set()
         self._thread.join(timeout=10)
@@ -88,12 +92,14 @@ def rigs_fixture():
 
 
 def fast_config_fixture(tmp_path):
-    """The defaults, except that hello requests start at once (the virtual rig does not reset on open) and
-    the wall-clock sensor timeout is 1 s: on two cores shared by many processes either end can go
-    unscheduled for more than the built-in 100 ms, which is then (rightly) a fault. The tests that are about
-    that timeout set their own (test_rig_bridge checks the 100 ms one on a fake clock)."""
+    """The defaults, except that hello requests start at once (the virtual rig does not reset on open), the
+    hello may take 10 s and the wall-clock sensor timeout is 1 s: on two cores shared by many processes either
+    end can go unscheduled for more than the built-in limits (3 s, for an Uno's reset; 100 ms), which is then
+    (rightly) a fault; once, in a full run at idle, a bridge got no hello within 3 s from a rig thread. The
+    tests that are about those limits set their own (test_rig_bridge checks the 100 ms one on a fake clock,
+    test_rig_pressure a 0.2 s hello timeout)."""
     path = tmp_path / "fast.toml"
-    path.write_text("[serial]\nhello_request_after = 0.05\n[timing]\nsensor_timeout = 1.0\n")
+    path.write_text("[serial]\nhello_request_after = 0.05\nhello_timeout = 10.0\n[timing]\nsensor_timeout = 1.0\n")
     return path
 
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import mpajax as mp
-from mpajax._reproduce import rig_log
 from mpajax.cli import main
 from mpajax.identify import IdentificationError, fit_conservation, fit_dynamic, fit_linear, fit_static, replay_plant
+from mpajax.rig import virtual_log
 
 TRUE = mp.MPA()
 S_TRUE = dict(zip(("S1", "S2", "S3", "S4"), (float(s) for s in mp.linear_coefficients(TRUE)), strict=True))
@@ -124,13 +124,21 @@ def test_static_fit_repeats_exactly(model):
                  (a.residuals, b.residuals), (a.cov, b.cov)]:
         np.testing.assert_allclose(x, y, rtol=1e-12, atol=0)
 
-# -- from virtual-rig logs (real bridge, real pty), and the CLI round trip --------------------------------
+# -- from virtual-rig logs, and the CLI round trip --------------------------------------------------------
 
 @pytest.fixture(scope="module")
 def rig_logs(tmp_path_factory):
+    """10 s virtual-rig logs of case 16, made in rig time by `virtual_log` (the virtual rig's plant, firmware,
+    sensor noise and quantisation under the bridge's own per-sample step, written as a run log): the same
+    log a pty run writes, without its wall-clock pacing (20 s of a worker) or its load-dependent timing. The
+    pty path itself is tested in test_rig_e2e and by the quick reproduce's rig cases."""
     tmp = tmp_path_factory.mktemp("idlogs")
-    return {model: rig_log("exp16", tmp, duration=10.0, seed=seed, base=mp.Params().replace(tension_model=model))
-            for model, seed in (("linear", 3), ("conservation", 4))}
+    logs = {}
+    for model, seed in (("linear", 3), ("conservation", 4)):
+        p, _ = mp.preset("exp16", mp.Params().replace(tension_model=model))
+        virtual_log(p, 10.0, seed=seed, path=tmp / f"rig_exp16_{model}.csv", preset="exp16")
+        logs[model] = tmp / f"rig_exp16_{model}.csv"
+    return logs
 
 
 @pytest.mark.parametrize("model", ["linear", "conservation"])
@@ -145,7 +153,7 @@ def test_identify_virtual_rig_log(tmp_path, capsys, model, rig_logs):
     truth = S_TRUE if model == "linear" else {"braid_angle": float(TRUE.braid_angle), "C1": float(TRUE.C1),
                                                "C2": float(TRUE.C2)}
     # Over fresh logs the fits scatter up to 1.45x their reported errors (C1/C2; 12 seeds per model,
-    # docs/identify.md): 4 errors, 2.8 of the measured scatter, so a fresh log's pty timing rarely fails it
+    # docs/identify.md): 4 errors, 2.8 of the measured scatter
     for name, val in truth.items():
         assert abs(fit["values"][name] - val) < 4 * fit["stderr"][name], (name, fit["values"][name], val)
     # gamma: errors in the regressors (theta' differenced from a noisy, quantised angle) attenuate it by

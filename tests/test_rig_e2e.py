@@ -210,7 +210,7 @@ def test_killed_bridge_leaves_a_log_with_every_sample_up_to_the_kill(tmp_path, r
     try:
         deadline = time.monotonic() + 300  # a process start takes > 60 s at a load average of 30
         while time.monotonic() < deadline and (not path.exists() or path.read_text().count("\n") < 200):
-            assert p.poll() is None, p.stderr.read()
+            assert p.poll() is None, (p.stderr.read(), vr.state())
             time.sleep(0.05)
         p.send_signal(signal.SIGKILL)
         p.wait(timeout=10)
@@ -247,7 +247,7 @@ def test_ctrl_c_commands_zero_then_closes(tmp_path, rigs, fast_config):
     try:
         deadline = time.monotonic() + 300  # a process start takes > 60 s at a load average of 30
         while time.monotonic() < deadline and (not path.exists() or path.read_text().count("\n") < 100):
-            assert p.poll() is None, p.stderr.read()
+            assert p.poll() is None, (p.stderr.read(), vr.state())
             time.sleep(0.05)
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=120)
