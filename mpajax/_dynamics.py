@@ -6,6 +6,8 @@ this same code in float64 NumPy.
 
 from __future__ import annotations
 
+import numpy as np
+
 from ._oscillator import phase_velocity, pressure
 from ._params import Params
 from ._pendulum import angular_acceleration, contraction_velocities, mpa_lengths, pendulum_energy
@@ -28,7 +30,7 @@ def signals(y, params: Params, coeffs=None) -> dict[str, Array]:
     contraction velocities (Eq. 4) and tensions (Eq. 5 or 14)."""
     xp = namespace(y)
     theta, theta_dot, phi1, phi2 = (y[..., i] for i in range(4))
-    P1, P2 = pressure(params.controller, xp.stack([phi1, phi2]))  # one expression for both: see _pair
+    P1, P2 = pressure(_on_pair_axis(xp, params.controller), xp.stack([phi1, phi2]))  # one expression: see _pair
     return _plant_signals(params, theta, theta_dot, P1, P2, coeffs) | {"p1": P1, "p2": P2}
 
 
@@ -36,7 +38,8 @@ def _plant_signals(params, theta, theta_dot, P1, P2, coeffs=None) -> dict[str, A
     xp = namespace(theta, theta_dot, P1, P2)
     L1, L2 = mpa_lengths(params.pendulum, theta)
     v1, v2 = contraction_velocities(params.pendulum, theta, theta_dot)
-    f1, f2 = tension(params.mpa, *_pair(xp, (P1, P2), (L1, L2), (v1, v2)), coeffs)
+    f1, f2 = tension(_on_pair_axis(xp, params.mpa), *_pair(xp, (P1, P2), (L1, L2), (v1, v2)),
+                     _on_pair_axis(xp, coeffs))
     return {"L1": L1, "L2": L2, "v1": v1, "v2": v2, "f1": f1, "f2": f2}
 
 
@@ -49,6 +52,18 @@ def _pair(xp, *pairs):
     return tuple(xp.stack(flat[2 * i:2 * i + 2]) for i in range(len(pairs)))
 
 
+def _on_pair_axis(xp, tree):
+    """``tree`` (parameters, S1..S4, theta) made to meet the (2, ...) pairs of :func:`_pair` at their rank:
+    each non-scalar leaf (a sweep's per-lane parameter, shape (lanes,)) gets the leading unit axis, so the
+    broadcast against the pairs is explicit (``jax_numpy_rank_promotion="raise"`` holds) and the values are
+    those of the implicit one. NumPy has no such check: its path (the rig's, per sample) is left as it is."""
+    if xp is np or tree is None:
+        return tree
+    import jax
+
+    return jax.tree.map(lambda a: a[None] if np.ndim(a) else a, tree)
+
+
 def vector_field(t, y, params: Params, coeffs=None) -> Array:
     """dy/dt for the closed loop. ``t`` is unused (autonomous); kept for diffrax's signature."""
     del t
@@ -58,7 +73,8 @@ def vector_field(t, y, params: Params, coeffs=None) -> Array:
     return xp.stack([
         theta_dot,
         angular_acceleration(params.pendulum, theta, s["f1"], s["f2"]),  # Eq. 1
-        *phase_velocity(params.controller, xp.stack([s["f1"], s["f2"]]), theta),  # Eq. 6, both at once
+        *phase_velocity(_on_pair_axis(xp, params.controller), xp.stack([s["f1"], s["f2"]]),  # Eq. 6, both
+                        _on_pair_axis(xp, theta)),  # at once
     ], axis=-1)
 
 

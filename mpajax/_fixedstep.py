@@ -104,7 +104,8 @@ def fixed_batch(cells: dict, base, ts: np.ndarray, t_final: float, h: float, met
         return y_new, f_new, alive & ~diverging(0.0, y_new, p)
 
     def freeze(i, y, k1, alive, n_end, y_new, f_new, ok):  # a lane that left the domain stays where it did
-        return jnp.where(alive, y_new, y), jnp.where(alive, f_new, k1), ok, jnp.where(alive & ~ok, i + 1, n_end)
+        keep = alive[None]  # (1, lanes) against the (4, lanes) state
+        return jnp.where(keep, y_new, y), jnp.where(keep, f_new, k1), ok, jnp.where(alive & ~ok, i + 1, n_end)
 
     def step(i, carry):  # before the window: nothing saved
         y, k1, alive, n_end = carry
@@ -118,7 +119,7 @@ def fixed_batch(cells: dict, base, ts: np.ndarray, t_final: float, h: float, met
         for r in range(per_step):  # the step's samples (after the window: the spare slot)
             j = jnp.where(r < count, j0 + r, n_t)
             s = jax.lax.dynamic_index_in_dim(pos, j, keepdims=False) - i.astype(hh.dtype)
-            val = jnp.where(ok, _hermite(y, k1, y_new, f_new, s, hh), jnp.inf)
+            val = jnp.where(ok[None], _hermite(y, k1, y_new, f_new, s, hh), jnp.inf)
             buf = jax.lax.dynamic_update_index_in_dim(buf, val, j, 0)
         return (*freeze(i, y, k1, alive, n_end, y_new, f_new, ok), buf)
 
@@ -132,7 +133,7 @@ def fixed_batch(cells: dict, base, ts: np.ndarray, t_final: float, h: float, met
     yT_end, _, alive, num_steps, buf = jax.lax.fori_loop(i_w, n_steps, step_saving, (*carry, buf))
     # samples at t_final itself (the end of the last step)
     for j in range(int(first[-1]), n_t):
-        buf = buf.at[j].set(jnp.where(alive, yT_end, jnp.inf))
+        buf = buf.at[j].set(jnp.where(alive[None], yT_end, jnp.inf))
     ys = jnp.moveaxis(buf[:n_t], 2, 0)  # (lanes, T, 4)
     t_end = jnp.where(alive, jnp.asarray(float(t_final)), num_steps.astype(hh.dtype) * hh)
     result = jnp.where(alive, 0, _EVENT)
