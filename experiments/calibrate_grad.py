@@ -92,7 +92,8 @@ def cell_params(v: dict, omega, sigma, phi0=PI / 2, model="linear", slack=False)
 def soft_mod2pi(x, K=K_SAW):
     """phi mod 2pi with its jump at 0 smoothed: pi - 2 sum_k s_k sin(k x)/k, Lanczos factors s_k (no overshoot
     beyond a few %). Equal to mod(x, 2pi) away from the wrap; used only inside the loss."""
-    k = jnp.arange(1, K + 1, dtype=float)
+    x = jnp.asarray(x)
+    k = jnp.arange(1, K + 1, dtype=float).reshape((1,) * x.ndim + (K,))  # the harmonics on a new last axis of x
     s = jnp.sinc(k / (K + 1))
     return PI - 2.0 * jnp.sum(s * jnp.sin(k * x[..., None]) / k, -1)
 
