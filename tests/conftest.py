@@ -13,6 +13,10 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
+# as diffrax does: an implicit broadcast of arrays of different ranks ((n,) + (n, 1) -> (n, n)) is an error in
+# the tests, not a silent outer product; the environment carries it into the subprocesses (mpajax CLI runs)
+jax.config.update("jax_numpy_rank_promotion", "raise")
+os.environ.setdefault("JAX_NUMPY_RANK_PROMOTION", "raise")
 
 # -- one core per xdist worker ----------------------------------------------------------------------------------
 #
