@@ -285,7 +285,7 @@ class RigCaseDegraded(RuntimeError):
 
 
 def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed: float = 1.0, seed: int = 1,
-            base: Params | None = None, attempts: int = 3) -> Path:
+            base: Params | None = None, attempts: int = 3, pty: bool = True) -> Path:
     """A virtual-rig run of a Sec. 4.2 preset (on ``base``) through the real bridge over a pty, cached by its
     settings. Plant and controller share the parameters.
 
@@ -296,17 +296,30 @@ def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed
     the real rig's 200 ms of wall time (at 5x, 40 ms: 22-66 % of samples vented on a loaded machine, and 2x
     still vented at a load average of 27 on 2 cores). Each attempt's vent count is kept beside the log
     (``rig_attempts``).
+
+    ``pty=False`` (the quick reproduce): the same case made in rig time in this process by
+    ``mpajax.rig.virtual_log`` (the virtual rig's plant and firmware under the bridge's own per-sample step,
+    commands 2 ms after their frame; no processes, no wall clock, so never degraded and ``speed`` unused).
     """
     from .rig.replay import log_vents
     from .rig.runlog import load_log
 
     out = default_out() if out is None else Path(out)
     p, _ = preset(name, base)
-    spec = {"params": p.to_dict(), "duration": duration, "speed": speed, "seed": seed}
+    spec = {"params": p.to_dict(), "duration": duration, "speed": speed, "seed": seed} | ({} if pty else {"pty": False})
     path = out / "cache" / f"rig_{name}-{_key(spec)}.csv"
     if path.exists() and not log_vents(load_log(path))["degraded"]:
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
+    if not pty:
+        from .rig.harness import virtual_log
+
+        tmp = path.with_suffix(".partial.csv")
+        v = log_vents(virtual_log(p, duration, seed=seed, path=tmp, preset=name))
+        path.with_suffix(".attempts.json").write_text(
+            json.dumps([{k: v[k] for k in ("vented", "vent_events", "vented_share", "degraded")}]))
+        os.replace(tmp, path)
+        return path
     cfg, pj = path.with_suffix(".toml"), path.with_suffix(".json")
     cfg.write_text("[serial]\nhello_request_after = 0.05\n[timing]\nsensor_timeout = 1.0\n")
     pj.write_text(json.dumps((base or Params()).to_dict()))
@@ -345,15 +358,18 @@ def rig_attempts(path: Path) -> list[dict]:
     return json.loads(f.read_text()) if f.exists() else []
 
 
-def rig_lines(cases: dict) -> list[str]:
+def rig_lines(cases: dict, pty: bool = True) -> list[str]:
     """The report's section on the virtual-rig cases: samples, vents, reruns; a refused case says why."""
     from .rig.replay import log_vents
     from .rig.runlog import load_log
 
-    lines = ["## Virtual-rig runs", "", "Each Sec. 4.2 case through the real bridge over a pseudo-terminal "
-             "(docs/rig.md). A run with more than 1 % of its samples vented by the firmware's 200 ms command "
-             "watchdog is degraded, and a run the bridge stopped on a fault failed: either is rerun, and a case is "
-             "drawn only from a run that is neither.", "",
+    how = ("Each Sec. 4.2 case through the real bridge over a pseudo-terminal (docs/rig.md). " if pty else
+           "Quick: each Sec. 4.2 case in rig time in this process (`mpajax.rig.virtual_log`: the virtual rig's "
+           "plant and firmware under the bridge's own per-sample step, no pseudo-terminal; the full reproduce "
+           "runs them through the real bridge over one, docs/rig.md). ")
+    lines = ["## Virtual-rig runs", "", how + "A run with more than 1 % of its samples vented by the firmware's "
+             "200 ms command watchdog is degraded, and a run the bridge stopped on a fault failed: either is rerun, "
+             "and a case is drawn only from a run that is neither.", "",
              "| case | samples | vented samples | watchdog vents | runs (vented samples each) | drawn |",
              "| --- | --- | --- | --- | --- | --- |"]
     for name, res in cases.items():
@@ -445,12 +461,13 @@ GALLERY = ("fig5", "fig7", "fig8", "fig9", "fig6", "fig10", "stability", "bounda
 
 
 def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = False, gallery: Path | None = None,
-              log=print, method: str = "rk4", rig_duration: float | None = None) -> Path:
+              log=print, method: str = "rk4", rig_duration: float | None = None, rig_pty: bool | None = None) -> Path:
     """Run everything (cached), write OUT/report.md, return its path; copy the key figures to ``gallery``.
 
     ``method``: the integrator of the Fig. 6 / Fig. 10 maps (MAP_METHODS: "rk4", the fixed-step path of
     `mpajax sweep`, or "adaptive", the reference solve); the report names it. ``rig_duration``: seconds of
-    each virtual-rig case (default 70, the paper's; quick: RIG_QUICK_S)."""
+    each virtual-rig case (default 70, the paper's; quick: RIG_QUICK_S). ``rig_pty``: run them through the
+    real bridge over a pty at 1x (default; quick: False, in rig time in this process, ``rig_log``)."""
     if method not in MAP_METHODS:
         raise ValueError(f"method {method!r}: allowed {', '.join(MAP_METHODS)}")
     import shutil
@@ -470,10 +487,11 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
     rig_names = ("exp13", "exp14", "exp15", "exp16")
     if rig_duration is None:
         rig_duration = RIG_QUICK_S if quick else 70.0
+    rig_pty = not quick if rig_pty is None else rig_pty
 
     def rig_case(nm):  # a path, or the refusal of a case that stayed degraded
         try:
-            return rig_log(nm, out, duration=rig_duration)
+            return rig_log(nm, out, duration=rig_duration, pty=rig_pty)
         except RigCaseDegraded as e:
             return e
 
@@ -520,7 +538,7 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
     lines += ["", "Where a claim does not hold, the measured column says what the model does instead; "
               "docs/model.md (C1-C4), docs/sweep.md (C5-C8) and docs/rig.md (C9) discuss why.", ""]
     lines += beyond_paper_lines(bnd, lya, fig6, cont)
-    lines += rig_lines(rig_cases)
+    lines += rig_lines(rig_cases, rig_pty)
     lines += ["## Figures", ""]
     for p in [*figs, fig6["png"], fig10["png"], *extra]:
         rel = os.path.relpath(p, out)

@@ -260,3 +260,24 @@ def test_ctrl_c_commands_zero_then_closes(tmp_path, rigs, fast_config):
     assert log.complete and log.end["reason"] == "interrupted"
     cmds = vr.commands()
     assert np.all(cmds[-3:, 2:4] == 0) and np.any(cmds[:-3, 2:4] > 0) and stats["sp_final"] == [0, 0]
+
+
+def test_reproduce_rig_case_runs_through_the_bridge_over_a_pty(tmp_path):
+    """The full reproduce's virtual-rig cases: `mpajax._reproduce.rig_log` runs `mpajax virtual-rig` and
+    `mpajax rig` as processes at 1x (a degraded run rerun, each run's vents kept) and caches the log; the
+    quick reproduce makes the same case in rig time in this process (pty=False), a log of the same form."""
+    from mpajax._reproduce import rig_attempts, rig_log
+
+    path = rig_log("exp16", tmp_path, duration=5.0)
+    log = load_log(path)
+    assert log.complete and log.end["reason"] == "completed" and len(log) >= 500
+    assert log.meta["preset"] == "exp16" and log.meta["port"].startswith("/dev/")
+    runs = rig_attempts(path)
+    assert 1 <= len(runs) <= 3 and not runs[-1]["degraded"]
+    assert rig_log("exp16", tmp_path, duration=5.0) == path  # cached: no second run
+    assert rig_attempts(path) == runs
+    quick = rig_log("exp16", tmp_path, duration=5.0, pty=False)
+    qlog = load_log(quick)
+    assert quick != path and qlog.meta["source"] == "mpajax.rig.virtual_log" and qlog.complete
+    assert abs(len(qlog) - len(log)) <= 2 and qlog.meta["params"] == log.meta["params"]
+    assert rig_attempts(quick) == [{"vented": 0, "vent_events": 0, "vented_share": 0.0, "degraded": False}]
