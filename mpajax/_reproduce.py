@@ -285,7 +285,7 @@ class RigCaseDegraded(RuntimeError):
 
 
 def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed: float = 1.0, seed: int = 1,
-            base: Params | None = None, attempts: int = 3, pty: bool = True) -> Path:
+            base: Params | None = None, attempts: int = 3, pty: bool | None = None) -> Path:
     """A virtual-rig run of a Sec. 4.2 preset (on ``base``) through the real bridge over a pty, cached by its
     settings. Plant and controller share the parameters.
 
@@ -297,14 +297,16 @@ def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed
     still vented at a load average of 27 on 2 cores). Each attempt's vent count is kept beside the log
     (``rig_attempts``).
 
-    ``pty=False`` (the quick reproduce): the same case made in rig time in this process by
-    ``mpajax.rig.virtual_log`` (the virtual rig's plant and firmware under the bridge's own per-sample step,
-    commands 2 ms after their frame; no processes, no wall clock, so never degraded and ``speed`` unused).
+    ``pty=False`` (the default in quick mode, MPAJAX_QUICK=1, as the quick reproduce): the same case made in
+    rig time in this process by ``mpajax.rig.virtual_log`` (the virtual rig's plant and firmware under the
+    bridge's own per-sample step, commands 2 ms after their frame; no processes, no wall clock, so never
+    degraded and ``speed`` unused).
     """
     from .rig.replay import log_vents
     from .rig.runlog import load_log
 
     out = default_out() if out is None else Path(out)
+    pty = not quick_mode() if pty is None else pty
     p, _ = preset(name, base)
     spec = {"params": p.to_dict(), "duration": duration, "speed": speed, "seed": seed} | ({} if pty else {"pty": False})
     path = out / "cache" / f"rig_{name}-{_key(spec)}.csv"

@@ -77,7 +77,8 @@ _UNGROUPED = {"cli_run"}
 # The rig tests paced by the wall clock (virtual rig and bridge processes on a pty, simavr in real time) run
 # one at a time, in one worker: beside them runs at most the other worker's test, not a second pair of
 # real-time processes.
-_WALLCLOCK = {"tests/test_rig_e2e.py", "tests/test_rig_firmware_sim.py", "tests/test_rig_bridge.py"}
+_WALLCLOCK = {"tests/test_rig_e2e.py", "tests/test_rig_firmware_sim.py", "tests/test_rig_bridge.py",
+              "tests/test_rig_faults.py", "tests/test_rig_pressure.py"}
 
 
 def _shared_fixtures(item):

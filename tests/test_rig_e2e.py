@@ -268,13 +268,13 @@ def test_reproduce_rig_case_runs_through_the_bridge_over_a_pty(tmp_path):
     quick reproduce makes the same case in rig time in this process (pty=False), a log of the same form."""
     from mpajax._reproduce import rig_attempts, rig_log
 
-    path = rig_log("exp16", tmp_path, duration=5.0)
+    path = rig_log("exp16", tmp_path, duration=5.0, pty=True)
     log = load_log(path)
     assert log.complete and log.end["reason"] == "completed" and len(log) >= 500
     assert log.meta["preset"] == "exp16" and log.meta["port"].startswith("/dev/")
     runs = rig_attempts(path)
     assert 1 <= len(runs) <= 3 and not runs[-1]["degraded"]
-    assert rig_log("exp16", tmp_path, duration=5.0) == path  # cached: no second run
+    assert rig_log("exp16", tmp_path, duration=5.0, pty=True) == path  # cached: no second run
     assert rig_attempts(path) == runs
     quick = rig_log("exp16", tmp_path, duration=5.0, pty=False)
     qlog = load_log(quick)
