@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 import pytest
+from _logedit import with_nan_rows
 
 import mpajax as mp
 from mpajax.cli import main
@@ -104,16 +105,8 @@ def test_cli_dynamic_report_split(logs, tmp_path, capsys):
     assert all(d[k] > 0 for k in ("heldout_rms_base", "heldout_rms_before", "heldout_rms_after"))
     assert d["heldout_rms_after"] < 0.5 * d["heldout_rms_base"]  # the defaults' S1..S4, gamma are far off
 
-    lines = path.read_text().split("\n")
-    cols = next(ln for ln in lines if ln and not ln.startswith("#")).split(",")  # the column header
-    rows = [i for i, ln in enumerate(lines) if ln and not ln.startswith("#")][1:]  # data rows after the header
-    for i in rows[350:]:
-        parts = lines[i].split(",")
-        for c in ("theta", "f1", "f2", "p1_meas", "p2_meas"):
-            parts[cols.index(c)] = "nan"
-        lines[i] = ",".join(parts)
     bad, pj2 = tmp_path / "bad.csv", tmp_path / "p2.json"
-    bad.write_text("\n".join(lines))
+    bad.write_text(with_nan_rows(path, 350))
     assert main(["identify", str(bad), "--dynamic", "--split", "0.5", "--out", str(pj2)]) == 0
     assert "the held-out part holds NaN: the open-loop prediction error is not scored" in capsys.readouterr().out
     d2 = json.loads(pj2.read_text())["dynamic"]

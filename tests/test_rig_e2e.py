@@ -202,16 +202,22 @@ def test_controller_nan_never_reaches_the_wire(tmp_path, rigs, fast_config):
     assert stats["sp_final"] == [0, 0]
 
 
+def _wait_for_rows(p, path, n, vr):
+    """Until the bridge process ``p`` has logged ``n`` lines to ``path``; it must not stop before (its stderr
+    and the rig thread's state name why it did)."""
+    deadline = time.monotonic() + 300  # a process start takes > 60 s at a load average of 30
+    while time.monotonic() < deadline and (not path.exists() or path.read_text().count("\n") < n):
+        assert p.poll() is None, (p.stderr.read(), vr.state())
+        time.sleep(0.05)
+
+
 def test_killed_bridge_leaves_a_log_with_every_sample_up_to_the_kill(tmp_path, rigs, fast_config):
     vr = rigs(tmp_path, thread=True)
     path = tmp_path / "log.csv"
     p = subprocess.Popen([*CLI, "rig", "--port", vr.port, "--duration", "300", "--log", str(path), "--config",
                           str(fast_config), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 300  # a process start takes > 60 s at a load average of 30
-        while time.monotonic() < deadline and (not path.exists() or path.read_text().count("\n") < 200):
-            assert p.poll() is None, (p.stderr.read(), vr.state())
-            time.sleep(0.05)
+        _wait_for_rows(p, path, 200, vr)
         p.send_signal(signal.SIGKILL)
         p.wait(timeout=10)
     finally:
@@ -245,10 +251,7 @@ def test_ctrl_c_commands_zero_then_closes(tmp_path, rigs, fast_config):
     p = subprocess.Popen([*CLI, "rig", "--port", vr.port, "--duration", "300", "--log", str(path), "--config",
                           str(fast_config), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 300  # a process start takes > 60 s at a load average of 30
-        while time.monotonic() < deadline and (not path.exists() or path.read_text().count("\n") < 100):
-            assert p.poll() is None, (p.stderr.read(), vr.state())
-            time.sleep(0.05)
+        _wait_for_rows(p, path, 100, vr)
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=120)
     finally:

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from _logedit import with_nan_rows
 
 import mpajax as mp
 from mpajax.cli import main
@@ -144,16 +145,8 @@ def test_cli_report(logs, tmp_path, capsys):
     assert "| closed-loop 1.5 s prediction, theta RMS [rad] |" in md and "| before | after |" in md
 
     # the held-out rows of the file corrupted: --split fits exactly the same; --report refuses to score them
-    lines = path.read_text().split("\n")
-    cols = next(ln for ln in lines if ln and not ln.startswith("#")).split(",")  # the column header
-    rows = [i for i, ln in enumerate(lines) if ln and not ln.startswith("#")][1:]  # data rows after the header
-    for i in rows[1000:]:
-        parts = lines[i].split(",")
-        for c in ("theta", "f1", "f2", "p1_meas", "p2_meas"):
-            parts[cols.index(c)] = "nan"
-        lines[i] = ",".join(parts)
     bad = tmp_path / "bad.csv"
-    bad.write_text("\n".join(lines))
+    bad.write_text(with_nan_rows(path, 1000))
     pj2 = tmp_path / "p2.json"
     assert main(["identify", str(bad), "--split", "0.5", "--out", str(pj2)]) == 0
     assert json.loads(pj2.read_text())["fit"]["values"] == out["fit"]["values"]
