@@ -67,8 +67,10 @@ def test_each_stop_signal_commands_zero_and_logs_the_stop_before_exit(tmp_path, 
 
 
 def test_duplicates_and_stale_frames_are_dropped_and_leave_t_and_missed_alone(tmp_path, rigs, fast_config):
+    # Faults start with the first command the rig reads: a rig thread that reads its input late under load
+    # (once 2.8 s of rig time, leaving 3 duplicates in a 3 s run) must still leave enough of the run for >= 10.
     vr = rigs(tmp_path, thread=True, seed=3, duplicate=0.1, stale=0.1)
-    res = bridge_in_process(vr.port, tmp_path / "log.csv", fast_config, 3.0)
+    res = bridge_in_process(vr.port, tmp_path / "log.csv", fast_config, 6.0)
     stats = vr.stop()
     assert res.reason == "completed", res.fault
     log = load_log(tmp_path / "log.csv")
