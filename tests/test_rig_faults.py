@@ -136,3 +136,22 @@ def test_no_command_above_p_max_over_the_wire(tmp_path, rigs, p_max):
     assert cfg.pressure_for(int(cmds.max())) <= p_max * 1e6  # ...which is at or below it
     d = load_log(tmp_path / "log.csv").data
     assert d["p1_cmd"].max() <= p_max * 1e6 and d["p2_cmd"].max() <= p_max * 1e6
+
+
+
+def test_a_rig_thread_starts_without_a_full_collection(tmp_path, rigs, monkeypatch):
+    """A virtual rig served from a thread does not run a full garbage collection as it starts (nor while it
+    serves): in a process holding millions of objects (a test worker late in a run, measured: 1.5 M objects,
+    1.4 s) one holds every other thread as long, and a bridge in that process missed its 3 s hello (twice in
+    full runs). It freezes what exists instead (gc.freeze: the loop's collections scan only its own objects)."""
+    import gc
+
+    calls = []
+    real = gc.collect
+    monkeypatch.setattr(gc, "collect", lambda *a: calls.append(threading.current_thread().name) or real(*a))
+    vr = rigs(tmp_path, thread=True)
+    deadline = time.monotonic() + 30
+    while vr.rig.stats.frames_sent < 50 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    stats = vr.stop()
+    assert stats["frames_sent"] >= 50 and calls == []

@@ -154,13 +154,20 @@ def run_bridge(ser, config: RigConfig, params: Params, duration: float, log: Run
     dec.reset(resync=True)  # the flush may have cut a frame: start at the next delimiter
     t_max = cfg["timing"]["sensor_timeout"]
     bar = _Status(status)
+    # The full garbage collections of a process that has imported JAX take tens of ms: freeze what exists
+    # now so that the loop's collections only scan the loop's own objects (unfrozen at the end). Not collected
+    # first: in a large process (a test worker) that takes seconds, and stops the process's other threads.
+    gc.freeze()
+    try:
+        return _run_loop(ser, cfg, params, duration, log, ss, dec, t_max, bar, hello, clock, stop)
+    finally:
+        gc.unfreeze()
+
+
+def _run_loop(ser, cfg, params, duration, log, ss, dec, t_max, bar, hello, clock, stop) -> BridgeResult:
     tx = 0
     fault = None
     reason = "completed"
-    # The full garbage collections of a process that has imported JAX take tens of ms: freeze what exists
-    # now so that the loop's collections only scan the loop's own objects.
-    gc.collect()
-    gc.freeze()
     confirmed = False
     try:
         ser.reset_input_buffer()  # then start from fresh frames, not a backlog from the time spent here

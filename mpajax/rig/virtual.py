@@ -321,9 +321,18 @@ class VirtualRig:
 
     def serve(self, fd: int, should_stop=lambda: False) -> Stats:
         """Play the rig on ``fd`` (the pty master) until ``should_stop()`` or KeyboardInterrupt."""
+        # Full collections (tens of ms with JAX imported) stay out of the real-time loop: what exists now is
+        # frozen, so the loop's collections scan only its own objects. Not collected first: in a large
+        # process (a test worker holding millions of JAX objects) a full collection takes seconds and, from a
+        # thread, stops every other thread as long (a bridge in that process missed its 3 s hello).
+        gc.freeze()
+        try:
+            return self._serve(fd, should_stop)
+        finally:
+            gc.unfreeze()
+
+    def _serve(self, fd: int, should_stop) -> Stats:
         st = self.stats
-        gc.collect()
-        gc.freeze()  # keep full collections (tens of ms with JAX imported) out of the real-time loop
         ticks_per_wall = self.rate * self.speed
         w0 = time.monotonic()
         frame_tick = 0
