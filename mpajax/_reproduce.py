@@ -318,8 +318,7 @@ def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed
 
         tmp = path.with_suffix(".partial.csv")
         v = log_vents(virtual_log(p, duration, seed=seed, path=tmp, preset=name))
-        path.with_suffix(".attempts.json").write_text(
-            json.dumps([{k: v[k] for k in ("vented", "vent_events", "vented_share", "degraded")}]))
+        path.with_suffix(".attempts.json").write_text(json.dumps([_vent_counts(v)]))
         os.replace(tmp, path)
         return path
     cfg, pj = path.with_suffix(".toml"), path.with_suffix(".json")
@@ -345,12 +344,17 @@ def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed
         else:
             v = log_vents(load_log(tmp))
             why = v["degraded_why"]
-            tried.append({k: v[k] for k in ("vented", "vent_events", "vented_share", "degraded")})
+            tried.append(_vent_counts(v))
         path.with_suffix(".attempts.json").write_text(json.dumps(tried))
         if not tried[-1]["degraded"]:
             os.replace(tmp, path)
             return path
     raise RigCaseDegraded(f"rig case {name}: failed or degraded in all {len(tried)} runs (last: {why}); not drawn")
+
+
+def _vent_counts(v: dict) -> dict:
+    """What ``rig_attempts`` keeps of a run's ``log_vents``."""
+    return {k: v[k] for k in ("vented", "vent_events", "vented_share", "degraded")}
 
 
 def rig_attempts(path: Path) -> list[dict]:
@@ -452,10 +456,11 @@ def fig8_speeds(out: Path, path: Path):
 
 # -- the report ---------------------------------------------------------------------------------------
 
-# Seconds of each virtual-rig case in a quick reproduce (the full one runs the paper's 70 s). Not shorter: a
-# case costs ~10 CPU-s at 20 s, and the degraded rule (over 1 % of the samples vented) must stay judgeable. At
-# 10 s two watchdog vents (about 10 samples each at load ~18) are over 1 % of 1,001 samples, so a loaded machine
-# reruns the case: measured at load ~18, a 10 s case took 3 runs and 36.8 CPU-s, a 20 s one 1 run, 9.8 CPU-s.
+# Seconds of each virtual-rig case in a quick reproduce (the full one runs the paper's 70 s). In rig time (the
+# quick default) a 20 s case took 5.2 s (loaded machine). Not shorter for a quick run over a pty (rig_pty=True),
+# where the degraded rule (over 1 % of the samples vented) must stay judgeable: at 10 s two watchdog vents (about 10
+# samples each at load ~18) are over 1 % of 1,001 samples; measured at load ~18, a 10 s case took 3 runs and
+# 36.8 CPU-s, a 20 s one 1 run, 9.8 CPU-s.
 RIG_QUICK_S = 20.0
 
 GALLERY = ("fig5", "fig7", "fig8", "fig9", "fig6", "fig10", "stability", "boundaries", "lyapunov", "continuation",

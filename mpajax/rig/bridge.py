@@ -159,12 +159,12 @@ def run_bridge(ser, config: RigConfig, params: Params, duration: float, log: Run
     # first: in a large process (a test worker) that takes seconds, and stops the process's other threads.
     gc.freeze()
     try:
-        return _run_loop(ser, cfg, params, duration, log, ss, dec, t_max, bar, hello, clock, stop)
+        return _run_loop(ser, cfg, duration, log, ss, dec, t_max, bar, hello, clock, stop)
     finally:
         gc.unfreeze()
 
 
-def _run_loop(ser, cfg, params, duration, log, ss, dec, t_max, bar, hello, clock, stop) -> BridgeResult:
+def _run_loop(ser, cfg, duration, log, ss, dec, t_max, bar, hello, clock, stop) -> BridgeResult:
     tx = 0
     fault = None
     reason = "completed"
