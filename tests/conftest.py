@@ -8,8 +8,13 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-import jax
-import pytest
+# -- a cheaper XLA code generator for the tests, set before jax starts (tests/_codegen.py says why) -------------
+from _codegen import use_test_codegen  # noqa: E402
+
+use_test_codegen()
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")

@@ -230,7 +230,9 @@ def test_two_host_devices_identical(tmp_path):
                   t_final=20.0, window=(10.0, 20.0))
         np.savez({str(tmp_path / 'two.npz')!r}, **{{k: v for k, v in r.items() if k.endswith('json') is False}})
     """)
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    # the suite's own XLA flags kept (tests/conftest.py): the same code generator on both sides
+    flags = " ".join([os.environ.get("XLA_FLAGS", ""), "--xla_force_host_platform_device_count=2"]).strip()
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu")
     subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=120)
     one = sweep(np.linspace(-2 * PI, 2 * PI, 4), np.linspace(-0.2, 0.2, 3), [PI / 2], lanes=2, **SHORT)
     with np.load(tmp_path / "two.npz") as two:
