@@ -31,7 +31,7 @@ CASES = textwrap.dedent("""
         for model in ("linear", "conservation"):
             p = mp.Params().replace(tension_model=model, omega=0.2 * np.pi, sigma=-0.075, phi0=np.pi / 2)
             out[f"traj_{model}"] = np.asarray(mp.simulate(p, 20.0, dt=0.1).y)
-            sync = mp.simulate(p.replace(phi0=0.0, sigma=0.15, omega=-1.5 * np.pi), 40.0, dt=0.1)
+            sync = mp.simulate(p.replace(phi0=0.0, sigma=0.15, omega=-1.5 * np.pi), 20.0, dt=0.1)  # same compile
             out[f"sync_{model}"] = np.array([float(np.max(np.abs(np.asarray(sync.phi)))),
                                              float(np.max(np.abs(np.asarray(sync.theta))))])
         grid = (np.linspace(-2 * np.pi, 2 * np.pi, 4), np.linspace(-0.2, 0.2, 3), [np.pi / 2])
