@@ -155,3 +155,32 @@ def test_a_rig_thread_starts_without_a_full_collection(tmp_path, rigs, monkeypat
         time.sleep(0.01)
     stats = vr.stop()
     assert stats["frames_sent"] >= 50 and calls == []
+
+
+def test_a_rig_behind_its_schedule_still_takes_every_command():
+    """A virtual rig that cannot keep its pace (here: asked for a million times real time, so every sample is
+    always due) must still read what the client sends, as the firmware's receive interrupt does. One that wrote
+    frames until it caught up read no command of a 10 s run on a loaded core (no fault started, no watchdog
+    fed)."""
+    from mpajax.rig.protocol import Command, encode
+    from mpajax.rig.virtual import VirtualRig, open_pty
+
+    rig = VirtualRig(mpajax.preset("exp16")[0], _rig_pty.make_config(), speed=1e6)
+    master, slave, _ = open_pty()
+    stop = threading.Event()
+    th = threading.Thread(target=rig.serve, args=(master, stop.is_set), daemon=True)
+    th.start()
+    try:
+        for k in range(5):
+            os.write(slave, encode(Command(10 * (k + 1), 0, k), k))
+            deadline = time.monotonic() + 5.0
+            while rig.stats.commands <= k and time.monotonic() < deadline:
+                time.sleep(0.005)
+            assert rig.stats.commands == k + 1, f"command {k} not read while serving: {rig.stats_json()}"
+    finally:
+        stop.set()
+        th.join(timeout=10)
+        for fd in (master, slave):
+            os.close(fd)
+    # (at 1e6x each sample is due 10 ns after the last: the loop is behind from its first frame on)
+    assert rig.t_first_cmd is not None and rig.stats.max_sp == [50, 0] and rig.stats.frames_sent > 0

@@ -136,13 +136,18 @@ def _run_virtual(args) -> int:
     print(path, flush=True)  # the contract: the port is the first line of output
     print(f"virtual-rig: serving on {path} at {args.speed:g}x (Ctrl-C to stop)", file=sys.stderr, flush=True)
 
+    # A stop signal ends the serving loop between two of its steps, never inside one: raised as an exception
+    # it could land between reading a client's last commands and acting on them, and lose them (a bridge's
+    # closing zero commands once went unrecorded so). The loop then takes what is still on the wire.
+    stop = []
+
     def _term(signum, frame):
-        raise KeyboardInterrupt
+        stop.append(signum)
 
     signal.signal(signal.SIGTERM, _term)
     signal.signal(signal.SIGINT, _term)  # also when started in the background, where SIGINT is ignored
     try:
-        stats = rig.serve(master)
+        stats = rig.serve(master, should_stop=lambda: bool(stop))
     finally:
         if record:
             record.close()

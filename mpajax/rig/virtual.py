@@ -352,20 +352,13 @@ class VirtualRig:
                     if not stall:
                         self._write(fd, self._frame_bytes())
                     frame_tick += self.frame_ticks
+                    # As the firmware's receive interrupt does: commands are taken at every sample even while
+                    # the loop is behind its schedule (a rig that only wrote frames until it caught up once read
+                    # none for a whole run on a loaded core: no watchdog feed, no fault start).
+                    self._receive(fd, 0.0, frame_tick, ticks_per_wall, w0)
                     continue
-                ready, _, _ = select.select([fd], [], [], due - now)
-                if ready:
-                    try:
-                        data = os.read(fd, 4096)
-                    except BlockingIOError:
-                        continue
-                    except OSError as e:  # EIO: no client has the port open
-                        if e.errno != errno.EIO:
-                            raise
-                        time.sleep(max(0.0, due - time.monotonic()))
-                        continue
-                    t_tick = min(int((time.monotonic() - w0) * ticks_per_wall), frame_tick)
-                    self._on_bytes(fd, data, max(t_tick, self.tick))
+                if self._receive(fd, due - now, frame_tick, ticks_per_wall, w0) == "no client":
+                    time.sleep(max(0.0, due - time.monotonic()))
         except KeyboardInterrupt:
             pass
         self._drain(fd, frame_tick, ticks_per_wall, w0)
@@ -375,6 +368,22 @@ class VirtualRig:
         st.t_rig = self.tick / self.rate
         st.sp_final = list(self.fw.sp)
         return st
+
+    def _receive(self, fd: int, timeout: float, frame_tick: int, ticks_per_wall: float, w0: float) -> str:
+        """Read what the client sent within ``timeout`` s and act on it: "read", "idle" or "no client"."""
+        if not select.select([fd], [], [], timeout)[0]:
+            return "idle"
+        try:
+            data = os.read(fd, 4096)
+        except BlockingIOError:
+            return "idle"
+        except OSError as e:  # EIO: no client has the port open
+            if e.errno != errno.EIO:
+                raise
+            return "no client"
+        t_tick = min(int((time.monotonic() - w0) * ticks_per_wall), frame_tick)
+        self._on_bytes(fd, data, max(t_tick, self.tick))
+        return "read"
 
     def _drain(self, fd: int, frame_tick: int, ticks_per_wall: float, w0: float) -> None:
         """Take the commands already on the wire when serving stops (a client's last zero commands), as the
