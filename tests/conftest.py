@@ -62,7 +62,7 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ or _CACHE_ENV in os.environ:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ[_CACHE_ENV]
     jax.config.update("jax_compilation_cache_dir", os.environ[_CACHE_ENV])
     # JAX caches only compilations over 1 s by default; with the test code generator most take less, and the
-    # second process to need one compiled it again (whole suite: 560 against 603-629 CPU-s with 0.1 s)
+    # second process to need one compiles it again (the gain is within the noise of a whole run: docs/testing.md)
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.1"
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
 
