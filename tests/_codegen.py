@@ -5,7 +5,7 @@ import os
 # Compilation is most of the suite's CPU (test_stability + test_periodic: 64 of 95 s in XLA's backend compile),
 # and the suite is CPU-bound on two cores. These flags make XLA's CPU backend compile with its older elemental
 # emitters and without LLVM's optimisation passes: the same IEEE float64 arithmetic (no fast math, so no FMA
-# contraction, docs/model.md), a slower program, about half the compile time (measured: 494 against 853 CPU-s
+# contraction, docs/model.md), a slower program, about half the compile time (measured: 521 against 853 CPU-s
 # for the whole suite). Results move only in the last bits; tests/test_codegen.py runs the library's key
 # computations under XLA's default code generator, as users get it, and bounds the difference. The flags go to
 # every subprocess through the environment. MPAJAX_TEST_DEFAULT_CODEGEN=1 runs the whole suite with the default

@@ -9,7 +9,7 @@ import tempfile
 from pathlib import Path
 
 # -- a cheaper XLA code generator for the tests, set before jax starts (tests/_codegen.py says why) -------------
-from _codegen import use_test_codegen  # noqa: E402
+from _codegen import use_test_codegen
 
 use_test_codegen()
 

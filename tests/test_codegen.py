@@ -17,8 +17,6 @@ import numpy as np
 import pytest
 from _codegen import TEST_XLA_FLAGS
 
-PI = np.pi
-
 # One function run on both sides: the library's main paths (Eqs. 1-8 in simulate, both tension models; the
 # adaptive and fixed-step sweeps with their metrics and mode labels; the Floquet multipliers by autodiff).
 CASES = textwrap.dedent("""
@@ -74,7 +72,7 @@ def test_results_do_not_depend_on_the_code_generator(tmp_path):
         assert sorted(default.files) == sorted(mine)
         for k, a in mine.items():
             b = default[k]
-            if k.startswith("sync_"):  # exact invariance under both code generators
+            if k.startswith("sync_"):  # the invariance, to the bound of test_dynamics, under both
                 assert np.all(a < 1e-10) and np.all(b < 1e-10), (k, a, b)
             elif k.endswith("_mode"):
                 np.testing.assert_array_equal(a, b, err_msg=k)

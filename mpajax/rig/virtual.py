@@ -381,6 +381,8 @@ class VirtualRig:
             if e.errno != errno.EIO:
                 raise
             return "no client"
+        if not data:
+            return "idle"
         t_tick = min(int((time.monotonic() - w0) * ticks_per_wall), frame_tick)
         self._on_bytes(fd, data, max(t_tick, self.tick))
         return "read"
@@ -389,12 +391,8 @@ class VirtualRig:
         """Take the commands already on the wire when serving stops (a client's last zero commands), as the
         firmware would have before its next sample."""
         try:
-            while select.select([fd], [], [], 0.0)[0]:
-                data = os.read(fd, 4096)
-                if not data:
-                    return
-                t_tick = min(int((time.monotonic() - w0) * ticks_per_wall), frame_tick)
-                self._on_bytes(fd, data, max(t_tick, self.tick))
+            while self._receive(fd, 0.0, frame_tick, ticks_per_wall, w0) == "read":
+                pass
         except (OSError, KeyboardInterrupt):
             return
 
