@@ -46,11 +46,11 @@ class VirtualRigProcess:
 class VirtualRigThread:
     """The same virtual rig served from a thread of this process (saves a process start per test)."""
 
-    def __init__(self, tmp, seed=0, params=None, **faults):
+    def __init__(self, tmp, seed=0, params=None, speed=SPEED, **faults):
         self.record = tmp / "commands.csv"
         self._fh = open(self.record, "w", buffering=1)  # noqa: SIM115
         self._fh.write("t,seq,sp1,sp2,heartbeat\n")
-        self.rig = VirtualRig(params or mpajax.preset("exp16")[0], make_config(), speed=SPEED, seed=seed,
+        self.rig = VirtualRig(params or mpajax.preset("exp16")[0], make_config(), speed=speed, seed=seed,
                               faults=FaultPlan(**faults), record=self._fh)
         self.master, self.slave, self.port = open_pty()
         self._stop = threading.Event()

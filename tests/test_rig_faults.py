@@ -138,7 +138,6 @@ def test_no_command_above_p_max_over_the_wire(tmp_path, rigs, p_max):
     assert d["p1_cmd"].max() <= p_max * 1e6 and d["p2_cmd"].max() <= p_max * 1e6
 
 
-
 def test_a_rig_thread_starts_without_a_full_collection(tmp_path, rigs, monkeypatch):
     """A virtual rig served from a thread does not run a full garbage collection as it starts (nor while it
     serves): in a process holding millions of objects (a test worker late in a run, measured: 1.5 M objects,
@@ -157,30 +156,23 @@ def test_a_rig_thread_starts_without_a_full_collection(tmp_path, rigs, monkeypat
     assert stats["frames_sent"] >= 50 and calls == []
 
 
-def test_a_rig_behind_its_schedule_still_takes_every_command():
+def test_a_rig_behind_its_schedule_still_takes_every_command(tmp_path, rigs):
     """A virtual rig that cannot keep its pace (here: asked for a million times real time, so every sample is
     always due) must still read what the client sends, as the firmware's receive interrupt does. One that wrote
     frames until it caught up read no command of a 10 s run on a loaded core (no fault started, no watchdog
     fed)."""
     from mpajax.rig.protocol import Command, encode
-    from mpajax.rig.virtual import VirtualRig, open_pty
 
-    rig = VirtualRig(mpajax.preset("exp16")[0], _rig_pty.make_config(), speed=1e6)
-    master, slave, _ = open_pty()
-    stop = threading.Event()
-    th = threading.Thread(target=rig.serve, args=(master, stop.is_set), daemon=True)
-    th.start()
+    vr = rigs(tmp_path, thread=True, speed=1e6)
     try:
         for k in range(5):
-            os.write(slave, encode(Command(10 * (k + 1), 0, k), k))
+            os.write(vr.slave, encode(Command(10 * (k + 1), 0, k), k))
             deadline = time.monotonic() + 5.0
-            while rig.stats.commands <= k and time.monotonic() < deadline:
+            while vr.rig.stats.commands <= k and time.monotonic() < deadline:
                 time.sleep(0.005)
-            assert rig.stats.commands == k + 1, f"command {k} not read while serving: {rig.stats_json()}"
-    finally:
-        stop.set()
-        th.join(timeout=10)
-        for fd in (master, slave):
-            os.close(fd)
+            assert vr.rig.stats.commands == k + 1, f"command {k} not read while serving: {vr.state()}"
+    finally:  # stopped before a failure is reported: the rig's busy thread would starve the report for minutes
+        stats = vr.stop()
     # (at 1e6x each sample is due 10 ns after the last: the loop is behind from its first frame on)
-    assert rig.t_first_cmd is not None and rig.stats.max_sp == [50, 0] and rig.stats.frames_sent > 0
+    assert vr.rig.t_first_cmd is not None and stats["max_sp"] == [50, 0] and stats["frames_sent"] > 0
+    assert len(vr.commands()) == 5  # each one recorded as it arrived
