@@ -40,9 +40,9 @@ def main(argv=None):
     a = ap.parse_args(argv)
     import json
 
+    from mpajax import load_sweep, sweep
     from mpajax._params import Params
     from mpajax._reproduce import sweep_claims
-    from mpajax._sweep import load_sweep, sweep
 
     om, sg = np.linspace(-2 * np.pi, 2 * np.pi, a.n), np.linspace(-0.2, 0.2, a.n)
     maps = {}

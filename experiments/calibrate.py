@@ -26,9 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mpajax as mp
-from mpajax._batch import simulate_batch
-from mpajax._claims import claim_checks, run_features
-from mpajax._results import divergence_code
+from mpajax import claim_checks, divergence_code, run_features, simulate_batch
 
 RANGES = {  # name: (lo, hi, log?)
     "braid_deg": (15.0, 35.0, False),

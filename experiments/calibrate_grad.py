@@ -48,10 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from calibrate import AMP_TOL, CELLS, RANGES, TARGET_AMP  # noqa: E402  (the random search's cells and box)
 
 import mpajax as mp  # noqa: E402  (float64 on import)
-from mpajax._dynamics import initial_state, vector_field  # noqa: E402
-from mpajax._metrics import circular_mean, window_metrics  # noqa: E402
-from mpajax._results import Divergence  # noqa: E402
-from mpajax._simulate import _solve, make_solver  # noqa: E402
+from mpajax import Divergence, Settings, circular_mean, initial_state, solve, vector_field, window_metrics  # noqa: E402
 
 PI = math.pi
 DIVERGED = 10.0  # residual of each surrogate of a run that diverged
@@ -168,12 +165,12 @@ def make_loss(cells: dict = CELLS, *, t_final=80.0, window=WINDOW, rtol=1e-7, at
     om = jnp.asarray([cells[n][0] for n in names])
     sg = jnp.asarray([cells[n][1] for n in names])
     ts = jnp.asarray(np.round(np.arange(round(window[0] / 0.01), round(window[1] / 0.01) + 1) * 0.01, 10))
-    solver = make_solver("tsit5")
+    settings = Settings(t_final=t_final, window=window, rtol=rtol, atol=atol, max_steps=max_steps)
 
     def one(v, omega, sigma):
         p = cell_params(v, omega, sigma, model=model, slack=slack)
-        _, ys, t_end, div, _, _ = _solve(p, initial_state(p, jnp), ts, jnp.asarray(0.0), jnp.asarray(t_final),
-                                         solver, rtol, atol, jnp.asarray(1e-3), max_steps)
+        _, ys, t_end, div, _, _ = solve(p, initial_state(p, jnp), ts, jnp.asarray(0.0), jnp.asarray(t_final),
+                                        settings)
         finite = jnp.all(jnp.isfinite(ys)) & (div == Divergence.none) & (t_end >= t_final - 1e-9)
         ys = jnp.where(jnp.isfinite(ys), ys, 0.0)  # a NaN in a discarded branch would poison the gradient
         return smooth_features(ts, ys, p, finite, window)

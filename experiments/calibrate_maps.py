@@ -129,7 +129,7 @@ def leaf_values(s: dict) -> dict:
 def run_maps(sets, n, store, progress=True, phi0=(np.pi / 2, 0.0, np.pi), model="linear", **kw):
     """One batched sweep: sets x layers (phi0, default pi/2, 0, pi) x omega x sigma."""
     import mpajax as mp
-    from mpajax._sweep import sweep_cells
+    from mpajax import sweep_cells
 
     omega, sigma = np.linspace(-2 * np.pi, 2 * np.pi, n), np.linspace(-0.2, 0.2, n)
     phi0 = np.asarray(phi0, dtype=float)
@@ -150,17 +150,10 @@ def run_maps(sets, n, store, progress=True, phi0=(np.pi / 2, 0.0, np.pi), model=
 
 
 def labelled(res: dict, window_s: float) -> dict:
-    """The sweep's labels (mode, motion and, where the sweep has them, the paper's regions) from the metrics."""
-    from mpajax import _modes, _sweep
+    """The sweep's labels from the metrics, as every sweep file has them (``mpajax.label_sweep``)."""
+    import mpajax as mp
 
-    res["diverged"] = res["divergence"] != 0
-    res["mode"] = _modes.classify_mode(res)
-    res["motion"] = _modes.classify_motion(res, window_s)
-    res.update(mode_names=np.array(_modes.MODE_NAMES), motion_names=np.array(_modes.MOTION_NAMES))
-    if hasattr(_sweep, "_add_regions"):  # the paper's region labels (issue 12), as every sweep file has them
-        _sweep._add_regions(res)
-        res.update(region_names=np.array(_modes.REGION_NAMES), amp_region_names=np.array(_modes.AMP_REGION_NAMES))
-    return res
+    return mp.label_sweep(res, window_s)
 
 
 def layer(res, k, idx):
@@ -227,8 +220,8 @@ def score_rows(sets, feats, res, out_dir=None, res0=None, model="linear") -> lis
     from calibrate import score, score_circular
 
     import mpajax as mp
-    from mpajax._claims import sweep_claims
-    from mpajax._reproduce import rig_claim
+    from mpajax import sweep_claims
+    from mpajax.results import rig_claim
 
     rows = []
     q = ("phi_mean", "phi_bar", "phi_R", "amplitude", "alternation", "recurrence")

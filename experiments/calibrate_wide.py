@@ -97,10 +97,7 @@ def runs(c: dict, model: str, lanes: int = 128) -> list[dict]:
     import jax
     import jax.numpy as jnp
 
-    from mpajax._claims import run_features
-    from mpajax._fixedstep import fixed_batch
-    from mpajax._metrics import window_metrics
-    from mpajax._sweep import FIXED_STEP
+    from mpajax import FIXED_STEP, fixed_batch, run_features, window_metrics
 
     base = base_params(model)
     ts = np.round(np.arange(6000, 8001) * 0.01, 10)
@@ -142,7 +139,7 @@ def maps(c: dict, model: str, n: int, store: Path, jobs: int) -> dict:
     """Fig. 6 / Fig. 10 maps of every set (phi0 = pi/2, pi) by the rk4 sweep: {metric: (sets, 2, n, n)}."""
     from calibrate_maps import labelled
 
-    from mpajax._sweep import sweep_cells
+    from mpajax import sweep_cells
 
     omega, sigma = np.linspace(-2 * PI, 2 * PI, n), np.linspace(-0.2, 0.2, n)
     phi0 = np.array([PI / 2, PI])
@@ -162,7 +159,7 @@ def map_claims(res: dict, i: int) -> dict:
     """C6-C8 of set i's maps (sweep_claims, paper's measure): {claim: (holds, measured, why not)}."""
     from calibrate_maps import layer
 
-    from mpajax._claims import sweep_claims
+    from mpajax import sweep_claims
 
     fig6 = layer(res, i, [0])
     fig10 = layer(res, i, [1])  # phi0 = pi only: sweep_claims' C5 (phi0 = 0) is then meaningless, dropped
@@ -171,7 +168,7 @@ def map_claims(res: dict, i: int) -> dict:
 
 
 def score_set(f: dict, mc: dict) -> dict:
-    from mpajax._claims import claim_checks
+    from mpajax import claim_checks
 
     c = {k: bool(v) for k, v in claim_checks(f["fig5"], f["fig7"], f["fig9"], float(f["A"])).items()}
     c |= {k: bool(v[0]) for k, v in mc.items()}
@@ -181,11 +178,11 @@ def score_set(f: dict, mc: dict) -> dict:
 
 def map_summary(res: dict, i: int) -> dict:
     """Per set: diverged cells at phi0 = pi/2 and the region counts (for the ranking's tie-breaks)."""
-    from mpajax import _modes
+    from mpajax import REGION_NAMES
 
     reg = res["region"][i, 0]
     out = {"diverged": int(res["diverged"][i, 0].sum())}
-    for j, nm in enumerate(_modes.REGION_NAMES):
+    for j, nm in enumerate(REGION_NAMES):
         out[str(nm)] = int((reg == j).sum())
     return out
 

@@ -57,20 +57,14 @@ def band_grid(omega, sigma, phi0=math.pi / 2, params=None, eps=EPS):
     import jax
     import jax.numpy as jnp
 
-    from mpajax._dynamics import initial_state
-    from mpajax._metrics import circular_mean, plain_mean
-    from mpajax._params import Params
-    from mpajax._results import Divergence
-    from mpajax._simulate import _solve, make_solver
-    from mpajax._sweep import window_times
+    from mpajax import Divergence, Params, Settings, circular_mean, initial_state, plain_mean, solve
 
     base = Params() if params is None else params
-    ts = jnp.asarray(window_times(81.0, (69.0, 81.0)))
-    solver = make_solver("tsit5")
+    settings = Settings(t_final=81.0, window=(69.0, 81.0))
+    ts = jnp.asarray(settings.window_times())
 
     def run(p, y0):
-        _, ys, _, div, res, _ = _solve(p, y0, ts, jnp.asarray(0.0), jnp.asarray(81.0), solver, 1e-8, 1e-9,
-                                       jnp.asarray(1e-3), 2**20)
+        _, ys, _, div, res, _ = solve(p, y0, ts, jnp.asarray(0.0), jnp.asarray(settings.t_final), settings)
         return ys, (div != Divergence.none) | (res != dfx.RESULTS.successful)
 
     def cell(os):
@@ -115,7 +109,7 @@ def band_grid(omega, sigma, phi0=math.pi / 2, params=None, eps=EPS):
 
 def compute(n: int = 41, *, chunks: int = 8, store: Path | None = None, stream=sys.stderr) -> dict:
     import mpajax
-    from mpajax._store import map_rows
+    from mpajax import map_rows
 
     omega = np.linspace(-2 * np.pi, 2 * np.pi, n)
     sigma = np.linspace(-0.2, 0.2, n)

@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 
 import mpajax as mp
-from mpajax._claims import MEASURES, claim_checks, run_features
+from mpajax import MEASURES, claim_checks, run_features
 
 
 def measure(base: mp.Params) -> dict:

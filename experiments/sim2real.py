@@ -48,7 +48,7 @@ def parse(argv):
 
 
 def real_params(real: dict | None = None):
-    from mpajax._params import Params
+    from mpajax import Params
 
     return Params().replace(**(REAL if real is None else real))
 
@@ -59,10 +59,10 @@ def compute(out_dir: Path | str = "results/sim2real", *, preset: str = "fig5", d
     """Make the real-rig log, fit both models on its first ``split``, score every set on the rest."""
     import shutil
 
-    from mpajax._params import Params
-    from mpajax._presets import preset as named
-    from mpajax._reproduce import rig_log
+    from mpajax import Params
+    from mpajax import preset as named
     from mpajax.identify import identify_split, sim_to_real, virtual_log, with_log_controller
+    from mpajax.results import rig_log
     from mpajax.rig.runlog import load_log
 
     t0 = time.time()
@@ -120,7 +120,7 @@ def plot(res: dict, path: Path | str) -> None:
 
 
 def write(res: dict, out_dir: Path | str) -> list[Path]:
-    from mpajax._io import atomic_path
+    from mpajax import atomic_path
     from mpajax.identify import report_markdown, to_json
 
     out = Path(out_dir)

@@ -11,7 +11,7 @@ The public names below load on first use (PEP 562), so that ``import mpajax.cli`
 import importlib as _importlib
 import os as _os
 import sys as _sys
-from typing import TYPE_CHECKING
+import typing as _typing
 
 if _os.environ.get("MPAJAX_X64", "1") != "0":
     if "jax" in _sys.modules:
@@ -21,20 +21,27 @@ if _os.environ.get("MPAJAX_X64", "1") != "0":
 
 # public name -> the private module that defines it
 _EXPORTS = {
+    "_batch": ("simulate_batch",),
     "_boundaries": ("Boundary", "slice_boundaries"),
+    "_claims": ("CLAIMS", "MEASURES", "claim_checks", "run_features", "sweep_claims"),
     "_dataset": ("SweepData", "load_sweep"),
     "_dynamics": ("initial_state", "plant_vector_field", "signals", "total_energy", "vector_field"),
     "_lyapunov": ("Lyapunov", "lyapunov", "lyapunov_grid"),
-    "_metrics": ("circular_mean", "window_metrics"),
-    "_modes": ("MODE_NAMES", "MOTION_NAMES", "classify_mode", "classify_motion"),
+    "_fixedstep": ("fixed_batch",),
+    "_io": ("atomic_path",),
+    "_metrics": ("circular_mean", "oscillator_metrics", "plain_mean", "window_metrics"),
+    "_modes": ("AMP_REGION_NAMES", "MODE_NAMES", "MOTION_NAMES", "REGION_NAMES", "classify_amp_region", "classify_mode",
+               "classify_motion", "classify_region", "label_sweep"),
     "_oscillator": ("controller_step", "phase_difference", "phase_velocity", "pressure"),
     "_params": ("MPA", "Controller", "ParameterError", "Params", "Pendulum"),
     "_pendulum": ("angular_acceleration", "contraction_velocities", "moment_arms", "mpa_lengths"),
     "_periodic": ("Orbit", "continue_orbit", "find_orbit", "orbit_guess"),
     "_presets": ("PRESETS", "preset"),
     "identify": ("sim_to_real",),
-    "_results": ("DIVERGENCE_CAUSES", "Divergence", "SOLVER_RESULTS"),
-    "_simulate": ("Solution", "simulate"),
+    "_results": ("DIVERGENCE_CAUSES", "Divergence", "SOLVER_RESULTS", "divergence_code"),
+    "_settings": ("FIXED_STEP", "Settings", "SettingsError"),
+    "_simulate": ("Solution", "simulate", "solve"),
+    "_store": ("map_rows",),
     "_stability": ("Stability", "stability", "stability_grid", "stability_summary"),
     "_sweep": ("SweepJobError", "grid_cells", "sweep", "sweep_cells"),
     "_tension": ("G1", "G2", "conservation_tension", "elastic_energy", "linear_coefficients", "linear_tension",
@@ -69,9 +76,15 @@ def __dir__():
     return sorted(set(globals()) | set(__all__))
 
 
-if TYPE_CHECKING:
+if _typing.TYPE_CHECKING:
+    from ._batch import simulate_batch as simulate_batch
     from ._boundaries import Boundary as Boundary
     from ._boundaries import slice_boundaries as slice_boundaries
+    from ._claims import CLAIMS as CLAIMS
+    from ._claims import MEASURES as MEASURES
+    from ._claims import claim_checks as claim_checks
+    from ._claims import run_features as run_features
+    from ._claims import sweep_claims as sweep_claims
     from ._dataset import SweepData as SweepData
     from ._dataset import load_sweep as load_sweep
     from ._dynamics import initial_state as initial_state
@@ -79,15 +92,24 @@ if TYPE_CHECKING:
     from ._dynamics import signals as signals
     from ._dynamics import total_energy as total_energy
     from ._dynamics import vector_field as vector_field
+    from ._fixedstep import fixed_batch as fixed_batch
+    from ._io import atomic_path as atomic_path
     from ._lyapunov import Lyapunov as Lyapunov
     from ._lyapunov import lyapunov as lyapunov
     from ._lyapunov import lyapunov_grid as lyapunov_grid
     from ._metrics import circular_mean as circular_mean
+    from ._metrics import oscillator_metrics as oscillator_metrics
+    from ._metrics import plain_mean as plain_mean
     from ._metrics import window_metrics as window_metrics
+    from ._modes import AMP_REGION_NAMES as AMP_REGION_NAMES
     from ._modes import MODE_NAMES as MODE_NAMES
     from ._modes import MOTION_NAMES as MOTION_NAMES
+    from ._modes import REGION_NAMES as REGION_NAMES
+    from ._modes import classify_amp_region as classify_amp_region
     from ._modes import classify_mode as classify_mode
     from ._modes import classify_motion as classify_motion
+    from ._modes import classify_region as classify_region
+    from ._modes import label_sweep as label_sweep
     from ._oscillator import controller_step as controller_step
     from ._oscillator import phase_difference as phase_difference
     from ._oscillator import phase_velocity as phase_velocity
@@ -110,12 +132,18 @@ if TYPE_CHECKING:
     from ._results import DIVERGENCE_CAUSES as DIVERGENCE_CAUSES
     from ._results import SOLVER_RESULTS as SOLVER_RESULTS
     from ._results import Divergence as Divergence
+    from ._results import divergence_code as divergence_code
+    from ._settings import FIXED_STEP as FIXED_STEP
+    from ._settings import Settings as Settings
+    from ._settings import SettingsError as SettingsError
     from ._simulate import Solution as Solution
     from ._simulate import simulate as simulate
+    from ._simulate import solve as solve
     from ._stability import Stability as Stability
     from ._stability import stability as stability
     from ._stability import stability_grid as stability_grid
     from ._stability import stability_summary as stability_summary
+    from ._store import map_rows as map_rows
     from ._sweep import SweepJobError as SweepJobError
     from ._sweep import grid_cells as grid_cells
     from ._sweep import sweep as sweep

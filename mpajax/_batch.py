@@ -7,23 +7,24 @@ import jax.numpy as jnp
 
 from ._dynamics import initial_state
 from ._params import Params
-from ._simulate import _solve, make_solver
+from ._settings import Settings
+from ._simulate import solve
 
 __all__ = ["simulate_batch"]
 
 
-def simulate_batch(params: Params, ts, t_final: float, *, solver="tsit5", rtol=1e-8, atol=1e-9,
-                   max_steps=2**20):
+def simulate_batch(params: Params, ts, t_final: float | None = None, *, settings: Settings | None = None,
+                   **options):
     """Solve every cell of a batch: array leaves of ``params`` carry a leading batch axis.
 
-    Returns (ts, ys (B, T, 4), t_end (B,), divergence (B,), result (B,), num_steps (B,)), the same per
-    cell as :func:`mpajax.simulate` on that cell's parameters.
+    ``settings``, ``t_final`` and ``options`` as in :func:`mpajax.simulate`. Returns (ts, ys (B, T, 4), t_end (B,),
+    divergence (B,), result (B,), num_steps (B,)), the same per cell as :func:`mpajax.simulate` on that cell's
+    parameters.
     """
+    s = Settings.build(settings, t_final=t_final, **options)
     ts = jnp.asarray(ts, dtype=float)
-    solver = make_solver(solver) if isinstance(solver, str) else solver
 
     def one(p):
-        return _solve(p, initial_state(p, jnp), ts, jnp.asarray(0.0), jnp.asarray(float(t_final)), solver,
-                      rtol, atol, jnp.asarray(1e-3), max_steps)
+        return solve(p, initial_state(p, jnp), ts, jnp.asarray(0.0), jnp.asarray(s.t_final), s)
 
     return eqx.filter_jit(eqx.filter_vmap(one))(params)

@@ -28,6 +28,7 @@ from ._metrics import (
 )
 from ._modes import motion_of_irregular
 from ._params import Params
+from ._settings import DEFAULT_WINDOW
 
 __all__ = ["CLAIMS", "run_features", "claim_checks", "claim_conditions", "claims_c1_c4", "sweep_claims", "claim_c9",
            "claims_table", "RIG_CASES", "THRESHOLDS", "MEASURES"]
@@ -61,7 +62,11 @@ THRESHOLDS = {  # the values are _metrics' (one home for every threshold); the k
 }
 
 
-def _recurrence(t, x, lags=(0.3, 10.0), window=(67.0, 80.0)):
+# C1: the pendulum is periodic "by 67-70 s" (Fig. 5): self-recurrence is measured from 67 s to the end.
+C1_PERIODIC_WINDOW = (67.0, 80.0)
+
+
+def _recurrence(t, x, lags=(0.3, 10.0), window=C1_PERIODIC_WINDOW):
     """min over lag tau of RMS(x(t) - x(t - tau)) / spread(x), over the window; 0 = exactly periodic."""
     dt = float(t[1] - t[0])
     sel = (t >= window[0]) & (t <= window[1])
@@ -92,7 +97,7 @@ def _linear_coefficients(mpa):
     return _LINEAR_COEFFS(mpa)
 
 
-def run_features(t, y, params, window=(70.0, 80.0)) -> dict:
+def run_features(t, y, params, window=DEFAULT_WINDOW) -> dict:
     """Measured quantities of one run (samples t, y on a uniform grid reaching at least window[1])."""
     t, y = np.asarray(t), np.asarray(y)
     ok = np.isfinite(y[:, 0])
@@ -221,10 +226,9 @@ def _with_regions(res: dict) -> dict:
     assembled from ``sweep_cells``, as experiments/calibrate_maps.py does)."""
     if "region" in res:
         return res
-    from ._modes import AMP_REGION_NAMES, REGION_NAMES, classify_amp_region, classify_region
+    from ._modes import add_regions
 
-    return dict(res, region=classify_region(res), amp_region=classify_amp_region(res, res["omega"], res["sigma"]),
-                region_names=np.array(REGION_NAMES), amp_region_names=np.array(AMP_REGION_NAMES))
+    return add_regions(dict(res))
 
 
 def _labels(res: dict, measure: str) -> tuple[str, list[str]]:

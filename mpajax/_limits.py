@@ -65,11 +65,12 @@ def _memory(need: float, what: str, max_memory_gb: float | None, flag: str) -> N
                          f"coarser grid or shorter run, or {flag} GB to allow it")
 
 
-def check_sweep(n_cells: int, t_final: float, *, platform: str = "cpu", workers: int = 1, method: str = "adaptive",
+def check_sweep(n_cells: int, settings, *, platform: str = "cpu", workers: int = 1,
                 max_memory_gb: float | None = None, max_hours: float | None = None) -> dict:
-    """Refuse a sweep of ``n_cells`` cells of ``t_final`` s that would not fit in memory, or (on the CPU,
-    ``workers`` devices or jobs) would take longer than ``max_hours`` (default 12 h). Returns the estimates
-    {"bytes", "seconds" (None off the CPU)}."""
+    """Refuse a sweep of ``n_cells`` cells (run by a :class:`~mpajax.Settings`) that would not fit in memory, or
+    (on the CPU, ``workers`` devices or jobs) would take longer than ``max_hours`` (default 12 h). Returns the
+    estimates {"bytes", "seconds" (None off the CPU)}."""
+    t_final, method = settings.t_final, settings.method
     need = float(n_cells) * SWEEP_BYTES_PER_CELL
     _memory(need, f"a sweep of {n_cells:,} cells", max_memory_gb, "--max-memory")
     seconds = None
@@ -85,15 +86,13 @@ def check_sweep(n_cells: int, t_final: float, *, platform: str = "cpu", workers:
     return {"bytes": need, "seconds": seconds}
 
 
-def check_trajectory(t_final: float, dt: float, *, max_memory_gb: float | None = None) -> float:
-    """Refuse a trajectory of ``t_final`` s sampled every ``dt`` s whose samples would not fit in memory;
+def check_trajectory(settings, *, max_memory_gb: float | None = None) -> float:
+    """Refuse a trajectory (its :class:`~mpajax.Settings`: t_final, dt) whose samples would not fit in memory;
     returns the estimate in bytes."""
-    check_duration("--t-final", t_final)
-    check_duration("--dt", dt)
-    samples = t_final / dt + 1
+    samples = settings.n_samples()
     need = samples * TRAJECTORY_BYTES_PER_SAMPLE
-    _memory(need, f"a trajectory of {samples:.3g} samples ({t_final:g} s every {dt:g} s)", max_memory_gb,
-            "--max-memory")
+    _memory(need, f"a trajectory of {samples:.3g} samples ({settings.t_final:g} s every {settings.dt:g} s)",
+            max_memory_gb, "--max-memory")
     return need
 
 

@@ -39,6 +39,7 @@ import numpy as np
 from ._dynamics import initial_state, vector_field
 from ._params import Params
 from ._results import divergence_code, result_code
+from ._settings import Settings
 from ._simulate import _classify, _diverging, make_solver
 from ._variational import variational_rhs
 
@@ -52,7 +53,7 @@ T_TRANSIENT = 70.0  # s
 T_TOTAL = 110.0  # s
 RENORM = 0.5  # s: growth over one interval stays well inside float64 for rates up to ~ 1000 1/s
 N_SUB = 10  # log|v| samples per interval (every 0.05 s): resolves the rod's ~0.5 s swing period
-_MAX_STEPS = 2**14  # per renormalisation interval (the sweep allows 2^20 over 80 s)
+MAX_STEPS_PER_INTERVAL = 2**14  # steps of one renormalisation interval's solve
 # Initial tangent, in the scaled coordinates (theta, tau theta_dot, phi1, phi2): all components non-zero,
 # with a transverse phase part (phi1 - phi2) and an along-manifold part (phi1 + phi2).
 _V0 = np.array([0.3, 0.5, 0.7, -0.4])
@@ -110,15 +111,16 @@ def _intervals(t_transient: float, t_total: float, renorm: float) -> tuple[int, 
     return n_tr, n_all
 
 
-def lyapunov(params: Params, *, t_transient: float = T_TRANSIENT, t_total: float = T_TOTAL,
-             renorm: float = RENORM, n_sub: int = N_SUB, y0=None, rtol: float = 1e-8, atol: float = 1e-9,
-             solver: str | dfx.AbstractSolver = "tsit5", max_steps: int = _MAX_STEPS) -> Lyapunov:
+def lyapunov(params: Params, *, settings: Settings | None = None, t_transient: float = T_TRANSIENT,
+             t_total: float = T_TOTAL, renorm: float = RENORM, n_sub: int = N_SUB, y0=None,
+             max_steps: int = MAX_STEPS_PER_INTERVAL, **options) -> Lyapunov:
     """LLE of Eqs. 1-8 (``vector_field``) along the trajectory from ``y0``, 1/s (pure; jit/vmap-able).
 
     ``y0`` defaults to the paper's initial state for ``params.phi0`` (``initial_state``: theta = theta_dot
     = 0, phi1 = phi0, phi2 = 0). The state and one tangent are integrated from t = 0 to ``t_total`` in
-    ``t_total / renorm`` adaptive solves (PID, ``rtol``/``atol`` on state and tangent alike, ``solver``
-    as in ``simulate``; Tsit5 at the sweep's 1e-8 / 1e-9 by default), the tangent renormalised after
+    ``t_total / renorm`` adaptive solves (PID; ``settings``, a :class:`~mpajax.Settings` with keyword ``options``
+    replacing its values, gives solver, rtol and atol on state and tangent alike, as in ``simulate``;
+    ``max_steps`` bounds each interval's solve), the tangent renormalised after
     each. L(t) = log |v(t)| (with the renormalisations added back) is sampled ``n_sub`` times per
     interval; ``lle`` is the least-squares slope of L over [t_transient, t_total]. On a regular state
     L = lambda t + (a bounded, periodic wobble), and the slope's error then falls as 1/T^2 against
@@ -131,11 +133,11 @@ def lyapunov(params: Params, *, t_transient: float = T_TRANSIENT, t_total: float
     top, an MPA stretched to its braid length, non-finite: the ``simulate`` event) or a failed solve
     stops the accumulation: the exponents are NaN and ``result`` / ``divergence`` say why.
     """
+    s = Settings.build(settings, **options)
     n_tr, n_all = _intervals(t_transient, t_total, renorm)
     if not (isinstance(n_sub, int) and n_sub >= 1):
         raise ValueError(f"n_sub = {n_sub!r} must be an int >= 1")
-    if isinstance(solver, str):
-        solver = make_solver(solver)
+    solver = make_solver(s.solver)
     y_init = initial_state(params, jnp) if y0 is None else jnp.asarray(y0, dtype=float)
     tau = tangent_scale(params)
     one = jnp.ones_like(tau)
@@ -147,7 +149,7 @@ def lyapunov(params: Params, *, t_transient: float = T_TRANSIENT, t_total: float
     v_init = jnp.asarray(_V0) / w
     v_init = v_init / norm(v_init)
     term = dfx.ODETerm(_tangent_field)
-    ctrl = dfx.PIDController(rtol=rtol, atol=atol)
+    ctrl = dfx.PIDController(rtol=s.rtol, atol=s.atol)
     event = dfx.Event(_event)
     frac = jnp.arange(1, n_sub + 1, dtype=float) / n_sub
 

@@ -11,6 +11,8 @@ import math
 import jax
 import jax.numpy as jnp
 
+from ._settings import DEFAULT_WINDOW
+
 __all__ = ["window_metrics", "circular_mean", "plain_mean", "oscillator_metrics", "PIN_TOL"]
 
 TWO_PI = 2.0 * jnp.pi
@@ -45,7 +47,7 @@ def plain_mean(phi, mask=None, pin_tol=PIN_TOL) -> tuple[jax.Array, jax.Array]:
     return jnp.where(mask & ~pinned, w, 0.0).sum(-1) / n, raw
 
 
-def window_metrics(t, y, window=(70.0, 80.0)) -> dict[str, jax.Array]:
+def window_metrics(t, y, window=DEFAULT_WINDOW) -> dict[str, jax.Array]:
     """Metrics of the samples with window[0] <= t <= window[1].
 
     phi_mean  the paper's average phase difference: plain mean of phi = (phi1 - phi2) mod 2 pi, [0, 2 pi) rad,
@@ -108,7 +110,7 @@ PERIODIC_REL = 0.05  # best self-recurrence error, relative to the signal's spre
 STEADY_SPEED_CV = 0.5  # std / |mean| of an oscillator's speed below this: a steady speed (Fig. 8a)
 
 
-def oscillator_metrics(t, y, params, window=(70.0, 80.0)) -> dict[str, jax.Array]:
+def oscillator_metrics(t, y, params, window=DEFAULT_WINDOW) -> dict[str, jax.Array]:
     """Oscillator-speed metrics of the window samples (paper Sec. 3.3, Figs. 8-9).
 
     The phase velocities w_i = phi_i' are Eq. 6 evaluated at the samples (the vector field, not a

@@ -175,3 +175,22 @@ def classify_amp_region(m: dict, omega, sigma) -> np.ndarray:
         [diverged, np.broadcast_to(omega[:, None] <= 0, amp.shape), rest, seen_before(diverged), seen_before(rest)],
         [names.index(n) for n in ("diverged", "none", "ii", "iv", "iii")], default=names.index("i"))
     return code.astype(np.int8)
+
+
+def add_regions(res: dict) -> dict:
+    """The paper's region labels (region, amp_region and their names) from a sweep's metrics, in place."""
+    res["region"] = classify_region(res)
+    res["amp_region"] = classify_amp_region(res, res["omega"], res["sigma"])
+    res["region_names"], res["amp_region_names"] = np.array(REGION_NAMES), np.array(AMP_REGION_NAMES)
+    return res
+
+
+def label_sweep(res: dict, window_s: float) -> dict:
+    """Every label a sweep file holds, from its metrics, in place (returns ``res``): diverged, the mode rule,
+    the motion label over a window of ``window_s`` s, the paper's regions, and the name lists. The one labelling
+    that ``sweep``, the claims and the calibration scripts use."""
+    res["diverged"] = np.asarray(res["divergence"]) != 0
+    res["mode"] = classify_mode(res)
+    res["motion"] = classify_motion(res, window_s)
+    res["mode_names"], res["motion_names"] = np.array(MODE_NAMES), np.array(MOTION_NAMES)
+    return add_regions(res)

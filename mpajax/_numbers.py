@@ -3,10 +3,12 @@ pressures with a unit: ``75kPa``, ``0.075MPa``, ``75000Pa``."""
 
 from __future__ import annotations
 
+import argparse
 import math
 import re
 
-__all__ = ["parse_number", "parse_range", "parse_list", "parse_pressure", "PRESSURE_UNITS", "MIN_BARE_PRESSURE"]
+__all__ = ["parse_number", "parse_range", "parse_list", "parse_pressure", "PRESSURE_UNITS", "MIN_BARE_PRESSURE",
+           "number", "pressure"]
 
 _NUM = r"(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?"
 _EXPR = re.compile(rf"^\s*([+-]?)\s*({_NUM})?\s*(\*?\s*pi)?\s*(?:/\s*({_NUM}))?\s*$", re.IGNORECASE)
@@ -90,3 +92,20 @@ def parse_pressure(text, bare_unit: str = "Pa") -> float:
     if not unit and pa < MIN_BARE_PRESSURE:
         raise ValueError(f"{text!r} without a unit is read as {value:g} {name}, below 1 kPa: give the unit, {eg}")
     return pa
+
+
+def number(text: str) -> float:
+    """argparse type of every numeric flag: ``-0.075``, ``1e-3``, ``0.2pi``, ``pi/2``, ``-3pi/4``."""
+    try:
+        return parse_number(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def pressure(text: str) -> float:
+    """argparse type of a pressure flag, in Pa: ``75kPa``, ``0.075MPa``, ``75000Pa``; a bare number is Pa
+    and must be >= 1 kPa (``--A 0.075``, the paper's MPa without its unit, is refused naming the unit)."""
+    try:
+        return parse_pressure(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None

@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from ._claims import CLAIMS, RIG_CASES, claim_c9, claims_c1_c4, claims_table, run_features, sweep_claims
-from ._dataset import map_settings
+from ._dataset import load_sweep, map_settings
 from ._io import atomic_path
 from ._params import Params
 from ._presets import preset
+from ._settings import Settings
 from ._simulate import simulate
-from ._sweep import load_sweep
 
 __all__ = ["reproduce", "timeseries", "sweep_result", "stability_map", "boundaries_result", "lyapunov_map",
            "continuation_result", "rig_log", "rig_attempts", "rig_lines", "RigCaseDegraded",
@@ -53,11 +53,11 @@ def timeseries(name: str, out: Path | None = None, *, base: Params | None = None
     """A preset's trajectory (dict of arrays + params), cached in OUT/cache by its parameters."""
     out = default_out() if out is None else Path(out)
     p, tf = preset(name, base)
-    tf = tf if t_final is None else t_final
-    spec = {"params": p.to_dict(), "t_final": tf, "dt": 0.01, "rtol": 1e-8, "atol": 1e-9}
+    settings = Settings(t_final=tf if t_final is None else t_final)
+    spec = {"params": p.to_dict(), "settings": settings.to_dict()}
     path = out / "cache" / f"{name}-{_key(spec)}.npz"
     if not path.exists():
-        sol = simulate(p, tf)
+        sol = simulate(p, settings=settings)
         sig = sol.signals()
         arrays = {"t": np.asarray(sol.t), "y": np.asarray(sol.y), "p1": np.asarray(sig["p1"]),
                   "p2": np.asarray(sig["p2"]), "f1": np.asarray(sig["f1"]), "f2": np.asarray(sig["f2"])}
@@ -73,17 +73,15 @@ def timeseries(name: str, out: Path | None = None, *, base: Params | None = None
 # The maps' integrator: the fixed-step RK4 path of `mpajax sweep` (mpajax/_fixedstep.py); "adaptive" is the
 # reference solve of simulate (docs/sweep.md, "Fixed-step maps", for their agreement).
 MAP_METHODS = ("rk4", "adaptive")
+MAP_METHOD = MAP_METHODS[0]  # the maps' default: the fast path whose agreement with the reference is tested
 
 
 def map_method_text(res: dict) -> str:
     """How a sweep file's cells were integrated, in words for the report."""
-    s = map_settings(res)
-    if s["method"] == "adaptive":
-        return f"adaptive Tsit5 (rtol {s.get('rtol', float('nan')):g}, atol {s.get('atol', float('nan')):g})"
-    return f"fixed-step {s['method'].upper()} (step {s['step']:g} s)"
+    return Settings.from_dict(map_settings(res)).describe()
 
 
-def sweep_result(script: str, out: Path | None = None, *, n: int | None = None, method: str = "rk4",
+def sweep_result(script: str, out: Path | None = None, *, n: int | None = None, method: str = MAP_METHOD,
                  inprocess: bool | None = None) -> dict:
     """Arrays of mpajax.experiments.<script> at n x n (quick: 21, else 201), running it if needed.
 
@@ -109,7 +107,8 @@ def sweep_result(script: str, out: Path | None = None, *, n: int | None = None, 
         if n < 101:
             jobs = 1
         else:
-            from ._sweep import FIXED_LANES, auto_jobs
+            from ._jobs import auto_jobs
+            from ._sweep import FIXED_LANES
 
             jobs = auto_jobs(n * n * (2 if script == "fig10" else 1), FIXED_LANES, stream=sys.stderr)
         _script(script, d, ["--n", str(n), "--jobs", str(jobs), "--method", method],
@@ -468,7 +467,8 @@ GALLERY = ("fig5", "fig7", "fig8", "fig9", "fig6", "fig10", "stability", "bounda
 
 
 def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = False, gallery: Path | None = None,
-              log=print, method: str = "rk4", rig_duration: float | None = None, rig_pty: bool | None = None) -> Path:
+              log=print, method: str = MAP_METHOD, rig_duration: float | None = None,
+              rig_pty: bool | None = None) -> Path:
     """Run everything (cached), write OUT/report.md, return its path; copy the key figures to ``gallery``.
 
     ``method``: the integrator of the Fig. 6 / Fig. 10 maps (MAP_METHODS: "rk4", the fixed-step path of

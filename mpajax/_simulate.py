@@ -2,20 +2,18 @@
 
 from __future__ import annotations
 
-import math
-
 import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ._dynamics import initial_state, signals, vector_field
 from ._params import Params
 from ._pendulum import mpa_lengths
 from ._results import DIVERGENCE_CAUSES, Divergence, cause_name
+from ._settings import SOLVERS, Settings, SettingsError
 
-__all__ = ["Solution", "simulate", "DIVERGENCE_CAUSES", "Divergence", "make_solver", "traced"]
+__all__ = ["Solution", "simulate", "solve", "DIVERGENCE_CAUSES", "Divergence", "make_solver", "traced"]
 
 
 class Solution(eqx.Module):
@@ -94,7 +92,8 @@ def traced(params: Params) -> Params:
 
 
 def make_solver(name: str = "tsit5"):
-    solvers = {"tsit5": dfx.Tsit5, "dopri5": dfx.Dopri5, "dopri8": dfx.Dopri8, "kvaerno5": dfx.Kvaerno5}
+    """The diffrax solver of a name in ``_settings.SOLVERS``."""
+    solvers = dict(zip(SOLVERS, (dfx.Tsit5, dfx.Dopri5, dfx.Dopri8, dfx.Kvaerno5), strict=True))
     try:
         return solvers[name.lower()]()
     except KeyError:
@@ -119,32 +118,35 @@ def _solve(params: Params, y0, ts, t0, t1, solver, rtol, atol, dt0, max_steps):
     return ts, ys, t_end, _classify(y_end, sol.result, params), sol.result, sol.stats["num_steps"]
 
 
-def simulate(params: Params, t_final: float = 80.0, *, dt: float = 0.01, ts=None, y0=None,
-             solver: str | dfx.AbstractSolver = "tsit5", rtol: float = 1e-8, atol: float = 1e-9,
-             max_steps: int = 2**20) -> Solution:
+def solve(params: Params, y0, ts, t0, t1, settings: Settings):
+    """The adaptive solve of Eqs. 1-8 from ``y0`` at ``t0`` to ``t1``, saving at ``ts``, with the solver options
+    of ``settings`` (solver, rtol, atol, dt0, max_steps; static, so a new tolerance compiles a new program).
+    Returns (ts, ys, t_end, divergence, result, num_steps); usable inside jit and vmap."""
+    return _solve(params, y0, ts, t0, t1, make_solver(settings.solver), settings.rtol, settings.atol,
+                  jnp.asarray(settings.dt0), settings.max_steps)
+
+
+def simulate(params: Params, t_final: float | None = None, *, settings: Settings | None = None, ts=None,
+             y0=None, **options) -> Solution:
     """Integrate Eqs. 1-8 from the paper's initial state over [0, t_final] s.
 
-    Samples every ``dt`` seconds (or at ``ts``). Adaptive step (Tsit5, PID controller) in float64.
-    A solve that leaves the model's domain stops there and is reported in ``Solution.divergence``;
-    nothing raises inside the solve.
+    ``settings`` (a :class:`~mpajax.Settings`, default ``Settings()``: Tsit5, PID controller, rtol 1e-8,
+    atol 1e-9, float64) says how; ``t_final`` and keyword ``options`` (any Settings field: ``dt``, ``rtol``,
+    ``atol``, ``solver``, ``max_steps``, ``dt0``) replace its values. Samples every ``dt`` seconds (or at
+    ``ts``). A solve that leaves the model's domain stops there and is reported in ``Solution.divergence``;
+    one that runs out of ``max_steps`` in ``Solution.result``; nothing raises inside the solve.
     """
-    if not (isinstance(t_final, int | float) and math.isfinite(t_final) and t_final > 0):
-        raise ValueError(f"t_final = {t_final!r} must be a finite number of seconds > 0")
-    if ts is None:
-        if not (isinstance(dt, int | float) and 0 < dt <= t_final):
-            raise ValueError(f"dt = {dt!r} must be in (0, t_final] seconds")
-        n = int(round(t_final / dt))
-        ts = np.linspace(0.0, n * dt, n + 1)
-        ts = np.minimum(ts[ts <= t_final * (1 + 1e-12)], t_final)  # n dt may overshoot t_final by an ulp
+    s = Settings.build(settings, t_final=t_final, **options)
+    if s.fixed:
+        raise SettingsError("method", s.method, "simulate integrates with <method=adaptive>; rk4 is the sweep's "
+                            "fixed-step map kernel")
+    ts = s.sample_times() if ts is None else ts
     ts = jnp.asarray(ts, dtype=float)
-    if ts.ndim != 1 or ts.size == 0 or bool(jnp.any(jnp.diff(ts) <= 0)) or float(ts[-1]) > t_final \
+    if ts.ndim != 1 or ts.size == 0 or bool(jnp.any(jnp.diff(ts) <= 0)) or float(ts[-1]) > s.t_final \
             or float(ts[0]) < 0:
         raise ValueError("ts must be a non-empty, strictly increasing 1-D grid within [0, t_final]")
     if y0 is None:
         y0 = initial_state(params, jnp)
     y0 = jnp.asarray(y0, dtype=float)
-    if isinstance(solver, str):
-        solver = make_solver(solver)
-    t, y, t_end, div, res, nsteps = _solve(traced(params), y0, ts, jnp.asarray(0.0), jnp.asarray(float(t_final)),
-                                           solver, rtol, atol, jnp.asarray(1e-3), max_steps)
+    t, y, t_end, div, res, nsteps = solve(traced(params), y0, ts, jnp.asarray(0.0), jnp.asarray(s.t_final), s)
     return Solution(params, t, y, t_end, div, res, nsteps)

@@ -1,8 +1,9 @@
 """The bifurcation sweep: every cell of an (omega, sigma, phi0) grid in one compiled, vmapped, sharded call.
 
-Each cell is the single-run solve of ``mpajax.simulate`` (the same ``_solve``, so the same adaptive
-steps) saving only the metric window's samples, reduced on the device to the per-cell metrics of
-``_metrics.window_metrics`` and ``_metrics.oscillator_metrics``. Cells are flattened in
+How each cell is integrated is a :class:`~mpajax.Settings`: ``method="adaptive"`` runs the single-run solve of
+``mpajax.simulate`` (the same steps) saving only the metric window's samples; ``method="rk4"`` runs every cell
+of a batch as a lane of the fixed-step kernel (``_fixedstep``). Either way the window is reduced on the device
+to the per-cell metrics of ``_metrics.window_metrics`` and ``_metrics.oscillator_metrics``. Cells are flattened in
 (phi0, omega, sigma) order, run in batches of ``lanes`` cells per device (vmap inside one jit; a
 ``shard_map`` over a Mesh of the local devices splits each batch), and every batch is written to a
 chunk store as soon as it is done, so an interrupted sweep resumes where it stopped. Design and file
@@ -13,7 +14,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import sys
 import time
@@ -26,30 +26,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._dataset import SweepData
-from ._dataset import load_sweep as _load_sweep
 from ._dynamics import initial_state
-from ._fixedstep import METHODS as FIXED_METHODS
 from ._fixedstep import fixed_batch
 from ._io import atomic_path
 from ._metrics import oscillator_metrics, window_metrics
-from ._modes import (
-    AMP_REGION_NAMES,
-    MODE_NAMES,
-    MOTION_NAMES,
-    REGION_NAMES,
-    classify_amp_region,
-    classify_mode,
-    classify_motion,
-    classify_region,
-)
+from ._modes import MODE_NAMES, MOTION_NAMES, label_sweep
 from ._params import Params
 from ._results import DIVERGENCE_CAUSES, Divergence, divergence_code, result_code
-from ._simulate import _solve, make_solver, traced
-from ._store import _progress, _Store, map_rows  # noqa: F401 - map_rows: re-exported
+from ._settings import FIELDS, Settings
+from ._simulate import solve, traced
+from ._store import _progress, _Store
 
-__all__ = ["sweep", "sweep_cells", "auto_jobs", "idle_cores", "jobs_for", "distributed_init", "grid_cells",
-           "window_times", "chunk_lanes",
-           "default_vmap_width", "save_sweep", "load_sweep", "METRIC_KEYS", "STORE_VERSION"]
+__all__ = ["sweep", "sweep_cells", "distributed_init", "grid_cells", "chunk_lanes", "default_vmap_width",
+           "save_sweep", "METRIC_KEYS", "STORE_VERSION", "FIXED_LANES"]
 
 AXES = ("phi0", "omega", "sigma")  # array layout of the sweep file
 STORE_VERSION = 1
@@ -61,17 +50,6 @@ _INT_KEYS = {"divergence": np.int8, "result": np.int16, "num_steps": np.int64, "
 # Rough device bytes per cell and window sample: the (T, 4) saved states plus the vector field and
 # metric temporaries over them (measured peak / cell on CPU is below this).
 _BYTES_PER_SAMPLE = 4 * 8 * 12
-
-
-def window_times(t_final: float, window: tuple[float, float], dt: float = 0.01) -> np.ndarray:
-    """The samples of ``simulate(t_final, dt=dt)`` that fall in the window: the identical floats."""
-    n = int(round(t_final / dt))
-    ts = np.linspace(0.0, n * dt, n + 1)
-    ts = ts[ts <= t_final * (1 + 1e-12)]
-    ts = ts[(ts >= window[0]) & (ts <= window[1])]
-    if ts.size < 3:
-        raise ValueError(f"window {window} holds {ts.size} samples at dt = {dt:g} s: need at least 3")
-    return ts
 
 
 def grid_cells(omega, sigma, phi0, extra: dict | None = None) -> tuple[dict[str, np.ndarray], tuple[int, ...]]:
@@ -99,31 +77,28 @@ def grid_cells(omega, sigma, phi0, extra: dict | None = None) -> tuple[dict[str,
     return cells, shape
 
 
-def _cell(cell: dict, base: Params, ts, t_final, solver, rtol, atol, max_steps, window, two_phase=False):
-    """One cell: Params with the cell's leaves, the simulate solve, the window metrics.
+def _cell(cell: dict, base: Params, ts, settings: Settings):
+    """One cell by the adaptive method: Params with the cell's leaves, the simulate solve, the window metrics.
 
-    ``two_phase``: solve 0 -> window start saving nothing but the end state, then window start ->
-    t_final saving the window samples. Saving the window's samples costs on every step of an
-    adaptive solve that carries them (measured: about half the per-cell time for an 80 s cell), so
-    this is ~1.5-2x faster per cell, but the restart at the window start (a step clipped to land on
-    it, a fresh initial step) makes it differ from ``simulate`` by about the solver tolerance on
-    regular cells, and by anything on chaotic ones. Opt-in; its error bound is tested."""
+    ``settings.two_phase``: solve 0 -> window start saving nothing but the end state, then window start ->
+    t_final saving the window samples. Saving the window's samples costs on every step of an adaptive solve
+    that carries them, so this is faster per cell (benchmarks/two_phase.py), but the restart at the window start
+    (a step clipped to land on it, a fresh initial step) makes it differ from ``simulate`` by about the solver
+    tolerance on regular cells, and by anything on chaotic ones. Opt-in; its error bound is tested."""
     p = base.replace(**cell)
     y0 = initial_state(p, jnp)
-    dt0, t_end_all = jnp.asarray(1e-3), jnp.asarray(float(t_final))
-    if not two_phase:
-        _, ys, t_end, div, res, nsteps = _solve(p, y0, ts, jnp.asarray(0.0), t_end_all, solver, rtol, atol, dt0,
-                                                max_steps)
+    t_end_all = jnp.asarray(settings.t_final)
+    if not settings.two_phase:
+        _, ys, t_end, div, res, nsteps = solve(p, y0, ts, jnp.asarray(0.0), t_end_all, settings)
     else:
         w0 = ts[:1]
-        _, y1, t1, div1, res1, n1 = _solve(p, y0, w0, jnp.asarray(0.0), w0[0], solver, rtol, atol, dt0, max_steps)
+        _, y1, t1, div1, res1, n1 = solve(p, y0, w0, jnp.asarray(0.0), w0[0], settings)
         ok = (div1 == Divergence.none) & (res1 == dfx.RESULTS.successful)
-        _, ys2, t2, div2, res2, n2 = _solve(p, jnp.where(ok, y1[0], y0), ts, w0[0], t_end_all, solver, rtol, atol,
-                                            dt0, max_steps)
+        _, ys2, t2, div2, res2, n2 = solve(p, jnp.where(ok, y1[0], y0), ts, w0[0], t_end_all, settings)
         ys = jnp.where(ok, ys2, jnp.inf)
         t_end, nsteps = jnp.where(ok, t2, t1), n1 + jnp.where(ok, n2, 0)
         div, res = Divergence.where(ok, div2, div1), dfx.RESULTS.where(ok, res2, res1)
-    out = _window_outputs(ts, ys, p, window)
+    out = _window_outputs(ts, ys, p, settings.window)
     out.update(t_end=t_end, divergence=divergence_code(div), result=result_code(res), num_steps=nsteps)
     return out
 
@@ -133,18 +108,17 @@ def _window_outputs(ts, ys, p, window):
     return window_metrics(ts, ys, window) | oscillator_metrics(ts, ys, p, window)
 
 
-def _fixed_batch_cells(cells, base, ts, settings):
+def _fixed_batch_cells(cells, base, ts, settings: Settings):
     """A batch of cells by the fixed-step path: one loop over all lanes, then the same metrics per cell."""
     tsj = jnp.asarray(ts)
-    window = tuple(settings["window"])
+    window = settings.window
     n = {v.shape[0] for v in cells.values()}.pop()
     # Lanes padded to a multiple of _LANE_ALIGN: the compiled loops then run every lane through the same
     # vector code (with a scalar remainder, a cell's last bits depended on its lane: tests/test_fixedstep.py)
     pad = -n % _LANE_ALIGN
     if pad:
         cells = {k: jnp.concatenate([v, jnp.broadcast_to(v[:1], (pad,))]) for k, v in cells.items()}
-    ys, t_end, div, res, nsteps = fixed_batch(cells, base, ts, settings["t_final"], settings["step"],
-                                              settings["method"])
+    ys, t_end, div, res, nsteps = fixed_batch(cells, base, ts, settings.t_final, settings.step, settings.method)
     out = jax.vmap(lambda y, c: _window_outputs(tsj, y, base.replace(**c), window))(ys, cells)
     out.update(t_end=t_end, divergence=div, result=res, num_steps=nsteps)
     return {k: v[:n] for k, v in out.items()}
@@ -157,7 +131,7 @@ def default_vmap_width(devices, lanes: int) -> int:
     return 1 if devices[0].platform == "cpu" else lanes
 
 
-def _batch_fn(ts, settings, devices, vmap_width):
+def _batch_fn(ts, settings: Settings, devices, vmap_width):
     """jit(shard_map(lax.map(vmap(cell)))) over the devices; returns (run(cells, base), sharding).
 
     ``lax.map`` with ``batch_size`` runs ``vmap_width`` cells at a time vectorised, the groups in a
@@ -165,16 +139,11 @@ def _batch_fn(ts, settings, devices, vmap_width):
     every numeric leaf traced (``_simulate.traced``), as ``simulate`` passes them: so a cell runs the same
     program as ``simulate`` on its parameters, and sweeps that differ only in their base values (a
     calibration's parameter sets) share one compile."""
-    solver = make_solver(settings["solver"])
-    window = tuple(settings["window"])
-    fixed = settings.get("method", "adaptive") != "adaptive"
-
     def one(c, base):
-        return _cell(c, base, jnp.asarray(ts), settings["t_final"], solver, settings["rtol"], settings["atol"],
-                     settings["max_steps"], window, settings.get("two_phase", False))
+        return _cell(c, base, jnp.asarray(ts), settings)
 
     def local(cells, base):
-        if fixed:  # all lanes of the batch in one loop
+        if settings.fixed:  # all lanes of the batch in one loop
             return _fixed_batch_cells(cells, base, ts, settings)
         return jax.lax.map(lambda c: one(c, base), cells, batch_size=vmap_width if vmap_width > 1 else None)
 
@@ -221,7 +190,7 @@ _FN_CACHE: dict = {}
 def _cached_batch_fn(ts, settings, devices, vmap_width):
     """Reuse the compiled batch function across calls with the same settings and devices (any base: its
     values are arguments, its static fields part of jit's own key)."""
-    key = (json.dumps(settings, sort_keys=True), ts.size, tuple(d.id for d in devices), vmap_width)
+    key = (settings, ts.size, tuple(d.id for d in devices), vmap_width)
     if key not in _FN_CACHE:
         if len(_FN_CACHE) > 8:
             _FN_CACHE.clear()
@@ -236,127 +205,25 @@ def chunk_lanes(n_window: int, mem_budget: float = 512e6, cap: int = 256) -> int
     return int(max(1, min(cap, mem_budget // per_cell)))
 
 
-# Fixed-step defaults: the step (s) and cells per batch. Measured in benchmarks/README.md.
-FIXED_STEP = 0.025
-FIXED_LANES = 128
+FIXED_LANES = 128  # cells per batch of the fixed-step kernel on the CPU (benchmarks/README.md)
 _LANE_ALIGN = 32  # 4 AVX-512 vectors of float64 (also covers AVX2 and its unrolling)
-METHODS = ("adaptive", *FIXED_METHODS)
 
 
-# A core counts as free for a second process when at least this share of it was idle at start-up.
-IDLE_SHARE = 0.5
-IDLE_INTERVAL_S = 0.2  # how long auto_jobs watches the CPU counters
-
-
-def _proc_stat_times(path: str = "/proc/stat") -> tuple[int, int] | None:
-    """(idle, total) jiffies of all CPUs from the ``cpu`` line of /proc/stat (Linux), or None elsewhere.
-    Idle is idle + iowait; total is user, nice, system, idle, iowait, irq, softirq and steal (guest time is
-    already inside user). Time of niced processes counts as busy."""
-    try:
-        with open(path) as fh:
-            fields = fh.readline().split()
-    except OSError:
-        return None
-    if not fields or fields[0] != "cpu" or len(fields) < 5:
-        return None
-    vals = [int(x) for x in fields[1:9]]
-    return vals[3] + (vals[4] if len(vals) > 4 else 0), sum(vals)
-
-
-def idle_cores(interval: float = IDLE_INTERVAL_S, read=_proc_stat_times, sleep=time.sleep,
-               n_cpus: int | None = None) -> tuple[float, str] | None:
-    """Idle CPUs measured now: the idle share of the CPU counters over ``interval`` s (``read`` twice,
-    ``sleep`` between) times the CPU count, with the source in words; None when the counters cannot be
-    read (not Linux) or did not move."""
-    a = read()
-    if a is None:
-        return None
-    sleep(interval)
-    b = read()
-    if b is None or b[1] <= a[1]:
-        return None
-    n = n_cpus if n_cpus is not None else (os.cpu_count() or 1)
-    share = min(1.0, max(0.0, (b[0] - a[0]) / (b[1] - a[1])))
-    return share * n, f"{share * n:.1f} of {n} CPUs idle over {interval:g} s"
-
-
-def jobs_for(n_cells: int, lanes: int, cores: int, idle: float) -> int:
-    """The decision of auto_jobs: one process per free core (a core with at least IDLE_SHARE of it idle),
-    at least one, at most ``cores``; one when the grid has fewer than 8 chunks per process (each process
-    pays ~5 s of CPU to start: interpreter, import, compile)."""
-    free = max(1, min(cores, int(math.floor(idle + 1.0 - IDLE_SHARE + 1e-9))))
-    return free if n_cells >= 8 * lanes * free else 1
-
-
-def auto_jobs(n_cells: int, lanes: int, stream=None, *, idle=None) -> int:
-    """Local processes for a CPU sweep, from a measurement at start-up: the idle CPU time over 0.2 s
-    (``idle_cores``: /proc/stat on Linux; elsewhere the one-minute load average, which lags: it reads
-    0.5 just after a run), then ``jobs_for``. ``idle``: a reading (idle CPUs, source) to use instead
-    (tests). Two processes measured 1.41-1.65x on the idle 2-core machine and 0.79x with a test suite
-    running beside them (benchmarks/README.md)."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        cores = os.cpu_count() or 1
-    reading = idle if idle is not None else idle_cores()
-    if reading is None:
-        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
-        # the load average lags (0.5 just after a run): 0.25 of a core added, so a core counts as free
-        # when less than 0.75 of it is busy
-        reading = (cores - load + 0.25, f"load average {load:.1f}")
-    jobs = jobs_for(n_cells, lanes, cores, reading[0])
-    if stream is not None:
-        print(f"sweep: {jobs} process{'es' if jobs > 1 else ''} ({cores} cores, {reading[1]} at start, "
-              f"{n_cells} cells)", file=stream, flush=True)
-    return jobs
-
-
-def _settings(t_final, window, dt, solver, rtol, atol, max_steps, two_phase=False, method="adaptive",
-              step=None) -> dict:
-    if not (math.isfinite(t_final) and t_final > 0):
-        raise ValueError(f"t_final = {t_final!r} must be a finite number of seconds > 0")
-    if window is None:
-        window = (70.0, 80.0) if t_final >= 80 else (max(0.0, t_final - 10.0), float(t_final))
-    w0, w1 = (float(x) for x in window)
-    if not 0 <= w0 < w1 <= t_final:
-        raise ValueError(f"window {w0:g}-{w1:g} s must satisfy 0 <= start < end <= t_final = {t_final:g} s")
-    for name, tol in (("rtol", rtol), ("atol", atol)):
-        if not 0 < tol < 1:
-            raise ValueError(f"{name} = {tol:g} must be in (0, 1)")
-    make_solver(solver)
-    out = {"t_final": float(t_final), "window": [w0, w1], "dt": float(dt), "solver": str(solver).lower(),
-           "rtol": float(rtol), "atol": float(atol), "max_steps": int(max_steps)}
-    if two_phase and w0 > 0:  # only when set, so the default settings (and store keys) are unchanged
-        out["two_phase"] = True
-    method = str(method).lower()
-    if method not in METHODS:
-        raise ValueError(f"method {method!r} is not known: allowed {', '.join(METHODS)}")
-    if method != "adaptive":  # only when set, so adaptive settings (and store keys) are unchanged
-        if two_phase:
-            raise ValueError("two_phase is an option of the adaptive method only")
-        step = FIXED_STEP if step is None else float(step)
-        if not (math.isfinite(step) and 0 < step <= t_final):
-            raise ValueError(f"step = {step!r} s must be in (0, t_final]")
-        out.update(method=method, step=step)
-    elif step is not None:
-        raise ValueError("step is for a fixed-step method (method='rk4'); the adaptive method sets its own")
-    return out
-
-
-def sweep_key(cells: dict, base: Params, settings: dict) -> str:
+def sweep_key(cells: dict, base: Params, settings: Settings) -> str:
     """Hash of everything that determines the per-cell values (not the batching or devices)."""
     h = hashlib.sha256()
     # A parameter set to None is "not set": leaving it out keeps stores written before an optional
     # parameter existed (e.g. MPA.S_fit) valid, since None reproduces the earlier behaviour.
     params = {k: v for k, v in base.to_dict().items() if v is not None}
-    h.update(json.dumps({"v": STORE_VERSION, "params": params, "settings": settings}, sort_keys=True).encode())
+    h.update(json.dumps({"v": STORE_VERSION, "params": params, "settings": settings.to_dict()},
+                        sort_keys=True).encode())
     for k in sorted(cells):
         h.update(k.encode())
         h.update(np.ascontiguousarray(cells[k], dtype="<f8").tobytes())
     return h.hexdigest()[:32]
 
 
-def _store_spec(cells: dict, base: Params, settings: dict, key: str) -> dict:
+def _store_spec(cells: dict, base: Params, settings: Settings, key: str) -> dict:
     """What a sweep's chunk store records: the key, the grid (each leaf's values, or their range when
     there are many), the parameters and the solver settings."""
     grid = {}
@@ -364,7 +231,7 @@ def _store_spec(cells: dict, base: Params, settings: dict, key: str) -> dict:
         u = np.unique(v)
         grid[k] = u.tolist() if u.size <= 2000 else {"n_unique": int(u.size), "min": float(u[0]), "max": float(u[-1])}
     return {"key": key, "grid": grid, "params": {k: v for k, v in base.to_dict().items() if v is not None},
-            "settings": settings}
+            "settings": settings.to_dict()}
 
 
 def distributed_init(coordinator: str | None = None, num_processes: int | None = None,
@@ -381,25 +248,27 @@ def distributed_init(coordinator: str | None = None, num_processes: int | None =
 _BARRIERS = [0]
 
 
-def _barrier(key: str, timeout_s: float) -> None:
+def _barrier(key: str) -> None:
     """Wait until every process of the ``jax.distributed`` job has reached this point.
 
     jax's public barrier (``multihost_utils.sync_global_devices``, a collective over every process's
-    devices). It takes no timeout: ``timeout_s`` (``sweep_cells(barrier_timeout_s=)``) is kept in the
-    signature but not used, and a lost process stalls the others until jax's own collective timeout."""
+    devices). It takes no timeout: a lost process stalls the others until jax's own collective timeout."""
     from jax.experimental import multihost_utils
 
-    del timeout_s
     _BARRIERS[0] += 1
     multihost_utils.sync_global_devices(f"mpajax-sweep-{key}-{_BARRIERS[0]}")
 
 
-def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, window=None, dt=0.01, solver="tsit5",
-                rtol=1e-8, atol=1e-9, max_steps=2**20, lanes=None, vmap_width=None, mem_budget=512e6, devices=None,
-                store=None, progress=False, process_index=None, process_count=None,
-                barrier_timeout_s=7 * 24 * 3600.0, two_phase=False, jobs=None, method="adaptive",
-                step=None) -> dict | None:
+def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings | None = None, lanes=None,
+                vmap_width=None, mem_budget=512e6, devices=None, store=None, progress=False, process_index=None,
+                process_count=None, jobs=None, **options) -> dict | None:
     """Metrics of flat cells {leaf: (n,)} (any Params leaf names: omega, sigma, phi0, A, gamma, ...).
+
+    ``settings`` (a :class:`~mpajax.Settings`; default ``Settings()``, the adaptive solve of ``simulate``) says
+    how each cell is integrated and measured; keyword ``options`` (any Settings field: ``t_final``, ``window``,
+    ``method``, ``step``, ``rtol``, ...) replace its values. ``method="rk4"`` runs all ``lanes`` cells of a batch
+    in one fixed-step loop (mpajax/_fixedstep.py; its agreement with the adaptive path is tested,
+    docs/sweep.md).
 
     Each device runs ``lanes`` cells per call, ``vmap_width`` of them vectorised at a time (default:
     see :func:`default_vmap_width`); ``mem_budget`` (bytes per device) sizes ``lanes`` when not given.
@@ -414,17 +283,11 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
     returns None while other processes' cells are still missing; rerunning with ``process_count=1``
     then only gathers the store.
 
-    ``two_phase`` (opt-in, faster, not bit-equal to ``simulate``): see :func:`_cell`.
-
-    ``method``: "adaptive" (the solve of ``simulate``: Tsit5, ``rtol``/``atol``; the reference) or
-    "rk4" (fixed steps of ``step`` s, default FIXED_STEP, all ``lanes`` cells of a batch in one loop:
-    mpajax/_fixedstep.py; its agreement with the adaptive path is tested, docs/sweep.md).
-
     ``jobs`` (CPU hosts, needs ``store``): this process and ``jobs - 1`` spawned worker processes of one
-    device each take the shares of a ``jobs``-process run, then this one gathers the store. On the 2-core
-    machine this measured 1.41x for 2,304 cells, where two host devices in one process measured 0.90x
-    (benchmarks/parallel.py).
+    device each take the shares of a ``jobs``-process run, then this one gathers the store
+    (benchmarks/parallel.py measures what it gains).
     """
+    settings = Settings.build(settings, **options)
     if jobs is not None and int(jobs) > 1:
         if process_index is not None or process_count is not None or jax.process_count() > 1:
             raise ValueError("jobs starts its own processes: do not combine it with process_index/process_count "
@@ -433,12 +296,9 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
             raise ValueError("jobs needs a store (out=FILE.npz): the processes share it")
         if jax.default_backend() != "cpu":  # every worker would see every accelerator
             raise ValueError(f"jobs is for CPU hosts; on {jax.default_backend()} use the devices (--devices)")
-        opts = {"t_final": t_final, "window": window, "dt": dt, "solver": solver, "rtol": rtol, "atol": atol,
-                "max_steps": max_steps, "lanes": lanes, "vmap_width": vmap_width, "mem_budget": mem_budget,
-                "two_phase": two_phase, "method": method, "step": step}
-        return _run_jobs(cells, params, store, int(jobs), opts, progress)
+        execution = {"lanes": lanes, "vmap_width": vmap_width, "mem_budget": mem_budget}
+        return _run_jobs(cells, params, store, int(jobs), settings, execution, progress)
     base = Params() if params is None else params
-    settings = _settings(t_final, window, dt, solver, rtol, atol, max_steps, two_phase, method, step)
     cells = {k: np.asarray(v, dtype=float).ravel() for k, v in cells.items()}
     n = {v.size for v in cells.values()}
     if len(n) != 1 or 0 in n:
@@ -453,10 +313,10 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
         raise ValueError(f"process_index {process_index} must be in [0, process_count = {process_count})")
     if process_count > 1 and store is None:
         raise ValueError("a multi-process sweep needs a store (out=FILE.npz) that every process can see")
-    ts = window_times(settings["t_final"], settings["window"], settings["dt"])
+    ts = settings.window_times()
     devices = list(devices or jax.local_devices())
-    if lanes is None and "method" in settings:  # one loop over the lanes: on the CPU sized for the cache,
-        # on an accelerator as many as the memory budget holds (untested here: no GPU in CI)
+    if lanes is None and settings.fixed:  # one loop over the lanes: on the CPU sized for the cache,
+        # on an accelerator as many as the memory budget holds
         cpu = devices[0].platform == "cpu"
         lanes = min(FIXED_LANES, chunk_lanes(ts.size, mem_budget)) if cpu else chunk_lanes(ts.size, mem_budget,
                                                                                             cap=1 << 16)
@@ -494,7 +354,7 @@ def sweep_cells(cells: dict, params: Params | None = None, *, t_final=80.0, wind
         if progress:
             _progress(own.size - todo.size + computed, own.size, computed / (time.perf_counter() - t0), stream, tag)
     if coordinated:
-        _barrier(key, barrier_timeout_s)  # every process has written its chunks
+        _barrier(key)  # every process has written its chunks
     if st is None:
         return results
     done = st.done_mask()
@@ -509,24 +369,27 @@ class SweepJobError(RuntimeError):
     """A worker process of ``sweep(..., jobs=N)`` failed (its finished chunks are kept)."""
 
 
-def _job(cells: dict, params: dict, store: str, index: int, jobs: int, opts: dict) -> None:
+def _job(cells: dict, params: dict, store: str, index: int, jobs: int, settings: dict, execution: dict) -> None:
     """A spawned worker of ``jobs`` (a fresh interpreter): one host device, its share into the store."""
     _local_cpu_devices(1)
-    sweep_cells(cells, Params.from_dict(params), store=store, process_index=index, process_count=jobs, **opts)
+    sweep_cells(cells, Params.from_dict(params), settings=Settings.from_dict(settings), store=store,
+                process_index=index, process_count=jobs, **execution)
 
 
-def _run_jobs(cells, params, store, jobs, opts, progress):
+def _run_jobs(cells, params, store, jobs, settings: Settings, execution: dict, progress):
     import multiprocessing as mp
 
     base = Params() if params is None else params
     cells = {k: np.asarray(v, dtype=float).ravel() for k, v in cells.items()}
     ctx = mp.get_context("spawn")  # fresh interpreters: jax and its device count start clean
-    procs = [ctx.Process(target=_job, args=(cells, base.to_dict(), str(store), i, jobs, opts), daemon=True)
+    procs = [ctx.Process(target=_job, args=(cells, base.to_dict(), str(store), i, jobs, settings.to_dict(),
+                                            execution), daemon=True)
              for i in range(1, jobs)]
     for p in procs:
         p.start()
     try:
-        sweep_cells(cells, base, store=store, process_index=0, process_count=jobs, progress=progress, **opts)
+        sweep_cells(cells, base, settings=settings, store=store, process_index=0, process_count=jobs,
+                    progress=progress, **execution)
         for p in procs:
             p.join()
         failed = [f"{i} (exit code {p.exitcode})" for i, p in enumerate(procs, 1) if p.exitcode != 0]
@@ -538,45 +401,39 @@ def _run_jobs(cells, params, store, jobs, opts, progress):
             if p.is_alive():
                 p.terminate()
                 p.join()
-    return sweep_cells(cells, base, store=store, process_index=0, process_count=1, **opts)  # only gathers
+    return sweep_cells(cells, base, settings=settings, store=store, process_index=0, process_count=1,
+                       **execution)  # only gathers
 
 
-def sweep(omega, sigma, phi0, params: Params | None = None, *, extra: dict | None = None, out=None,
-          **kw) -> SweepData | None:
+def sweep(omega, sigma, phi0, params: Params | None = None, *, settings: Settings | None = None,
+          extra: dict | None = None, out=None, **kw) -> SweepData | None:
     """Sweep the (omega, sigma, phi0) grid; arrays shaped (phi0, omega, sigma).
 
-    ``out`` (FILE.npz): stream batches to ``FILE.chunks/`` (resumable: rerun to continue) and write the
-    assembled FILE.npz (under ``jax.distributed``: process 0 writes it). Other keywords go to
-    :func:`sweep_cells`. Returns a :class:`~mpajax.SweepData`, the object ``load_sweep(out)`` gives (its
-    arrays are those the file holds; dict access as the dict this returned before), or None for an
-    independent process of a multi-process run whose partners are not finished.
+    ``settings`` and the keyword settings options as in :func:`sweep_cells`. ``out`` (FILE.npz): stream batches
+    to ``FILE.chunks/`` (resumable: rerun to continue) and write the assembled FILE.npz (under
+    ``jax.distributed``: process 0 writes it). Other keywords go to :func:`sweep_cells`. Returns a
+    :class:`~mpajax.SweepData`, the object ``load_sweep(out)`` gives, or None for an independent process of a
+    multi-process run whose partners are not finished.
     """
     base = Params() if params is None else params
+    options = {k: kw.pop(k) for k in list(kw) if k in FIELDS}
+    settings = Settings.build(settings, **options)
     cells, shape = grid_cells(omega, sigma, phi0, extra)
     store = kw.pop("store", None) or (_chunk_dir(out) if out is not None else None)
-    m = sweep_cells(cells, base, store=store, **kw)
+    m = sweep_cells(cells, base, settings=settings, store=store, **kw)
     if m is None:
         return None
-    settings = _settings(kw.get("t_final", 80.0), kw.get("window"), kw.get("dt", 0.01), kw.get("solver", "tsit5"),
-                         kw.get("rtol", 1e-8), kw.get("atol", 1e-9), kw.get("max_steps", 2**20),
-                         kw.get("two_phase", False), kw.get("method", "adaptive"), kw.get("step"))
     res = {"omega": np.atleast_1d(np.asarray(omega, float)), "sigma": np.atleast_1d(np.asarray(sigma, float)),
            "phi0": np.atleast_1d(np.asarray(phi0, float))}
     res.update({k: v.reshape(shape) for k, v in m.items()})
-    res["diverged"] = res["divergence"] != 0
-    res["mode"] = classify_mode(res)
-    res["motion"] = classify_motion(res, settings["window"][1] - settings["window"][0])
-    _add_regions(res)
+    label_sweep(res, settings.window[1] - settings.window[0])
     for k in extra or {}:
         res[f"leaf_{k}"] = cells[k].reshape(shape)
     res["params_json"] = json.dumps(base.to_dict())
-    res["sweep_json"] = json.dumps({"axes": list(AXES), "settings": settings, "extra": sorted(extra or {}),
+    res["sweep_json"] = json.dumps({"axes": list(AXES), "settings": settings.to_dict(), "extra": sorted(extra or {}),
                                     "mode_names": list(MODE_NAMES), "motion_names": list(MOTION_NAMES),
                                     "cause_names": list(DIVERGENCE_CAUSES),
                                     "key": sweep_key(cells, base, settings)})
-    res["mode_names"] = np.array(MODE_NAMES)
-    res["motion_names"] = np.array(MOTION_NAMES)
-    res["region_names"], res["amp_region_names"] = np.array(REGION_NAMES), np.array(AMP_REGION_NAMES)
     res["cause_names"] = np.array(DIVERGENCE_CAUSES)
     # Under jax.distributed every process holds the result; process 0 writes the file.
     if out is not None and (kw.get("process_count") is not None or jax.process_index() == 0):
@@ -594,18 +451,6 @@ def save_sweep(path, res: Mapping) -> None:
     arrays = {k: np.asarray(v) for k, v in res.items()}
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, **arrays)
-
-
-def _add_regions(res: dict) -> None:
-    """The paper's region labels (docs/sweep.md, "The paper's regions") from the stored metrics."""
-    res["region"] = classify_region(res)
-    res["amp_region"] = classify_amp_region(res, res["omega"], res["sigma"])
-
-
-def load_sweep(path) -> SweepData:
-    """The sweep file as a :class:`~mpajax.SweepData` (``mpajax.load_sweep``; kept here for the callers of the
-    private name)."""
-    return _load_sweep(path)
 
 
 def _local_cpu_devices(n: int | None) -> None:

@@ -16,6 +16,7 @@ from ._reproduce import continuation_result as continuation_result
 from ._reproduce import default_out as default_out
 from ._reproduce import lyapunov_map as lyapunov_map
 from ._reproduce import quick_mode as quick_mode
+from ._reproduce import rig_claim as rig_claim
 from ._reproduce import rig_log as rig_log
 from ._reproduce import single_run_claims as single_run_claims
 from ._reproduce import stability_map as stability_map
@@ -23,4 +24,4 @@ from ._reproduce import sweep_result as sweep_result
 from ._reproduce import timeseries as timeseries
 
 __all__ = ["CLAIMS", "boundaries_result", "continuation_result", "default_out", "lyapunov_map", "quick_mode",
-           "rig_log", "single_run_claims", "stability_map", "sweep_claims", "sweep_result", "timeseries"]
+           "rig_claim", "rig_log", "single_run_claims", "stability_map", "sweep_claims", "sweep_result", "timeseries"]

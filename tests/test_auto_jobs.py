@@ -1,11 +1,11 @@
-"""The automatic --jobs choice (`_sweep.auto_jobs`): idle CPU measured at start-up, then the decision."""
+"""The automatic --jobs choice (`_jobs.auto_jobs`): idle CPU measured at start-up, then the decision."""
 
 import io
 import os
 
 import pytest
 
-from mpajax._sweep import IDLE_SHARE, _proc_stat_times, auto_jobs, idle_cores, jobs_for
+from mpajax._jobs import IDLE_SHARE, _proc_stat_times, auto_jobs, idle_cores, jobs_for
 
 BIG, LANES = 40_401, 128  # the 201 x 201 map in batches of 128: 315 chunks
 

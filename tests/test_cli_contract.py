@@ -291,8 +291,8 @@ def test_params_file_alone_is_a_run(files, monkeypatch, capsys):
 
     seen = {}
 
-    def fake(params, t_final, **kw):
-        seen.update(params=params, t_final=t_final)
+    def fake(params, t_final=None, *, settings, **kw):
+        seen.update(params=params, t_final=settings.t_final)
         raise RuntimeError("stop here")
 
     monkeypatch.setattr(sim, "simulate", fake)

@@ -7,7 +7,8 @@ import pytest
 
 from mpajax._fixedstep import _hermite, step_plan
 from mpajax._modes import MODE_NAMES
-from mpajax._sweep import sweep, sweep_key, window_times
+from mpajax._settings import Settings
+from mpajax._sweep import sweep, sweep_key
 
 PI = np.pi
 # A fixed 6 x 9 subgrid of the 201 x 201 Fig. 6 map (every 40th omega, every 25th sigma): stopped,
@@ -65,7 +66,7 @@ def test_rk4_is_fourth_order():
     import mpajax
     from mpajax._fixedstep import fixed_batch
 
-    t_final, ts = 6.0, window_times(6.0, (5.0, 6.0), 0.01)
+    t_final, ts = 6.0, Settings(t_final=6.0, window=(5.0, 6.0)).window_times()
     cell = {"omega": jnp.asarray([0.3 * PI]), "sigma": jnp.asarray([-0.05]), "phi0": jnp.asarray([PI / 2])}
     p = mpajax.Params().replace(omega=0.3 * PI, sigma=-0.05, phi0=PI / 2)
     ref = np.asarray(mpajax.simulate(p, t_final, ts=ts, rtol=1e-12, atol=1e-13).y)
@@ -75,7 +76,7 @@ def test_rk4_is_fourth_order():
 
 
 def test_step_plan_and_interpolant():
-    ts = window_times(80.0, (70.0, 80.0), 0.01)
+    ts = Settings().window_times()
     step, n, first, per = step_plan(ts, 80.0, 0.025)
     assert step == pytest.approx(0.025) and n == 3200 and per == 3
     assert first[0] == 0 and first[-1] == ts.size - 1  # the last sample is t_final itself
@@ -98,30 +99,28 @@ def test_step_plan_and_interpolant():
 
 
 def test_settings_and_bad_input():
-    from mpajax._sweep import _settings
-
-    adaptive = _settings(80.0, None, 0.01, "tsit5", 1e-8, 1e-9, 2**20)
-    assert "method" not in adaptive and "step" not in adaptive  # stores of adaptive sweeps stay valid
-    rk4 = _settings(80.0, None, 0.01, "tsit5", 1e-8, 1e-9, 2**20, method="rk4")
-    assert rk4["method"] == "rk4" and rk4["step"] > 0
+    adaptive, rk4 = Settings(), Settings(method="rk4")
+    assert "method" not in adaptive.to_dict() and "step" not in adaptive.to_dict()  # adaptive stores stay valid
+    assert rk4.to_dict()["method"] == "rk4" and rk4.step > 0
     cells = {"omega": np.ones(1), "sigma": np.zeros(1), "phi0": np.ones(1)}
     from mpajax import Params
 
     assert sweep_key(cells, Params(), adaptive) != sweep_key(cells, Params(), rk4)
-    with pytest.raises(ValueError, match="method 'euler' is not known: allowed adaptive, rk4"):
-        _settings(80.0, None, 0.01, "tsit5", 1e-8, 1e-9, 2**20, method="euler")
-    with pytest.raises(ValueError, match="step is for a fixed-step method"):
-        _settings(80.0, None, 0.01, "tsit5", 1e-8, 1e-9, 2**20, step=0.01)
-    with pytest.raises(ValueError, match="two_phase is an option of the adaptive method only"):
-        _settings(80.0, None, 0.01, "tsit5", 1e-8, 1e-9, 2**20, two_phase=True, method="rk4")
-    with pytest.raises(ValueError, match=r"step = -1.0 s must be in \(0, t_final\]"):
-        _settings(80.0, None, 0.01, "tsit5", 1e-8, 1e-9, 2**20, method="rk4", step=-1.0)
-    assert json.dumps(rk4)  # settings go into the store manifest and the sweep file
+    with pytest.raises(ValueError, match="method = 'euler': not a method: allowed adaptive, rk4"):
+        Settings(method="euler")
+    with pytest.raises(ValueError, match="step = 0.01: only with method 'rk4'"):
+        Settings(step=0.01)
+    with pytest.raises(ValueError, match="two_phase: an option of method 'adaptive' only"):
+        Settings(two_phase=True, method="rk4")
+    with pytest.raises(ValueError, match=r"step = -1: must be in \(0, t_final = 80\] s"):
+        Settings(method="rk4", step=-1.0)
+    assert json.dumps(rk4.to_dict())  # settings go into the store manifest and the sweep file
 
 
 def test_cli_method_flags(tmp_path, capsys):
     """`mpajax sweep` runs rk4 unless told --method adaptive; flags of the other method are refused (exit 2)."""
-    from mpajax._sweep import load_sweep, sweep_cells
+    from mpajax._dataset import load_sweep
+    from mpajax._sweep import sweep_cells
     from mpajax.cli import main
 
     grid = ["--omega=0.2pi:0.3pi:2", "--sigma=-0.05:-0.05:1", "--phi0", "pi/2", "--t-final", "4", "--quiet"]
@@ -136,14 +135,14 @@ def test_cli_method_flags(tmp_path, capsys):
         assert main(["sweep", *grid, *bad, "--out", str(tmp_path / "b.npz")]) == 2, bad
     errs = capsys.readouterr().err.strip().splitlines()
     assert any("--step 0.01: only with --method rk4" in e for e in errs)
-    assert any("--two-phase is an option of --method adaptive" in e for e in errs)
+    assert any("--two-phase: an option of --method adaptive only" in e for e in errs)
     assert not (tmp_path / "b.npz").exists()
 
 
 def test_auto_jobs_small_grid_is_one_process(capsys):
     import sys
 
-    from mpajax._sweep import auto_jobs
+    from mpajax._jobs import auto_jobs
 
     assert auto_jobs(18, 128, stream=sys.stderr) == 1  # a few cells never pay for a second interpreter
     assert "sweep: 1 process" in capsys.readouterr().err

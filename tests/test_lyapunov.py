@@ -30,9 +30,8 @@ def _p(omega, sigma, phi0):
 
 _lle = eqx.filter_jit(ly.lyapunov)
 _stab = jax.jit(st.stability)
-# Tolerances as arrays (traced, not static): the tightened solve reuses the default compile.
-TOL = {"rtol": jnp.asarray(1e-8), "atol": jnp.asarray(1e-9)}  # the sweep's (and lyapunov's defaults)
-TIGHT = {"rtol": jnp.asarray(1e-10), "atol": jnp.asarray(1e-11)}
+TOL = {"rtol": 1e-8, "atol": 1e-9}  # Settings' defaults, given explicitly
+TIGHT = {"rtol": 1e-10, "atol": 1e-11}
 
 
 def _ok(r):

@@ -9,8 +9,9 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import mpajax as mp
+from mpajax._dataset import load_sweep
 from mpajax._metrics import plain_mean
-from mpajax._sweep import load_sweep, save_sweep, sweep
+from mpajax._sweep import save_sweep, sweep
 
 PI = np.pi
 SIGMA = np.array([-0.170, -0.075, 0.050])  # the fig7, fig5 and fig9 cells on omega = 0.2 pi, phi0 = pi/2

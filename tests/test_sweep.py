@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 import mpajax
+from mpajax._dataset import load_sweep
 from mpajax._modes import MODE_NAMES, MOTION_NAMES, classify_mode, classify_motion, motion_of_irregular
-from mpajax._sweep import grid_cells, load_sweep, sweep, sweep_cells
+from mpajax._sweep import grid_cells, sweep, sweep_cells
 
 PI = np.pi
 OMEGA = np.array([-2 * PI, 0.2 * PI])
@@ -194,7 +195,7 @@ def test_public_api():
     """The sweep is reachable from the package (importing it does not start a backend: host devices can
     still be chosen afterwards, which test_two_host_devices_identical relies on in its subprocess)."""
     assert mpajax.sweep is sweep and mpajax.sweep_cells is sweep_cells
-    assert mpajax.load_sweep is mpajax._dataset.load_sweep  # the labelled wrapper of _sweep.load_sweep
+    assert mpajax.load_sweep is mpajax._dataset.load_sweep
     assert mpajax.classify_mode is classify_mode and mpajax.classify_motion is classify_motion
     assert mpajax.MODE_NAMES == MODE_NAMES and mpajax.MOTION_NAMES == MOTION_NAMES
 

@@ -11,16 +11,15 @@ import argparse
 import re
 from pathlib import Path
 
-from .._numbers import parse_number, parse_pressure
+from .._numbers import number, parse_number, parse_pressure, pressure
 
 __all__ = ["EXIT_USAGE", "UsageError", "Parser", "number", "pressure", "key_value", "add_param_flags",
            "add_run_flags", "add_output_flags", "base_params", "load_params_file", "params_file", "params_from_args",
            "plant_from_args",
            "resolve_params", "check_out", "check_out_dir", "add_limit_flags", "print_json",
-           "join_negative_values", "PRESSURE_KEYS"]
+           "join_negative_values", "PRESSURE_KEYS", "SETTINGS_FLAGS", "add_solver_flags", "settings_from_args"]
 
 EXIT_USAGE = 2
-DEFAULT_T_FINAL = 80.0  # s, the paper's runs (Figs. 5-9)
 
 
 class UsageError(Exception):
@@ -30,23 +29,6 @@ class UsageError(Exception):
 class Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, not usage + message
         raise UsageError(message)
-
-
-def number(text: str) -> float:
-    """argparse type of every numeric flag: ``-0.075``, ``1e-3``, ``0.2pi``, ``pi/2``, ``-3pi/4``."""
-    try:
-        return parse_number(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
-def pressure(text: str) -> float:
-    """argparse type of a pressure flag, in Pa: ``75kPa``, ``0.075MPa``, ``75000Pa``; a bare number is Pa
-    and must be >= 1 kPa (``--A 0.075``, the paper's MPa without its unit, is refused naming the unit)."""
-    try:
-        return parse_pressure(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 # Parameter fields whose value is a pressure: through --set they take a unit exactly as --A does
@@ -204,7 +186,7 @@ def resolve_params(args):
     params, t_final = resolve_run(file=file, preset=getattr(args, "preset", None), flags=_flag_values(args))
     if getattr(args, "t_final", None) is not None:
         t_final = args.t_final
-    return params, DEFAULT_T_FINAL if t_final is None else t_final
+    return params, t_final  # None: the settings' default
 
 
 def check_out(path: Path | None, suffix: str | None, flag: str, *, plot: bool = False):
@@ -220,6 +202,39 @@ def check_out_dir(path: Path | None, flag: str):
     from .._io import check_output_dir
 
     check_output_dir(path, flag)
+
+
+# The flag of each Settings field (mpajax._settings), for its error messages.
+SETTINGS_FLAGS = {"t_final": "--t-final", "window": "--window", "dt": "--dt", "method": "--method", "step": "--step",
+                  "solver": "--solver", "rtol": "--rtol", "atol": "--atol", "max_steps": "--max-steps", "dt0": "--dt0",
+                  "two_phase": "--two-phase"}
+
+
+def add_solver_flags(p):
+    """--rtol and --atol of the adaptive solve (defaults: Settings')."""
+    from .._settings import Settings
+
+    p.add_argument("--rtol", type=number, help=f"relative tolerance of the solver (1); default: {Settings.rtol:g}")
+    p.add_argument("--atol", type=number, help="absolute tolerance of the solver, in the state's units (rad, "
+                   f"rad/s); default: {Settings.atol:g}")
+
+
+def settings_from_args(args, **values):
+    """The run's :class:`mpajax.Settings` from the flags a subcommand has (``--rtol``, ``--atol``, ``--dt``,
+    ``--method``, ``--step``, ``--two-phase``) and ``values`` it resolved itself (t_final, window); a flag not given
+    takes the Settings default. A value out of range is a UsageError naming its flag."""
+    from .._settings import Settings, SettingsError
+
+    for field in ("rtol", "atol", "dt", "method", "step"):
+        if getattr(args, field, None) is not None:
+            values.setdefault(field, getattr(args, field))
+    if getattr(args, "two_phase", False):
+        values.setdefault("two_phase", True)
+    try:
+        return Settings.build(None, **values)
+    except SettingsError as e:
+        flag = lambda field, value: f"{SETTINGS_FLAGS.get(field, field)} {'' if value is None else value}"  # noqa: E731
+        raise UsageError(e.words(flag, sep=" ")) from None
 
 
 def add_limit_flags(p, *, hours: bool = False):

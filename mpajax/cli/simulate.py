@@ -5,15 +5,16 @@ from __future__ import annotations
 from pathlib import Path
 
 from .common import (
-    UsageError,
     add_limit_flags,
     add_output_flags,
     add_param_flags,
     add_run_flags,
+    add_solver_flags,
     check_out,
     number,
     print_json,
     resolve_params,
+    settings_from_args,
 )
 
 __all__ = ["add_commands"]
@@ -23,11 +24,11 @@ def add_commands(sub) -> None:
     p = sub.add_parser("simulate", help="simulate one trajectory (Eqs. 1-8) and save / plot it")
     add_run_flags(p)
     add_param_flags(p)
-    p.add_argument("--t-final", type=number, help="duration, s; default: the preset's, else 80 s")
-    p.add_argument("--dt", type=number, default=0.01, help="sample interval, s; default: 0.01 s")
-    p.add_argument("--rtol", type=number, default=1e-8, help="relative tolerance of the solver (1); default: 1e-8")
-    p.add_argument("--atol", type=number, default=1e-9,
-                   help="absolute tolerance of the solver, in the state's units (rad, rad/s); default: 1e-9")
+    from .._settings import Settings
+
+    p.add_argument("--t-final", type=number, help=f"duration, s; default: the preset's, else {Settings.t_final:g} s")
+    p.add_argument("--dt", type=number, help=f"sample interval, s; default: {Settings.dt:g} s")
+    add_solver_flags(p)
     p.add_argument("--out", type=Path, metavar="FILE.npz", help="write the trajectory here; default: not written")
     p.add_argument("--plot", type=Path, metavar="FILE.png", help="write a figure here, in any format matplotlib "
                    "writes (from the suffix: .png, .pdf, .svg, ...); default: not drawn")
@@ -40,22 +41,17 @@ def _run(args) -> int:
     import numpy as np
 
     from .._io import Outputs, dumps
-    from .._limits import check_duration, check_trajectory
+    from .._limits import check_trajectory
     from .._metrics import window_metrics
     from .._simulate import simulate
 
     params, t_final = resolve_params(args)
     check_out(args.out, ".npz", "--out")
     check_out(args.plot, None, "--plot", plot=True)
-    check_duration("--t-final", t_final)
-    check_duration("--dt", args.dt)
-    if not args.dt <= t_final:
-        raise UsageError(f"--dt {args.dt:g}: must be in (0, t_final = {t_final:g}] s")
-    for flag, tol in (("--rtol", args.rtol), ("--atol", args.atol)):
-        if not 0 < tol < 1:
-            raise UsageError(f"{flag} {tol:g}: must be in (0, 1)")
-    check_trajectory(t_final, args.dt, max_memory_gb=args.max_memory)
-    sol = simulate(params, float(t_final), dt=float(args.dt), rtol=args.rtol, atol=args.atol)
+    settings = settings_from_args(args, t_final=t_final)
+    check_trajectory(settings, max_memory_gb=args.max_memory)
+    sol = simulate(params, settings=settings)
+    t_final, window = settings.t_final, settings.window
     sig = sol.signals()
     t = np.asarray(sol.t)
     ok = np.isfinite(np.asarray(sol.theta))
@@ -63,8 +59,6 @@ def _run(args) -> int:
               "phi1": np.asarray(sol.phi1)[ok], "phi2": np.asarray(sol.phi2)[ok]}
     for k in ("p1", "p2", "f1", "f2"):
         arrays[k] = np.asarray(sig[k])[ok]
-    # The paper's 70-80 s window; a shorter run is summarised over its last 10 s.
-    window = (70.0, 80.0) if t_final >= 80 else (max(0.0, t_final - 10.0), float(t_final))
     met = {k: float(v) for k, v in window_metrics(sol.t, sol.y, window).items()}
     summary = {"t_end": float(sol.t_end), "diverged": bool(sol.diverged), "cause": sol.cause,
                "num_steps": int(sol.num_steps), "window": list(window), **met}

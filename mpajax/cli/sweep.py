@@ -6,15 +6,16 @@ import math
 from pathlib import Path
 
 from .common import (
-    DEFAULT_T_FINAL,
     UsageError,
     add_limit_flags,
     add_output_flags,
     add_param_flags,
+    add_solver_flags,
     check_out,
     number,
     params_from_args,
     print_json,
+    settings_from_args,
 )
 
 __all__ = ["add_commands"]
@@ -29,16 +30,17 @@ def add_commands(sub) -> None:
                    help="result file; chunks stream to FILE.chunks/ and a rerun resumes from them; "
                         "default: sweep.npz")
     add_param_flags(p)
-    p.add_argument("--t-final", type=number, default=DEFAULT_T_FINAL, help="duration, s; default: 80 s")
+    from .._settings import FIXED_STEP, Settings
+
+    p.add_argument("--t-final", type=number, default=Settings.t_final,
+                   help=f"duration, s; default: {Settings.t_final:g} s")
     p.add_argument("--window", help="metric window LO:HI, s; default: 70:80, or the last 10 s of a shorter run")
     p.add_argument("--method", choices=["rk4", "adaptive"], default="rk4",
                    help="rk4: fixed steps of --step s, every cell of a chunk in one loop, several times faster, its "
                    "agreement with adaptive tested (docs/sweep.md, 'Fixed-step maps'); adaptive: the Tsit5 solve "
                    "of simulate with --rtol/--atol, cell for cell equal to simulate (the reference); default: rk4")
-    p.add_argument("--step", type=number, help="rk4 step, s; default: 0.025 s")
-    p.add_argument("--rtol", type=number, default=1e-8, help="relative tolerance of the solver (1); default: 1e-8")
-    p.add_argument("--atol", type=number, default=1e-9,
-                   help="absolute tolerance of the solver, in the state's units (rad, rad/s); default: 1e-9")
+    p.add_argument("--step", type=number, help=f"rk4 step, s; default: {FIXED_STEP:g} s")
+    add_solver_flags(p)
     p.add_argument("--chunk", type=int, help="cells per device per call (count); default: from --mem-budget")
     p.add_argument("--vmap-width", type=int, help="cells vectorised together (count); default: 1 on CPU, all on "
                    "GPU")
@@ -96,20 +98,16 @@ def _grid(args):
 
 
 def _check(args, window):
-    from .._limits import check_duration
-
+    """The flags that are not settings (those: ``settings_from_args``), before any work."""
     check_out(args.out, ".npz", "--out")
     chunks = args.out.with_name(args.out.name[:-4] + ".chunks")
     if chunks.exists() and not chunks.is_dir():
         raise UsageError(f"--out {args.out}: {chunks} (the chunk store) exists and is not a folder")
-    check_duration("--t-final", args.t_final)
     for flag, v in (("--chunk", args.chunk), ("--vmap-width", args.vmap_width), ("--devices", args.devices),
                     ("--jobs", args.jobs), ("--num-processes", args.num_processes)):
         if v is not None and not 1 <= v <= _MAX_COUNT:  # a batch is allocated at once: 1e11 lanes would die
             raise UsageError(f"{flag} {v}: must be an integer >= 1 (at most {_MAX_COUNT})")
     if args.jobs is not None:
-        if args.jobs < 1:
-            raise UsageError(f"--jobs {args.jobs}: must be an integer >= 1")
         if args.coordinator is not None or args.num_processes is not None or args.process_id is not None:
             raise UsageError("--jobs N starts its own processes: do not give --coordinator, --num-processes or "
                              "--process-id with it")
@@ -130,23 +128,12 @@ def _check(args, window):
             raise UsageError(f"--coordinator {args.coordinator!r}: use HOST:PORT, e.g. 10.0.0.1:12345")
     if not (math.isfinite(args.mem_budget) and args.mem_budget > 0):
         raise UsageError(f"--mem-budget {args.mem_budget:g}: must be > 0 MB")
-    if args.step is not None and args.method == "adaptive":
-        raise UsageError(f"--step {args.step:g}: only with --method rk4 (the adaptive method sets its own steps)")
-    if args.step is not None and not 0 < args.step <= args.t_final:
-        raise UsageError(f"--step {args.step:g}: must be in (0, t_final = {args.t_final:g}] s")
-    if args.two_phase and args.method != "adaptive":
-        raise UsageError("--two-phase is an option of --method adaptive")
-    for flag, tol in (("--rtol", args.rtol), ("--atol", args.atol)):
-        if not 0 < tol < 1:
-            raise UsageError(f"{flag} {tol:g}: must be in (0, 1)")
-    if window is not None and not 0 <= window[0] < window[1] <= args.t_final:
-        raise UsageError(f"--window {args.window}: need 0 <= LO < HI <= t_final = {args.t_final:g} s")
 
 
 _MAX_COUNT = 65536  # cells per batch, devices, jobs, processes
 
 
-def _preflight(args, grid):
+def _preflight(args, grid, settings):
     """Before any device starts or array is allocated: the parameters with every axis's ends (their ranges),
     and the grid's memory and time (mpajax._limits; --max-memory, --max-hours)."""
     from .._limits import check_sweep
@@ -160,8 +147,8 @@ def _preflight(args, grid):
     n_cells = grid["omega"][2] * grid["sigma"][2] * len(grid["phi0"])
     platform = "cpu" if args.coordinator is None and _cpu_only() else "accelerator"
     workers = args.jobs or args.devices or 1
-    check_sweep(n_cells, args.t_final, platform=platform, workers=workers, method=getattr(args, "method", "adaptive"),
-                max_memory_gb=args.max_memory, max_hours=args.max_hours)
+    check_sweep(n_cells, settings, platform=platform, workers=workers, max_memory_gb=args.max_memory,
+                max_hours=args.max_hours)
 
 
 def _cpu_only() -> bool:
@@ -186,7 +173,8 @@ def _run_sweep(args) -> int:
 
     grid, window = _grid(args)
     _check(args, window)
-    _preflight(args, grid)
+    settings = settings_from_args(args, t_final=args.t_final, window=window)
+    _preflight(args, grid, settings)
     # Host devices must be requested before the backend starts. One by default: on the 2-core machine two
     # host devices in one process measured 0.80-0.90x of one, --jobs 2 processes 1.41x (benchmarks/parallel.py).
     _sweep._local_cpu_devices(args.devices or 1)
@@ -206,16 +194,17 @@ def _run_sweep(args) -> int:
     params = params_from_args(args, run_flags=False)
     axes = {k: np.linspace(*grid[k]) for k in ("omega", "sigma")}
     jobs = args.jobs
-    if (jobs is None and args.method != "adaptive" and not split and args.coordinator is None
+    if (jobs is None and settings.fixed and not split and args.coordinator is None
             and args.devices in (None, 1) and jax.default_backend() == "cpu"):
+        from .._jobs import auto_jobs
+
         n_cells = grid["omega"][2] * grid["sigma"][2] * len(grid["phi0"])
-        jobs = _sweep.auto_jobs(n_cells, args.chunk or _sweep.FIXED_LANES, stream=None if args.quiet else sys.stderr)
+        jobs = auto_jobs(n_cells, args.chunk or _sweep.FIXED_LANES, stream=None if args.quiet else sys.stderr)
     try:
-        res = _sweep.sweep(axes["omega"], axes["sigma"], np.asarray(grid["phi0"]), params, out=args.out,
-                           t_final=float(args.t_final), window=window, rtol=args.rtol, atol=args.atol,
-                           lanes=args.chunk, vmap_width=args.vmap_width, mem_budget=args.mem_budget * 1e6,
-                           devices=devices, progress=not args.quiet, two_phase=args.two_phase, jobs=jobs,
-                           method=args.method, step=args.step, **split)
+        res = _sweep.sweep(axes["omega"], axes["sigma"], np.asarray(grid["phi0"]), params, settings=settings,
+                           out=args.out, lanes=args.chunk, vmap_width=args.vmap_width,
+                           mem_budget=args.mem_budget * 1e6, devices=devices, progress=not args.quiet, jobs=jobs,
+                           **split)
     except ValueError as e:
         raise UsageError(str(e)) from None
     except _sweep.SweepJobError as e:  # a worker of --jobs died: say so on one line; the chunks are kept

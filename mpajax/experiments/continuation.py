@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mpajax.cli.common import number  # the command line's parser of pi numbers (imports no JAX)
+from mpajax._numbers import number
 from mpajax.experiments._output import write_outputs
 
 DEFAULT_SWEEPS = [Path("results/reproduce/fig10_n201/fig10.npz"), Path("results/reproduce/fig6_n201/fig6.npz")]

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mpajax.cli.common import number  # the command line's parser of pi numbers (imports no JAX)
+from mpajax._numbers import number
 from mpajax.experiments._output import write_outputs
 
 QUICK_N = 21
