@@ -57,13 +57,12 @@ def compute(out_dir: Path | str = "results/sim2real", *, preset: str = "fig5", d
             speed: float = 5.0, seed: int = 1, split: float = 0.5, horizon: float = 1.5,
             real: dict | None = None, pty: bool = False) -> dict:
     """Make the real-rig log, fit both models on its first ``split``, score every set on the rest."""
-    import shutil
 
     from mpajax._params import Params
     from mpajax._presets import preset as named
     from mpajax._reproduce import rig_log
     from mpajax.identify import identify_split, sim_to_real, virtual_log, with_log_controller
-    from mpajax.rig.runlog import load_log
+    from mpajax.rig.runlog import copy_log, load_log
 
     t0 = time.time()
     truth = real_params(real)
@@ -71,7 +70,7 @@ def compute(out_dir: Path | str = "results/sim2real", *, preset: str = "fig5", d
     out.mkdir(parents=True, exist_ok=True)
     path = out / "real_rig.csv"
     if pty:  # cached by its settings under OUT/cache, copied to OUT/real_rig.csv
-        shutil.copyfile(rig_log(preset, out, duration=duration, speed=speed, seed=seed, base=truth), path)
+        copy_log(rig_log(preset, out, duration=duration, speed=speed, seed=seed, base=truth), path)
         log = load_log(path)
     else:
         log = virtual_log(named(preset, truth)[0], duration, seed=seed, path=path, preset=preset)

@@ -303,7 +303,7 @@ def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed
     degraded and ``speed`` unused).
     """
     from .rig.replay import log_vents
-    from .rig.runlog import load_log
+    from .rig.runlog import load_log, replace_log
 
     out = default_out() if out is None else Path(out)
     pty = not quick_mode() if pty is None else pty
@@ -319,7 +319,7 @@ def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed
         tmp = path.with_suffix(".partial.csv")
         v = log_vents(virtual_log(p, duration, seed=seed, path=tmp, preset=name))
         path.with_suffix(".attempts.json").write_text(json.dumps([_vent_counts(v)]))
-        os.replace(tmp, path)
+        replace_log(tmp, path)  # and its metadata file
         return path
     cfg, pj = path.with_suffix(".toml"), path.with_suffix(".json")
     cfg.write_text("[serial]\nhello_request_after = 0.05\n[timing]\nsensor_timeout = 1.0\n")
@@ -347,7 +347,7 @@ def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed
             tried.append(_vent_counts(v))
         path.with_suffix(".attempts.json").write_text(json.dumps(tried))
         if not tried[-1]["degraded"]:
-            os.replace(tmp, path)
+            replace_log(tmp, path)  # and its metadata file
             return path
     raise RigCaseDegraded(f"rig case {name}: failed or degraded in all {len(tried)} runs (last: {why}); not drawn")
 

@@ -2,6 +2,8 @@
 
 from pathlib import Path
 
+from mpajax.rig.runlog import sidecar_path
+
 SIGNALS = ("theta", "f1", "f2", "p1_meas", "p2_meas")
 
 
@@ -17,3 +19,12 @@ def with_nan_rows(path: Path, start: int, columns=SIGNALS) -> str:
             parts[cols.index(c)] = "nan"
         lines[i] = ",".join(parts)
     return "\n".join(lines)
+
+
+def write_with_nan_rows(path: Path, dst: Path, start: int, columns=SIGNALS) -> Path:
+    """``with_nan_rows`` written to ``dst``, with the log's metadata file copied beside it (a run log is both)."""
+    dst = Path(dst)
+    dst.write_text(with_nan_rows(path, start, columns))
+    if sidecar_path(path).exists():
+        sidecar_path(dst).write_bytes(sidecar_path(path).read_bytes())
+    return dst

@@ -79,7 +79,7 @@ def _write_log(path, params):
     from mpajax.rig.runlog import COLUMNS, MAGIC
 
     lines = [",".join(COLUMNS), MAGIC + json.dumps({"params": params})]
-    lines += [",".join("0" if c != "t" else repr(0.01 * i) for c in COLUMNS) for i in range(30)]
+    lines += [",".join({"t": repr(0.01 * i), "seq": str(i)}.get(c, "0") for c in COLUMNS) for i in range(30)]
     path.write_text("\n".join(lines) + "\n")
 
 

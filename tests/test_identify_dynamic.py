@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 import pytest
-from _logedit import with_nan_rows
+from _logedit import write_with_nan_rows
 
 import mpajax as mp
 from mpajax.cli import main
@@ -106,7 +106,7 @@ def test_cli_dynamic_report_split(logs, tmp_path, capsys):
     assert d["heldout_rms_after"] < 0.5 * d["heldout_rms_base"]  # the defaults' S1..S4, gamma are far off
 
     bad, pj2 = tmp_path / "bad.csv", tmp_path / "p2.json"
-    bad.write_text(with_nan_rows(path, 350))
+    write_with_nan_rows(path, bad, 350)
     assert main(["identify", str(bad), "--dynamic", "--split", "0.5", "--out", str(pj2)]) == 0
     assert "the held-out part holds NaN: the open-loop prediction error is not scored" in capsys.readouterr().out
     d2 = json.loads(pj2.read_text())["dynamic"]

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from _logedit import with_nan_rows
+from _logedit import write_with_nan_rows
 
 import mpajax as mp
 from mpajax.cli import main
@@ -146,7 +146,7 @@ def test_cli_report(logs, tmp_path, capsys):
 
     # the held-out rows of the file corrupted: --split fits exactly the same; --report refuses to score them
     bad = tmp_path / "bad.csv"
-    bad.write_text(with_nan_rows(path, 1000))
+    write_with_nan_rows(path, bad, 1000)
     pj2 = tmp_path / "p2.json"
     assert main(["identify", str(bad), "--split", "0.5", "--out", str(pj2)]) == 0
     assert json.loads(pj2.read_text())["fit"]["values"] == out["fit"]["values"]

@@ -7,6 +7,7 @@ import math
 import signal
 import sys
 import time
+import warnings
 from pathlib import Path
 
 from .common import UsageError, add_output_flags, add_param_flags, add_run_flags, check_out, number, print_json
@@ -264,12 +265,19 @@ def _run_replay(args) -> int:
         raise UsageError(f"{args.file}: no such log file")
     plot = args.plot or args.file.with_suffix(".png")
     check_out(plot, None, "--plot", plot=True)
-    try:
-        summary = replay(args.file, plot)
-    except UnicodeDecodeError:  # a ValueError too: caught first
-        raise UsageError(f"{args.file}: not a text file (a run log is CSV)") from None
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    # Warnings (NumPy's on odd data) are folded into the one error line, or shown as one line each after a
+    # replay that worked: never a warning's two-line report before an error.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            summary = replay(args.file, plot)
+        except UnicodeDecodeError:  # a ValueError too: caught first
+            raise UsageError(f"{args.file}: not a text file (a run log is CSV)") from None
+        except ValueError as e:
+            seen = sorted({str(w.message) for w in caught})
+            raise UsageError(str(e) + (f" (warnings: {'; '.join(seen)})" if seen else "")) from None
+    for m in sorted({str(w.message) for w in caught}):
+        print(f"mpajax: warning: {m}", file=sys.stderr)
     summary["plot"] = str(plot)
     if args.json:
         print_json(summary)

@@ -13,7 +13,7 @@ import numpy as np
 
 from .config import make_config
 from .protocol import Command
-from .runlog import COLUMNS, LoadedLog, RunLog, load_log
+from .runlog import COLUMNS, INTEGER_MAX, LoadedLog, RunLog, load_log
 from .sample import SampleStep
 from .virtual import VirtualRig
 
@@ -70,8 +70,7 @@ def virtual_log(params: Params, duration: float, *, seed: int = 0, latency: floa
         return load_log(path)
     arr = np.asarray(rows, float)
     data = {c: arr[:, i] for i, c in enumerate(COLUMNS)}
-    for c in ("seq", "t_us", "lc1", "lc2", "pot", "mon1", "mon2", "code1", "code2", "fw_sp1", "fw_sp2",
-              "fw_flags", "missed", "bad", "fault"):
+    for c in INTEGER_MAX:
         data[c] = data[c].astype(np.int64)  # as load_log reads them
     return LoadedLog(meta, data, [], {"reason": "fault" if fault else "completed", "fault": step.fault,
                                       **step.counters()})
