@@ -8,6 +8,7 @@
   leaves none: nothing that looks like a result.
 - :func:`strict_json` / :func:`dumps` write JSON that strict parsers read: NaN and infinities become null
   (``allow_nan=False`` guarantees no bare ``NaN`` token), numpy scalars and arrays plain numbers and lists.
+- :func:`release_stream` points a stdout or stderr whose reader went away at the null device.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import tempfile
 from pathlib import Path
 
 __all__ = ["atomic_path", "Outputs", "OutputError", "check_output", "check_output_dir", "plot_formats",
-           "strict_json", "dumps", "write_json"]
+           "strict_json", "dumps", "write_json", "release_stream"]
 
 
 class OutputError(ValueError):
@@ -143,6 +144,21 @@ def check_output_dir(path, flag: str) -> None:
     if path.exists() and not path.is_dir():
         raise OutputError(f"{what}: exists and is not a folder")
     _writable_folder(path, what)
+
+
+def release_stream(stream) -> None:
+    """Point ``stream``'s file descriptor at the null device after a write to it failed (its reader is gone):
+    what is still buffered, and the interpreter's flush at exit, then go nowhere instead of failing again
+    (the Python docs' recipe for a closed stdout). A stream without a descriptor is left as it is."""
+    try:
+        fd = stream.fileno()
+    except (AttributeError, OSError, ValueError):
+        return
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, fd)
+    finally:
+        os.close(null)
 
 
 def strict_json(obj):

@@ -1,6 +1,7 @@
 """The bridge loop against a scripted port: clock wrap, missed frames, the safety stops, the hello wait."""
 
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -192,3 +193,146 @@ def test_wait_for_hello_asks_then_gives_up_with_one_line(tmp_path):
     assert "no hello frame from fake within 3 s" in str(e.value) and "\n" not in str(e.value)
     requests = [m for _, m in Decoder().feed(bytes(ser.written))]
     assert len(requests) >= 5 and all(isinstance(m, HelloRequest) for m in requests)
+
+
+# -- every signal that can end the bridge, a lost stderr, a full disk ----------------------------------------
+
+# signal(7)'s default actions: Term and Core end a process
+_TERM = ("SIGHUP", "SIGINT", "SIGPIPE", "SIGALRM", "SIGTERM", "SIGUSR1", "SIGUSR2", "SIGIO", "SIGPROF", "SIGVTALRM",
+         "SIGSTKFLT", "SIGPWR")
+_CORE = ("SIGQUIT", "SIGILL", "SIGABRT", "SIGFPE", "SIGSEGV", "SIGBUS", "SIGSYS", "SIGTRAP", "SIGXCPU", "SIGXFSZ")
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="signal(7)'s table is Linux's")
+def test_the_stop_signals_are_every_catchable_one_that_ends_a_process():
+    """Every Term and Core signal and every real-time one, less the uncatchable and the CPU's own faults
+    (a handler that returns re-runs the faulting instruction); none whose default is ignore, stop or
+    continue."""
+    import signal as sg
+
+    from mpajax.rig.bridge import stop_signals
+
+    ends = {int(getattr(sg, n)) for n in _TERM + _CORE if hasattr(sg, n)}
+    ends |= set(range(sg.SIGRTMIN, sg.SIGRTMAX + 1))
+    assert set(stop_signals()) == ends - {sg.SIGSEGV, sg.SIGBUS, sg.SIGILL, sg.SIGFPE}
+    for n in ("SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGALRM", "SIGPIPE", "SIGXCPU", "SIGXFSZ", "SIGVTALRM", "SIGPROF",
+              "SIGPWR", "SIGINT", "SIGTERM", "SIGHUP"):
+        assert getattr(sg, n) in stop_signals(), n
+
+
+def _stop_signal_names():
+    from mpajax.rig.bridge import signal_name, stop_signals
+
+    return [signal_name(s) for s in stop_signals()]
+
+
+class _Gone:
+    """A stderr or stdout whose reader went away: every write fails with ``error``."""
+
+    def __init__(self, error):
+        self.error = error
+        self.writes = 0
+
+    def write(self, text):
+        self.writes += 1
+        raise self.error
+
+    def flush(self):
+        pass
+
+    def isatty(self):
+        return False
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+@pytest.mark.parametrize("name", _stop_signal_names())
+def test_every_stop_signal_delivered_to_the_process_commands_zero_and_names_itself(tmp_path, name):
+    """The signal is sent to this process (os.kill, as `kill -s NAME` would) while the loop runs, with the
+    handlers installed as `mpajax rig` installs them: zero commanded, the stop logged with the signal's name,
+    exit code 128 + its number, and the previous handlers put back."""
+    import os
+    import signal as sg
+    import threading
+
+    from mpajax.rig.bridge import StopRequest, signal_name, stop_signals
+
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("signal handlers are installed from the main thread only")
+    signum = next(s for s in stop_signals() if signal_name(s) == name)
+    before = sg.getsignal(signum)
+    stop = StopRequest()
+    n = [0]
+
+    def step(ctrl, phi1, phi2, f1, f2, theta, dt):
+        n[0] += 1
+        if n[0] == 30:
+            os.kill(os.getpid(), signum)
+        return mpajax.controller_step(ctrl, phi1, phi2, f1, f2, theta, dt)
+
+    clock = Clock()
+    ser = FakeSerial([b"\x00"] + [encode(_sensor(10_000 * i), i) for i in range(100)], clock)
+    log = RunLog(tmp_path / "log.csv", {"params": mpajax.preset("exp16")[0].to_dict()})
+    restore = stop.install()
+    try:
+        res = run_bridge(ser, make_config(), mpajax.preset("exp16")[0], 5.0, log, step=step, status=None,
+                         clock=clock, stop=stop)
+    finally:
+        restore()
+    log.close({"reason": res.reason})
+    assert sg.getsignal(signum) == before
+    assert (res.reason, res.signal, res.exit_code) == ("interrupted", name, 128 + signum)
+    cmds = ser.commands()
+    got = load_log(tmp_path / "log.csv")
+    assert 30 <= len(got) <= 31 and len(cmds) == len(got) + 3 and cmds[-3:] == [Command(0, 0, 0)] * 3
+    assert [c.heartbeat for c in cmds[:-3]] == list(got.data["seq"])
+    assert got.events[-1]["kind"] == "stop" and got.events[-1]["signal"] == name and res.zero_confirmed
+
+
+@pytest.mark.parametrize("error", [BrokenPipeError(32, "Broken pipe"), OSError(5, "Input/output error")])
+def test_a_status_stream_that_is_gone_is_not_a_fault(tmp_path, error):
+    """A closed stderr pipe (EPIPE) or a hung-up terminal (EIO) under the live status line: the status goes
+    silent and the run goes on (the signal that comes with either, SIGPIPE or SIGHUP, is what stops it)."""
+    frames = [(i, _sensor(10_000 * i)) for i in range(100)]
+    clock = Clock()
+    ser = FakeSerial([b"\x00"] + [encode(m, s) for s, m in frames], clock)
+    params = mpajax.preset("exp16")[0]
+    log = RunLog(tmp_path / "log.csv", {"params": params.to_dict()})
+    gone = _Gone(error)
+    res = run_bridge(ser, make_config(), params, 0.5, log, status=gone, clock=clock)
+    log.close({"reason": res.reason})
+    assert res.reason == "completed" and res.fault is None and gone.writes == 1
+    assert ser.commands()[-3:] == [Command(0, 0, 0)] * 3
+
+
+def test_a_full_disk_under_the_log_is_a_log_fault_and_no_command_lacks_its_row(tmp_path, monkeypatch):
+    """ENOSPC on the 21st row (the disk filled up during the run): that row's command is never sent, zero
+    is, the fault and the stop are logged in the sidecar (which still has room here), and the fault is the
+    log error, one line."""
+    import errno
+    import os
+
+    from mpajax.rig import runlog
+
+    path = tmp_path / "log.csv"
+    params = mpajax.preset("exp16")[0]
+    log = RunLog(path, {"params": params.to_dict()})
+    real_write, csv_fd = os.write, log._fds[path]
+
+    def write(fd, data):
+        if fd == csv_fd and log.rows >= 20:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_write(fd, data)
+
+    monkeypatch.setattr(runlog.os, "write", write)
+    clock = Clock()
+    ser = FakeSerial([b"\x00"] + [encode(_sensor(10_000 * i), i) for i in range(100)], clock)
+    res = run_bridge(ser, make_config(), params, 5.0, log, status=None, clock=clock)
+    err = log.close({"reason": res.reason})
+    monkeypatch.undo()
+    assert res.reason == "fault" and res.exit_code == 1
+    assert res.fault == f"log error: {path}: No space left on device" == str(err)
+    got = load_log(path)
+    cmds = ser.commands()
+    assert len(got) == 20 and [c.heartbeat for c in cmds[:-3]] == list(got.data["seq"])  # each command has its row
+    assert cmds[-3:] == [Command(0, 0, 0)] * 3
+    assert [e["kind"] for e in got.events] == ["fault", "stop"] and got.events[0]["message"] == res.fault

@@ -3,6 +3,9 @@
 that vents, and no command goes above p_max on a sweep of limits. The virtual rig plays the firmware (in a
 thread of this process), the bridge is `mpajax rig` or run_bridge, in this process too."""
 
+import errno
+import io
+import json
 import os
 import signal
 import sys
@@ -26,16 +29,54 @@ rigs = pytest.fixture(_rig_pty.rigs_fixture, name="rigs")
 fast_config = pytest.fixture(_rig_pty.fast_config_fixture, name="fast_config")
 
 
-@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGHUP"])
-def test_each_stop_signal_commands_zero_and_logs_the_stop_before_exit(tmp_path, rigs, fast_config, sig, capsys):
-    """What `kill`, `timeout`, a service manager (SIGTERM), a closed terminal (SIGHUP) and Ctrl-C (SIGINT)
-    send: the bridge commands zero, logs the stop with the signal, and exits 128 + the signal number.
-    `mpajax rig` runs in this process (test_rig_e2e sends SIGINT and SIGKILL to it as a process); the
-    signal comes from another thread once 100 rows are logged, and goes to the process, as `kill` does."""
+class _Streams:
+    """stdout and stderr that work until ``gone`` is set, then fail every write with it (a closed pipe, a
+    hung-up terminal); ``fileno`` is unsupported, so nothing is redirected in this test process."""
+
+    def __init__(self):
+        self.gone = None
+        self.text = {"out": [], "err": []}
+
+    def stream(self, which):
+        outer = self
+
+        class S(io.TextIOBase):
+            def write(self, text):
+                if outer.gone is not None:
+                    raise outer.gone
+                outer.text[which].append(text)
+                return len(text)
+
+        return S()
+
+
+# One signal of each kind: Python's Ctrl-C; a plain terminate; a hang-up that comes with a terminal whose writes
+# fail (EIO); a core-dumping one; SIGPIPE, which Python ignores, with both pipes closed (EPIPE); a real-time one.
+# test_rig_bridge sends every signal of stop_signals() to a scripted port.
+@pytest.mark.parametrize("sig, lost", [("SIGINT", None), ("SIGTERM", None), ("SIGHUP", OSError(errno.EIO, "EIO")),
+                                       ("SIGQUIT", None), ("SIGPIPE", BrokenPipeError(errno.EPIPE, "EPIPE")),
+                                       ("SIGRTMIN", None)])
+def test_each_stop_signal_commands_zero_and_logs_the_stop_before_exit(tmp_path, rigs, fast_config, sig, lost,
+                                                                      monkeypatch):
+    """What `kill`, `timeout`, a service manager (SIGTERM), a closed terminal (SIGHUP), a closed pipe
+    (SIGPIPE), Ctrl-C (SIGINT) and any other signal that would end the process send: the bridge commands
+    zero, logs the stop with the signal, and exits 128 + the signal number. Where the signal comes with the
+    output gone, the writes that fail after it change neither the exit code nor what the log records, and
+    leave no crash file. `mpajax rig` runs in this process (test_rig_e2e sends SIGINT and SIGKILL to it as a
+    process); the signal comes from another thread once 100 rows are logged, and goes to the process, as
+    `kill` does."""
+    import tempfile
+
     vr = rigs(tmp_path, thread=True)
     path = tmp_path / "log.csv"
     done = threading.Event()
-    before = {s: signal.getsignal(getattr(signal, s)) for s in ("SIGINT", "SIGTERM", "SIGHUP")}
+    signum = getattr(signal, sig)
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signum)}
+    streams = _Streams()
+    monkeypatch.setattr(sys, "stdout", streams.stream("out"))
+    monkeypatch.setattr(sys, "stderr", streams.stream("err"))
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))  # where a crash file would go
 
     def kill_when_running():
         deadline = time.monotonic() + 300
@@ -43,23 +84,29 @@ def test_each_stop_signal_commands_zero_and_logs_the_stop_before_exit(tmp_path, 
                 not path.exists() or path.read_text().count("\n") < 100):
             time.sleep(0.02)
         if not done.is_set():
-            os.kill(os.getpid(), getattr(signal, sig))
+            streams.gone = lost
+            os.kill(os.getpid(), signum)
 
     threading.Thread(target=kill_when_running, daemon=True).start()
     try:
         rc = main(["rig", "--port", vr.port, "--duration", "300", "--log", str(path), "--config", str(fast_config),
-                   "--quiet"])
+                   "--json"])
     finally:
         done.set()
-    err = capsys.readouterr().err
+        monkeypatch.undo()
+    err = "".join(streams.text["err"])
     stats = vr.stop()
-    assert rc == 128 + getattr(signal, sig), err
-    assert f"rig: interrupted by {sig};" in err and "samples vented" in err
-    assert {s: signal.getsignal(getattr(signal, s)) for s in before} == before  # handlers put back
+    assert rc == 128 + signum, err
+    if lost is None:
+        assert f"rig: interrupted by {sig};" in err and "samples vented" in err
+        assert json.loads("".join(streams.text["out"]))["signal"] == sig
+    assert {s: signal.getsignal(s) for s in before} == before  # handlers put back
+    assert list((tmp_path / "tmp").iterdir()) == []  # no crash file
     log = load_log(path)
     assert log.complete and log.end["reason"] == "interrupted" and log.end["signal"] == sig
-    stop = [e for e in log.events if e["kind"] == "stop"]
-    assert len(stop) == 1 and stop[0]["signal"] == sig and stop[0]["t"] == pytest.approx(log.data["t"][-1])
+    assert [e["kind"] for e in log.events] == ["stop"]  # no fault: a lost stream is not one
+    stop = log.events[0]
+    assert stop["signal"] == sig and stop["t"] == pytest.approx(log.data["t"][-1])
     cmds = vr.commands()
     assert np.any(cmds[:-3, 2:4] > 0)  # it was pressurising
     assert np.all(cmds[-3:, 2:4] == 0) and stats["sp_final"] == [0, 0]  # and the last commands were zero
@@ -176,3 +223,99 @@ def test_a_rig_behind_its_schedule_still_takes_every_command(tmp_path, rigs):
     # (at 1e6x each sample is due 10 ns after the last: the loop is behind from its first frame on)
     assert vr.rig.t_first_cmd is not None and stats["max_sp"] == [50, 0] and stats["frames_sent"] > 0
     assert len(vr.commands()) == 5  # each one recorded as it arrived
+
+
+def test_a_bridge_whose_output_pipes_close_stops_on_sigpipe_and_exits_141(tmp_path, rigs, fast_config):
+    """`mpajax rig ... | head`, or a parent that dies: both of the bridge's pipes close while it runs (as a
+    process). Its next status line meets the closed pipe: SIGPIPE (which Python ignores; the bridge does not)
+    stops the run, zero is commanded and the stop logged with SIGPIPE; the closing line and the JSON that can
+    no longer be shown change nothing: exit 141, no traceback, no crash file."""
+    import subprocess
+
+    from _rig_pty import CLI
+
+    vr = rigs(tmp_path, thread=True)
+    path = tmp_path / "log.csv"
+    (tmp_path / "tmp").mkdir()
+    p = subprocess.Popen([*CLI, "rig", "--port", vr.port, "--duration", "300", "--log", str(path), "--config",
+                          str(fast_config), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         env=os.environ | {"TMPDIR": str(tmp_path / "tmp")})
+    try:
+        deadline = time.monotonic() + 300  # a process start takes > 60 s at a load average of 30
+        while time.monotonic() < deadline and (not path.exists() or path.read_text().count("\n") < 100):
+            assert p.poll() is None, (p.stderr.read(), vr.state())
+            time.sleep(0.05)
+        p.stdout.close()
+        p.stderr.close()
+        p.wait(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    stats = vr.stop()
+    assert p.returncode == 128 + signal.SIGPIPE
+    assert list((tmp_path / "tmp").iterdir()) == []  # no crash file
+    log = load_log(path)
+    assert log.complete and log.end["signal"] == "SIGPIPE" and [e["kind"] for e in log.events] == ["stop"]
+    cmds = vr.commands()
+    assert np.all(cmds[-3:, 2:4] == 0) and stats["sp_final"] == [0, 0]
+    assert list(cmds[:-3, 4].astype(int)) == list(log.data["seq"][:len(cmds) - 3])
+
+
+def test_a_full_log_file_is_a_log_fault_that_vents(tmp_path, rigs, fast_config):
+    """A real "File too large" (EFBIG) under the run log: the CSV may grow to 20 kB (RLIMIT_FSIZE, as `ulimit
+    -f` sets it), about 60 rows. The row that does not fit is not logged and its command never sent; zero is;
+    the fault and the stop are in the sidecar (which still has room); the closing line is the documented
+    `rig: fault: log error: ...`, exit 1. (The kernel also sends SIGXFSZ, which the bridge takes as a stop
+    signal; the fault is what ended the run.)"""
+    resource = pytest.importorskip("resource")
+    import tempfile
+
+    vr = rigs(tmp_path, thread=True)
+    path = tmp_path / "log.csv"
+    limit = 20_000
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    if hard != resource.RLIM_INFINITY and hard < limit:
+        pytest.skip("the file size limit is already below the test's")
+    (tmp_path / "tmp").mkdir()
+    err = io.StringIO()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sys, "stderr", err)
+        mp.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, hard))
+        try:
+            rc = main(["rig", "--port", vr.port, "--duration", "300", "--log", str(path), "--config",
+                       str(fast_config), "--quiet"])
+        finally:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+    stats = vr.stop()
+    lines = err.getvalue().splitlines()
+    assert rc == 1, lines
+    assert lines[-1].startswith(f"rig: fault: log error: {path}: File too large;"), lines
+    assert path.stat().st_size <= limit and list((tmp_path / "tmp").iterdir()) == []
+    log = load_log(path)
+    assert 30 < len(log) < 120 and log.end["reason"] == "fault"  # the sidecar had room for the end too
+    assert [e["kind"] for e in log.events] == ["fault", "stop"] and "File too large" in log.events[0]["message"]
+    assert log.events[1]["reason"] == "fault" and log.events[1]["signal"] is None
+    cmds = vr.commands()
+    assert list(cmds[:-3, 4].astype(int)) == list(log.data["seq"])  # each command has its row, no more
+    assert np.all(cmds[-3:, 2:4] == 0) and stats["sp_final"] == [0, 0]
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_a_log_that_cannot_be_started_is_one_line_and_zero_is_sent(tmp_path, rigs, fast_config, capsys):
+    """The run log on a full disk from its first line (a link to /dev/full, whose writes fail with ENOSPC):
+    after the hello, before any command: one line, exit 2, the zero commands sent all the same, and no
+    half-made log or metadata file left."""
+    vr = rigs(tmp_path, thread=True)
+    path = tmp_path / "run.csv"
+    path.symlink_to("/dev/full")
+    rc = main(["rig", "--port", vr.port, "--duration", "5", "--log", str(path), "--config", str(fast_config),
+               "--quiet", "--json"])
+    out, err = capsys.readouterr()
+    stats = vr.stop()
+    lines = err.strip().splitlines()
+    assert rc == 2 and out == "" and len(lines) == 1, err
+    assert lines[0] == f"mpajax: error: --log {path}: cannot write the run log (No space left on device)"
+    cmds = vr.commands()
+    assert len(cmds) == 3 and np.all(cmds[:, 2:4] == 0) and stats["sp_final"] == [0, 0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["commands.csv", "fast.toml", "run.csv"]

@@ -12,7 +12,9 @@ import sys
 from . import identify, plot, reproduce, rig, simulate, stability, sweep
 from .common import EXIT_USAGE, Parser, UsageError, join_negative_values
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "main", "EXIT_SIGPIPE"]
+
+EXIT_SIGPIPE = 128 + 13  # what a shell reports for a writer ended by SIGPIPE
 
 # in the order `mpajax --help` lists them
 SUBCOMMANDS = (simulate, sweep, stability, identify, rig, reproduce, plot)
@@ -64,11 +66,21 @@ def main(argv: list[str] | None = None) -> int:
     """Run ``mpajax ARGV`` (default: ``sys.argv[1:]``); return the exit code.
 
     Bad input: one line ``mpajax: error: ...`` on stderr, exit code 2. Anything unexpected: one line
-    naming the file that holds the full trace, exit code 1 (:func:`mpajax._crash.crash_report`)."""
+    naming the file that holds the full trace, exit code 1 (:func:`mpajax._crash.crash_report`). A reader of
+    stdout that goes away (``mpajax simulate --json | head -c 300``): nothing more is printed, exit code 141,
+    as for a process ended by SIGPIPE."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        args = build_parser().parse_args(join_negative_values(argv))
-        return int(args.run(args) or 0)
+        try:
+            args = build_parser().parse_args(join_negative_values(argv))
+            return int(args.run(args) or 0)
+        finally:
+            sys.stdout.flush()  # here, where a closed stdout is caught, not at exit
+    except BrokenPipeError:
+        from .._io import release_stream
+
+        release_stream(sys.stdout)
+        return EXIT_SIGPIPE
     except UsageError as e:
         print(f"mpajax: error: {_one_line(e)}", file=sys.stderr)
         return EXIT_USAGE

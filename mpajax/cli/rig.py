@@ -90,6 +90,17 @@ def _config(path):
         raise UsageError(f"--config {path}: cannot be read ({e.strerror})") from None
 
 
+def _say(stream, text: str) -> None:
+    """Print a line that must not end the command if it cannot be shown: a closed pipe or a hung-up terminal
+    on ``stream`` after the run only loses the line (the exit code and the log say how the run ended)."""
+    try:
+        print(text, file=stream, flush=True)
+    except (OSError, ValueError):
+        from .._io import release_stream
+
+        release_stream(stream)
+
+
 def _rate(name: str, x: float) -> float:
     if not 0.0 <= x <= 1.0:
         raise UsageError(f"{name} {x:g}: must be a probability in [0, 1]")
@@ -160,6 +171,7 @@ def _run_rig(args) -> int:
     from .._limits import check_duration
     from .._paramfile import CONTROLLER_KEYS
     from ..rig.bridge import StopRequest
+    from ..rig.runlog import sidecar_path
     from .common import params_file, resolve_params
 
     cfg = _config(args.config)
@@ -171,12 +183,14 @@ def _run_rig(args) -> int:
     check_duration("--duration", duration)
     log_path = args.log or Path(time.strftime("rig-%Y%m%d-%H%M%S.csv"))
     check_out(log_path, None, "--log")
+    check_out(sidecar_path(log_path), None, "--log")  # its metadata file beside it
     peak = 2 * float(params.controller.A)
     if peak > cfg.p_max_pa:
         print(f"mpajax: warning: 2A = {peak / 1e6:g} MPa exceeds safety.p_max = {cfg.p_max_pa / 1e6:g} MPa; "
               "set-points will be clamped", file=sys.stderr)
-    # SIGINT, SIGTERM and SIGHUP (Ctrl-C, kill, timeout, a service manager, a closed terminal) all stop the
-    # run the same way: zero pressure first, then a logged stop event (bridge.StopRequest).
+    # Every catchable signal that would end the process (Ctrl-C, kill, timeout, a service manager, a closed
+    # terminal or pipe, SIGQUIT, SIGUSR1, ...) stops the run the same way: zero pressure first, then a logged
+    # stop event (bridge.StopRequest).
     stop = StopRequest()
     restore = stop.install()
     try:
@@ -186,11 +200,14 @@ def _run_rig(args) -> int:
 
 
 def _rig_session(args, cfg, params, duration, log_path, stop) -> int:
+    import dataclasses
+
     import serial
 
+    from .._io import dumps
     from ..rig.bridge import BridgeError, command_zero, open_port, run_bridge, wait_for_hello
     from ..rig.protocol import Decoder
-    from ..rig.runlog import RunLog
+    from ..rig.runlog import LogError, RunLog
 
     try:
         ser = open_port(args.port, cfg)
@@ -207,25 +224,33 @@ def _rig_session(args, cfg, params, duration, log_path, stop) -> int:
             hello = wait_for_hello(ser, cfg, stop=stop)
         except (BridgeError, OSError) as e:  # serial.SerialException is an OSError
             command_zero(ser, Decoder(), 0, confirm_s=0.0)  # nothing was commanded yet; zero all the same
-            print(f"mpajax: error: {e}", file=sys.stderr)
+            _say(sys.stderr, f"mpajax: error: {e}")
             code = 1 if stop.signum is None else 128 + stop.signum
             if args.json:
-                print_json(closing_summary(None, None, error=str(e), sig=stop.name, exit_code=code))
+                _say(sys.stdout, dumps(closing_summary(None, None, error=str(e), sig=stop.name, exit_code=code)))
             return code
-        log = RunLog(log_path, {**meta, "hello": vars(hello), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+        try:
+            log = RunLog(log_path, {**meta, "hello": vars(hello), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+        except LogError as e:  # nothing was commanded yet (the finally below sends zero all the same)
+            raise UsageError(f"--log {log_path}: cannot write the run log ({e.strerror})") from None
         try:
             res = run_bridge(ser, cfg, params, duration, log, hello=hello, status=None if args.quiet else sys.stderr,
                              stop=stop)
         finally:
-            log.close({"reason": res.reason, "fault": res.fault, "signal": res.signal, **res.counters}
-                      if res else {"reason": "error"})
+            err = log.close({"reason": res.reason, "fault": res.fault, "signal": res.signal, **res.counters}
+                            if res else {"reason": "error"})
+        if err is not None and res.reason == "completed":  # its last lines could not be written: not complete
+            res = dataclasses.replace(res, reason="fault", fault=str(err), signal=None, signum=None)
     finally:
         if res is None:  # an exception outside the loop (the loop commands zero itself)
             command_zero(ser, Decoder(), 0, confirm_s=0.0)
-        ser.close()
-    print(closing_line(res, log_path), file=sys.stderr)
+        try:
+            ser.close()
+        except OSError:  # a port that failed during the run: zero was sent (or tried) before
+            pass
+    _say(sys.stderr, closing_line(res, log_path))
     if args.json:
-        print_json(closing_summary(res, log_path))
+        _say(sys.stdout, dumps(closing_summary(res, log_path)))
     return res.exit_code
 
 

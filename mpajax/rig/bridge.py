@@ -2,9 +2,9 @@
 
 The loop is paced by the firmware's sensor frames; dt comes from their timestamps. Each frame goes through
 ``sample.SampleStep`` (sequence and clock checks, counts -> SI, plausibility checks, one ``controller_step``,
-the set-point rules, the log row); the loop writes the row (flushed), then the command. Any fault, the end of
-the run, a stop request (SIGINT, SIGTERM, SIGHUP through ``StopRequest``; Ctrl-C) or any exception: zero
-pressure is commanded first, then the stop is logged; the caller closes the port.
+the set-point rules, the log row); the loop writes the row, then the command. Any fault, the end of the run,
+a stop request (every catchable signal that would end the process, through ``StopRequest``; Ctrl-C) or any
+exception: zero pressure is commanded first, then the stop is logged; the caller closes the port.
 """
 
 from __future__ import annotations
@@ -20,11 +20,37 @@ from .._oscillator import controller_step
 from .._params import Params
 from .config import RigConfig
 from .protocol import Command, Decoder, Hello, HelloRequest, Sensor, encode
-from .runlog import RunLog
+from .runlog import LogError, RunLog
 from .sample import RigController, SampleStep, hello_fault
 
 __all__ = ["RigController", "BridgeResult", "BridgeError", "StopRequest", "run_bridge", "open_port",
-           "wait_for_hello", "command_zero"]
+           "wait_for_hello", "command_zero", "stop_signals", "signal_name", "NOT_STOP_SIGNALS"]
+
+# Signals a stop handler does not take: SIGKILL and SIGSTOP cannot be caught; the CPU's own faults (SIGSEGV,
+# SIGBUS, SIGILL, SIGFPE) would run the faulting instruction again after a handler returns; the rest do not
+# end a process by default (ignored, or a job-control stop).
+NOT_STOP_SIGNALS = ("SIGKILL", "SIGSTOP", "SIGSEGV", "SIGBUS", "SIGILL", "SIGFPE", "SIGCHLD", "SIGCONT", "SIGURG",
+                    "SIGWINCH", "SIGTSTP", "SIGTTIN", "SIGTTOU")
+
+
+def stop_signals() -> list[int]:
+    """Every signal that ``StopRequest`` takes: each one this platform has whose default action ends the
+    process (terminate or core dump; the real-time signals too), less ``NOT_STOP_SIGNALS``. That includes
+    SIGPIPE and SIGXFSZ, which Python ignores (so that a write fails instead): a reader of stdout or stderr
+    that goes away, or ``kill -PIPE``, stops the run as any other signal does."""
+    if not hasattr(signal, "valid_signals"):
+        return [s for s in (getattr(signal, "SIGINT", None), getattr(signal, "SIGTERM", None)) if s is not None]
+    skip = {int(getattr(signal, n)) for n in NOT_STOP_SIGNALS if hasattr(signal, n)}
+    return sorted(int(s) for s in signal.valid_signals() if int(s) not in skip)
+
+
+def signal_name(signum: int) -> str:
+    """``SIGTERM``; a real-time signal as ``SIGRTMIN+3``."""
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        lo = getattr(signal, "SIGRTMIN", None)
+        return f"SIGRTMIN+{signum - lo}" if lo is not None and signum > lo else f"signal {signum}"
 
 
 class BridgeError(RuntimeError):
@@ -33,14 +59,13 @@ class BridgeError(RuntimeError):
 
 class StopRequest:
     """A stop asked for from outside the loop (a signal): the loop polls ``signum`` at every read (at most
-    10 ms apart) and stops as it would on Ctrl-C, commanding zero first. ``install`` routes SIGINT, SIGTERM
-    and SIGHUP here (main thread only) and returns a function that puts the previous handlers back.
+    10 ms apart) and stops as it would on Ctrl-C, commanding zero first. ``install`` routes every signal of
+    ``stop_signals()`` here (main thread only), also one the parent set to be ignored (``nohup``: a hang-up
+    still stops the run, safely), and returns a function that puts the previous handlers back.
 
     A flag, not an exception raised from the handler: an exception could land between a log row and its
     command, or inside the zero commands; the flag is only read where stopping is clean. Later signals
     while stopping are recorded and ignored, so a second Ctrl-C cannot cut the zero commands short."""
-
-    SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 
     def __init__(self):
         self.signum: int | None = None
@@ -51,19 +76,23 @@ class StopRequest:
 
     @property
     def name(self) -> str | None:
-        return None if self.signum is None else signal.Signals(self.signum).name
+        return None if self.signum is None else signal_name(self.signum)
 
     def install(self):
         import threading
 
         if threading.current_thread() is not threading.main_thread():  # only the main thread may; the
             return lambda: None  # loop still stops on KeyboardInterrupt and commands zero on every exit
-        sigs = [getattr(signal, n) for n in self.SIGNALS if hasattr(signal, n)]
-        old = {s: signal.signal(s, self) for s in sigs}
+        old = {}
+        for s in stop_signals():
+            try:
+                old[s] = signal.signal(s, self)
+            except (OSError, ValueError, RuntimeError):  # one this platform or Python does not let us take
+                pass
 
         def restore():
             for s, h in old.items():
-                signal.signal(s, h)
+                signal.signal(s, h if h is not None else signal.SIG_DFL)
 
         return restore
 
@@ -76,11 +105,12 @@ class BridgeResult:
     counters: dict = field(default_factory=dict)
     zero_confirmed: bool = False
     signal: str | None = None  # the signal that stopped the run ("SIGTERM"), None for Ctrl-C or no signal
+    signum: int | None = None  # its number
 
     @property
     def exit_code(self) -> int:
-        if self.reason == "interrupted" and self.signal is not None:
-            return 128 + int(getattr(signal, self.signal))  # the shell's convention: 143 for SIGTERM
+        if self.reason == "interrupted" and self.signum is not None:
+            return 128 + self.signum  # the shell's convention: 143 for SIGTERM
         return {"completed": 0, "fault": 1, "interrupted": 130}[self.reason]
 
 
@@ -131,13 +161,18 @@ class _Status:
         if self.stream is None or (not force and now - self.last < self.period):
             return
         self.last = now
-        self.stream.write(("\r" + text + "\x1b[K") if self.tty else text + "\n")
-        self.stream.flush()
+        self._put(("\r" + text + "\x1b[K") if self.tty else text + "\n")
 
     def done(self):
         if self.stream is not None and self.tty:
-            self.stream.write("\n")
+            self._put("\n")
+
+    def _put(self, text):
+        try:
+            self.stream.write(text)
             self.stream.flush()
+        except (OSError, ValueError):  # stderr is gone (a closed pipe, a hung-up terminal): not a fault of
+            self.stream = None  # the run; the signal that usually comes with it (SIGPIPE, SIGHUP) stops it
 
 
 def run_bridge(ser, config: RigConfig, params: Params, duration: float, log: RunLog, *,
@@ -207,8 +242,10 @@ def _run_loop(ser, cfg, duration, log, ss, dec, t_max, bar, hello, clock, stop) 
                     f" ({dropped} duplicate or stale frames dropped)" if dropped else "")
     except KeyboardInterrupt:
         reason = "interrupted"
-    except OSError as e:  # serial.SerialException is an OSError (so is a log write that failed)
-        fault = f"serial port or log error: {e}"
+    except LogError as e:  # the run log cannot be written (full disk, file too large): no row, no command
+        fault = str(e)
+    except OSError as e:  # serial.SerialException is an OSError
+        fault = f"serial port error: {e}"
     except Exception as e:  # any other failure is a fault too: zero pressure before it propagates as a result
         fault = f"internal error: {type(e).__name__}: {e}"
     finally:
@@ -216,7 +253,8 @@ def _run_loop(ser, cfg, duration, log, ss, dec, t_max, bar, hello, clock, stop) 
         confirmed = command_zero(ser, dec, tx)
     if fault is not None:
         reason = "fault"
-    sig = stop.name if stop is not None and reason == "interrupted" else None
+    signum = stop.signum if stop is not None and reason == "interrupted" else None
+    sig = None if signum is None else signal_name(signum)
     counters = {**ss.counters(), "commands": tx, **vars(dec.stats), "bad": dec.stats.bad}
     try:
         if fault is not None:
@@ -228,7 +266,7 @@ def _run_loop(ser, cfg, duration, log, ss, dec, t_max, bar, hello, clock, stop) 
     bar.show(clock(), f"t {ss.t:7.2f} s  stopped ({reason}{': ' + fault if fault else ''}); "
                       f"frames {dec.stats.frames} bad {dec.stats.bad} missed {ss.missed}{vent}", force=True)
     bar.done()
-    return BridgeResult(reason, fault, ss.samples, counters, confirmed, sig)
+    return BridgeResult(reason, fault, ss.samples, counters, confirmed, sig, signum)
 
 
 def command_zero(ser, dec: Decoder, seq: int, repeats: int = 3, confirm_s: float = 1.0) -> bool:
