@@ -6,6 +6,8 @@
 - :func:`atomic_path` writes one file through a temporary beside it, renamed onto it only if the write
   succeeded; :class:`Outputs` stages several, so that a command that fails after rendering one of them
   leaves none: nothing that looks like a result.
+  A write the system refuses (a full disk, a file too large, a name too long) is :func:`write_error`'s
+  one-line OutputError, with the temporary removed.
 - :func:`strict_json` / :func:`dumps` write JSON that strict parsers read: NaN and infinities become null
   (``allow_nan=False`` guarantees no bare ``NaN`` token), numpy scalars and arrays plain numbers and lists.
 - :func:`release_stream` points a stdout or stderr whose reader went away at the null device.
@@ -21,23 +23,35 @@ import tempfile
 from pathlib import Path
 
 __all__ = ["atomic_path", "Outputs", "OutputError", "check_output", "check_output_dir", "plot_formats",
-           "strict_json", "dumps", "write_json", "release_stream"]
+           "strict_json", "dumps", "write_json", "write_error", "release_stream"]
 
 
 class OutputError(ValueError):
     """An output path that cannot be written (a ValueError: bad input, reported on one line)."""
 
 
+def write_error(path, e: OSError) -> OutputError:
+    """The one-line OutputError for an output file the system would not write (a full disk, a file too large,
+    no permission, a name too long)."""
+    return OutputError(f"{path}: cannot write it ({e.strerror or type(e).__name__})")
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str = ""):
-    """Yield a temporary path beside ``path``; rename it onto ``path`` only if the block succeeds."""
+    """Yield a temporary path beside ``path``; rename it onto ``path`` only if the block succeeds. An OSError
+    in the block or the rename is raised as :func:`write_error`'s OutputError; the temporary never stays."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent)
+    try:  # (the temporary's name is cut short so that a name near the system's limit still has room for it)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name[:200]}.", suffix=suffix or path.suffix, dir=path.parent)
+    except OSError as e:
+        raise write_error(path, e) from None
     os.close(fd)
     try:
         yield tmp
         _publish(tmp, path)
+    except OSError as e:
+        raise write_error(path, e) from None
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -63,8 +77,11 @@ class Outputs:
         if path is None:
             return None
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name[:200]}.", suffix=path.suffix, dir=path.parent)
+        except OSError as e:
+            raise write_error(path, e) from None
         os.close(fd)
         self._staged.append((tmp, path))
         return tmp
@@ -76,11 +93,18 @@ class Outputs:
         try:
             if exc_type is None:
                 for tmp, path in self._staged:
-                    _publish(tmp, path)
+                    try:
+                        _publish(tmp, path)
+                    except OSError as e:
+                        raise write_error(path, e) from None
         finally:
             for tmp, _ in self._staged:
                 if os.path.exists(tmp):
                     os.unlink(tmp)
+        if isinstance(exc, OSError) and self._staged:  # a write into a staged file failed: named by the file
+            # it was for (the one its error names, else the last one staged: each is staged as it is written)
+            path = next((p for t, p in self._staged if exc.filename in (t, str(p))), self._staged[-1][1])
+            raise write_error(path, exc) from None
         return False
 
 
@@ -118,8 +142,12 @@ def check_output(path, flag: str, suffixes: tuple[str, ...] | str | None = None,
         return
     path = Path(path)
     what = f"{flag} {path}"
-    if str(path).endswith(os.sep) or path.is_dir():
-        raise OutputError(f"{what}: is a folder, give a file name")
+    try:
+        if str(path).endswith(os.sep) or path.is_dir():
+            raise OutputError(f"{what}: is a folder, give a file name")
+        exists = path.exists()
+    except OSError as e:  # a name too long, a loop of links
+        raise OutputError(f"{what}: {e.strerror}") from None
     suffix = path.suffix.lower().lstrip(".")
     if plot:
         fmts = plot_formats()
@@ -130,7 +158,7 @@ def check_output(path, flag: str, suffixes: tuple[str, ...] | str | None = None,
         allowed = (suffixes,) if isinstance(suffixes, str) else tuple(suffixes)
         if "." + suffix not in allowed:
             raise OutputError(f"{what}: the file name must end in {' or '.join(allowed)}")
-    if path.exists() and not os.access(path, os.W_OK):
+    if exists and not os.access(path, os.W_OK):
         raise OutputError(f"{what}: exists and is not writable")
     _writable_folder(path.parent, what)
 

@@ -1,4 +1,5 @@
-"""Rig configuration: built-in values equal hardware/rig.toml; bad values get one clear line; conversions."""
+"""Rig configuration: built-in values equal the shipped template and hardware/rig.toml, `rig --write-config`
+writes the template; bad values and files that are not configs get one clear line; conversions."""
 
 import math
 import tomllib
@@ -7,18 +8,51 @@ from pathlib import Path
 import pytest
 
 from mpajax.cli import main
-from mpajax.rig.config import DEFAULTS, ConfigError, load_config, make_config
+from mpajax.rig.config import DEFAULTS, ConfigError, load_config, make_config, template_text
 
 RIG_TOML = Path(__file__).resolve().parents[1] / "hardware" / "rig.toml"
 
 
-def test_builtin_defaults_equal_hardware_rig_toml():
-    from_file = tomllib.loads(RIG_TOML.read_text())
+def test_builtin_defaults_equal_the_shipped_template_and_hardware_rig_toml():
+    """The template in the package (what `--write-config` writes) is hardware/rig.toml, byte for byte, and
+    holds exactly the values `mpajax rig` uses without --config."""
+    assert template_text() == RIG_TOML.read_text()
+    from_file = tomllib.loads(template_text())
     assert from_file == DEFAULTS  # same sections, keys and values
     for sec, keys in DEFAULTS.items():
         for key, value in keys.items():
             assert type(from_file[sec][key]) is type(value), f"{sec}.{key}"
     assert load_config(RIG_TOML).to_dict() == load_config(None).to_dict()
+
+
+def test_write_config_writes_the_template_and_keeps_an_existing_file(tmp_path, capsys):
+    path = tmp_path / "my-rig.toml"
+    assert main(["rig", "--write-config", str(path)]) == 0  # no --port needed
+    assert path.read_text() == template_text()
+    assert load_config(path).to_dict() == load_config(None).to_dict()
+    assert f"--config {path}" in capsys.readouterr().err
+    path.write_text("[safety]\np_max = 0.2\n")  # the user's calibration
+    assert main(["rig", "--write-config", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "exists; give --force to overwrite it" in err[0]
+    assert path.read_text() == "[safety]\np_max = 0.2\n"
+    assert main(["rig", "--write-config", str(path), "--force"]) == 0 and path.read_text() == template_text()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["my-rig.toml"]  # no temporary left
+    assert main(["rig", "--write-config", str(tmp_path)]) == 2 and "is a folder" in capsys.readouterr().err
+    assert main(["rig"]) == 2
+    assert "--port is required" in capsys.readouterr().err
+
+
+def test_a_config_that_is_not_a_small_regular_file_is_refused_at_once(tmp_path, capsys):
+    """/dev/zero would be read until memory runs out; an oversized file is not a config either; a name too
+    long is the system's one-line reason."""
+    big = tmp_path / "big.toml"
+    big.write_text("# padding\n" * 200_000)  # 2 MB of comments
+    for path, words in (("/dev/zero", "not a regular file"), (str(big), "larger than 1 MiB"),
+                        (str(tmp_path / ("x" * 300 + ".toml")), "File name too long")):
+        assert main(["rig", "--port", "/dev/null", "--config", path]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"--config {path}" in err[0] and words in err[0], err
 
 
 @pytest.mark.parametrize("text, words", [

@@ -53,9 +53,14 @@ def add_commands(sub) -> None:
     v.set_defaults(run=_run_virtual)
 
     r = sub.add_parser("rig", help="run the serial bridge to the pendulum rig (or the virtual rig)")
-    r.add_argument("--port", required=True, help="serial port, e.g. /dev/ttyACM0 or the path virtual-rig printed "
-                   "(required)")
+    r.add_argument("--port", help="serial port, e.g. /dev/ttyACM0 or the path virtual-rig printed (required, "
+                   "except with --write-config)")
     r.add_argument("--config", type=Path, help=_CONFIG_HELP)
+    r.add_argument("--write-config", type=Path, metavar="FILE.toml", help="write the built-in config (the "
+                   "template to calibrate, docs/rig.md) to FILE and exit; an existing FILE is kept unless --force; "
+                   "default: not written")
+    r.add_argument("--force", action="store_true", help="--write-config: overwrite an existing FILE; default: "
+                   "refuse to")
     add_run_flags(r, preset_help="controller parameters (default exp16 when neither --omega/--sigma/--phi0 nor a "
                                      "--params file holding them is given)")
     add_param_flags(r)
@@ -78,9 +83,9 @@ def add_commands(sub) -> None:
 def _config(path):
     from ..rig.config import ConfigError, load_config
 
-    if path is not None and Path(path).is_dir():
-        raise UsageError(f"--config {path}: is a folder, give a TOML file")
     try:
+        if path is not None and Path(path).is_dir():
+            raise UsageError(f"--config {path}: is a folder, give a TOML file")
         return load_config(path)
     except ConfigError as e:
         raise UsageError(str(e)) from None
@@ -88,6 +93,25 @@ def _config(path):
         raise UsageError(f"--config {path}: not a text (TOML) file") from None
     except OSError as e:
         raise UsageError(f"--config {path}: cannot be read ({e.strerror})") from None
+
+
+def _write_config(path: Path, force: bool) -> int:
+    """``rig --write-config FILE``: the built-in config's template, written atomically; an existing file is
+    refused unless ``force``."""
+    from .._io import OutputError, atomic_path
+    from ..rig.config import template_text
+
+    check_out(path, None, "--write-config")
+    if (path.exists() or path.is_symlink()) and not force:
+        raise UsageError(f"--write-config {path}: exists; give --force to overwrite it, or another file name")
+    try:
+        with atomic_path(path) as tmp:
+            Path(tmp).write_text(template_text())
+    except OutputError as e:
+        raise UsageError(f"--write-config {e}") from None
+    _say(sys.stderr, f"rig: wrote the built-in config to {path}: calibrate it (hardware/WIRING.md) and run with "
+                     f"--config {path}")
+    return 0
 
 
 def _say(stream, text: str) -> None:
@@ -174,6 +198,11 @@ def _run_rig(args) -> int:
     from ..rig.runlog import sidecar_path
     from .common import params_file, resolve_params
 
+    if args.write_config is not None:
+        return _write_config(args.write_config, args.force)
+    if args.port is None:
+        raise UsageError("--port is required (the Uno's port, e.g. /dev/ttyACM0, or the path virtual-rig "
+                         "printed); or --write-config FILE to get the config template")
     cfg = _config(args.config)
     if args.preset is None and args.omega is None and args.sigma is None and args.phi0 is None and \
             not (args.params and set(CONTROLLER_KEYS) <= params_file(args.params)[1]):

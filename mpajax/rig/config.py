@@ -1,6 +1,7 @@
 """Rig configuration: serial settings, timing, safety limits, sensor calibration, virtual-rig plant.
 
-``DEFAULTS`` are the built-in values; ``hardware/rig.toml`` holds the same values (a test keeps them
+``DEFAULTS`` are the built-in values; the template ``rig.toml`` shipped beside this module (``mpajax rig
+--write-config FILE`` writes it; ``hardware/rig.toml`` is the same file) holds the same values (tests keep them
 equal) and suits the virtual rig. A config file may give any subset; every key is checked for type and
 range and an error names the key and what is allowed. Calibration maps raw firmware counts to SI:
 value = scale * (counts - zero).
@@ -9,15 +10,18 @@ value = scale * (counts - zero).
 from __future__ import annotations
 
 import math
+import stat
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 from .._numbers import parse_pressure
 
-__all__ = ["RigConfig", "ConfigError", "DEFAULTS", "load_config", "P_REGULATOR_MAX_MPA"]
+__all__ = ["RigConfig", "ConfigError", "DEFAULTS", "load_config", "template_text", "P_REGULATOR_MAX_MPA",
+           "MAX_CONFIG_BYTES"]
 
 P_REGULATOR_MAX_MPA = 0.9  # SMC ITV1050 full scale
+MAX_CONFIG_BYTES = 1 << 20  # a config is a few kB: more is not one (and /dev/zero would be read until memory ends)
 
 
 class ConfigError(ValueError):
@@ -190,15 +194,33 @@ def make_config(overrides: dict | None = None, where: str = "config") -> RigConf
     return RigConfig(values, where)
 
 
+def template_text() -> str:
+    """The config template shipped with the package (``mpajax/rig/rig.toml``): the built-in values, commented."""
+    from importlib.resources import files
+
+    return files(__package__).joinpath("rig.toml").read_text(encoding="utf-8")
+
+
 def load_config(path: str | Path | None) -> RigConfig:
-    """The built-in defaults (``path`` None) or a TOML file over them."""
+    """The built-in defaults (``path`` None) or a TOML file over them. Only a regular file of at most
+    ``MAX_CONFIG_BYTES`` is read (not a device, pipe or socket). OSError other than a missing file is the
+    caller's to report."""
     if path is None:
         return make_config()
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        st = path.stat()
     except FileNotFoundError:
         raise ConfigError(f"--config {path}: no such file") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ConfigError(f"--config {path}: not a regular file (a device, pipe or socket): give a TOML file")
+    with open(path, "rb") as fh:
+        raw = fh.read(MAX_CONFIG_BYTES + 1)
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"--config {path}: larger than {MAX_CONFIG_BYTES >> 20} MiB, too large for a rig config "
+                          "(a few kB of TOML)")
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ConfigError(f"--config {path}: not valid TOML ({e})") from None
     return make_config(data, str(path))
