@@ -11,23 +11,81 @@
 - :func:`strict_json` / :func:`dumps` write JSON that strict parsers read: NaN and infinities become null
   (``allow_nan=False`` guarantees no bare ``NaN`` token), numpy scalars and arrays plain numbers and lists.
 - :func:`release_stream` points a stdout or stderr whose reader went away at the null device.
+- :func:`read_input` reads an input file only when it is a regular file of bounded size (not a folder, a
+  device such as /dev/zero, a pipe or a socket): :class:`InputError` on one line otherwise.
+
+A temporary's name carries its writer's process id and host; a write killed before it could remove its
+temporary (SIGKILL, a power loss) leaves one, removed by the next write of the same file once that process
+is gone.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import os
+import re
+import socket
+import stat
 import tempfile
+import zlib
 from pathlib import Path
 
 __all__ = ["atomic_path", "Outputs", "OutputError", "check_output", "check_output_dir", "plot_formats",
-           "strict_json", "dumps", "write_json", "write_error", "release_stream"]
+           "strict_json", "dumps", "write_json", "write_error", "release_stream", "InputError", "check_input",
+           "read_input"]
 
 
 class OutputError(ValueError):
     """An output path that cannot be written (a ValueError: bad input, reported on one line)."""
+
+
+class InputError(ValueError):
+    """An input file that cannot be read as one (a ValueError: bad input, reported on one line)."""
+
+
+# This host, in a temporary's name: a process id means something only on the host that wrote it (a chunk
+# store may live on a file system several hosts share).
+_HOST = f"{zlib.crc32(socket.gethostname().encode()) & 0xFFFF:04x}"
+
+
+def _temporary(path: Path, suffix: str) -> str:
+    """A new empty temporary beside ``path``: ``.NAME.<pid>h<host>-<random><suffix>`` (NAME cut short, so a
+    name near the system's limit still has room for the rest). Temporaries of the same NAME whose writer
+    was a process of this host that no longer runs are removed first."""
+    prefix = f".{path.name[:200]}."
+    _remove_orphans(path.parent, prefix, suffix)
+    fd, tmp = tempfile.mkstemp(prefix=f"{prefix}{os.getpid()}h{_HOST}-", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    return tmp
+
+
+def _remove_orphans(folder: Path, prefix: str, suffix: str) -> None:
+    pattern = re.compile(re.escape(prefix) + r"(\d+)h" + _HOST + r"-[A-Za-z0-9_]{8}" + re.escape(suffix))
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return
+    for name in names:
+        m = pattern.fullmatch(name)
+        if m is None or _alive(int(m.group(1))):
+            continue
+        with contextlib.suppress(OSError):
+            os.unlink(os.path.join(folder, name))
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):  # another user's process, or not a pid at all
+        return pid > 0
+    return True
 
 
 def write_error(path, e: OSError) -> OutputError:
@@ -41,12 +99,11 @@ def atomic_path(path: str | os.PathLike, suffix: str = ""):
     """Yield a temporary path beside ``path``; rename it onto ``path`` only if the block succeeds. An OSError
     in the block or the rename is raised as :func:`write_error`'s OutputError; the temporary never stays."""
     path = Path(path)
-    try:  # (the temporary's name is cut short so that a name near the system's limit still has room for it)
+    try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name[:200]}.", suffix=suffix or path.suffix, dir=path.parent)
+        tmp = _temporary(path, suffix or path.suffix)
     except OSError as e:
         raise write_error(path, e) from None
-    os.close(fd)
     try:
         yield tmp
         _publish(tmp, path)
@@ -62,6 +119,7 @@ def _publish(tmp, path):
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a result file gets the usual mode
     os.replace(tmp, path)
+    logging.getLogger("mpajax").debug(f"wrote {path}")
 
 
 class Outputs:
@@ -79,10 +137,9 @@ class Outputs:
         path = Path(path)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name[:200]}.", suffix=path.suffix, dir=path.parent)
+            tmp = _temporary(path, path.suffix)
         except OSError as e:
             raise write_error(path, e) from None
-        os.close(fd)
         self._staged.append((tmp, path))
         return tmp
 
@@ -169,9 +226,46 @@ def check_output_dir(path, flag: str) -> None:
         return
     path = Path(path)
     what = f"{flag} {path}"
-    if path.exists() and not path.is_dir():
-        raise OutputError(f"{what}: exists and is not a folder")
+    try:
+        if path.exists() and not path.is_dir():
+            raise OutputError(f"{what}: exists and is not a folder")
+    except OSError as e:  # a name too long, a loop of links
+        raise OutputError(f"{what}: {e.strerror}") from None
     _writable_folder(path, what)
+
+
+def check_input(path, what: str, error=InputError) -> os.stat_result:
+    """The stat of an input file that is a regular file, else ``error`` (one line starting with ``what``):
+    no such file, a folder, a device (/dev/zero), a pipe or a socket (reading one would block or never
+    end), or a name the system refuses. Checked without opening it."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise error(f"{what}: no such file") from None
+    except OSError as e:  # a name too long, not a folder on the way, no permission on the way
+        raise error(f"{what}: {e.strerror or type(e).__name__}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise error(f"{what}: is a folder, give a file") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise error(f"{what}: not a regular file (a device, pipe or socket): give a file") from None
+    return st
+
+
+def read_input(path, what: str, limit: int, error=InputError) -> bytes:
+    """The bytes of a regular input file of at most ``limit`` bytes (:func:`check_input`), else ``error``."""
+    check_input(path, what, error)
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read(limit + 1)
+    except OSError as e:
+        raise error(f"{what}: cannot be read ({e.strerror or type(e).__name__})") from None
+    if len(raw) > limit:
+        raise error(f"{what}: larger than {_size(limit)}, too large for this kind of file") from None
+    return raw
+
+
+def _size(n: int) -> str:
+    return f"{n >> 20} MiB" if n >= 1 << 20 and not n % (1 << 20) else f"{n} bytes"
 
 
 def release_stream(stream) -> None:

@@ -5,6 +5,8 @@ Accepted files (JSON, or an ``.npz`` written by mpajax): a flat object of ``Para
 (``mpajax identify --out``); a rig log's metadata line holds one under ``params``. Every value is checked:
 
 - an unknown key is refused, naming the closest valid one (``omgea`` -> ``omega``);
+- only a regular file of at most ``MAX_PARAMS_BYTES`` is read (not a folder, a device such as /dev/zero, a
+  pipe), and JSON nested too deeply or with a number too large for a float is refused, not a crash;
 - a number must be a JSON number (not a bool, string, list or object) and finite;
 - ``S_fit`` is null or 4 numbers, ``tension_model`` one of the models, ``slack`` true or false;
 - derived keys that ``to_dict`` writes (``I, b, n, Vr, L_tilde, S1..S4``) must equal what the other values
@@ -27,12 +29,13 @@ from pathlib import Path
 from ._params import MPA, TENSION_MODELS, Controller, ParameterError, Params, Pendulum
 
 __all__ = ["ParamFileError", "FIELDS", "DERIVED", "check_mapping", "params_from_mapping", "load_params_file",
-           "params_of_log", "resolve_run", "CONTROLLER_KEYS"]
+           "params_of_log", "resolve_run", "CONTROLLER_KEYS", "MAX_PARAMS_BYTES"]
 
 FIELDS: tuple[str, ...] = (*Pendulum.__dataclass_fields__, *MPA.__dataclass_fields__,
                            *Controller.__dataclass_fields__)
 DERIVED = ("I", "b", "n", "Vr", "L_tilde", "S1", "S2", "S3", "S4")
 CONTROLLER_KEYS = ("omega", "sigma", "phi0")  # what a run needs beyond the plant
+MAX_PARAMS_BYTES = 4 << 20  # a parameter file is a few kB (`identify --out` with its fit: tens of kB)
 _SPECIAL = {"S_fit", "tension_model", "slack"}
 
 
@@ -49,9 +52,14 @@ def _number(source: str, key: str, v) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         shown = f" {v!r}" if isinstance(v, (str, bool)) and len(repr(v)) < 40 else ""
         raise ParamFileError(f"{source}: {key} must be a number (SI units), got {_kind(v)}{shown}")
-    if not math.isfinite(v):
+    try:
+        x = float(v)
+    except OverflowError:  # a JSON integer beyond any float
+        raise ParamFileError(f"{source}: {key} = a {len(str(abs(v)))}-digit integer must be a finite number "
+                             "(SI units)") from None
+    if not math.isfinite(x):
         raise ParamFileError(f"{source}: {key} = {v!r} must be a finite number")
-    return float(v)
+    return x
 
 
 def _suggest(key: str) -> str:
@@ -113,11 +121,12 @@ def params_from_mapping(d, source: str, base: Params | None = None) -> Params:
 
 
 def _read(path: Path, source: str):
-    if path.is_dir():
-        raise ParamFileError(f"{source}: is a directory, expected a JSON parameter file")
+    from ._io import check_input, read_input
+
     if path.suffix.lower() == ".npz":
         import numpy as np
 
+        check_input(path, source, ParamFileError)  # np.load would wait forever on a pipe
         try:
             with np.load(path, allow_pickle=False) as z:
                 if "params_json" not in z.files:
@@ -128,18 +137,21 @@ def _read(path: Path, source: str):
         except Exception as e:  # noqa: BLE001 - any unreadable archive gets one line
             raise ParamFileError(f"{source}: not a readable .npz ({type(e).__name__}: {e})") from None
     else:
+        raw = read_input(path, source, MAX_PARAMS_BYTES, ParamFileError)
         try:
-            text = path.read_text()
-        except FileNotFoundError:
-            raise ParamFileError(f"{source}: no such file") from None
+            text = raw.decode("utf-8")
         except UnicodeDecodeError:
             raise ParamFileError(f"{source}: not a text (JSON) file") from None
-        except OSError as e:
-            raise ParamFileError(f"{source}: cannot be read ({e.strerror})") from None
     try:
         return json.loads(text, parse_constant=lambda c: _bad_constant(source, c))
     except json.JSONDecodeError as e:
         raise ParamFileError(f"{source}: not valid JSON ({e})") from None
+    except ParamFileError:
+        raise
+    except RecursionError:
+        raise ParamFileError(f"{source}: JSON nested too deeply (a parameter file is one flat object)") from None
+    except ValueError as e:  # an integer of more digits than Python converts (sys.get_int_max_str_digits)
+        raise ParamFileError(f"{source}: not a usable JSON number ({e.args[0].split(';')[0]})") from None
 
 
 def _bad_constant(source, c):

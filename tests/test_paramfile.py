@@ -3,6 +3,7 @@ defaults < file < preset < flags."""
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -67,7 +68,7 @@ def test_not_a_parameter_object(tmp_path, obj, needle):
 
 
 def test_directory_missing_file_and_npz(tmp_path):
-    with pytest.raises(ParamFileError, match="is a directory"):
+    with pytest.raises(ParamFileError, match="is a folder"):
         load_params_file(tmp_path)
     with pytest.raises(ParamFileError, match="no such file"):
         load_params_file(tmp_path / "nope.json")
@@ -78,6 +79,35 @@ def test_directory_missing_file_and_npz(tmp_path):
     np.savez(tmp_path / "bare.npz", x=np.zeros(2))
     with pytest.raises(ParamFileError, match="holds no params_json"):
         load_params_file(tmp_path / "bare.npz")
+
+
+def test_special_and_hostile_files_are_one_line_errors(tmp_path):
+    """A device, a pipe, an oversized file, JSON nested past the interpreter's recursion limit and integers
+    beyond a float or past Python's digit limit: each a ParamFileError naming the file, never a hang, a
+    read until memory runs out, a RecursionError or an OverflowError."""
+    import os
+
+    from mpajax._paramfile import MAX_PARAMS_BYTES
+
+    fifo = tmp_path / "fifo.json"
+    os.mkfifo(fifo)  # opening it would wait for a writer forever
+    for path, needle in ((Path("/dev/zero"), "not a regular file"), (fifo, "not a regular file"),
+                         (fifo.with_suffix(".npz"), "no such file")):
+        with pytest.raises(ParamFileError, match=needle):
+            load_params_file(path)
+    os.mkfifo(tmp_path / "fifo.npz")
+    with pytest.raises(ParamFileError, match="not a regular file"):
+        load_params_file(tmp_path / "fifo.npz")
+    cases = {"big.json": ('{"m": 1' + " " * MAX_PARAMS_BYTES + "}", "larger than 4 MiB"),
+             "nested.json": ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
+             "digits.json": ('{"m": ' + "1" * 5000 + "}", "not a usable JSON number"),
+             "overflow.json": ('{"m": ' + "1" * 400 + "}", "m = a 400-digit integer must be a finite number"),
+             "float.json": ('{"m": 1e400}', "must be a finite number")}
+    for name, (text, needle) in cases.items():
+        (tmp_path / name).write_text(text)
+        with pytest.raises(ParamFileError, match=needle) as e:
+            load_params_file(tmp_path / name)
+        assert str(e.value).startswith(str(tmp_path / name)) and "\n" not in str(e.value)
 
 
 def test_round_trip_and_derived_keys(tmp_path):
