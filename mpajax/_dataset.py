@@ -8,6 +8,11 @@ dict a sweep used to return (``res["mode"]``, ``"motion" in res``, ``res["x"] = 
 
 ``read_sweep`` (the file's arrays as a dict, older files brought up to date) lives here, not in ``_sweep``, so
 ``_sweep`` can build a ``SweepData`` without an import cycle.
+
+A sweep file is ``.npz`` (NumPy) or ``.nc`` (netCDF, through xarray: the ``data`` extra): :func:`write_sweep`
+writes either from the suffix, :func:`read_arrays` reads either from the file's first bytes, and the two hold
+the same arrays, dtypes and JSON records (:func:`to_netcdf`). A file that cannot be read (truncated, altered,
+not a sweep file) is a :class:`SweepFileError` on one line.
 """
 
 from __future__ import annotations
@@ -24,7 +29,8 @@ if TYPE_CHECKING:  # optional extra `data`
     import pandas
     import xarray
 
-__all__ = ["SweepData", "load_sweep", "read_sweep", "DIMS"]
+__all__ = ["SweepData", "SweepFileError", "load_sweep", "read_sweep", "read_arrays", "write_sweep", "to_netcdf",
+           "chunk_dir", "SWEEP_SUFFIXES", "DIMS"]
 
 DIMS = ("phi0", "omega", "sigma")  # the array layout of every sweep file (mpajax._sweep.AXES)
 _COORD_UNITS = {"phi0": "rad", "omega": "rad/s", "sigma": "rad s^-1 N^-1"}
@@ -46,6 +52,18 @@ _DESCRIPTIONS = {
     "divergence": "divergence cause code (cause_names)",
 }
 _INFO = ("params_json", "sweep_json", "summary_json")
+SWEEP_SUFFIXES = (".npz", ".nc")  # the sweep file formats, by the file name's suffix
+
+
+class SweepFileError(ValueError):
+    """A sweep or simulate file that cannot be read (one line naming the file and what is wrong)."""
+
+
+def chunk_dir(out) -> Path:
+    """The chunk store of the sweep file ``out``: FILE.chunks/ beside FILE.npz or FILE.nc."""
+    out = Path(out)
+    stem = out.name[: -len(out.suffix)] if out.suffix.lower() in SWEEP_SUFFIXES else out.name
+    return out.with_name(stem + ".chunks")
 
 
 
@@ -216,9 +234,14 @@ class SweepData(MutableMapping):
 
 
 def read_sweep(path: str | Path) -> dict:
-    """The arrays of a sweep file as a plain dict (no checks of the layout). A file written before a metric or
-    label existed gets it derived where it can be (the motion and region labels) and NaN where it cannot
-    (phi_mean), with a warning."""
+    """The arrays of a sweep file (.npz or .nc) as a plain dict (no checks of the layout). A file written before
+    a metric or label existed gets it derived where it can be (the motion and region labels) and NaN where it
+    cannot (phi_mean), with a warning. SweepFileError when the file cannot be read."""
+    return upgrade(read_arrays(path), path)
+
+
+def upgrade(res: dict, path) -> dict:
+    """``res`` (a sweep file's arrays) with what a file written before a metric or label existed lacks."""
     from ._modes import (
         AMP_REGION_NAMES,
         MOTION_NAMES,
@@ -228,8 +251,6 @@ def read_sweep(path: str | Path) -> dict:
         classify_region,
     )
 
-    with np.load(path, allow_pickle=False) as z:
-        res = {k: (str(z[k]) if z[k].dtype.kind == "U" and z[k].ndim == 0 else z[k]) for k in z.files}
     has_phi_mean = "phi_mean" in res
     if not has_phi_mean and "phi_bar" in res:
         # A file written before phi_mean (the paper's plain mean) cannot give it: it needs the window's
@@ -248,6 +269,155 @@ def read_sweep(path: str | Path) -> dict:
         res["amp_region"] = classify_amp_region(res, res["omega"], res["sigma"])
         res["region_names"], res["amp_region_names"] = np.array(REGION_NAMES), np.array(AMP_REGION_NAMES)
     return res
+
+
+# -- files ------------------------------------------------------------------------------------------------
+_NPZ, _NC3, _HDF5 = b"PK", b"CDF", b"\x89HDF\r\n\x1a\n"  # a zip archive; netCDF classic; netCDF-4 (HDF5)
+
+
+def read_arrays(path: str | Path) -> dict:
+    """Every array of an ``.npz`` or netCDF file written by mpajax (the format from the file's first bytes,
+    not its name), 0-d strings as ``str``; SweepFileError (one line) for a file that is missing, not a
+    regular file, truncated, altered or of another format."""
+    from ._io import InputError, check_input
+
+    path = Path(path)
+    try:
+        check_input(path, str(path))
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+    except InputError as e:
+        raise SweepFileError(str(e)) from None
+    except OSError as e:
+        raise SweepFileError(f"{path}: cannot be read ({e.strerror or type(e).__name__})") from None
+    if head.startswith(_NC3) or head.startswith(_HDF5):
+        return _read_netcdf(path)
+    if not head.startswith(_NPZ):
+        raise SweepFileError(f"{path}: not a readable .npz or netCDF file ({'empty' if not head else 'unknown format'}"
+                             "): give a file of `mpajax sweep --out` or `mpajax simulate --out`")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: (str(z[k]) if z[k].dtype.kind == "U" and z[k].ndim == 0 else z[k]) for k in z.files}
+    except Exception as e:  # noqa: BLE001 - truncated, a flipped byte (BadZipFile, zlib.error, a bad header): one line
+        raise SweepFileError(f"{path}: not a readable .npz, truncated or altered ({type(e).__name__}: "
+                             f"{_first_line(e)})") from None
+
+
+def _first_line(e: Exception) -> str:
+    text = str(e).strip()
+    return text.splitlines()[0][:200] if text else "no detail"
+
+
+def write_sweep(path, res: Mapping) -> None:
+    """Write a sweep's arrays to ``path`` atomically (whole or not at all): netCDF for a ``.nc`` name
+    (:func:`to_netcdf`), else ``.npz``."""
+    from ._io import atomic_path
+
+    arrays = {k: np.asarray(v) for k, v in res.items()}
+    if Path(path).suffix.lower() == ".nc":
+        ds = to_netcdf(arrays)  # before the temporary exists: a missing xarray leaves nothing
+        with atomic_path(path) as tmp:
+            ds.to_netcdf(tmp, engine="scipy", format="NETCDF3_64BIT")
+        return
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def _xarray(what: str):
+    try:
+        import xarray as xr
+    except ImportError:
+        raise SweepFileError(f"{what} needs xarray: pip install 'mpajax[data]' (or pip install xarray)") from None
+    return xr
+
+
+# netCDF classic (what scipy writes, so no library beyond xarray is needed) has no bool, int64 or unsigned
+# type and no string arrays: those are stored as the nearest type that holds them, with the original dtype in
+# the variable's "mpajax_dtype" attribute, and string arrays as JSON in the file's "mpajax_strings".
+_NC_TYPES = {"b": "int8", "i1": "int8", "i2": "int16", "i4": "int32", "u1": "int16", "u2": "int32"}
+
+
+def to_netcdf(res: Mapping):
+    """The ``xarray.Dataset`` that a ``.nc`` sweep file holds: every array of ``res`` (grid arrays on dims
+    phi0, omega, sigma with units, descriptions and CF ``flag_values`` / ``flag_meanings`` for the labels;
+    any other array on its own dims), the JSON records as file attributes; :func:`read_arrays` gives ``res``
+    back, dtypes included."""
+    xr = _xarray("a netCDF sweep file")
+    res = {k: np.asarray(v) for k, v in res.items()}
+    missing = [d for d in DIMS if d not in res]
+    if missing:
+        raise ValueError(f"not a sweep: no coordinate {', '.join(missing)}")
+    grid = tuple(res[d].size for d in DIMS)
+    names = {k[:-6] if k != "cause_names" else "divergence": [str(x) for x in v.ravel()]
+             for k, v in res.items() if k.endswith("_names") and v.dtype.kind in "US"}
+    variables, strings, attrs = {}, {}, {"Conventions": "CF-1.8", "source": "mpajax sweep"}
+    coords = {d: (d, res[d].astype(float), {"units": _COORD_UNITS[d]}) for d in DIMS}
+    for k, v in res.items():
+        if k in DIMS:
+            continue
+        if v.dtype.kind in "US":
+            if v.ndim == 0:
+                attrs[k] = str(v)
+            else:
+                strings[k] = {"shape": list(v.shape), "values": [str(x) for x in v.ravel()]}
+            continue
+        if v.dtype.kind not in "biuf":
+            raise ValueError(f"{k}: a {v.dtype} array has no netCDF form")
+        stored, a = _nc_dtype(k, v)
+        on_grid = v.ndim >= 3 and v.shape[:3] == grid
+        dims = (DIMS if on_grid else ()) + tuple(f"{k}_dim{i}" for i in range(3 if on_grid else 0, v.ndim))
+        va = {"mpajax_dtype": v.dtype.str}
+        if on_grid:
+            va["units"] = _UNITS.get(k, "")
+            if k in _DESCRIPTIONS:
+                va["long_name"] = _DESCRIPTIONS[k]
+            if k in names:
+                va["flag_values"] = np.arange(len(names[k]), dtype=stored)
+                va["flag_meanings"] = " ".join(n.replace(" ", "_") for n in names[k])
+        variables[k] = (dims, a.astype(stored), va)
+    attrs["mpajax_strings"] = json.dumps(strings)
+    ds = xr.Dataset(variables, coords=coords, attrs=attrs)
+    for var in ds.variables.values():
+        var.encoding["_FillValue"] = None  # the values as they are: NaN stays NaN, no masking on read
+    return ds
+
+
+def _nc_dtype(k: str, v: np.ndarray):
+    """(netCDF classic dtype, the array to store) for ``v``."""
+    if v.dtype.kind == "f":
+        return ("float32" if v.dtype.itemsize == 4 else "float64"), v.astype(np.float64 if v.dtype.itemsize != 4
+                                                                           else np.float32)
+    code = "b" if v.dtype.kind == "b" else f"{v.dtype.kind}{v.dtype.itemsize}"
+    if code in _NC_TYPES:
+        return _NC_TYPES[code], v
+    if v.size == 0 or (v.min() >= np.iinfo(np.int32).min and v.max() <= np.iinfo(np.int32).max):
+        return "int32", v  # int64 and wider unsigned counts that fit
+    return "float64", v  # beyond int32: exact up to 2^53
+
+
+def _read_netcdf(path: Path) -> dict:
+    xr = _xarray(f"{path}: reading netCDF")
+    try:
+        with xr.open_dataset(path, decode_cf=False, mask_and_scale=False, decode_times=False) as ds:
+            ds.load()
+            out = {}
+            for k, var in ds.variables.items():
+                a = np.asarray(var.values)
+                dt = var.attrs.get("mpajax_dtype")
+                out[str(k)] = a.astype(np.dtype(dt)) if dt else a
+            strings = json.loads(ds.attrs.get("mpajax_strings", "{}"))
+            for k, a in ds.attrs.items():
+                if k not in ("Conventions", "source", "mpajax_strings") and isinstance(a, str):
+                    out[k] = a
+    except SweepFileError:
+        raise
+    except Exception as e:  # noqa: BLE001 - truncated, altered, a format no installed engine reads: one line
+        hint = " (netCDF-4 files need netCDF4 or h5netcdf: pip install h5netcdf)" if "backend" in str(e) else ""
+        raise SweepFileError(f"{path}: not a readable netCDF file ({type(e).__name__}: {_first_line(e)}){hint}") \
+            from None
+    for k, spec in strings.items():
+        out[k] = np.array(spec["values"]).reshape(spec["shape"])
+    return out
 
 
 def load_sweep(path: str | Path) -> SweepData:

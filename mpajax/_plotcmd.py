@@ -1,5 +1,5 @@
-"""``mpajax plot FILE.npz``: draw any sweep file (a map per phi0 layer) or simulate file (the Figs. 4/5 layout)
-in the house style (mpajax/_style.py)."""
+"""``mpajax plot FILE``: draw any sweep file (.npz or netCDF .nc; a map per phi0 layer) or simulate file (the
+Figs. 4/5 layout) in the house style (mpajax/_style.py)."""
 
 from __future__ import annotations
 
@@ -83,6 +83,8 @@ def plot_sweep(ds, out, *, var: str | None = None, phi0: float | None = None) ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    if var is not None and not var.strip():
+        raise PlotError("--var '': give an array name, e.g. phi_mean, amplitude, mode")
     var = var or ("phi_mean" if "phi_mean" in ds.data else "phi_bar")
     allowed = [k for k, v in ds.data.items() if v.ndim == 3]
     if var not in allowed:
@@ -98,32 +100,33 @@ def plot_sweep(ds, out, *, var: str | None = None, phi0: float | None = None) ->
     return Path(out)
 
 
-def plot_file(path, out, *, var: str | None = None, phi0: float | None = None) -> Path:
-    """Draw ``path`` (a sweep or a simulate .npz) to the figure ``out`` (.png, .pdf, .svg, ...); PlotError on bad
-    input, before any output is written."""
+def plot_file(path, out, *, var: str | None = None, phi0: float | None = None, flag: str = "--plot") -> Path:
+    """Draw ``path`` (a sweep .npz or .nc, or a simulate .npz) to the figure ``out`` (.png, .pdf, .svg, ...);
+    PlotError on bad input (``flag`` names the figure's flag in it), before any output is written."""
+    from ._dataset import SweepFileError, read_arrays, upgrade
     from ._io import atomic_path
 
     path = Path(path)
-    if not path.exists():
-        raise PlotError(f"{path}: no such file")
+    if var is not None and not var.strip():
+        raise PlotError("--var '': give an array name, e.g. phi_mean, amplitude, mode")
     try:
-        with np.load(path, allow_pickle=False) as z:
-            kind = file_kind(z.files)
-            arrays = {k: z[k] for k in z.files} if kind == "simulate" else None
-    except (OSError, ValueError, EOFError) as e:  # EOFError: an empty file
-        if isinstance(e, PlotError):
-            raise
-        raise PlotError(f"{path}: not a readable .npz ({e})") from None
+        arrays = read_arrays(path)
+    except SweepFileError as e:
+        raise PlotError(str(e)) from None
+    kind = file_kind(arrays)
     from ._io import OutputError, check_output
 
     try:
-        check_output(out, "--out", plot=True)  # a figure format matplotlib writes, in a writable place
+        check_output(out, flag, plot=True)  # a figure format matplotlib writes, in a writable place
     except OutputError as e:
         raise PlotError(str(e)) from None
     if kind == "sweep":
-        from ._dataset import load_sweep
+        from ._dataset import SweepData
 
-        ds = load_sweep(path)
+        try:
+            ds = SweepData(upgrade(arrays, path), path=path)
+        except (ValueError, KeyError, TypeError) as e:  # a record (sweep_json) that is not what mpajax writes
+            raise PlotError(f"{path}: not a readable sweep file ({type(e).__name__}: {e})") from None
         with atomic_path(out) as tmp:
             plot_sweep(ds, tmp, var=var, phi0=phi0)
         return Path(out)
@@ -133,13 +136,13 @@ def plot_file(path, out, *, var: str | None = None, phi0: float | None = None) -
 
     title = path.name
     if "params_json" in arrays:
-        c = json.loads(str(arrays["params_json"]))
-        c = c.get("controller", c)
         try:
             from types import SimpleNamespace
 
+            c = json.loads(str(arrays["params_json"]))
+            c = c.get("controller", c)
             title = st.run_title(SimpleNamespace(**{k: c[k] for k in ("omega", "sigma", "phi0", "A")}), name=path.name)
-        except (KeyError, TypeError):
+        except (KeyError, TypeError, ValueError, AttributeError):  # an unreadable record: the file's name
             pass
     with atomic_path(out) as tmp:
         plot_timeseries(arrays["t"], arrays["theta"], arrays["phi1"] - arrays["phi2"], arrays["p1"], arrays["p2"],

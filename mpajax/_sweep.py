@@ -25,10 +25,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._dataset import SweepData
+from ._dataset import SweepData, chunk_dir, write_sweep
 from ._dynamics import initial_state
 from ._fixedstep import fixed_batch
-from ._io import atomic_path
 from ._metrics import oscillator_metrics, window_metrics
 from ._modes import MODE_NAMES, MOTION_NAMES, label_sweep
 from ._params import Params
@@ -334,7 +333,8 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
     todo = own[~done[own]]
     fn, sharding = _cached_batch_fn(ts, settings, devices, vmap_width) if todo.size else (None, None)
     results = {}
-    t0, computed, stream = time.perf_counter(), 0, sys.stderr
+    t0, computed = time.perf_counter(), 0
+    stream = progress if hasattr(progress, "write") else sys.stderr  # progress: True, or a stream to write to
     tag = f"[process {process_index}/{process_count}] " if process_count > 1 else ""
     for first in range(0, todo.size, batch):
         need = todo[first:first + batch]
@@ -409,9 +409,9 @@ def sweep(omega, sigma, phi0, params: Params | None = None, *, settings: Setting
           extra: dict | None = None, out=None, **kw) -> SweepData | None:
     """Sweep the (omega, sigma, phi0) grid; arrays shaped (phi0, omega, sigma).
 
-    ``settings`` and the keyword settings options as in :func:`sweep_cells`. ``out`` (FILE.npz): stream batches
-    to ``FILE.chunks/`` (resumable: rerun to continue) and write the assembled FILE.npz (under
-    ``jax.distributed``: process 0 writes it). Other keywords go to :func:`sweep_cells`. Returns a
+    ``settings`` and the keyword settings options as in :func:`sweep_cells`. ``out`` (FILE.npz, or FILE.nc
+    for netCDF): stream batches to ``FILE.chunks/`` (resumable: rerun to continue) and write the assembled
+    file (under ``jax.distributed``: process 0 writes it). Other keywords go to :func:`sweep_cells`. Returns a
     :class:`~mpajax.SweepData`, the object ``load_sweep(out)`` gives, or None for an independent process of a
     multi-process run whose partners are not finished.
     """
@@ -442,15 +442,12 @@ def sweep(omega, sigma, phi0, params: Params | None = None, *, settings: Setting
 
 
 def _chunk_dir(out) -> Path:
-    out = Path(out)
-    return out.with_name(out.name[:-4] + ".chunks" if out.name.endswith(".npz") else out.name + ".chunks")
+    return chunk_dir(out)
 
 
 def save_sweep(path, res: Mapping) -> None:
-    """Write the assembled sweep atomically (it appears whole or not at all)."""
-    arrays = {k: np.asarray(v) for k, v in res.items()}
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
+    """Write the assembled sweep atomically (it appears whole or not at all): FILE.npz, or netCDF for FILE.nc."""
+    write_sweep(path, res)
 
 
 def _local_cpu_devices(n: int | None) -> None:

@@ -139,19 +139,72 @@ def test_mpajax_plot_command(sweep_file, tmp_path, capsys):
     from mpajax.cli import main
 
     png = tmp_path / "cli_map.png"
-    assert main(["plot", str(sweep_file), "--var", "phi_bar", "--phi0", "pi/2", "--out", str(png)]) == 0
+    assert main(["plot", str(sweep_file), "--var", "phi_bar", "--phi0", "pi/2", "--plot", str(png)]) == 0
     assert png.stat().st_size > 5_000 and f"wrote {png}" in capsys.readouterr().out
     run = tmp_path / "run.npz"
     assert main(["simulate", "--preset", "fig5", "--t-final", "2", "--out", str(run)]) == 0
-    assert main(["plot", str(run), "--out", str(tmp_path / "run.png")]) == 0
+    capsys.readouterr()
+    assert main(["plot", str(run), "--out", str(tmp_path / "run.png")]) == 0  # the old spelling, for one release
+    assert capsys.readouterr().err.strip() == ("mpajax: warning: plot --out FIG is deprecated and goes in the next "
+                                               "release: use --plot FIG")
     assert (tmp_path / "run.png").stat().st_size > 10_000
     capsys.readouterr()
     for argv, needle in [([str(sweep_file), "--var", "nope"], "--var 'nope' is not an array of this sweep"),
                          ([str(sweep_file), "--phi0", "pi"], "--phi0 3.14159 is not a layer of this sweep"),
                          ([str(tmp_path / "none.npz")], "no such file")]:
-        assert main(["plot", *argv, "--out", str(tmp_path / "bad.png")]) == 2
+        assert main(["plot", *argv, "--plot", str(tmp_path / "bad.png")]) == 2
         err = capsys.readouterr().err.strip()
         assert needle in err and len(err.splitlines()) == 1, err
-    assert main(["plot", str(sweep_file), "--out", str(tmp_path / "bad.txt")]) == 2
+    assert main(["plot", str(sweep_file), "--plot", str(tmp_path / "bad.txt")]) == 2
     assert "figure format" in capsys.readouterr().err
     assert not list(tmp_path.glob("bad*"))
+
+
+def test_netcdf_holds_what_the_npz_holds(sweep_file, tmp_path):
+    """A sweep written as netCDF (xarray's scipy engine: netCDF classic, no library beyond the data extra)
+    reads back with every array, dtype (bool, int8, int16, int64 included), string array and JSON record of
+    the .npz; other tools see the grid on named dims with units and CF flag attributes."""
+    xr = pytest.importorskip("xarray")
+    from mpajax._dataset import read_arrays, write_sweep
+
+    a = read_arrays(sweep_file)
+    nc = tmp_path / "small.nc"
+    write_sweep(nc, a)
+    b = read_arrays(nc)
+    assert set(a) == set(b)
+    for k in a:
+        x, y = np.asarray(a[k]), np.asarray(b[k])
+        assert x.dtype == y.dtype and x.shape == y.shape, k
+        np.testing.assert_array_equal(x, y, err_msg=k)
+    ds, ref = mpajax.load_sweep(nc), mpajax.load_sweep(sweep_file)
+    assert ds.params == ref.params and ds.settings == ref.settings and ds.categories == ref.categories
+    with xr.open_dataset(nc) as other:  # as another tool opens it, CF decoding on
+        assert other["phi_mean"].dims == ("phi0", "omega", "sigma") and other["phi_mean"].attrs["units"] == "rad"
+        assert other["mode"].attrs["flag_meanings"].split() == ref.categories["mode"]
+    assert [p.name for p in tmp_path.iterdir()] == ["small.nc"]  # no temporary left
+
+
+def test_mpajax_plot_reads_netcdf_and_refuses_corrupted_files(sweep_file, tmp_path, capsys):
+    """`mpajax plot FILE.nc` draws as from the .npz; a truncated file, a byte flipped inside an array and a
+    file of another format are each one line, exit 2, no figure."""
+    pytest.importorskip("xarray")
+    from mpajax._dataset import read_arrays, write_sweep
+    from mpajax.cli import main
+
+    nc = tmp_path / "s.nc"
+    write_sweep(nc, read_arrays(sweep_file))
+    assert main(["plot", str(nc), "--var", "mode", "--plot", str(tmp_path / "m.png")]) == 0
+    raw = sweep_file.read_bytes()
+    flipped = bytearray(raw)
+    flipped[len(raw) // 2] ^= 0xFF  # inside an array's bytes: the zip's CRC check fails
+    bad = {"cut.npz": raw[: len(raw) // 2], "flip.npz": bytes(flipped), "cut.nc": nc.read_bytes()[:600],
+           "text.npz": b"not an archive"}
+    capsys.readouterr()
+    for name, data in bad.items():
+        (tmp_path / name).write_bytes(data)
+        assert main(["plot", str(tmp_path / name), "--plot", str(tmp_path / "bad.png")]) == 2, name
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"mpajax: error: {tmp_path / name}: not a readable"), err
+    assert not (tmp_path / "bad.png").exists()
+    with pytest.raises(ValueError, match="truncated or altered"):  # the library's load_sweep: the same one line
+        mpajax.load_sweep(tmp_path / "cut.npz")

@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 
+import mpajax
 from mpajax.cli import main
 
 GRID = ["--omega=-2pi:2pi:3", "--sigma=-0.2:0.2:3", "--phi0", "0,pi/2", "--t-final", "20", "--devices", "1"]
@@ -138,12 +139,96 @@ def test_independent_jobs_then_assemble(tmp_path, ref, cli_run):
     r = cli_run(["sweep", *RUN, "--out", out])
     assert r.returncode == 0 and "cells/s" not in r.stderr, r.stderr  # no batch left to compute
     _same_file(ref, out)
+    assert not (tmp_path / "job.chunks").exists()  # the assembling run is a complete one: its store goes
+
+
+def test_netcdf_out_equals_the_npz_and_the_store_goes(tmp_path, ref, cli_run):
+    """`sweep --out FILE.nc`: netCDF with the same arrays, dtypes and records as FILE.npz (load_sweep and `mpajax
+    plot` read it); the complete run removes FILE.chunks/ (--keep-chunks keeps it; --clean is a no-op)."""
+    pytest.importorskip("xarray")
+    out = tmp_path / "run.nc"
+    r = cli_run(["sweep", *RUN, "--out", out, "--clean"])
+    assert r.returncode == 0, r.stderr
+    assert "--clean has no effect" in r.stderr and sorted(p.name for p in tmp_path.iterdir()) == ["run.nc"]
+    a, b = mpajax.load_sweep(ref), mpajax.load_sweep(out)
+    assert set(a) == set(b)
+    for k in a:
+        x, y = np.asarray(a[k]), np.asarray(b[k])
+        assert x.dtype == y.dtype, k
+        np.testing.assert_array_equal(x, y, err_msg=k)
+    assert cli_run(["plot", out, "--plot", tmp_path / "m.png"]).returncode == 0
+    r = cli_run(["sweep", *RUN, "--out", tmp_path / "kept.npz", "--keep-chunks"])
+    assert r.returncode == 0 and any((tmp_path / "kept.chunks").glob("c*.npz")), r.stderr
+
+
+def test_file_faults_mid_run_and_at_the_end(tmp_path, ref, cli_run, monkeypatch):
+    """A file size limit at the first chunk: one line, nothing left (not even the store's lock). No permission
+    at the third chunk: one line, the two finished chunks kept and nothing else. A full disk at the assembled
+    file: one line, no file and no temporary, the store kept; the rerun then computes nothing, writes the
+    file and removes the store."""
+    import errno
+    import resource
+
+    import mpajax._store as store
+
+    write, soft, hard = store._Store.write, *resource.getrlimit(resource.RLIMIT_FSIZE)
+
+    def too_large(self, index, out):
+        resource.setrlimit(resource.RLIMIT_FSIZE, (100, hard))
+        try:
+            return write(self, index, out)
+        finally:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+
+    monkeypatch.setattr(store._Store, "write", too_large)
+    out = tmp_path / "f.npz"
+    r = cli_run(["sweep", *RUN, "--out", out])
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and "cannot write it (File too large)" in err[-1] and "Traceback" not in r.stderr, err
+    assert os.listdir(tmp_path) == []
+    calls = []
+
+    def refused(self, index, out):
+        calls.append(index)
+        if len(calls) == 3:
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES))
+        return write(self, index, out)
+
+    monkeypatch.setattr(store._Store, "write", refused)
+    r = cli_run(["sweep", *RUN, "--out", out])
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and err[-1] == (f"mpajax: error: {tmp_path / 'f.chunks'}: cannot write it (Permission "
+                                             f"denied); 2 finished chunks kept in {tmp_path / 'f.chunks'}/: a rerun "
+                                             "resumes from them"), err
+    assert os.listdir(tmp_path) == ["f.chunks"]
+    assert sorted(p for p in os.listdir(tmp_path / "f.chunks") if p.startswith(("c", "."))) == \
+        sorted([f"c{i[0]:09d}-{i[-1]:09d}.npz" for i in calls[:2]] + [".lock"])  # no temporary
+    monkeypatch.setattr(store._Store, "write", write)
+    savez = np.savez
+
+    def full(fh, **arrays):  # the chunks are written; the assembled file beside them is not
+        if os.path.dirname(fh.name) == str(tmp_path):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return savez(fh, **arrays)
+
+    monkeypatch.setattr(np, "savez", full)
+    r = cli_run(["sweep", *RUN, "--out", out])
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and err[-1].startswith(f"mpajax: error: {out}: cannot write it (No space left on "
+                                                    "device); 12 finished chunks kept"), err
+    assert os.listdir(tmp_path) == ["f.chunks"]
+    monkeypatch.setattr(np, "savez", savez)
+    r = cli_run(["sweep", *RUN, "--out", out])
+    assert r.returncode == 0 and "cells/s" not in r.stderr, r.stderr
+    assert os.listdir(tmp_path) == ["f.npz"]
+    _same_file(ref, out)
 
 
 def test_local_jobs(tmp_path, ref):
     """--jobs 2: a spawned worker and the command itself share the store; the file equals one process's."""
     out = tmp_path / "jobs.npz"
-    r = subprocess.run(_cli(*RUN, "--out", str(out), "--jobs", "2"), capture_output=True, text=True, timeout=180)
+    r = subprocess.run(_cli(*RUN, "--out", str(out), "--jobs", "2", "--keep-chunks"), capture_output=True, text=True,
+                       timeout=180)
     assert r.returncode == 0, r.stderr
     assert "[process 0/2] 12/12 cells" in r.stderr and "wrote" in r.stdout and "others are missing" not in r.stdout
     chunks = [np.load(f)["index"] for f in sorted((tmp_path / "jobs.chunks").glob("c*.npz"))]

@@ -1,4 +1,4 @@
-"""``mpajax sweep``: the (omega, sigma, phi0) grid to FILE.npz (docs/cli.md; docs/sweep.md)."""
+"""``mpajax sweep``: the (omega, sigma, phi0) grid to FILE.npz or FILE.nc (docs/cli.md; docs/sweep.md)."""
 
 from __future__ import annotations
 
@@ -6,16 +6,22 @@ import math
 from pathlib import Path
 
 from .common import (
+    LogStream,
     UsageError,
     add_limit_flags,
     add_output_flags,
     add_param_flags,
     add_solver_flags,
     check_out,
+    file_path,
+    integer,
+    log,
+    memory,
     number,
     params_from_args,
     print_json,
     settings_from_args,
+    warn_if_degrees,
 )
 
 __all__ = ["add_commands"]
@@ -26,9 +32,10 @@ def add_commands(sub) -> None:
     p.add_argument("--omega", required=True, help="LO:HI:N, rad/s, e.g. -2pi:2pi:201 (required)")
     p.add_argument("--sigma", required=True, help="LO:HI:M, rad/(s N), e.g. -0.2:0.2:201 (required)")
     p.add_argument("--phi0", required=True, help="P[,P...], rad, e.g. pi/2 or 0,pi (required)")
-    p.add_argument("--out", type=Path, default=Path("sweep.npz"), metavar="FILE.npz",
-                   help="result file; chunks stream to FILE.chunks/ and a rerun resumes from them; "
-                        "default: sweep.npz")
+    p.add_argument("--out", type=file_path, default=Path("sweep.npz"), metavar="FILE.npz",
+                   help="result file: FILE.npz (NumPy) or FILE.nc (netCDF, needs xarray: the data extra); chunks "
+                        "stream to FILE.chunks/, a rerun resumes from them, and they are removed once FILE is "
+                        "written (--keep-chunks keeps them); default: sweep.npz")
     add_param_flags(p)
     from .._settings import FIXED_STEP, Settings
 
@@ -41,30 +48,33 @@ def add_commands(sub) -> None:
                    "of simulate with --rtol/--atol, cell for cell equal to simulate (the reference); default: rk4")
     p.add_argument("--step", type=number, help=f"rk4 step, s; default: {FIXED_STEP:g} s")
     add_solver_flags(p)
-    p.add_argument("--chunk", type=int, help="cells per device per call (count); default: from --mem-budget")
-    p.add_argument("--vmap-width", type=int, help="cells vectorised together (count); default: 1 on CPU, all on "
-                   "GPU")
+    p.add_argument("--chunk", type=integer, help="cells per device per call (count); default: from --mem-budget")
+    p.add_argument("--vmap-width", type=integer, help="cells vectorised together (count); default: 1 on CPU, all "
+                   "on GPU")
     p.add_argument("--two-phase", action="store_true", help="faster (~1.5x on the CPU): solve to the window "
                    "start saving nothing, then the window; differs from simulate by ~the tolerance on regular "
                    "cells (docs/sweep.md); default: off")
-    p.add_argument("--mem-budget", type=number, default=512.0, help="device memory per device for a chunk, MB; "
-                   "default: 512 MB")
-    p.add_argument("--devices", type=int, help="number of local devices (count); default: 1 host device on the "
+    p.add_argument("--mem-budget", type=memory("--mem-budget", "MB", bare="MB"), default=512.0, metavar="SIZE",
+                   help="device memory per device for a chunk, with its unit (e.g. 512MB, 2GiB; a bare number is "
+                   "still MB, with a warning, for one release); default: 512MB")
+    p.add_argument("--devices", type=integer, help="number of local devices (count); default: 1 host device on the "
                    "CPU (more measured slower than one on 2 cores: use --jobs), all GPUs")
     g = p.add_argument_group("multi-process", "several processes share the cells through FILE.chunks/ "
                              "(a file system they all see); docs/sweep.md, 'Multi-process and multi-host runs'")
     g.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed: address of process 0's "
                    "coordinator (needs --num-processes and --process-id); 'auto': let jax detect the cluster "
                    "(SLURM, Open MPI, ...); default: none")
-    g.add_argument("--num-processes", type=int, help="processes in the run (count); default: one process")
-    g.add_argument("--process-id", type=int, help="this process, 0 .. N-1 (without --coordinator: an "
+    g.add_argument("--num-processes", type=integer, help="processes in the run (count); default: one process")
+    g.add_argument("--process-id", type=integer, help="this process, 0 .. N-1 (without --coordinator: an "
                    "independent job that computes its share; rerun without these flags to assemble); default: none")
-    g.add_argument("--jobs", type=int, help="CPU hosts: run as N local processes of one device each sharing "
+    g.add_argument("--jobs", type=integer, help="CPU hosts: run as N local processes of one device each sharing "
                    "FILE.chunks/; this one shows its share's progress and writes FILE.npz (2 cores: 1.41x for "
                    "2,304 cells; benchmarks/parallel.py measures a machine); default: with --method rk4 one per core "
                    "idle at start (load average) when the grid has at least 8 chunks per job, else one process")
-    p.add_argument("--clean", action="store_true", help="remove FILE.chunks/ after the file is written; "
-                   "default: kept")
+    p.add_argument("--keep-chunks", action="store_true", help="keep FILE.chunks/ after FILE is written (to "
+                   "extend or audit the run); default: removed")
+    p.add_argument("--clean", action="store_true", help="no effect, kept for old scripts: FILE.chunks/ is removed "
+                   "after a complete run unless --keep-chunks; default: off")
     add_limit_flags(p, hours=True)
     add_output_flags(p, quiet_help="no progress lines on stderr", json_help="print the summary (file, cells, mode "
                      "and motion counts) as one JSON object")
@@ -85,6 +95,8 @@ def _grid(args):
         out["phi0"] = parse_list(args.phi0)
     except ValueError as e:
         raise UsageError(f"--phi0 {e}") from None
+    for v in out["phi0"]:
+        warn_if_degrees("--phi0", v)
     window = None
     if args.window is not None:
         parts = args.window.split(":")
@@ -99,10 +111,25 @@ def _grid(args):
 
 def _check(args, window):
     """The flags that are not settings (those: ``settings_from_args``), before any work."""
-    check_out(args.out, ".npz", "--out")
-    chunks = args.out.with_name(args.out.name[:-4] + ".chunks")
+    from .._dataset import SWEEP_SUFFIXES, chunk_dir
+    from .._io import check_output_dir
+
+    check_out(args.out, SWEEP_SUFFIXES, "--out")
+    if args.out.suffix.lower() == ".nc":
+        import importlib.util
+
+        if importlib.util.find_spec("xarray") is None:
+            raise UsageError(f"--out {args.out}: a netCDF file needs xarray: pip install 'mpajax[data]' (or pip "
+                             "install xarray), or write FILE.npz")
+    chunks = chunk_dir(args.out)
     if chunks.exists() and not chunks.is_dir():
         raise UsageError(f"--out {args.out}: {chunks} (the chunk store) exists and is not a folder")
+    check_output_dir(chunks, f"--out {args.out}: its chunk store")  # a name too long for the folder, too
+    if args.keep_chunks and args.clean:
+        raise UsageError("--keep-chunks and --clean: give one")
+    if args.clean:
+        log.info("sweep: --clean has no effect: the chunk store is removed after a complete run unless "
+                 "--keep-chunks")
     for flag, v in (("--chunk", args.chunk), ("--vmap-width", args.vmap_width), ("--devices", args.devices),
                     ("--jobs", args.jobs), ("--num-processes", args.num_processes)):
         if v is not None and not 1 <= v <= _MAX_COUNT:  # a batch is allocated at once: 1e11 lanes would die
@@ -127,10 +154,31 @@ def _check(args, window):
         if not host or not port.isdigit():
             raise UsageError(f"--coordinator {args.coordinator!r}: use HOST:PORT, e.g. 10.0.0.1:12345")
     if not (math.isfinite(args.mem_budget) and args.mem_budget > 0):
-        raise UsageError(f"--mem-budget {args.mem_budget:g}: must be > 0 MB")
+        raise UsageError(f"--mem-budget {args.mem_budget:g}MB: must be > 0")
 
 
 _MAX_COUNT = 65536  # cells per batch, devices, jobs, processes
+
+
+def _kept(store: Path) -> str:
+    """What a failed run leaves for a rerun, in words ("" when nothing)."""
+    try:
+        n = sum(1 for _ in store.glob("c*.npz")) if store.is_dir() else 0
+    except OSError:
+        n = 0
+    return f"; {n} finished chunk{'s' if n != 1 else ''} kept in {store}/: a rerun resumes from them" if n else ""
+
+
+def _remove_if_empty(store: Path) -> None:
+    """Remove a chunk store this run made when it holds no finished chunk (its lock and manifest only): a
+    failed first run leaves nothing; one with chunks stays, for a rerun to resume."""
+    import shutil
+
+    try:
+        if store.is_dir() and not any(store.glob("c*.npz")):
+            shutil.rmtree(store, ignore_errors=True)
+    except OSError:
+        pass
 
 
 def _preflight(args, grid, settings):
@@ -199,17 +247,28 @@ def _run_sweep(args) -> int:
         from .._jobs import auto_jobs
 
         n_cells = grid["omega"][2] * grid["sigma"][2] * len(grid["phi0"])
-        jobs = auto_jobs(n_cells, args.chunk or _sweep.FIXED_LANES, stream=None if args.quiet else sys.stderr)
+        jobs = auto_jobs(n_cells, args.chunk or _sweep.FIXED_LANES, stream=None if args.quiet else LogStream())
+    store = _sweep._chunk_dir(args.out)
+    new_store = not store.exists()
     try:
         res = _sweep.sweep(axes["omega"], axes["sigma"], np.asarray(grid["phi0"]), params, settings=settings,
                            out=args.out, lanes=args.chunk, vmap_width=args.vmap_width,
-                           mem_budget=args.mem_budget * 1e6, devices=devices, progress=not args.quiet, jobs=jobs,
-                           **split)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
-    except _sweep.SweepJobError as e:  # a worker of --jobs died: say so on one line; the chunks are kept
-        print(f"mpajax: error: {e}", file=sys.stderr)
-        return 1
+                           mem_budget=args.mem_budget * 1e6, devices=devices,
+                           progress=False if args.quiet else LogStream(), jobs=jobs, **split)
+    except BaseException as e:
+        if new_store:
+            _remove_if_empty(store)
+        kept = _kept(store)
+        if isinstance(e, OSError):  # the store's own files (its journal, its folder) on a full disk, ...
+            from .._io import write_error
+
+            raise UsageError(f"{write_error(store, e)}{kept}") from None
+        if isinstance(e, ValueError):
+            raise UsageError(f"{e}{kept}") from None
+        if isinstance(e, _sweep.SweepJobError):  # a worker of --jobs died: one line; the chunks are kept
+            print(f"mpajax: error: {e}", file=sys.stderr)
+            return 1
+        raise
     if res is None:  # an independent job whose partners have not finished
         print(f"process {args.process_id}/{args.num_processes}: its cells are in {_sweep._chunk_dir(args.out)}; "
               f"others are missing; rerun without --num-processes/--process-id once all jobs are done to write "
@@ -219,8 +278,9 @@ def _run_sweep(args) -> int:
         print(f"process {jax.process_index()}/{jax.process_count()}: done; process 0 writes {args.out}",
               file=sys.stdout)
         return 0
-    if args.clean:
-        shutil.rmtree(_sweep._chunk_dir(args.out), ignore_errors=True)
+    if not args.keep_chunks and not split and args.coordinator is None:  # other processes may still read it
+        shutil.rmtree(store, ignore_errors=True)
+        log.debug(f"sweep: removed {store} (--keep-chunks keeps it)")
     names = res["mode_names"]
     counts = {str(names[c]): int(n) for c, n in zip(*np.unique(res["mode"], return_counts=True), strict=True)}
     motion = {str(res["motion_names"][c]): int(n)
