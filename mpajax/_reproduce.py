@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -37,11 +38,28 @@ def quick_mode() -> bool:
 
 
 def default_out(quick: bool | None = None) -> Path:
-    """MPAJAX_OUT if set, else results/reproduce (quick: results/reproduce-quick)."""
+    """The one results folder of ``mpajax reproduce``, the notebooks and ``mpajax.results``: MPAJAX_OUT if set,
+    else ``results/reproduce`` (quick: ``results/reproduce-quick``, ``quick`` None: MPAJAX_QUICK) in the
+    mpajax checkout that holds the current folder (the notebooks run in notebooks/, the command in the
+    checkout's root: one folder), else in the current folder."""
     if os.environ.get("MPAJAX_OUT"):
         return Path(os.environ["MPAJAX_OUT"])
     quick = quick_mode() if quick is None else quick
-    return Path("results") / ("reproduce-quick" if quick else "reproduce")
+    return _project_root() / "results" / ("reproduce-quick" if quick else "reproduce")
+
+
+def _project_root() -> Path:
+    """The nearest folder at or above the current one whose pyproject.toml is mpajax's, else the current
+    folder (an install used outside a checkout)."""
+    here = Path.cwd()
+    for d in (here, *here.parents):
+        try:
+            text = (d / "pyproject.toml").read_text(encoding="utf-8", errors="replace")[:4096]
+        except OSError:
+            continue
+        if re.search(r'^name\s*=\s*"mpajax"', text, re.MULTILINE):
+            return d if d != here else Path(".")
+    return Path(".")
 
 
 def _key(obj) -> str:

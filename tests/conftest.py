@@ -143,7 +143,7 @@ def quick_reproduce(tmp_path_factory):
     from mpajax.cli import main
 
     out = tmp_path_factory.mktemp("reproduce")
-    assert main(["reproduce", "--quick", "--out", str(out), "--gallery", str(out / "gallery")]) == 0
+    assert main(["reproduce", "--quick", "--out-dir", str(out), "--gallery", str(out / "gallery")]) == 0
     return out
 
 

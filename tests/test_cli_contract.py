@@ -112,7 +112,7 @@ CASES = {
     "sim-range": (["simulate", *P, "--params", "range.json"], "Controller.A = 1e+06 is out of range"),
     "sim-array": (["simulate", *P, "--params", "array.json"], "expected a JSON object"),
     "sim-nan-file": (["simulate", *P, "--params", "nan.json"], "NaN is not a number in strict JSON"),
-    "sim-dir": (["simulate", *P, "--params", "adir"], "is a directory"),
+    "sim-dir": (["simulate", *P, "--params", "adir"], "is a folder"),
     "sim-missing": (["simulate", *P, "--params", "nope.json"], "no such file"),
     "sim-plant-only": (["simulate", "--params", "plant.json"], "missing: omega, sigma, phi0"),
     "sim-set-typo": (["simulate", *P, "--set", "omgea=1"], "did you mean 'omega'"),
@@ -210,22 +210,22 @@ CASES = {
     "replay-binary": (["replay", "binary.csv", "--plot", "r.png"], "binary.csv"),
     # reproduce
     "repro-gallery": (["reproduce", "--quick", "--gallery", "existing"], "--gallery existing: exists and is not a"),
-    "repro-out": (["reproduce", "--quick", "--out", "existing"], "--out existing: exists and is not a folder"),
-    "repro-out-place": (["reproduce", "--quick", "--out", "/proc/nope/r"], "--out /proc/nope/r"),
+    "repro-out": (["reproduce", "--quick", "--out-dir", "existing"], "--out-dir existing: exists and is not a folder"),
+    "repro-out-place": (["reproduce", "--quick", "--out-dir", "/proc/nope/r"], "--out-dir /proc/nope/r"),
     # plot
-    "plot-missing": (["plot", "nope.npz", "--out", "x.png"], "no such file"),
-    "plot-not-npz": (["plot", "existing", "--out", "x.png"], "not a readable .npz"),
-    "plot-empty": (["plot", "/dev/null", "--out", "x.png"], "not a readable .npz"),
-    "plot-dir": (["plot", "adir", "--out", "x.png"], "adir"),
-    "plot-kind": (["plot", "bare.npz", "--out", "x.png"], "not a sweep or simulate file"),
-    "plot-format": (["plot", "sim.npz", "--out", "x.xyz"], "figure format"),
-    "plot-place": (["plot", "sim.npz", "--out", "/proc/nope/x.png"], "--out /proc/nope/x.png"),
-    "plot-var": (["plot", "sim.npz", "--var", "amplitude", "--out", "x.png"], "apply to sweep files"),
-    "plot-no-out": (["plot", "sim.npz"], "--out"),
+    "plot-missing": (["plot", "nope.npz", "--plot", "x.png"], "no such file"),
+    "plot-not-npz": (["plot", "existing", "--plot", "x.png"], "not a readable .npz"),
+    "plot-empty": (["plot", "/dev/null", "--plot", "x.png"], "not a regular file"),
+    "plot-dir": (["plot", "adir", "--plot", "x.png"], "adir"),
+    "plot-kind": (["plot", "bare.npz", "--plot", "x.png"], "not a sweep or simulate file"),
+    "plot-format": (["plot", "sim.npz", "--plot", "x.xyz"], "figure format"),
+    "plot-place": (["plot", "sim.npz", "--plot", "/proc/nope/x.png"], "--plot /proc/nope/x.png"),
+    "plot-var": (["plot", "sim.npz", "--var", "amplitude", "--plot", "x.png"], "apply to sweep files"),
+    "plot-no-out": (["plot", "sim.npz"], "--plot"),
     # the command itself
     "no-command": ([], "command"),
     "bad-command": (["simulat"], "invalid choice"),
-    "bad-flag": (["simulate", *P, "--omgea", "1"], "unrecognized arguments"),
+    "bad-flag": (["simulate", *P, "--omgea", "1"], "unrecognized argument: --omgea (did you mean --omega?)"),
 }
 
 

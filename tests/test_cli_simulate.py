@@ -101,7 +101,7 @@ def test_params_file_round_trip(tmp_path):
     (["--preset", "fig5", "--plot", "x.xyz"], "figure format must be one matplotlib writes"),
     (["--preset", "fig5", "--params", "/nonexistent/p.json"], "no such file"),
     (["--preset", "fig5", "--dt", "100"], "dt"),
-    (["--preset", "fig5", "--bogus"], "unrecognized arguments"),
+    (["--preset", "fig5", "--bogus"], "unrecognized argument: --bogus"),
     (["--preset", "fig5", "--set", "omgea=1"], "unknown parameter 'omgea'"),
     (["--preset", "fig5", "--set", "C1"], "is not KEY=VALUE"),
     (["--preset", "fig5", "--set", "braid_angle=60*pi/180"], "MPA.braid_angle"),

@@ -69,7 +69,7 @@ def test_report_lists_every_claim_with_a_measurement(quick_out):
 def test_rerun_reuses_arrays(quick_out):
     cached = sorted((quick_out / "cache").glob("*.npz")) + [quick_out / "fig6_n21" / "fig6.npz"]
     before = {p: p.stat().st_mtime_ns for p in cached}
-    assert main(["reproduce", "--quick", "--out", str(quick_out)]) == 0
+    assert main(["reproduce", "--quick", "--out-dir", str(quick_out)]) == 0
     assert {p: p.stat().st_mtime_ns for p in cached} == before
 
 

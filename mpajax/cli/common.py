@@ -3,11 +3,17 @@ one way they become a :class:`mpajax.Params` (docs/cli.md).
 
 Bad input: one line ``mpajax: error: ...`` on stderr and exit code 2; no output file is written. This module
 imports no JAX: ``mpajax --help`` builds every parser from it; the model loads when a subcommand runs.
+Progress, notes and warnings go through the ``mpajax`` logger (:data:`log`), which ``main`` sends to stderr
+(``--quiet``: warnings only; ``--verbose``: debug lines too).
 """
 
 from __future__ import annotations
 
 import argparse
+import difflib
+import logging
+import math
+import os
 import re
 from pathlib import Path
 
@@ -17,9 +23,12 @@ __all__ = ["EXIT_USAGE", "UsageError", "Parser", "number", "pressure", "key_valu
            "add_run_flags", "add_output_flags", "base_params", "load_params_file", "params_file", "params_from_args",
            "plant_from_args",
            "resolve_params", "check_out", "check_out_dir", "add_limit_flags", "print_json",
-           "join_negative_values", "PRESSURE_KEYS", "SETTINGS_FLAGS", "add_solver_flags", "settings_from_args"]
+           "join_negative_values", "PRESSURE_KEYS", "SETTINGS_FLAGS", "add_solver_flags", "settings_from_args",
+           "file_path", "memory", "check_in", "integer", "log", "LogStream", "warn_if_degrees", "unknown_flags",
+           "deprecated_flag"]
 
 EXIT_USAGE = 2
+log = logging.getLogger("mpajax")
 
 
 class UsageError(Exception):
@@ -27,8 +36,114 @@ class UsageError(Exception):
 
 
 class Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, not usage + message
+    """One line per error (not usage + message), suggestions for a mistyped choice, and no prefix matching:
+    ``--om`` is not taken for ``--omega`` (an abbreviation that runs silently today can mean another flag
+    tomorrow)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message):
+        m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+        if m:
+            close = difflib.get_close_matches(m.group(1), re.findall(r"'([^']*)'", m.group(2)), n=1, cutoff=0.6)
+            if close:
+                message += f" (did you mean {close[0]!r}?)"
         raise UsageError(message)
+
+
+def unknown_flags(parser: argparse.ArgumentParser, extra: list[str]) -> str:
+    """The message for arguments ``parser`` does not take, with the closest flag it has for each one that
+    looks like a flag (``--omgea`` -> ``--omega``)."""
+    flags = sorted({s for a in parser._actions for s in a.option_strings if s.startswith("--")})
+    hints = []
+    for tok in extra:
+        if tok.startswith("--"):
+            name = tok.split("=", 1)[0]
+            close = [f for f in flags if f.startswith(name)][:3]  # an abbreviation: no prefix matching here
+            close = close or ["--" + c for c in difflib.get_close_matches(name[2:], [f[2:] for f in flags], n=1,
+                                                                           cutoff=0.6)]
+            hints.append(f"{name} (did you mean {' or '.join(close)}?)" if close else name)
+    prog = parser.prog.removeprefix("mpajax ")
+    if not hints:
+        return f"{prog}: unrecognized argument{'s' if len(extra) > 1 else ''}: {' '.join(extra)}"
+    return f"{prog}: unrecognized argument{'s' if len(hints) > 1 else ''}: {', '.join(hints)}"
+
+
+class LogStream:
+    """A text stream whose lines go to :data:`log` at INFO (progress lines of code that writes to a stream)."""
+
+    def write(self, text: str) -> int:
+        for line in text.splitlines():
+            if line.strip():
+                log.info(line)
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
+def file_path(text: str) -> Path:
+    """argparse type of a file name. A name that ends in '/' names a folder: refused (``Path`` would drop the
+    slash, and ``--out out.npz/`` would write out.npz); so is an empty name."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty file name: give a file name")
+    if text.endswith(("/", "/.")) or text in (".", "..") or (os.altsep and text.endswith(os.altsep)):
+        raise argparse.ArgumentTypeError(f"{text!r} ends in '/', which names a folder: give a file name")
+    return Path(text)
+
+
+# Memory sizes take a unit; a bare number is GiB (the system's way to count memory).
+_BYTES = {"b": 1, "kb": 1e3, "mb": 1e6, "gb": 1e9, "tb": 1e12, "kib": 2**10, "mib": 2**20, "gib": 2**30,
+          "tib": 2**40}
+_SIZE = re.compile(r"^\s*([0-9.eE+-]+)\s*([A-Za-z]*)\s*$")
+
+
+def memory(flag: str, unit: str = "GiB", bare: str | None = None):
+    """argparse type of a memory size, returning it in ``unit`` (MB, GiB, ...): ``8GiB``, ``512MB``, ``0.5GB``
+    (case-insensitive), a bare number GiB. ``bare``: the unit a bare number keeps for now, with a warning
+    (a flag whose bare unit was another)."""
+    def parse(text: str) -> float:
+        m = _SIZE.match(text)
+        if not m or m.group(2).lower() not in ("", *_BYTES):
+            raise argparse.ArgumentTypeError(f"{text!r} is not a memory size: give a number and a unit, e.g. 8GiB, "
+                                             "512MB (units B, kB, MB, GB, TB, KiB, MiB, GiB, TiB)")
+        try:
+            value = float(m.group(1))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a memory size, e.g. 8GiB or 512MB") from None
+        if not math.isfinite(value) or value <= 0:
+            raise argparse.ArgumentTypeError(f"{text!r}: a memory size must be finite and > 0")
+        given = m.group(2).lower()
+        if not given and bare is not None:
+            log.warning(f"{flag} {text}: a bare number is read as {bare} for one more release; write "
+                        f"{text}{bare} (a bare number will then be GiB, as for every memory flag)")
+            given = bare.lower()
+        return value * _BYTES[given or "gib"] / _BYTES[unit.lower()]
+    return parse
+
+
+def integer(text: str) -> int:
+    """argparse type of a whole number (a count, a seed): ``"2.5"``, ``"nan"`` or ``""`` named as not one."""
+    try:
+        return int(text.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number, e.g. 4") from None
+
+
+def deprecated_flag(old: str, new: str, where: str) -> None:
+    """The warning of a flag kept under its old name for one release."""
+    log.warning(f"{where} {old} is deprecated and goes in the next release: use {new}")
+
+
+def warn_if_degrees(flag: str, value: float) -> None:
+    """An angle in radians that reads like degrees (a whole number beyond a turn: ``--phi0 90``) gets a
+    warning; it still runs as given."""
+    v = float(value)
+    if math.isfinite(v) and abs(v) > 2 * math.pi and v == round(v):
+        log.warning(f"{flag} {v:g}: read as {v:g} rad ({v / (2 * math.pi):.3g} turns); if that is degrees, write "
+                    f"{v:g}*pi/180")
 
 
 # Parameter fields whose value is a pressure: through --set they take a unit exactly as --A does
@@ -53,7 +168,7 @@ def key_value(text: str) -> tuple[str, float]:
 # The parameter flags, each written once: (flag, argparse keywords). Defaults are None so that a flag
 # overrides --params / --preset only when given; the help says what applies otherwise.
 _PARAM_FLAGS: dict[str, dict] = {
-    "--params": dict(type=Path, metavar="FILE",
+    "--params": dict(type=file_path, metavar="FILE",
                      help="JSON parameter file: SI keys of Params.to_dict (an .npz's params_json or `mpajax "
                           "identify --out`); default: the built-in parameters (docs/model.md)"),
     "--set": dict(action="append", default=[], metavar="KEY=VALUE", type=key_value,
@@ -97,7 +212,8 @@ def add_run_flags(p, *names: str, preset: bool = True, required: bool = False,
     if preset:
         from .._presets import PRESETS  # a plain table: no JAX
 
-        p.add_argument("--preset", choices=sorted(PRESETS), help=preset_help + "; default: none")
+        p.add_argument("--preset", choices=sorted(PRESETS),
+                       help=preset_help if "default" in preset_help else preset_help + "; default: none")
     for flag in names or tuple(_RUN_FLAGS):
         kw = dict(_RUN_FLAGS[flag])
         if required:
@@ -122,6 +238,9 @@ def load_params_file(path: Path, flag: str = "--params"):
 
 def params_file(path: Path, flag: str = "--params"):
     """(Params, the fields the file sets) of ``--params FILE``; every error is one line naming the flag."""
+    from .._io import check_input
+
+    check_input(path, f"{flag} {path}", UsageError)  # a folder, device or pipe: refused before JAX is imported
     from .._paramfile import load_params_file as load
 
     return load(path, source=f"{flag} {path}")
@@ -139,10 +258,17 @@ def _flag_values(args, run_flags: bool = True) -> dict:
     a sweep's are grids), --A, --gamma, then --set, --tension-model and --slack."""
     keys = ("omega", "sigma", "phi0", "A", "gamma") if run_flags else ("A", "gamma")
     over = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
+    flagged, seen = set(over), {}
     for key, val in getattr(args, "set", None) or []:
         if key in _NOT_NUMBERS:
             raise UsageError(f"--set {key}=...: {_NOT_NUMBERS[key]}")
-        over[key] = val
+        if key in flagged:  # which one would win is a guess the user should not have to make
+            raise UsageError(f"--set {key}=... and --{key} both give {key}: keep one")
+        if key in seen and seen[key] != val:
+            raise UsageError(f"--set {key}= is given twice ({seen[key]:g} and {val:g}): keep one")
+        seen[key] = over[key] = val
+    if "phi0" in over:
+        warn_if_degrees("--phi0" if "phi0" in flagged else "--set phi0=", over["phi0"])
     if getattr(args, "tension_model", None):
         over["tension_model"] = args.tension_model
     if getattr(args, "slack", None) is not None:
@@ -161,6 +287,10 @@ def params_from_args(args, base=None, *, run_flags: bool = True):
     (:func:`_flag_values`). The one override merge."""
     base = base_params(args) if base is None else base
     over = _flag_values(args, run_flags)
+    axes = [k for k in ("omega", "sigma", "phi0") if k in over] if not run_flags else []
+    if axes:  # a sweep: the grid sets them in every cell, so a --set of one would be recorded but never run
+        raise UsageError(f"--set {axes[0]}=...: {axes[0]} is an axis of the sweep's grid: give it with "
+                         f"--{axes[0]} {'P[,P...]' if axes[0] == 'phi0' else 'LO:HI:N'}")
     return base.replace(**over) if over else base
 
 
@@ -197,6 +327,19 @@ def check_out(path: Path | None, suffix: str | None, flag: str, *, plot: bool = 
     check_output(path, flag, suffix, plot=plot)
 
 
+def check_in(path: Path, what: str = "file"):
+    """An input file, checked before it is opened: it exists and is a regular file (not a folder, a device
+    or a pipe, which would be read forever or wait forever) (:func:`mpajax._io.check_input`)."""
+    from .._io import check_input
+
+    try:
+        check_input(path, str(path), UsageError)
+    except UsageError as e:
+        if str(e).endswith(": no such file"):
+            raise UsageError(f"{path}: no such {what}") from None
+        raise
+
+
 def check_out_dir(path: Path | None, flag: str):
     """An output folder, checked before any work (:func:`mpajax._io.check_output_dir`)."""
     from .._io import check_output_dir
@@ -231,7 +374,9 @@ def settings_from_args(args, **values):
     if getattr(args, "two_phase", False):
         values.setdefault("two_phase", True)
     try:
-        return Settings.build(None, **values)
+        settings = Settings.build(None, **values)
+        log.debug(f"settings: {settings.to_dict()}")
+        return settings
     except SettingsError as e:
         flag = lambda field, value: f"{SETTINGS_FLAGS.get(field, field)} {'' if value is None else value}"  # noqa: E731
         raise UsageError(e.words(flag, sep=" ")) from None
@@ -239,8 +384,9 @@ def settings_from_args(args, **values):
 
 def add_limit_flags(p, *, hours: bool = False):
     """--max-memory (and --max-hours): the pre-flight limits' overrides (:mod:`mpajax._limits`)."""
-    p.add_argument("--max-memory", type=number, metavar="GB", help="refuse a run whose estimated memory exceeds "
-                   "this, GiB; default: the memory the system reports available")
+    p.add_argument("--max-memory", type=memory("--max-memory"), metavar="SIZE", help="refuse a run whose estimated "
+                   "memory exceeds this, with its unit (e.g. 16GiB, 500MB; a bare number is GiB); default: the "
+                   "memory the system reports available")
     if hours:
         p.add_argument("--max-hours", type=number, metavar="H", help="refuse a CPU run whose estimated time "
                        "exceeds this, h; default: 12 h")

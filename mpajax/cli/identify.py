@@ -10,8 +10,10 @@ from .common import (
     UsageError,
     add_output_flags,
     add_param_flags,
+    check_in,
     check_out,
     check_out_dir,
+    file_path,
     load_params_file,
     number,
     plant_from_args,
@@ -22,17 +24,18 @@ __all__ = ["add_commands"]
 
 
 def add_commands(sub) -> None:
-    p = sub.add_parser("identify", help="fit the MPA tension model to a rig log (static least squares)")
-    p.add_argument("log", type=Path, help="run log written by `mpajax rig --log`")
+    p = sub.add_parser("identify", help="fit the MPA tension model to a rig log: static least squares, "
+                       "and with --dynamic also the plant's dynamics (gamma, regulator lag and delay, angle offset)")
+    p.add_argument("log", type=file_path, help="run log written by `mpajax rig --log`")
     p.add_argument("--model", choices=["linear", "conservation"], default="linear",
                    help="tension model fitted: linear = Eq. 18 (S1..S4 in m^2, m, N/m, N; gamma in N s/m), "
                         "conservation = Eq. 14 (braid angle rad, C1, C2 Pa, gamma N s/m); default: linear")
     p.add_argument("--pressure", choices=["meas", "cmd"], default="meas",
                    help="pressure regressor: the regulators' measured output (meas) or the command (cmd), Pa; "
                         "default: meas")
-    p.add_argument("--out", type=Path, metavar="FILE.json", help="write the parameters, accepted by `simulate "
+    p.add_argument("--out", type=file_path, metavar="FILE.json", help="write the parameters, accepted by `simulate "
                    "--params` and `sweep --params`; default: not written")
-    p.add_argument("--plot", type=Path, metavar="FILE.png", help="write the residual figure, in any format "
+    p.add_argument("--plot", type=file_path, metavar="FILE.png", help="write the residual figure, in any format "
                    "matplotlib writes (from the suffix); default: not drawn")
     p.add_argument("--dynamic", action="store_true",
                    help="also fit gamma, the regulator lag and delay and the angle offset through the plant's "
@@ -88,8 +91,7 @@ def _run(args) -> int:
     check_duration("--fit-seconds", args.fit_seconds)
     if split is not None and not 0.0 < split < 1.0:
         raise UsageError(f"--split {split:g}: must be a fraction of the log's duration in (0, 1), e.g. 0.5")
-    if not args.log.is_file():
-        raise UsageError(f"{args.log}: no such log file")
+    check_in(args.log, "log file")
     try:
         log = load_log(args.log)
     except UnicodeDecodeError:  # a ValueError too: caught first

@@ -7,10 +7,13 @@ the parser imports no JAX (``mpajax --help`` stays fast); a subcommand imports t
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
 import sys
+import warnings
 
 from . import identify, plot, reproduce, rig, simulate, stability, sweep
-from .common import EXIT_USAGE, Parser, UsageError, join_negative_values
+from .common import EXIT_USAGE, Parser, UsageError, join_negative_values, log, unknown_flags
 
 __all__ = ["build_parser", "main", "EXIT_SIGPIPE"]
 
@@ -41,13 +44,83 @@ def build_parser() -> Parser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     for module in SUBCOMMANDS:
         module.add_commands(sub)
+    for p in sub.choices.values():  # every subcommand: how much goes to stderr
+        flags = {s for a in p._actions for s in a.option_strings}
+        if "--quiet" not in flags:
+            p.add_argument("--quiet", action="store_true", help="warnings and errors only on stderr; default: "
+                           "progress and notes too")
+        p.add_argument("--verbose", action="store_true", help="also debug lines on stderr (the settings and "
+                       "files used); default: off")
     return parser
+
+
+class _Stderr(logging.StreamHandler):
+    """The ``mpajax`` logger's lines on whatever ``sys.stderr`` is when a line is written (tests swap it):
+    INFO as it is (progress lines), the others as ``mpajax: warning: ...``, ``mpajax: debug: ...``."""
+
+    def __init__(self):
+        super().__init__(sys.stderr)
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):
+        pass
+
+    def format(self, record):
+        msg = record.getMessage()
+        if record.levelno == logging.INFO:
+            return msg
+        return f"mpajax: {record.levelname.lower()}: {msg}"
+
+    def handleError(self, record):  # a stderr that is gone: the line is lost, the run goes on
+        pass
+
+
+@contextlib.contextmanager
+def _logging():
+    """The ``mpajax`` logger to stderr for one call of :func:`main` (INFO until the flags say otherwise)."""
+    handler, saved = _Stderr(), (log.level, log.propagate)
+    log.addHandler(handler)
+    log.setLevel(logging.INFO)
+    log.propagate = False  # a caller's own logging setup does not print each line twice
+    try:
+        yield
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(saved[0])
+        log.propagate = saved[1]
+
+
+def _parse(argv: list[str]):
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    try:
+        args, extra = parser.parse_known_args(join_negative_values(argv))
+    except UsageError as e:  # a required flag missing because it was mistyped: name the typo first
+        p = sub.choices.get(argv[0]) if argv else None
+        flags = {s for a in p._actions for s in a.option_strings} if p else set()
+        typos = [t for t in argv[1:] if t.startswith("--") and t.split("=", 1)[0] not in flags]
+        if p is None or not typos or "required" not in str(e):
+            raise
+        raise UsageError(f"{unknown_flags(p, typos)}; {e}") from None
+    if extra:
+        raise UsageError(unknown_flags(sub.choices[args.command], extra))
+    log.setLevel(logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO)
+    if args.verbose:
+        from .. import _version
+
+        log.debug(f"mpajax {_version()} on Python {sys.version.split()[0]}: {' '.join(argv)}")
+    return args
 
 
 # Errors that mean bad input wherever they come from: (module, class). Looked up in sys.modules, loaded by
 # then if the error can be one, so that building the parser imports nothing heavy.
-_USAGE_ERRORS = (("mpajax._params", "ParameterError"), ("mpajax._io", "OutputError"),
-                 ("mpajax._limits", "LimitError"), ("mpajax._store", "StoreError"))
+_USAGE_ERRORS = (("mpajax._params", "ParameterError"), ("mpajax._io", "OutputError"), ("mpajax._io", "InputError"),
+                 ("mpajax._limits", "LimitError"), ("mpajax._store", "StoreError"),
+                 ("mpajax._dataset", "SweepFileError"))
 
 
 def _is_usage_error(e: Exception) -> bool:
@@ -58,8 +131,11 @@ def _is_usage_error(e: Exception) -> bool:
     return False
 
 
-def _one_line(e: Exception) -> str:
-    return "; ".join(line.strip() for line in str(e).splitlines() if line.strip()) or type(e).__name__
+def _one_line(e: Exception, caught=()) -> str:
+    """The error's message on one line, with the warnings the run gave before it folded in."""
+    text = "; ".join(line.strip() for line in str(e).splitlines() if line.strip()) or type(e).__name__
+    seen = list(dict.fromkeys(str(w.message).splitlines()[0] for w in caught if str(w.message).strip()))
+    return text + (f" (warnings: {'; '.join(seen)})" if seen and "(warnings: " not in text else "")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -70,10 +146,20 @@ def main(argv: list[str] | None = None) -> int:
     stdout that goes away (``mpajax simulate --json | head -c 300``): nothing more is printed, exit code 141,
     as for a process ended by SIGPIPE."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    with _logging():
+        return _main(argv)
+
+
+def _main(argv: list[str]) -> int:
+    caught: list = []
     try:
         try:
-            args = build_parser().parse_args(join_negative_values(argv))
-            return int(args.run(args) or 0)
+            with warnings.catch_warnings(record=True) as caught:  # under the filters in force
+                args = _parse(argv)
+                code = int(args.run(args) or 0)
+            for w in caught:  # a run that ends well shows its warnings as it would have
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+            return code
         finally:
             sys.stdout.flush()  # here, where a closed stdout is caught, not at exit
     except BrokenPipeError:
@@ -82,16 +168,22 @@ def main(argv: list[str] | None = None) -> int:
         release_stream(sys.stdout)
         return EXIT_SIGPIPE
     except UsageError as e:
-        print(f"mpajax: error: {_one_line(e)}", file=sys.stderr)
+        _say(f"mpajax: error: {_one_line(e, caught)}")
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print("mpajax: interrupted", file=sys.stderr)
+        _say("mpajax: interrupted")
         return 130
     except Exception as e:  # noqa: BLE001 - the one place that turns any error into one line
         if _is_usage_error(e):
-            print(f"mpajax: error: {_one_line(e)}", file=sys.stderr)
+            _say(f"mpajax: error: {_one_line(e, caught)}")
             return EXIT_USAGE
         from .._crash import EXIT_INTERNAL, crash_report
 
         crash_report(e, argv)
         return EXIT_INTERNAL
+
+
+def _say(line: str) -> None:
+    """The closing line on stderr; a stderr that is gone loses it, and the exit code still says how it ended."""
+    with contextlib.suppress(OSError, ValueError):
+        print(line, file=sys.stderr, flush=True)

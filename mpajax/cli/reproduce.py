@@ -1,21 +1,24 @@
-"""``mpajax reproduce [--quick] [--out DIR] [--force] [--method rk4|adaptive] [--gallery DIR]``."""
+"""``mpajax reproduce [--quick] [--out-dir DIR] [--force] [--method rk4|adaptive] [--gallery DIR]``."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-from .common import add_output_flags, check_out_dir
+from .common import LogStream, UsageError, add_output_flags, check_out_dir, deprecated_flag
 
 __all__ = ["add_commands"]
 
 
 def add_commands(sub) -> None:
     p = sub.add_parser("reproduce", help="run every experiment and write DIR/report.md with claims C1-C9")
-    p.add_argument("--quick", action="store_true", help="coarse 21 x 21 sweeps (a few minutes on 2 cores); "
-                   "default: the paper's grids")
-    p.add_argument("--out", type=Path, metavar="DIR", help="output folder; default: results/reproduce, or "
-                   "results/reproduce-quick with --quick")
+    p.add_argument("--quick", action="store_true", help="coarse 21 x 21 maps and shorter runs instead of the "
+                   "paper's grids: many times faster (its progress lines give the time left); default: the "
+                   "paper's grids")
+    p.add_argument("--out-dir", type=Path, metavar="DIR", help="output folder; default: results/reproduce (with "
+                   "--quick results/reproduce-quick) in the checkout that holds the current folder, else in the "
+                   "current folder (MPAJAX_OUT overrides), the folder the notebooks and mpajax.results read")
+    p.add_argument("--out", type=Path, metavar="DIR", dest="out_old", help="deprecated spelling of --out-dir "
+                   "(--out is a data file everywhere else), kept for one release; default: none")
     p.add_argument("--force", action="store_true", help="recompute everything instead of reusing cached arrays; "
                    "default: reuse")
     p.add_argument("--method", choices=("rk4", "adaptive"), default="rk4", help="integrator of the Fig. 6 / "
@@ -30,9 +33,16 @@ def add_commands(sub) -> None:
 def _run(args) -> int:
     from .._reproduce import reproduce
 
-    check_out_dir(args.out, "--out")
+    flag = "--out-dir"
+    if args.out_old is not None:
+        if args.out_dir is not None:
+            raise UsageError("reproduce: give the folder once, with --out-dir (--out is its deprecated spelling)")
+        deprecated_flag("--out DIR", "--out-dir DIR", "reproduce")
+        args.out_dir, flag = args.out_old, "--out"
+    check_out_dir(args.out_dir, flag)
     check_out_dir(args.gallery, "--gallery")
-    report = reproduce(args.out, quick=args.quick, force=args.force, gallery=args.gallery, method=args.method,
-                       log=(lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr)))
+    progress = LogStream()
+    report = reproduce(args.out_dir, quick=args.quick, force=args.force, gallery=args.gallery, method=args.method,
+                       log=(lambda m: None) if args.quiet else progress.write)
     print(report)
     return 0

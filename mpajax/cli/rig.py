@@ -10,7 +10,18 @@ import time
 import warnings
 from pathlib import Path
 
-from .common import UsageError, add_output_flags, add_param_flags, add_run_flags, check_out, number, print_json
+from .common import (
+    UsageError,
+    add_output_flags,
+    add_param_flags,
+    add_run_flags,
+    check_in,
+    check_out,
+    file_path,
+    integer,
+    number,
+    print_json,
+)
 
 __all__ = ["add_commands"]
 
@@ -24,9 +35,10 @@ def add_commands(sub) -> None:
     v.add_argument("--preset", choices=sorted(PRESETS), help="parameters of the simulated plant; default: none")
     add_param_flags(v, "--params", "--set", "--gamma", "--tension-model", "--slack",
                     helps={"--params": "JSON parameter file for the plant; default: the built-in parameters"})
-    v.add_argument("--config", type=Path, help=_CONFIG_HELP)
+    v.add_argument("--config", type=file_path, help=_CONFIG_HELP)
     v.add_argument("--speed", type=number, default=1.0, help="rig seconds per wall second (1); default: 1")
-    v.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and fault injection; default: 0")
+    v.add_argument("--seed", type=integer, default=0, help="seed of the sensor noise and fault injection; "
+                   "default: 0")
     v.add_argument("--garbage", type=number, default=0.0, help="probability per frame of a garbage burst (1); "
                    "default: 0")
     v.add_argument("--truncate", type=number, default=0.0, help="probability per frame of a truncated copy (1); "
@@ -46,17 +58,17 @@ def add_commands(sub) -> None:
                    "default: never")
     v.add_argument("--leak-after", type=number, help="MPA 1 loses its pressure S s after the first command (a "
                    "leak, a burst MPA or no supply: its pressure falls to 0 whatever the set-point); default: never")
-    v.add_argument("--micros-start", type=int, default=0, help="firmware clock at start, us (to test its "
+    v.add_argument("--micros-start", type=integer, default=0, help="firmware clock at start, us (to test its "
                    "wraparound); default: 0 us")
-    v.add_argument("--record", type=Path, metavar="FILE.csv", help="write every command received here; default: "
+    v.add_argument("--record", type=file_path, metavar="FILE.csv", help="write every command received here; default: "
                    "not written")
     v.set_defaults(run=_run_virtual)
 
     r = sub.add_parser("rig", help="run the serial bridge to the pendulum rig (or the virtual rig)")
     r.add_argument("--port", help="serial port, e.g. /dev/ttyACM0 or the path virtual-rig printed (required, "
                    "except with --write-config)")
-    r.add_argument("--config", type=Path, help=_CONFIG_HELP)
-    r.add_argument("--write-config", type=Path, metavar="FILE.toml", help="write the built-in config (the "
+    r.add_argument("--config", type=file_path, help=_CONFIG_HELP)
+    r.add_argument("--write-config", type=file_path, metavar="FILE.toml", help="write the built-in config (the "
                    "template to calibrate, docs/rig.md) to FILE and exit; an existing FILE is kept unless --force; "
                    "default: not written")
     r.add_argument("--force", action="store_true", help="--write-config: overwrite an existing FILE; default: "
@@ -65,7 +77,7 @@ def add_commands(sub) -> None:
                                      "--params file holding them is given)")
     add_param_flags(r)
     r.add_argument("--duration", type=number, help="run length, s of rig time; default: the preset's t_final")
-    r.add_argument("--log", type=Path, metavar="FILE.csv", help="run log; default: rig-YYYYmmdd-HHMMSS.csv")
+    r.add_argument("--log", type=file_path, metavar="FILE.csv", help="run log; default: rig-YYYYmmdd-HHMMSS.csv")
     r.add_argument("--json", action="store_true", help="also print the closing summary (samples, missed, vented, "
                    "dropped frames, degraded and why, how the run ended, exit code) as one JSON object on stdout "
                    "(docs/rig.md); default: off, the closing line on stderr only")
@@ -73,8 +85,8 @@ def add_commands(sub) -> None:
     r.set_defaults(run=_run_rig)
 
     p = sub.add_parser("replay", help="plot a logged rig run over the simulation from the same state")
-    p.add_argument("file", type=Path, help="run log written by `mpajax rig --log`")
-    p.add_argument("--plot", type=Path, metavar="FILE.png", help="figure, in any format matplotlib writes (from "
+    p.add_argument("file", type=file_path, help="run log written by `mpajax rig --log`")
+    p.add_argument("--plot", type=file_path, metavar="FILE.png", help="figure, in any format matplotlib writes (from "
                    "the suffix); default: the log's name with .png")
     add_output_flags(p, json_help="print the summary as one JSON object")
     p.set_defaults(run=_run_replay)
@@ -315,8 +327,7 @@ def closing_line(res, log_path) -> str:
 def _run_replay(args) -> int:
     from ..rig.replay import replay
 
-    if not args.file.is_file():
-        raise UsageError(f"{args.file}: no such log file")
+    check_in(args.file, "log file")
     plot = args.plot or args.file.with_suffix(".png")
     check_out(plot, None, "--plot", plot=True)
     # Warnings (NumPy's on odd data) are folded into the one error line, or shown as one line each after a

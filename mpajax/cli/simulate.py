@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from .common import (
     add_limit_flags,
     add_output_flags,
@@ -11,6 +9,7 @@ from .common import (
     add_run_flags,
     add_solver_flags,
     check_out,
+    file_path,
     number,
     print_json,
     resolve_params,
@@ -29,8 +28,8 @@ def add_commands(sub) -> None:
     p.add_argument("--t-final", type=number, help=f"duration, s; default: the preset's, else {Settings.t_final:g} s")
     p.add_argument("--dt", type=number, help=f"sample interval, s; default: {Settings.dt:g} s")
     add_solver_flags(p)
-    p.add_argument("--out", type=Path, metavar="FILE.npz", help="write the trajectory here; default: not written")
-    p.add_argument("--plot", type=Path, metavar="FILE.png", help="write a figure here, in any format matplotlib "
+    p.add_argument("--out", type=file_path, metavar="FILE.npz", help="write the trajectory here; default: not written")
+    p.add_argument("--plot", type=file_path, metavar="FILE.png", help="write a figure here, in any format matplotlib "
                    "writes (from the suffix: .png, .pdf, .svg, ...); default: not drawn")
     add_limit_flags(p)
     add_output_flags(p, json_help="print the summary as one JSON object")
