@@ -305,3 +305,14 @@ def test_one_results_folder_from_anywhere_in_the_checkout(tmp_path, monkeypatch)
     assert default_out(quick=False) == default_out(quick=False).__class__("results/reproduce")
     monkeypatch.setenv("MPAJAX_OUT", str(tmp_path / "mine"))
     assert default_out() == tmp_path / "mine"
+
+
+def test_citation_names_the_version_pyproject_sets():
+    import re
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    version = tomllib.loads((root / "pyproject.toml").read_text())["project"]["version"]
+    cff = (root / "CITATION.cff").read_text()
+    assert re.search(r"^cff-version: 1\.2\.0$", cff, re.M) and re.search(rf"^version: {re.escape(version)}$", cff, re.M)
