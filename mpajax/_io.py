@@ -15,8 +15,8 @@
   device such as /dev/zero, a pipe or a socket): :class:`InputError` on one line otherwise.
 
 A temporary's name carries its writer's process id and host; a write killed before it could remove its
-temporary (SIGKILL, a power loss) leaves one, removed by the next write of the same file once that process
-is gone.
+temporary (SIGKILL, a power loss) leaves one, removed by the next process that writes in that folder once the
+writer is gone.
 """
 
 from __future__ import annotations
@@ -53,23 +53,30 @@ _HOST = f"{zlib.crc32(socket.gethostname().encode()) & 0xFFFF:04x}"
 
 def _temporary(path: Path, suffix: str) -> str:
     """A new empty temporary beside ``path``: ``.NAME.<pid>h<host>-<random><suffix>`` (NAME cut short, so a
-    name near the system's limit still has room for the rest). Temporaries of the same NAME whose writer
-    was a process of this host that no longer runs are removed first."""
-    prefix = f".{path.name[:200]}."
-    _remove_orphans(path.parent, prefix, suffix)
-    fd, tmp = tempfile.mkstemp(prefix=f"{prefix}{os.getpid()}h{_HOST}-", suffix=suffix, dir=path.parent)
+    name near the system's limit still has room for the rest). The first temporary this process makes in a
+    folder removes the ones there whose writer was a process of this host that no longer runs."""
+    _remove_orphans(path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name[:200]}.{os.getpid()}h{_HOST}-", suffix=suffix, dir=path.parent)
     os.close(fd)
     return tmp
 
 
-def _remove_orphans(folder: Path, prefix: str, suffix: str) -> None:
-    pattern = re.compile(re.escape(prefix) + r"(\d+)h" + _HOST + r"-[A-Za-z0-9_]{8}" + re.escape(suffix))
+_ORPHAN = re.compile(r"\..+\.(\d+)h" + _HOST + r"-[A-Za-z0-9_]{8}(\.[^.]*)?")
+_SWEPT: set[str] = set()  # folders this process has cleaned: once each (a chunk store holds thousands of files)
+
+
+def _remove_orphans(folder: Path) -> None:
+    key = os.path.abspath(folder)
+    if key in _SWEPT:
+        return
+    _SWEPT.add(key)
     try:
-        names = os.listdir(folder)
+        with os.scandir(folder) as entries:
+            names = [e.name for e in entries if e.name.startswith(".")]
     except OSError:
         return
     for name in names:
-        m = pattern.fullmatch(name)
+        m = _ORPHAN.fullmatch(name)
         if m is None or _alive(int(m.group(1))):
             continue
         with contextlib.suppress(OSError):

@@ -135,8 +135,8 @@ def test_crash_reporter_under_ulimit_f_as_a_process(tmp_path):
 
 def test_a_killed_write_leaves_a_temporary_the_next_write_removes(tmp_path):
     """SIGKILL inside an atomic write: no process can remove its own temporary then. Its name carries the
-    writer's process id, and the next write of the same file removes it once that process is gone; a live
-    process's temporary is left alone."""
+    writer's process id and host, and the next process that writes in that folder removes it once that process
+    is gone; a live process's temporary is left alone."""
     code = ("import os, signal, sys\nfrom mpajax._io import atomic_path\n"
             "with atomic_path(sys.argv[1]) as tmp:\n"
             "    open(tmp, 'w').write('half a result')\n"
