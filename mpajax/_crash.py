@@ -23,7 +23,7 @@ def crash_report(exc: BaseException, argv: list[str] | None = None, stream=None)
     print one line naming it on ``stream`` (stderr); return the file's path (None: it could not be written)."""
     stream = sys.stderr if stream is None else stream
     try:
-        what = str(exc).splitlines()[0] if str(exc).strip() else ""
+        what = str(exc).splitlines()[0][:300] if str(exc).strip() else ""
     except Exception:  # noqa: BLE001 - an exception whose str() fails is still reported by its type
         what = ""
     path, where = None, ""

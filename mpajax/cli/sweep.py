@@ -166,7 +166,8 @@ def _kept(store: Path) -> str:
         n = sum(1 for _ in store.glob("c*.npz")) if store.is_dir() else 0
     except OSError:
         n = 0
-    return f"; {n} finished chunk{'s' if n != 1 else ''} kept in {store}/: a rerun resumes from them" if n else ""
+    return (f"; {n} finished chunk{'s' if n != 1 else ''} kept in {store}/: a rerun resumes from "
+            f"{'them' if n != 1 else 'it'}") if n else ""
 
 
 def _remove_if_empty(store: Path) -> None:
