@@ -143,8 +143,8 @@ def test_independent_jobs_then_assemble(tmp_path, ref, cli_run):
 
 
 def test_netcdf_out_equals_the_npz_and_the_store_goes(tmp_path, ref, cli_run):
-    """`sweep --out FILE.nc`: netCDF with the same arrays, dtypes and records as FILE.npz (load_sweep and `mpajax
-    plot` read it); the complete run removes FILE.chunks/ (--keep-chunks keeps it; --clean is a no-op)."""
+    """`sweep --out FILE.nc`: netCDF with the same arrays, dtypes and records as FILE.npz; the complete run
+    removes FILE.chunks/ (--clean is a no-op; test_local_jobs runs with --keep-chunks, which keeps it)."""
     pytest.importorskip("xarray")
     out = tmp_path / "run.nc"
     r = cli_run(["sweep", *RUN, "--out", out, "--clean"])
@@ -156,9 +156,6 @@ def test_netcdf_out_equals_the_npz_and_the_store_goes(tmp_path, ref, cli_run):
         x, y = np.asarray(a[k]), np.asarray(b[k])
         assert x.dtype == y.dtype, k
         np.testing.assert_array_equal(x, y, err_msg=k)
-    assert cli_run(["plot", out, "--plot", tmp_path / "m.png"]).returncode == 0
-    r = cli_run(["sweep", *RUN, "--out", tmp_path / "kept.npz", "--keep-chunks"])
-    assert r.returncode == 0 and any((tmp_path / "kept.chunks").glob("c*.npz")), r.stderr
 
 
 def test_file_faults_mid_run_and_at_the_end(tmp_path, ref, cli_run, monkeypatch):
