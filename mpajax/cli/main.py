@@ -7,6 +7,7 @@ the parser imports no JAX (``mpajax --help`` stays fast); a subcommand imports t
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from . import identify, plot, reproduce, rig, simulate, stability, sweep
@@ -47,7 +48,39 @@ def build_parser() -> Parser:
 # Errors that mean bad input wherever they come from: (module, class). Looked up in sys.modules, loaded by
 # then if the error can be one, so that building the parser imports nothing heavy.
 _USAGE_ERRORS = (("mpajax._params", "ParameterError"), ("mpajax._io", "OutputError"),
-                 ("mpajax._limits", "LimitError"), ("mpajax._store", "StoreError"))
+                 ("mpajax._limits", "LimitError"), ("mpajax._store", "StoreError"),
+                 ("mpajax._settings", "SettingsError"))
+
+COMPILE_CACHE_ENV = "MPAJAX_COMPILE_CACHE"  # "0": no persistent compilation cache; a path: that folder
+
+
+def compile_cache_dir() -> str | None:
+    """The folder of JAX's persistent compilation cache for the command line: ``$MPAJAX_COMPILE_CACHE`` if it is a
+    path, else ``$XDG_CACHE_HOME/mpajax/jax`` (``~/.cache/mpajax/jax``); None when it is turned off
+    (``MPAJAX_COMPILE_CACHE=0``) or the user chose one for JAX (``JAX_COMPILATION_CACHE_DIR``)."""
+    choice = os.environ.get(COMPILE_CACHE_ENV, "")
+    if choice in ("0", "off", "false", "no") or "JAX_COMPILATION_CACHE_DIR" in os.environ:
+        return None
+    if choice not in ("", "1", "on", "true", "yes"):
+        return choice
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "mpajax", "jax")
+
+
+def _use_compile_cache() -> None:
+    """Turn on JAX's persistent compilation cache (a second run of the same programs loads them instead of
+    compiling). Set in the environment before JAX starts, so worker processes inherit it; a folder that cannot be
+    made leaves the cache off, and a process that has started JAX already (``main`` called from Python) keeps its
+    own configuration."""
+    path = compile_cache_dir()
+    if path is None or "jax" in sys.modules:
+        return
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        return
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = path
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
 
 
 def _is_usage_error(e: Exception) -> bool:
@@ -73,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             args = build_parser().parse_args(join_negative_values(argv))
+            _use_compile_cache()
             return int(args.run(args) or 0)
         finally:
             sys.stdout.flush()  # here, where a closed stdout is caught, not at exit
