@@ -170,46 +170,53 @@ def summarise(res, lle=None) -> list[str]:
     return lines
 
 
-def plot(res, path, lle=None):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def plot(res, path=None, lle=None, dpi=None):
+    """phi_mean, its change under a 1 s window shift and under a 1e-9 rad change of the initial state, and with
+    ``lle`` the Lyapunov exponent beside them. A panel where no cell moves says so (that is the finding).
+    Returns the Figure (drawn without pyplot)."""
     from matplotlib.colors import LogNorm
 
+    from mpajax import _style as sty
+
     panels = 4 if lle is not None else 3
-    fig, axs = plt.subplots(1, panels, figsize=(5.2 * panels, 4.4), constrained_layout=True)
+    fig = sty.figure((5.3 * panels, 4.8))
+    axs = fig.subplots(1, panels)
     S, O = res["sigma"], res["omega"] / np.pi
     div = res["diverged"]
+    floor = 1e-6  # rad: the bottom of the log scale of (b) and (c)
 
     def axes(ax, title):
-        ax.set_xlabel("σ (rad s⁻¹ N⁻¹)")
-        ax.set_ylabel("ω (π rad/s)")
-        ax.set_title(title, fontsize=9)
-        ax.set_facecolor("0.6")
+        sty.sigma_axis(ax)
+        sty.omega_axis(ax)
+        ax.set_title(title, fontsize=10)
+        ax.set_facecolor(sty.MODE_COLORS["diverged"])
         if div.any():
             ax.contourf(S, O, div.astype(float), levels=[0.5, 1.5], colors="none", hatches=["////"])
 
     pm = np.ma.masked_where(div, res["phi_mean"])
-    im = axs[0].pcolormesh(S, O, pm, cmap="twilight", vmin=0, vmax=2 * np.pi, shading="nearest")
+    im = axs[0].pcolormesh(S, O, pm, cmap=sty.PHASE_CMAP, vmin=0, vmax=2 * np.pi, shading="nearest")
     cb = fig.colorbar(im, ax=axs[0], ticks=[0, np.pi / 2, np.pi, 3 * np.pi / 2, 2 * np.pi])
     cb.ax.set_yticklabels(["0", "π/2", "π", "3π/2", "2π"])
-    cb.set_label("φ_mean, 70-80 s (rad)")
-    axes(axs[0], "(a) average phase difference φ_mean, φ0 = π/2")
-    norm = LogNorm(1e-6, 2 * np.pi)
-    for ax, key, title in ((axs[1], "d_window", "(b) change of φ_mean when the window moves by 1 s"),
-                           (axs[2], "d_init", f"(c) change of φ_mean when φ1(0) moves by {EPS:g} rad")):
-        d = np.ma.masked_where(div, np.clip(res[key], 1e-6, None))
+    cb.set_label("φ̄ over 70-80 s (rad)")
+    axes(axs[0], "(a) average phase difference φ̄, φ₀ = π/2")
+    norm = LogNorm(floor, 2 * np.pi)
+    for ax, key, title, what in (
+            (axs[1], "d_window", "(b) change of φ̄ when the window\nmoves by 1 s", "the window moves"),
+            (axs[2], "d_init", f"(c) change of φ̄ when φ₁(0)\nmoves by {EPS:g} rad", "the initial state moves")):
+        d = np.ma.masked_where(div, np.clip(res[key], floor, None))
         im = ax.pcolormesh(S, O, d, cmap="inferno", norm=norm, shading="nearest")
-        fig.colorbar(im, ax=ax).set_label("abs change of φ_mean (rad, log)")
+        fig.colorbar(im, ax=ax).set_label("|change of φ̄| (rad, log scale)")
         axes(ax, title)
+        moved = np.asarray(res[key])[~div]
+        if moved.size and np.nanmax(moved) <= floor:  # all black: that is the result, not a failure
+            sty.note(ax, f"no cell's φ̄ changes by more than {floor:g} rad when {what}: no sensitivity to it")
     if lle is not None:
         v = np.nanmax(np.abs(lle)) if np.isfinite(lle).any() else 0.1
         im = axs[3].pcolormesh(S, O, np.ma.masked_invalid(lle), cmap="coolwarm", vmin=-v, vmax=v, shading="nearest")
         fig.colorbar(im, ax=axs[3]).set_label("largest Lyapunov exponent (1/s)")
-        axes(axs[3], "(d) largest Lyapunov exponent (experiments/lyapunov.py)")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+        axes(axs[3], "(d) largest Lyapunov exponent")
+    fig.suptitle("What makes the paper's \"chaotic band\" speckle? (dark grey, hatched: diverged)", fontsize=11)
+    return sty.save(fig, path, dpi)
 
 
 def main(argv=None) -> int:

@@ -142,7 +142,7 @@ def stability_map(out: Path | None = None, *, n: int | None = None, inprocess: b
 
 # -- claims C5-C9 from the arrays ----------------------------------------------------------------------
 
-_INPROCESS = threading.Lock()  # one in-process experiment at a time: pyplot is not thread-safe
+_INPROCESS = threading.Lock()  # one in-process experiment at a time: matplotlib is not thread-safe
 
 
 def _script(script: str, d: Path, args: list[str], inprocess: bool = False) -> None:
@@ -425,33 +425,31 @@ def timeseries_figures(out: Path) -> list[Path]:
     return figs
 
 
-def fig8_speeds(out: Path, path: Path):
-    """Paper Fig. 8: the oscillators' angular velocities (Eq. 6) over 67-70 s at sigma -0.075 and -0.170."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def fig8_speeds(out: Path, path: Path | None = None):
+    """Paper Fig. 8: the oscillators' angular velocities (Eq. 6) over 67-70 s at sigma -0.075 and -0.170.
+    Returns the Figure (drawn without pyplot)."""
     from . import _style as st
     from ._dynamics import vector_field
 
     a, b = st.PAPER_WINDOWS["fig8"]
-    fig, axs = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained", sharey=True)
+    fig = st.figure((11, 4.2))
+    axs = fig.subplots(1, 2, sharey=True)
     for ax, name, tag in zip(axs, ("fig5", "fig7"), "ab", strict=True):
         d = timeseries(name, out, t_final=80.0)
         sel = (d["t"] >= a) & (d["t"] <= b)
         w = np.asarray(vector_field(0.0, d["y"][sel], d["params"]))
-        ax.plot(d["t"][sel], w[:, 2], label=r"$\dot\phi_1$ (MPA1)", color=st.CHANNEL_COLORS[1])
-        ax.plot(d["t"][sel], w[:, 3], label=r"$\dot\phi_2$ (MPA2)", color=st.CHANNEL_COLORS[2], ls="--")
+        ax.plot(d["t"][sel], w[:, 2], label="φ₁′ (MPA1)", color=st.CHANNEL_COLORS[1])
+        ax.plot(d["t"][sel], w[:, 3], label="φ₂′ (MPA2)", color=st.CHANNEL_COLORS[2], ls="--")
         ax.set(xlabel=st.LABELS["t"], xlim=(a, b))
-        sigma = f"{float(d['params'].controller.sigma):.3f}".replace("-", "−")
-        ax.set_title(f"({tag}) σ = {sigma}, {a:.0f}-{b:.0f} s", fontsize=10)
+        sigma = st.num(float(d["params"].controller.sigma), ".3f")
+        ax.set_title(f"({tag}) σ = {sigma} rad/(s·N), {a:.0f}-{b:.0f} s", fontsize=10)
         st.style_axes(ax)
     axs[0].set_ylabel(st.LABELS["speed"])
     fig.legend(*axs[0].get_legend_handles_labels(), loc="outside lower center", ncol=2, fontsize=9)
-    fig.suptitle("fig8 (paper Fig. 8): oscillator speeds, ω = 0.2π rad/s, φ₀ = π/2")
-    fig.savefig(path, dpi=st.DPI)
-    plt.close(fig)
+    c = d["params"].controller
+    fig.suptitle(f"fig8 (paper Fig. 8): oscillator speeds, ω = {st.pi_multiple(float(c.omega))} rad/s, "
+                 f"φ₀ = {st.pi_fraction(float(c.phi0))}")
+    return st.save(fig, path)
 
 
 # -- the report ---------------------------------------------------------------------------------------
@@ -463,8 +461,19 @@ def fig8_speeds(out: Path, path: Path):
 # 36.8 CPU-s, a 20 s one 1 run, 9.8 CPU-s.
 RIG_QUICK_S = 20.0
 
-GALLERY = ("fig5", "fig7", "fig8", "fig9", "fig6", "fig10", "stability", "boundaries", "lyapunov", "continuation",
-           "rig_exp16")
+GALLERY = ("fig5", "fig7", "fig8", "fig9", "fig6", "fig10", "fig10_extras", "stability", "boundaries", "lyapunov",
+           "continuation", "rig_exp16")
+
+
+def _fig10_extras(png: Path) -> Path:
+    """The figure of what Fig. 10 does not show, beside fig10.png; drawn from the cached arrays when a map
+    cached before it had a file of its own lacks it."""
+    from .experiments import fig10
+
+    path = fig10.extras_path(png)
+    if not path.exists():
+        fig10.plot(load_sweep(png.with_suffix(".npz")), png, path)
+    return path
 
 
 def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = False, gallery: Path | None = None,
@@ -490,7 +499,7 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
     # The work runs as separate processes wherever it can (measured: processes scale on the 2-vCPU CI
     # machine, in-process threads and host devices do not; docs/sweep.md); threads here only wait on them.
     # The virtual-rig runs (rig and bridge processes, rig-time paced) go on beside everything else; their
-    # plots are drawn at the end in this thread (pyplot is not thread-safe).
+    # plots are drawn at the end in this thread (matplotlib is not thread-safe).
     rig_names = ("exp13", "exp14", "exp15", "exp16")
     if rig_duration is None:
         rig_duration = RIG_QUICK_S if quick else 70.0
@@ -510,6 +519,7 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
         log(f"reproduce: sweeps {n} x {n} (Fig. 6, Fig. 10, in parallel) [{time.time() - t0:.0f} s]")
         with ThreadPoolExecutor(2) as pool:
             fig6, fig10 = pool.map(lambda s: sweep_result(s, out, n=n, method=method), ("fig6", "fig10"))
+        maps = [fig6["png"], fig10["png"], _fig10_extras(fig10["png"])]
         c9 = rig_claim(out)  # the direction phi moves: the same under either measure
         for m in claims:
             claims[m] |= sweep_claims(fig6, fig10, m) | {"C9": c9}
@@ -547,7 +557,7 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
     lines += beyond_paper_lines(bnd, lya, fig6, cont)
     lines += rig_lines(rig_cases, rig_pty)
     lines += ["## Figures", ""]
-    for p in [*figs, fig6["png"], fig10["png"], *extra]:
+    for p in [*figs, *maps, *extra]:
         rel = os.path.relpath(p, out)
         lines += [f"![{Path(rel).stem}]({rel})", ""]
     with atomic_path(report) as tmp:
@@ -556,7 +566,7 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
         import shutil
 
         gallery.mkdir(parents=True, exist_ok=True)
-        by_stem = {Path(p).stem: Path(p) for p in [*figs, fig6["png"], fig10["png"], *extra]}
+        by_stem = {Path(p).stem: Path(p) for p in [*figs, *maps, *extra]}
         for stem in (s for s in GALLERY if s in by_stem):  # a refused rig case has no figure
             shutil.copyfile(by_stem[stem], gallery / f"{stem}.png")
     log(f"reproduce: wrote {report} [{time.time() - t0:.0f} s]")

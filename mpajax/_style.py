@@ -3,7 +3,8 @@ axis conventions with units, and the paper's time windows.
 
 One place, so a colour or a label means the same in every figure (time series, maps, stability,
 boundaries, Lyapunov, continuation, rig replays, ``mpajax plot``). Plain data and small helpers over
-matplotlib axes; importing it does not import matplotlib or jax.
+matplotlib axes; importing it does not import matplotlib or jax. Figures are made by ``figure`` (a
+``matplotlib.figure.Figure``, not pyplot), so drawing one never selects or needs a backend.
 """
 
 from __future__ import annotations
@@ -14,8 +15,10 @@ import numpy as np
 
 __all__ = ["MODE_COLORS", "MOTION_COLORS", "REGION_COLORS", "AMP_REGION_COLORS", "STABILITY_COLORS", "CHANNEL_COLORS",
            "LABELS", "UNITS",
-           "PAPER_WINDOWS", "category_cmap", "color_of", "omega_axis", "sigma_axis", "phase_axis",
-           "plain_numbers", "broken_phase", "mode_legend", "style_axes", "panel_title", "pi_fraction", "run_title"]
+           "PAPER_WINDOWS", "category_cmap", "color_of", "omega_axis", "sigma_axis", "phase_axis", "pi_ticks",
+           "plain_numbers", "broken_phase", "phase_band", "phase_title", "mode_legend", "category_colorbar",
+           "style_axes", "panel_title", "note", "uniform_value", "pi_fraction", "pi_multiple", "num", "run_title",
+           "map_name", "figure", "save"]
 
 # -- categorical colours -------------------------------------------------------------------------------
 # The two shared names (diverged, stopped) mean the same in the mode and motion labels and get the same
@@ -55,14 +58,15 @@ CHANNEL_COLORS = {1: "#1f77b4", 2: "#d62728"}
 PHASE_CMAP, AMPLITUDE_CMAP, RATE_CMAP = "twilight", "viridis", "RdBu_r"
 
 # -- names and units -----------------------------------------------------------------------------------
-UNITS = {"omega": "π rad/s", "sigma": "rad s⁻¹ N⁻¹", "phi0": "rad", "t": "s", "theta": "rad", "theta_dot": "rad/s",
+UNITS = {"omega": "rad/s", "sigma": "rad/(s·N)", "phi0": "rad", "t": "s", "theta": "rad", "theta_dot": "rad/s",
          "phi1": "rad", "phi2": "rad", "phi": "rad", "p1": "MPa", "p2": "MPa", "f1": "N", "f2": "N",
          "phi_mean": "rad", "phi_mean_raw": "rad", "phi_bar": "rad", "phi_R": "1", "amplitude": "rad", "swing": "rad",
          "posture": "rad", "speed1": "rad/s", "speed2": "rad/s", "alternation": "1", "speed_cv": "1",
          "eq9_residual": "rad/s", "peak_spread": "1", "n_peaks": "1", "t_end": "s", "rate": "1/s", "lle": "1/s"}
+# "omega" labels an axis whose data are omega / pi, ticked in multiples of π by ``omega_axis``.
 LABELS = {
-    "omega": "ω (π rad/s)",
-    "sigma": "σ (rad s⁻¹ N⁻¹)",
+    "omega": "ω (rad/s)",
+    "sigma": "σ (rad/(s·N))",
     "phi0": "φ₀ (rad)",
     "t": "time t (s)",
     "theta": "pendulum angle θ (rad)",
@@ -77,10 +81,10 @@ LABELS = {
     "phi1": "phase φ₁ (rad)",
     "phi2": "phase φ₂ (rad)",
     "speed": "oscillator angular velocity φ'ᵢ (rad/s)",
-    "phi_mean": "φ̄ plain mean over the window (rad)",
-    "phi_mean_raw": "φ̄ plain mean without the pin rule (rad)",
-    "phi_bar": "φ̄ circular mean over the window (rad)",
-    "phi_R": "resultant length R of φ",
+    "phi_mean": "average phase difference φ̄ (rad)",
+    "phi_mean_raw": "φ̄ without the pin rule (rad)",
+    "phi_bar": "circular mean of φ (rad)",
+    "phi_R": "locking R of φ (1: locked)",
     "amplitude": "amplitude (rad)",
     "swing": "swing (max − min)/2 of θ (rad)",
     "posture": "mean θ (rad)",
@@ -127,6 +131,20 @@ def category_cmap(names):
     return ListedColormap([color_of(n) for n in names]), BoundaryNorm(np.arange(len(names) + 1) - 0.5, len(names))
 
 
+def category_colorbar(ax, mappable, names, values=None, *, fontsize: float = 8):
+    """A colour bar beside ``ax`` that names each category (with ``values``, its share of the cells): the
+    legend of a categorical map, in the place a continuous map has its colour bar, inside the space of ``ax``
+    (it never lies over a neighbouring panel)."""
+    names = [str(n) for n in names]
+    cb = ax.figure.colorbar(mappable, ax=ax, ticks=np.arange(len(names)))
+    labels = names if values is None else [f"{n} {100 * np.mean(np.asarray(values) == c):.1f} %"
+                                           for c, n in enumerate(names)]
+    cb.ax.set_yticklabels(labels, fontsize=fontsize)
+    cb.ax.tick_params(length=0)
+    cb.ax.minorticks_off()
+    return cb
+
+
 def mode_legend(ax, names, values=None, *, outside: bool = True, fontsize: float = 7, **kw):
     """A patch legend of categorical labels; with ``values`` (codes), each label's share of the cells."""
     from matplotlib.patches import Patch
@@ -140,13 +158,27 @@ def mode_legend(ax, names, values=None, *, outside: bool = True, fontsize: float
 
 # -- axes ----------------------------------------------------------------------------------------------
 
+def pi_ticks(ax, which: str = "y") -> None:
+    """Tick labels of an axis whose data are in units of π written as multiples of π: 1.5 -> '3π/2'."""
+    from matplotlib.ticker import FuncFormatter
+
+    getattr(ax, f"{which}axis").set_major_formatter(FuncFormatter(lambda v, _pos: pi_fraction(v * math.pi)))
+
+
 def omega_axis(ax, which: str = "y") -> None:
-    """omega in units of pi (the data passed as omega / pi), labelled 'ω (π rad/s)'."""
+    """omega, the data passed as omega / pi, labelled 'ω (rad/s)' and ticked in multiples of π."""
     getattr(ax, f"set_{which}label")(LABELS["omega"])
+    pi_ticks(ax, which)
 
 
-def sigma_axis(ax, which: str = "x") -> None:
+def sigma_axis(ax, which: str = "x", nbins: int | None = None) -> None:
+    """sigma, labelled 'σ (rad/(s·N))'; ``nbins``: at most that many ticks (a narrow panel's labels must not
+    touch)."""
     getattr(ax, f"set_{which}label")(LABELS["sigma"])
+    if nbins is not None:
+        from matplotlib.ticker import MaxNLocator
+
+        getattr(ax, f"{which}axis").set_major_locator(MaxNLocator(nbins))
 
 
 def phase_axis(ax, which: str = "y", label: str | None = None, lim=(0.0, 2 * math.pi)) -> None:
@@ -205,22 +237,130 @@ def pi_fraction(x: float, digits: int = 3) -> str:
     from fractions import Fraction
 
     q = float(x) / math.pi
+    if math.isfinite(q) and abs(q) >= 1e-12:
+        f = Fraction(q).limit_denominator(8)
+        if abs(float(f) - q) < 1e-9:
+            num, den = f.numerator, f.denominator
+            sign = "−" if num < 0 else ""
+            core = "π" if abs(num) == 1 else f"{abs(num)}π"
+            return sign + core + ("" if den == 1 else f"/{den}")
+    return pi_multiple(x, digits)  # 0, '?', or no simple fraction: '0.1π'
+
+
+def run_title(controller, *, name: str = "", extra: str = "") -> str:
+    """'ω = 0.2π rad/s, σ = −0.075 rad/(s·N), φ₀ = π/2, A = 0.08 MPa' for a Controller (prefixed by ``name``)."""
+    c = controller
+    text = (f"ω = {pi_multiple(float(c.omega))} rad/s, σ = {num(float(c.sigma))} rad/(s·N), "
+            f"φ₀ = {pi_fraction(float(c.phi0))}, A = {float(c.A) / 1e6:.3g} MPa")
+    return ": ".join(s for s in (name, text + (f" {extra}" if extra else "")) if s)
+
+
+def pi_multiple(x: float, digits: int = 3) -> str:
+    """x rad/s as a decimal multiple of π, as the paper writes frequencies: '0.2π', 'π', '−2π', '0'."""
+    q = float(x) / math.pi
     if not math.isfinite(q):
         return "?"
     if abs(q) < 1e-12:
         return "0"
-    f = Fraction(q).limit_denominator(8)
-    if abs(float(f) - q) < 1e-9:
-        num, den = f.numerator, f.denominator
-        sign = "−" if num < 0 else ""
-        core = "π" if abs(num) == 1 else f"{abs(num)}π"
-        return sign + core + ("" if den == 1 else f"/{den}")
-    return f"{q:.{digits}g}π".replace("-", "−")
+    core = f"{abs(q):.{digits}g}"
+    return ("−" if q < 0 else "") + ("π" if core == "1" else f"{core}π")
 
 
-def run_title(controller, *, name: str = "", extra: str = "") -> str:
-    """'ω = 0.2π rad/s, σ = −0.075, φ₀ = π/2, A = 0.08 MPa' for a Controller (prefixed by ``name``)."""
-    c = controller
-    text = (f"ω = {float(c.omega) / math.pi:.3g}π rad/s, σ = {float(c.sigma):g}".replace("-", "−")
-            + f", φ₀ = {pi_fraction(float(c.phi0))}, A = {float(c.A) / 1e6:.3g} MPa")
-    return ": ".join(s for s in (name, text + (f" {extra}" if extra else "")) if s)
+def num(x: float, fmt: str = "g") -> str:
+    """A number with a typographic minus sign ('−0.075', not '-0.075')."""
+    return format(float(x), fmt).replace("-", "−")
+
+
+def map_name(stem: str) -> str:
+    """How a figure names a sweep file of `mpajax reproduce` ('fig6' -> 'Fig. 6 map'); a user's file by its stem."""
+    return {"fig6": "Fig. 6 map", "fig10": "Fig. 10 map"}.get(str(stem), str(stem))
+
+
+def uniform_value(values):
+    """The one value every finite cell of ``values`` holds, or None (some differ, or none is finite)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(v[0]) if v.size and np.all(v == v[0]) else None
+
+
+def note(ax, text: str, *, width: int = 40, fontsize: float = 9, y: float = 0.5):
+    """A boxed note across the middle of ``ax`` (wrapped to ``width`` characters), for a panel whose empty or
+    one-coloured look is the finding: the reader is told so instead of wondering whether it failed."""
+    import textwrap
+
+    body = "\n".join(textwrap.fill(par, width) for par in text.split("\n"))
+    return ax.text(0.5, y, body, transform=ax.transAxes, ha="center", va="center", fontsize=fontsize, zorder=10,
+                   bbox={"boxstyle": "round,pad=0.4", "fc": "white", "ec": "0.4", "alpha": 0.92})
+
+
+def phase_band(ax, t, phi, *, color, label: str | None = None, bin_s: float = 1.0, short_s: float = 30.0,
+               locked_R: float = 0.9, alpha: float = 0.35, lw: float = 1.0, pin: float = 1e-3) -> str:
+    """The phase difference of a whole run on a [0, 2 pi) axis (``phase_axis``), readable however long.
+
+    A run of ``short_s`` s or less is drawn as its curve (``broken_phase``). A longer one, where a phase that
+    swings every cycle would fill the panel with strokes, is drawn per ``bin_s`` s bin as the range it covers
+    (the arc the continuous phase sweeps, shaded; an arc across 0 / 2 pi is drawn at both edges) and, where
+    it is locked there (resultant length >= ``locked_R``), its circular mean (line). ``label`` names the curve or
+    band in a legend. Returns which was drawn, "curve" or "band" (the caller's title says what a band means:
+    ``phase_title``)."""
+    t = np.asarray(t, dtype=float)
+    phi = np.asarray(phi, dtype=float)
+    ok = np.isfinite(t) & np.isfinite(phi)
+    t, phi = t[ok], phi[ok]
+    if t.size == 0:
+        return "curve"
+    span = float(t[-1] - t[0])
+    if span <= short_s:
+        ax.plot(*broken_phase(t, phi, pin=pin), color=color, lw=lw, label=label)
+        return "curve"
+    n = max(1, int(round(span / bin_s)))
+    edges = np.linspace(t[0], t[-1], n + 1)
+    idx = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, n - 1)
+    u = np.unwrap(phi)  # the range a bin covers is that of the continuous phase, whatever the sampling
+    lo, hi, mean = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    for k in range(n):
+        uk = u[idx == k]
+        if uk.size == 0:
+            continue
+        lo[k] = np.mod(uk.min() + pin, 2 * math.pi) - pin  # a phase pinned at 0 stays at 0, not 2 pi
+        hi[k] = lo[k] + min(float(np.ptp(uk)), 2 * math.pi)
+        z = np.mean(np.exp(1j * uk))
+        if abs(z) >= locked_R:
+            mean[k] = np.mod(np.angle(z) + pin, 2 * math.pi) - pin
+    mid = 0.5 * (edges[:-1] + edges[1:])
+    has = np.isfinite(lo)
+    x = np.concatenate([[edges[0]], mid[has], [edges[-1]]])  # from the run's start to its end
+    width = (hi - lo)[has]
+    lo = np.unwrap(lo[has])  # continuous across 0 / 2 pi: the band never breaks or jumps across the panel
+    lo, width = np.concatenate([lo[:1], lo, lo[-1:]]), np.concatenate([width[:1], width, width[-1:]])
+    turns = range(int(np.floor(lo.min() / (2 * math.pi))) - 1, int(np.ceil((lo + width).max() / (2 * math.pi))) + 1)
+    for k in turns:  # a copy per turn of the circle: whatever lies past 0 or 2 pi shows at the other edge
+        ax.fill_between(x, lo - 2 * math.pi * k, lo + width - 2 * math.pi * k, color=color, alpha=alpha, lw=0,
+                        label=label if k == turns[0] else None)
+    xm, ym = broken_phase(mid, mean, pin=pin)
+    if np.isfinite(ym).any():
+        ax.plot(xm, ym, color=color, lw=lw)
+    return "band"
+
+
+def phase_title(how: str, extra: str = "") -> str:
+    """The title of a whole-run phase panel drawn by ``phase_band`` (``how``: what it returned)."""
+    what = "phase difference φ over the whole run" + (f" {extra}" if extra else "")
+    if how == "band":
+        return f"{what}\nshaded: its range in each 1 s; line: its circular mean where that range is narrow (R ≥ 0.9)"
+    return what
+
+
+def figure(figsize, **kw):
+    """A new Figure in the house layout (constrained), made without pyplot: drawing and saving it neither needs
+    nor changes the global backend, so a notebook keeps its inline backend and shows what it is given."""
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=figsize, layout="constrained", **kw)
+
+
+def save(fig, path, dpi: float | None = None):
+    """Write ``fig`` to ``path`` (no file for None) at ``dpi`` (default DPI); return the figure."""
+    if path is not None:
+        fig.savefig(path, dpi=DPI if dpi is None else dpi)
+    return fig

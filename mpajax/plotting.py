@@ -1,8 +1,12 @@
 """Figures in the house style (``mpajax.plotting.style``: labels with units, one colour per mode / motion /
 stability kind, the paper's time windows), for notebooks and scripts.
 
+Every function draws on a matplotlib ``Figure`` it makes itself (returned) or on an Axes you pass, never
+through pyplot: it neither selects nor needs a backend, so a notebook's inline backend shows what it returns.
+
     from mpajax import plotting
     plotting.plot_file("fig6.npz", "phi.png", var="phi_mean")   # what `mpajax plot` does
+    fig = plotting.plot_sweep(mpajax.load_sweep("fig6.npz"), var="amplitude")  # a Figure, no file
     plotting.draw_map(ax, mpajax.load_sweep("fig6.npz"), "mode")  # one panel on your own axes
 """
 

@@ -222,6 +222,10 @@ CASES = {
     "plot-place": (["plot", "sim.npz", "--out", "/proc/nope/x.png"], "--out /proc/nope/x.png"),
     "plot-var": (["plot", "sim.npz", "--var", "amplitude", "--out", "x.png"], "apply to sweep files"),
     "plot-no-out": (["plot", "sim.npz"], "--out"),
+    "plot-dpi-zero": (["plot", "sim.npz", "--dpi", "0", "--out", "x.png"], "--dpi 0: allowed a number"),
+    "plot-dpi-huge": (["plot", "sim.npz", "--dpi", "5000", "--out", "x.png"], "from 10 to 1200"),
+    "plot-dpi-text": (["plot", "sim.npz", "--dpi", "many", "--out", "x.png"], "--dpi"),
+    "plot-title-math": (["plot", "sim.npz", "--title", "$\\foo$", "--out", "x.png"], "not valid mathtext"),
     # the command itself
     "no-command": ([], "command"),
     "bad-command": (["simulat"], "invalid choice"),

@@ -155,3 +155,34 @@ def test_mpajax_plot_command(sweep_file, tmp_path, capsys):
     assert main(["plot", str(sweep_file), "--out", str(tmp_path / "bad.txt")]) == 2
     assert "figure format" in capsys.readouterr().err
     assert not list(tmp_path.glob("bad*"))
+
+
+def test_mpajax_plot_dpi_and_title(sweep_file, tmp_path, capsys):
+    """`--dpi` sets a raster figure's resolution and `--title` its title ('' for none, $...$ mathtext); bad
+    values: one line, exit 2, no file."""
+    import struct
+
+    from mpajax._plotcmd import plot_sweep
+    from mpajax.cli import main
+
+    def pixels(path):
+        return struct.unpack(">II", path.read_bytes()[16:24])  # the PNG header's width and height
+
+    lo, hi = tmp_path / "lo.png", tmp_path / "hi.png"
+    assert main(["plot", str(sweep_file), "--dpi", "60", "--out", str(lo)]) == 0
+    assert main(["plot", str(sweep_file), "--dpi", "180", "--title", r"my map, $\alpha$ = 1", "--out", str(hi)]) == 0
+    (w1, h1), (w2, h2) = pixels(lo), pixels(hi)
+    assert abs(w2 - 3 * w1) <= 3 and abs(h2 - 3 * h1) <= 3, (w1, h1, w2, h2)
+    ds = mpajax.load_sweep(sweep_file)
+    assert plot_sweep(ds, title="my map").get_suptitle() == "my map"
+    assert plot_sweep(ds, title="").get_suptitle() == ""
+    assert sweep_file.name in plot_sweep(ds).get_suptitle()  # the default says which file it is
+    capsys.readouterr()
+    for argv, needle in [(["--dpi", "0"], "--dpi 0: allowed a number of dots per inch from 10 to 1200"),
+                         (["--dpi", "1e5"], "--dpi 100000: allowed"), (["--dpi", "x"], "--dpi"),
+                         (["--title", r"$\frac{1$"], "not valid mathtext"),
+                         (["--title", "a\tb"], "without control characters")]:
+        assert main(["plot", str(sweep_file), *argv, "--out", str(tmp_path / "bad.png")]) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert needle in err and len(err.splitlines()) == 1, err
+    assert not list(tmp_path.glob("bad*"))

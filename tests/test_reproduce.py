@@ -1,8 +1,9 @@
-"""`mpajax reproduce --quick` and every notebook, top to bottom, in quick mode (issue 6)."""
+"""`mpajax reproduce --quick` and every notebook, top to bottom, in quick mode."""
 
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -73,18 +74,51 @@ def test_rerun_reuses_arrays(quick_out):
     assert {p: p.stat().st_mtime_ns for p in cached} == before
 
 
+def _cold_copy(quick_out: Path, out: Path, name: str) -> list[str]:
+    """A copy of the session's quick reproduce with the product ``name`` makes on its own left out (COLD)."""
+    shutil.copytree(quick_out, out, ignore=shutil.ignore_patterns("gallery"))  # copy2 keeps the mtimes: what is fresh
+    removed = []
+    for pattern in COLD[name]:
+        for p in sorted(out.glob(pattern)):
+            if p.suffix == ".npz" and p.parent.name == "cache":  # a time series: only the run the figure draws
+                with np.load(p) as z:
+                    if float(z["t"][-1]) != 100.0:
+                        continue
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+            removed.append(p.name)
+    return removed
+
+
+# One product per notebook left out of its copy of the session's quick reproduce, so that the notebook's kernel
+# computes it through the library (the maps and the stability map: an experiment's main in the kernel, which
+# draws its own figure file; the Fig. 9 run; a virtual-rig log) and then draws; everything else it reads stays
+# cached, so this is not a second quick reproduce.
+COLD = {"timeseries": ["cache/fig9-*.npz"], "maps": ["fig6_n21"], "stability": ["stability_n21"],
+        "rig": ["cache/rig_exp13-*"]}
+
+
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
-def test_notebook_runs(path, quick_out, monkeypatch):
+def test_notebook_shows_every_figure_on_a_cold_cache(path, quick_out, tmp_path, monkeypatch):
+    """Each notebook, top to bottom in its inline backend, with one product not yet computed: every figure
+    cell (tagged "figure" by tools/make_notebooks.py) shows an image. Library code that selected a backend
+    (matplotlib.use("Agg") in an experiment's drawing) left these cells without one."""
+    out = tmp_path / "out"
+    removed = _cold_copy(quick_out, out, path.stem)
+    assert removed, f"{path.stem}: nothing of {COLD[path.stem]} in the quick reproduce to leave out"
     monkeypatch.setenv("MPAJAX_QUICK", "1")
-    monkeypatch.setenv("MPAJAX_OUT", str(quick_out))
+    monkeypatch.setenv("MPAJAX_OUT", str(out))
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")  # CI exports Agg
     nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
-    figures = sum(1 for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
-                  if "image/png" in o.get("data", {}))
-    assert figures >= 1, f"{path.name} made no figure"
-    assert not any(o.get("output_type") == "error" for c in nb.cells if c.cell_type == "code"
-                   for o in c.get("outputs", []))
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    errors = [o for c in code for o in c.get("outputs", []) if o.get("output_type") == "error"]
+    assert not errors, [f"{e.get('ename')}: {e.get('evalue')}" for e in errors]
+    figures = [c for c in code if "figure" in c.metadata.get("tags", [])]
+    assert figures, f"{path.name} has no figure cell"
+    blank = [c.id for c in figures if not any("image/png" in o.get("data", {}) for o in c.get("outputs", []))]
+    assert not blank, f"{path.name}: figure cells without an image: {blank}"
+    for pattern in COLD[path.stem]:  # the notebook made what was left out
+        assert list(out.glob(pattern)), pattern
 
 
 def test_notebooks_exist_per_figure_group():

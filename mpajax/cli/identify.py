@@ -285,17 +285,14 @@ def _print_dynamic(d, model, base):
 
 
 def _plot(fit, P, path):
-    import matplotlib
+    from .. import _style as st
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
+    fig = st.figure((10, 3.8))  # drawn without pyplot: no backend needed
+    a, b = fig.subplots(1, 2)
     a.plot(P / 1e6, fit.residuals, ".", ms=2, alpha=0.5)
     a.axhline(0, color="k", lw=0.8)
-    a.set(xlabel="pressure P [MPa]", ylabel="residual f_model - f_measured [N]", title=f"{fit.model} model")
+    a.set(xlabel="pressure P (MPa)", ylabel="residual f_model − f_measured (N)", title=f"{fit.model} model")
     a.grid(alpha=0.3)
     b.hist(fit.residuals, bins=60, color="tab:gray")
-    b.set(xlabel="residual [N]", ylabel="samples", title=f"RMS {fit.rms:.3g} N, cond {fit.cond:.3g}")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    b.set(xlabel="residual (N)", ylabel="samples", title=f"RMS {fit.rms:.3g} N, cond {fit.cond:.3g}")
+    st.save(fig, path, 120)

@@ -1,5 +1,5 @@
-"""``mpajax plot FILE.npz [--var NAME] [--phi0 P] --out F.png``: draw any sweep file (a map per phi0 layer) or
-simulate file (the Figs. 4/5 layout) in the house style (mpajax/_style.py)."""
+"""``mpajax plot FILE.npz [--var NAME] [--phi0 P] [--dpi N] [--title T] --out F.png``: draw any sweep file (a
+map per phi0 layer) or simulate file (the Figs. 4/5 layout) in the house style (mpajax/_style.py)."""
 
 from __future__ import annotations
 
@@ -19,6 +19,10 @@ def add_commands(sub) -> None:
                    "allowed, e.g. pi/2; default: every layer)")
     p.add_argument("--out", type=Path, required=True, help="output figure, in any format matplotlib "
                    "writes (.png, .pdf, .svg, ...) (required)")
+    p.add_argument("--dpi", type=number, default=None, help="resolution of a raster figure, dots per inch, "
+                   "10 to 1200 (default 120; e.g. 200 for slides, 300 for print)")
+    p.add_argument("--title", default=None, help="title over the figure ('' for none; default: the file and "
+                   "its grid, or the run's parameters); $...$ is matplotlib mathtext, a literal $ is \\$")
     p.set_defaults(run=_run)
 
 
@@ -26,7 +30,7 @@ def _run(args) -> int:
     from .._plotcmd import PlotError, plot_file
 
     try:
-        out = plot_file(args.file, args.out, var=args.var, phi0=args.phi0)
+        out = plot_file(args.file, args.out, var=args.var, phi0=args.phi0, dpi=args.dpi, title=args.title)
     except PlotError as e:
         raise UsageError(str(e)) from None
     print(f"wrote {out}")

@@ -74,11 +74,10 @@ def _run(args) -> int:
             with open(out.stage(args.out), "wb") as fh:
                 np.savez(fh, **arrays, params_json=dumps(pdict), summary_json=dumps(summary))
         if args.plot:
+            from .. import _style as st
             from .._plot import plot_timeseries
 
-            title = (f"omega = {params.controller.omega / np.pi:.3g}pi rad/s, sigma = {params.controller.sigma:g}, "
-                     f"phi0 = {params.controller.phi0 / np.pi:.3g}pi, A = {params.controller.A / 1e6:.3g} MPa "
-                     f"({params.mpa.tension_model})")
+            title = st.run_title(params.controller, extra=f"({params.mpa.tension_model} tension model)")
             plot_timeseries(arrays["t"], arrays["theta"], arrays["phi1"] - arrays["phi2"], arrays["p1"],
                             arrays["p2"], out.stage(args.plot), title=title)
     if args.json:

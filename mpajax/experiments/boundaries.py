@@ -81,31 +81,36 @@ def compute(omega: float, n: int, *, phi0_probe: float = 0.05, quick: bool = Fal
 
 
 def sweep_rows(res, paths) -> dict:
-    """Mode labels of each sweep file's row nearest this omega, on its own sigma axis."""
+    """Mode labels of each sweep file's row nearest this omega, on its own sigma axis, by the label the figure
+    gives the row."""
+    from mpajax._style import map_name, pi_fraction, pi_multiple
+
     out = {}
     for path in paths:
         if not Path(path).exists():
             continue
         d = np.load(path)
         i = int(np.abs(d["omega"] - res["omega"]).argmin())
+        at = "" if abs(d["omega"][i] - res["omega"]) < 1e-9 else f" at ω = {pi_multiple(d['omega'][i])}"
         for k, p0 in enumerate(d["phi0"]):
-            out[f"{Path(path).stem}, phi0 = {p0 / np.pi:.3g} pi (omega = {d['omega'][i] / np.pi:.3f} pi)"] = (
-                d["sigma"], d["mode"][k, i])
+            out[f"{map_name(Path(path).stem)}, φ₀ = {pi_fraction(p0)}{at}"] = (d["sigma"], d["mode"][k, i])
     return out
 
 
-def plot(res, rows: dict, path: Path):
-    import matplotlib
+_KIND_NAMES = {"floquet": "Floquet boundary (orbit)", "eigen": "eigenvalue boundary (equilibrium)",
+               "onset": "onset of the equilibrium (Eq. 9)"}
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
+def plot(res, rows: dict, path: Path | None = None, dpi=None):
+    """The growth rate of phi = 0 along the slice with the located boundaries; per boundary the indicator around
+    its root with the autodiff slope; the sweeps' mode labels along the slice. Returns the Figure (drawn without
+    pyplot)."""
     from mpajax import _style as sty
 
     names = [str(x) for x in res["mode_names"]]
     roots = res["boundaries"]
     nz = max(len(roots), 1)
-    fig = plt.figure(figsize=(12, 7.8), constrained_layout=True)
+    fig = sty.figure((12, 8.2))
     gs = fig.add_gridspec(3, nz, height_ratios=[1.3, 1.0, 0.9])
     ax = fig.add_subplot(gs[0, :])
     S = res["sigma"]
@@ -113,16 +118,19 @@ def plot(res, rows: dict, path: Path):
     # the sign of the rate says stable / unstable here, so the colour says only the kind of solution
     ax.plot(S[per], res["rate"][per], ".-", ms=3, lw=0.8, color="0.2", label="periodic orbit: max log|μ| / T")
     ax.plot(S[~per], res["rate"][~per], ".-", ms=3, lw=0.8, color="#2166ac",
-            label="equilibrium (Eq. 9): max Re(transverse eig)")
+            label="equilibrium (Eq. 9): max Re(transverse eigenvalue)")
     ax.axhline(0, color="k", lw=0.6)
     ax.set_yscale("symlog", linthresh=1e-3)
-    for r in roots:
+    for j, r in enumerate(roots):  # the labels alternate left / right of their lines, so neighbours never meet
         ax.axvline(r["value"], color="tab:red", lw=0.8, ls="--")
-        ax.annotate(f"{r['kind']}\n{r['value']:.6f}", (r["value"], 0), textcoords="offset points", xytext=(4, 12),
+        left = j % 2 == 0 and j + 1 < len(roots)
+        ax.annotate(f"{_KIND_NAMES.get(r['kind'], r['kind'])}\nσ = {sty.num(r['value'], '.6f')}", (r["value"], 0),
+                    textcoords="offset points", xytext=(-4 if left else 4, 12), ha="right" if left else "left",
                     fontsize=8, color="tab:red")
     ax.set(xlabel=sty.LABELS["sigma"], ylabel=sty.LABELS["rate"],
-           title=f"φ = 0 at ω = {res['omega'] / np.pi:.3g}π rad/s: growth rate and located boundaries "
-                 f"(red; stable below 0)")
+           title=f"φ = 0 at ω = {sty.pi_multiple(float(res['omega']))} rad/s: growth rate and the boundaries located "
+                 "by gradient (red; stable below 0)")
+    ax.title.set_fontsize(11)
     ax.legend(fontsize=8, loc="upper right")
     ax.grid(alpha=0.3)
     from mpajax._boundaries import indicator_fn
@@ -136,28 +144,31 @@ def plot(res, rows: dict, path: Path):
         f = indicator_fn(base, r["kind"], rtol=RTOL, atol=RTOL)
         ys = np.array([f(x)[0] for x in xs])
         ax.plot(xs, ys, "o", ms=3, label="indicator")
-        ax.plot(xs, r["slope"] * (xs - r["value"]), "-", lw=0.8, label=f"autodiff slope {r['slope']:.4g}")
+        ax.plot(xs, r["slope"] * (xs - r["value"]), "-", lw=0.8, label=f"autodiff slope {sty.num(r['slope'], '.4g')}")
         ax.axvline(r["value"], color="tab:red", lw=0.8, ls="--")
         ax.axvspan(*r["start"], color="0.9", label="grid bracket")
-        ax.set(xlabel=sty.LABELS["sigma"], ylabel={"floquet": "max log|μ| / T (1/s)", "eigen": "max Re eig (1/s)",
-                                                   "onset": "g(π/2) g(−π/2) (rad²/s²)"}[r["kind"]],
-               title=f"{r['kind']}: FD slope rel. err {r['slope_rel_err']:.1e}, tol shift {r['shift_tight']:.1e}")
-        ax.title.set_fontsize(8)
+        ax.set(ylabel={"floquet": "max log|μ| / T (1/s)", "eigen": "max Re eig (1/s)",
+                       "onset": "g(π/2) g(−π/2) (rad²/s²)"}[r["kind"]],
+               title=f"{_KIND_NAMES.get(r['kind'], r['kind'])} at σ = {sty.num(r['value'], '.6f')}\n"
+                     f"autodiff slope vs finite difference: rel. error {r['slope_rel_err']:.1e}\n"
+                     f"root shift at tighter tolerances: {r['shift_tight']:.1e}")
+        ax.title.set_fontsize(9)
+        sty.sigma_axis(ax, nbins=5)  # a narrow panel: few ticks, so no two labels touch
         ax.legend(fontsize=7)
         sty.style_axes(ax)
     ax = fig.add_subplot(gs[2, :])
-    strips = {f"direct 80 s sweep, phi0 = {res['probe_phi0']}": (S, res["probe_mode"])} | rows
+    strips = {f"direct 80 s sweep from φ₀ = {res['probe_phi0']:g} rad": (S, res["probe_mode"])} | rows
     cmap, norm = sty.category_cmap(names)
     for k, (sg, mode) in enumerate(strips.values()):
         edges = np.concatenate([[1.5 * sg[0] - 0.5 * sg[1]], 0.5 * (sg[1:] + sg[:-1]), [1.5 * sg[-1] - 0.5 * sg[-2]]])
         ax.pcolormesh(edges, [k - 0.4, k + 0.4], mode[None, :], cmap=cmap, norm=norm)
-    ax.set_yticks(range(len(strips)), list(strips), fontsize=7)
+    ax.set_yticks(range(len(strips)), list(strips), fontsize=8)
     for r in roots:
         ax.axvline(r["value"], color="k", lw=1.0, ls="--")
-    sty.mode_legend(ax, names, fontsize=7)
-    ax.set(xlabel=sty.LABELS["sigma"], title="sweep mode labels along the slice (dashed: located boundaries)")
-    fig.savefig(path, dpi=sty.DPI)
-    plt.close(fig)
+    sty.mode_legend(ax, names, fontsize=8)
+    ax.set(xlabel=sty.LABELS["sigma"], title="sweep mode labels along the slice (dashed: the located boundaries)")
+    ax.title.set_fontsize(11)
+    return sty.save(fig, path, dpi)
 
 
 def main(argv=None) -> int:

@@ -200,16 +200,21 @@ def summarise(res) -> list[str]:
     return lines
 
 
-def sweep_rows(paths, omega) -> list[tuple[str, np.ndarray, np.ndarray, list[str]]]:
-    """(label, sigma, mode row, mode names) of each phi0 layer of each sweep file, at the omega nearest."""
+def sweep_rows(paths, omega) -> list[tuple[str, np.ndarray, np.ndarray, list[str], str]]:
+    """(label, sigma, mode row, mode names, the row's name in the figure) of each phi0 layer of each sweep
+    file, at the omega nearest."""
+    from mpajax._style import map_name, pi_fraction, pi_multiple
+
     rows = []
     for path in paths:
         d = np.load(path)
         io = int(np.argmin(np.abs(d["omega"] - omega)))
         names = [str(x) for x in d["mode_names"]]
+        at = "" if abs(d["omega"][io] - omega) < 1e-9 else f" at ω = {pi_multiple(d['omega'][io])}"
         for k, p0 in enumerate(d["phi0"]):
             rows.append((f"{path.parent.name} phi0={p0 / np.pi:.3g}pi (omega={d['omega'][io] / np.pi:.3g}pi)",
-                         np.asarray(d["sigma"]), np.asarray(d["mode"][k, io]), names))
+                         np.asarray(d["sigma"]), np.asarray(d["mode"][k, io]), names,
+                         f"{map_name(path.stem)}, φ₀ = {pi_fraction(p0)}{at}"))
     return rows
 
 
@@ -237,7 +242,7 @@ def compare(res, rows) -> list[str]:
               zip(res["branch_end_sigma"], res["branch_stop"], strict=True) if "bounds" not in str(r)]
     lo, hi = (float(x) for x in res["sigma_range"])
     lines = []
-    for label, sig, mode, names in rows:
+    for label, sig, mode, names, *_ in rows:
         lines.append(f"sweep {label}: each boundary in [{lo}, {hi}]; nearest detected point or branch end; "
                      "continued orbits just left | just right (bN = branch N, the rule's mode in brackets)")
         for j in np.nonzero(mode[1:] != mode[:-1])[0]:
@@ -251,85 +256,95 @@ def compare(res, rows) -> list[str]:
     return lines
 
 
-def plot(res, path, rows=()):
+def plot(res, path=None, rows=(), dpi=None):
+    """(a) amplitude and (b) period of the continued orbits (stable solid, unstable dashed; one colour per seed,
+    named in the legend), (c) the multipliers, (d) the largest near 1, (e) the sweeps' mode labels along the
+    same omega row. Returns the Figure (drawn without pyplot)."""
     import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     from mpajax import _style as sty
     from mpajax._modes import MODE_NAMES
 
     rows = list(rows)
-    fig, axes = plt.subplots(5, 1, figsize=(10, 15), sharex=True, constrained_layout=True,
-                             gridspec_kw={"height_ratios": [3, 2, 2, 1.6, 0.45 * (len(rows) + 1) + 0.6]})
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig = sty.figure((10, 15.5))
+    axes = fig.subplots(5, 1, sharex=True,
+                        gridspec_kw={"height_ratios": [3, 2, 2, 1.6, 0.45 * (len(rows) + 1) + 0.6]})
+    colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
     sig = res["sigma"]
     markers = {"fold": "s", "branch point": "D", "symmetry-breaking pitchfork": "o", "period doubling": "^",
                "Neimark-Sacker": "*"}
+    seeds = {}  # colour -> the seed sigma its branches start from (each seed is continued both ways)
     for b in np.unique(res["branch"]).astype(int):
         m = res["branch"] == b
         s, st = sig[m], res["stable"][m]
+        color = colors[(b // 2) % 10]
+        seeds.setdefault(color, float(s[0]))
         for ax, yv in ((axes[0], res["amplitude"][m]), (axes[1], res["T"][m])):
             for k in range(len(s) - 1):  # segment k..k+1 drawn solid when both ends are stable
-                ax.plot(s[k:k + 2], yv[k:k + 2], "-" if (st[k] and st[k + 1]) else "--", color=colors[(b // 2) % 10],
-                        lw=1.6)
+                ax.plot(s[k:k + 2], yv[k:k + 2], "-" if (st[k] and st[k + 1]) else "--", color=color, lw=1.6)
         for j in range(3):
-            axes[2].plot(s, np.abs(res["floquet"][m][:, j]), ".", ms=2.5, color=colors[(b // 2) % 10])
+            axes[2].plot(s, np.abs(res["floquet"][m][:, j]), ".", ms=2.5, color=color)
     seen = set()
     for s, typ, _tol, T, b, _fl in _unique_points(res):
         i = int(np.argmin(np.abs(sig - s) + 1e9 * (res["branch"] != b)))
-        lab = typ if typ not in seen else None
         seen.add(typ)
-        axes[0].plot(s, res["amplitude"][i], markers.get(typ, "x"), color="k", mfc="none", ms=8, label=lab)
+        axes[0].plot(s, res["amplitude"][i], markers.get(typ, "x"), color="k", mfc="none", ms=8)
         axes[1].plot(s, T, markers.get(typ, "x"), color="k", mfc="none", ms=8)
         for ax in axes:
             ax.axvline(s, color="0.5", lw=0.6, ls=":")
-    axes[0].plot([], [], "k-", label="stable")
-    axes[0].plot([], [], "k--", label="unstable")
-    axes[0].legend(fontsize=8, loc="upper center", ncol=3)
+    handles = [Line2D([], [], color=c, lw=1.6) for c in seeds]
+    labels = [f"from the orbit at σ = {sty.num(v, '.3g')}" for v in seeds.values()]
+    handles += [Line2D([], [], color="k", ls="-"), Line2D([], [], color="k", ls="--")]
+    labels += ["stable", "unstable"]
+    handles += [Line2D([], [], ls="none", marker=markers.get(t, "x"), color="k", mfc="none", ms=8)
+                for t in sorted(seen)]
+    labels += sorted(seen)
+    fig.legend(handles, labels, fontsize=9, loc="outside upper center", ncol=4)  # above the panels: covers none
     axes[0].set_ylabel("θ amplitude, max over the orbit (rad)")
-    axes[0].set_title(f"(a) anti-phase orbit continued in σ, ω = {float(res['omega']) / np.pi:.3g}π rad/s "
-                      "(colour = seed)")
+    axes[0].set_title(f"(a) anti-phase orbit continued in σ, ω = {sty.pi_multiple(float(res['omega']))} rad/s "
+                      "(not in the paper)", fontsize=11)
     axes[1].set_yscale("log")
     axes[1].set_ylabel("period T (s)")
-    axes[1].set_title("(b) period (runs away at the branch ends inside the range: global, not local, bifurcations)")
+    axes[1].set_title("(b) period (runs away at the branch ends inside the range: global, not local, bifurcations)",
+                      fontsize=10)
     axes[2].axhline(1.0, color="r", lw=1)
     axes[2].set_yscale("log")
     axes[2].set_ylim(1e-3, 2.0)
     axes[2].set_ylabel("|μ| (3 nontrivial)")
-    axes[2].set_title("(c) Floquet multipliers; red: unit circle")
+    axes[2].set_title("(c) Floquet multipliers; red: the unit circle", fontsize=10)
     for b in np.unique(res["branch"]).astype(int):
         m = res["branch"] == b
         axes[3].plot(sig[m], np.abs(res["floquet"][m]).max(1), ".-", ms=2.5, lw=0.6, color=colors[(b // 2) % 10])
     axes[3].axhline(1.0, color="r", lw=1)
     axes[3].set_ylim(0.97, 1.015)
     axes[3].set_ylabel("max |μ|")
-    axes[3].set_title("(d) the largest nontrivial multiplier, near the unit circle")
+    axes[3].set_title("(d) the largest nontrivial multiplier, near the unit circle", fontsize=10)
     ax = axes[4]
     cmap, norm = sty.category_cmap(MODE_NAMES)
     labels = []
-    for r, (label, s, mode, _names) in enumerate(rows):
+    for r, (_label, s, mode, _names, *name) in enumerate(rows):
         ds = np.diff(s).mean()
         ax.pcolormesh(np.append(s - ds / 2, s[-1] + ds / 2), [r, r + 0.8], mode[None, :].astype(float), cmap=cmap,
                       norm=norm)
-        labels.append(label)
+        labels.append(name[0] if name else _label)
     r = len(rows)
     stab = res["stable"].astype(bool)
     ax.scatter(sig[stab], np.full(stab.sum(), r + 0.4), c=res["sweep_mode"][stab], cmap=cmap, norm=norm, s=6,
                marker="s")
-    labels.append("mode rule on the stable continued orbits")
+    labels.append("mode rule on the stable\ncontinued orbits")
     ax.set_yticks(np.arange(len(labels)) + 0.4)
-    ax.set_yticklabels(labels, fontsize=7)
+    ax.set_yticklabels(labels, fontsize=8)
     ax.set_ylim(-0.2, len(labels))
-    handles = [plt.Rectangle((0, 0), 1, 1, color=sty.color_of(n)) for n in MODE_NAMES]
-    ax.legend(handles, MODE_NAMES, ncol=len(MODE_NAMES), fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.3))
-    ax.set_title("(e) sweep mode along the same ω row; dotted lines: detected points", fontsize=9)
+    ax.set_title(f"(e) sweep mode along the same ω row (ω = {sty.pi_multiple(float(res['omega']))} rad/s); "
+                 "dotted lines: detected points", fontsize=10)
     ax.set_xlabel(sty.LABELS["sigma"])
     lo, hi = (float(x) for x in res["sigma_range"])
     ax.set_xlim(lo, hi)
-    fig.savefig(path, dpi=sty.DPI)
-    plt.close(fig)
+    fig.legend([Patch(color=sty.color_of(n)) for n in MODE_NAMES], [f"mode {n}" for n in MODE_NAMES],
+               ncol=len(MODE_NAMES), fontsize=8, loc="outside lower center")
+    return sty.save(fig, path, dpi)
 
 
 def main(argv=None) -> int:

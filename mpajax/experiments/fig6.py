@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mpajax import _style as _sty
 from mpajax._style import LABELS as _LABELS
 from mpajax._style import MODE_COLORS as _MODE_COLORS
 from mpajax._style import MOTION_COLORS as MOTION_COLORS
@@ -151,35 +152,55 @@ def _runs(res, k, i, labels, names) -> str:
     return "; ".join(segs)
 
 
+_PHASE_TICKS = ([0, np.pi / 2, np.pi, 3 * np.pi / 2, 2 * np.pi], ["0", "π/2", "π", "3π/2", "2π"])
+
+
+def _phase_colorbar(ax, im, label):
+    cb = ax.figure.colorbar(im, ax=ax, ticks=_PHASE_TICKS[0])
+    cb.ax.set_yticklabels(_PHASE_TICKS[1])
+    cb.set_label(label)
+
+
+def _uniform_note(ax, values, what: str, meaning: dict | None = None, phase: bool = False):
+    """A note on a panel whose cells (the finite ones) all hold one value: the one colour is the finding.
+    ``meaning``: words added for known values ({0.0: "the pendulum at rest"})."""
+    v = _sty.uniform_value(values)
+    if v is None or np.isfinite(np.asarray(values, dtype=float)).sum() < 2:
+        return
+    text = f"{what} = {_sty.pi_fraction(v) if phase else _sty.num(v, '.4g')} in every cell"
+    extra = (meaning or {}).get(v)
+    _sty.note(ax, text + (f": {extra}" if extra else ""))
+
+
 def draw_phi_bar(ax, res, k, title):
-    # Diverged cells have no phi_bar: grey and hatched, never the white of twilight's 0 / 2 pi.
+    """The circular mean of phi on the cyclic colormap (diverged cells grey and hatched, never the white of
+    twilight's 0 / 2 pi), the mode rule's labels written in."""
     pb = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["phi_bar"][k]), res["phi_bar"][k])
     ax.set_facecolor(_DIVERGED)
-    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, pb, cmap="twilight", vmin=0,
+    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, pb, cmap=_sty.PHASE_CMAP, vmin=0,
                        vmax=2 * np.pi, shading="nearest")
     _hatch_diverged(ax, res, k)
-    cb = ax.figure.colorbar(im, ax=ax, ticks=[0, np.pi / 2, np.pi, 3 * np.pi / 2, 2 * np.pi])
-    cb.ax.set_yticklabels(["0", "π/2", "π", "3π/2", "2π"])
-    cb.set_label("φ̄ (rad)")
-    _axes(ax, title + " (grey, hatched: diverged)")
+    _phase_colorbar(ax, im, _LABELS["phi_bar"])
+    _axes(ax, title)
     label_regions(ax, res, k)
+    _uniform_note(ax, pb.filled(np.nan), "circular mean of φ", phase=True)
 
 
-def draw_phi_mean(ax, res, k, title):
+def draw_phi_mean(ax, res, k, title, meaning: dict | None = None):
     """The paper's panel (a): phi_mean on 0..2 pi (cyclic: 0 and 2 pi, both region I, share a colour), the
     paper's regions written in. Diverged cells grey and hatched, never a colour of the phase scale."""
     pm = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["phi_mean"][k]), res["phi_mean"][k])
     ax.set_facecolor(_DIVERGED)
-    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, pm, cmap="twilight", vmin=0, vmax=2 * np.pi,
+    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, pm, cmap=_sty.PHASE_CMAP, vmin=0, vmax=2 * np.pi,
                        shading="nearest")
     _hatch_diverged(ax, res, k)
-    cb = ax.figure.colorbar(im, ax=ax, ticks=[0, np.pi / 2, np.pi, 3 * np.pi / 2, 2 * np.pi])
-    cb.ax.set_yticklabels(["0", "π/2", "π", "3π/2", "2π"])
-    cb.set_label("φ_mean, plain mean of φ mod 2π (rad)")
-    _axes(ax, title + " (grey, hatched: diverged)")
-    if "region" in res:
+    _phase_colorbar(ax, im, "φ̄, mean of φ mod 2π over 70-80 s (rad)")
+    _axes(ax, title)
+    uniform = _sty.uniform_value(pm.filled(np.nan)) is not None
+    if "region" in res and not uniform:
         outline_regions(ax, res, k)
         label_regions(ax, res, k, key="region", skip=("diverged",), min_frac=0.008)  # IIIa: thin strips
+    _uniform_note(ax, pm.filled(np.nan), "φ̄", meaning, phase=True)
 
 
 def outline_regions(ax, res, k, key="region", skip=("diverged",)):
@@ -204,8 +225,9 @@ def draw_locking(ax, res, k, title):
     if R.count() and R.min() < 0.8 < R.max():
         ax.contour(res["sigma"], res["omega"] / np.pi, R.filled(1.0), levels=[0.8], colors="w", linewidths=0.6)
     _hatch_diverged(ax, res, k)
-    ax.figure.colorbar(im, ax=ax).set_label("φ_R, resultant length of φ (1: locked)")
-    _axes(ax, title + " (grey, hatched: diverged)")
+    ax.figure.colorbar(im, ax=ax).set_label("locking R of φ (1: locked; white line: 0.8)")
+    _axes(ax, title)
+    _uniform_note(ax, R.filled(np.nan), "R", {1.0: "φ locked everywhere"})
 
 
 def amplitude_top(res, layers=None) -> float:
@@ -217,34 +239,31 @@ def amplitude_top(res, layers=None) -> float:
 
 
 def draw_amplitude(ax, res, k, title, vmax=None):
+    """The amplitude (mean of the theta peaks) on a scale from 0: the paper keeps negative amplitudes for
+    divergence, drawn here dark grey and hatched. A stopped cell's value is its posture, which can lie below 0:
+    drawn as 0 (the colour bar's triangle says values lie below it)."""
     amp = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["amplitude"][k]), res["amplitude"][k])
-    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, amp, cmap="viridis", shading="nearest", vmin=0,
+    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, amp, cmap=_sty.AMPLITUDE_CMAP, shading="nearest", vmin=0,
                        vmax=amplitude_top(res, [k]) if vmax is None else vmax)
-    ax.figure.colorbar(im, ax=ax).set_label("amplitude (rad)")
+    below = bool(amp.count() and amp.min() < 0)
+    ax.figure.colorbar(im, ax=ax, extend="min" if below else "neither").set_label("amplitude (rad)")
     ax.set_facecolor(_DIVERGED)
     _hatch_diverged(ax, res, k)
-    _axes(ax, title + " (grey, hatched: diverged)")
-    if "amp_region" in res:
+    _axes(ax, title)
+    if "amp_region" in res and _sty.uniform_value(amp.filled(np.nan)) is None:
         label_regions(ax, res, k, key="amp_region", skip=("diverged", "none"))
-
-
-# the house style (mpajax/_style.py): one colour per label in every figure
+    _uniform_note(ax, amp.filled(np.nan), "amplitude", {0.0: "the pendulum at rest"})
 
 
 def draw_motion(ax, res, k, title):
     """The motion label as a categorical map; its colour bar (the same place as the other panels' bars, so the
     panels of a figure line up) names each label with its share of the grid."""
-    from matplotlib.colors import BoundaryNorm, ListedColormap
-
     names = [str(x) for x in res["motion_names"]]
     motion = res["motion"][k]
-    cmap = ListedColormap([MOTION_COLORS[n] for n in names])
-    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, motion, cmap=cmap, shading="nearest",
-                       norm=BoundaryNorm(np.arange(len(names) + 1) - 0.5, len(names)))
+    cmap, norm = _sty.category_cmap(names)
+    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, motion, cmap=cmap, shading="nearest", norm=norm)
     _hatch_diverged(ax, res, k)
-    cb = ax.figure.colorbar(im, ax=ax, ticks=np.arange(len(names)))
-    cb.ax.set_yticklabels([f"{n} {100 * (motion == c).mean():.1f} %" for c, n in enumerate(names)], fontsize=8)
-    cb.ax.tick_params(length=0)
+    _sty.category_colorbar(ax, im, names, motion)
     _axes(ax, title)
 
 
@@ -255,39 +274,44 @@ def _hatch_diverged(ax, res, k):
 
 
 def _axes(ax, title):
-    ax.set_xlabel(_LABELS["sigma"])
-    ax.set_ylabel(_LABELS["omega"])
-    ax.set_title(title, fontsize=9)
+    _sty.sigma_axis(ax)
+    _sty.omega_axis(ax)
+    ax.set_title(title, fontsize=10)
 
 
-def plot(res, path) -> None:
-    """fig6.png from a sweep holding phi0 = pi/2 (its first layer): e.g. ``plot(mpajax.load_sweep(F), "f.png")``."""
-    import matplotlib.pyplot as plt
+def plot(res, path=None, dpi=None):
+    """fig6.png from a sweep holding phi0 = pi/2 (its first layer): e.g. ``plot(mpajax.load_sweep(F), "f.png")``.
+    The paper's two panels (a) phi_mean and (b) amplitude on top, the locking and motion below. Returns the
+    Figure (drawn without pyplot)."""
+    fig = _sty.figure((12.5, 9.4))
+    axs = fig.subplots(2, 2)
+    draw_phi_mean(axs[0, 0], res, 0, "(a) average phase difference φ̄ (the paper's Fig. 6a)")
+    draw_amplitude(axs[0, 1], res, 0, "(b) amplitude, mean of the θ peaks (Fig. 6b)")
+    draw_locking(axs[1, 0], res, 0, "(c) locking of φ (not in the paper)")
+    draw_motion(axs[1, 1], res, 0, "(d) motion of φ (not in the paper)")
+    return save_map(fig, res, f"Paper Fig. 6: φ₀ = {_sty.pi_fraction(res['phi0'][0])}", path, dpi)
 
-    n = f"{len(res['sigma'])}×{len(res['omega'])}"
-    fig, axs = plt.subplots(2, 2, figsize=(12.5, 9), constrained_layout=True)
-    draw_phi_mean(axs[0, 0], res, 0, f"(a) average phase difference φ_mean, φ0 = π/2 ({n})")
-    draw_amplitude(axs[0, 1], res, 0, "(b) amplitude (mean of θ peaks), φ0 = π/2")
-    draw_locking(axs[1, 0], res, 0, "(c) locking φ_R, φ0 = π/2")
-    draw_motion(axs[1, 1], res, 0, "(d) motion of φ, φ0 = π/2")
-    save_map(fig, res, "fig6 (paper Fig. 6)", path)
+
+def diverged_legend(fig, res) -> None:
+    """One legend entry under the figure for the dark grey, hatched cells (where any diverged)."""
+    if np.asarray(res["diverged"]).any():
+        from matplotlib.patches import Patch
+
+        fig.legend([Patch(facecolor=_DIVERGED, edgecolor="k", hatch="////")],
+                   ["diverged (the paper's negative amplitude)"], loc="outside lower center", fontsize=9)
 
 
-def save_map(fig, res, name: str, path) -> None:
-    """Title a map figure with how its cells were integrated (when the file records it), save, close."""
-    import matplotlib.pyplot as plt
-
-    if method_text(res):
-        fig.suptitle(f"{name}: {method_text(res)}", fontsize=10)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+def save_map(fig, res, name: str, path, dpi=None):
+    """Title a map figure with its grid and how its cells were integrated (when the file records it), add the
+    diverged-cell legend, save to ``path`` (if given); return the figure."""
+    grid = f"{len(res['omega'])} × {len(res['sigma'])} cells"
+    how = method_text(res)
+    fig.suptitle(f"{name}; {grid}" + (f"; {how}" if how else ""), fontsize=11)
+    diverged_legend(fig, res)
+    return _sty.save(fig, path, dpi)
 
 
 def main(argv=None):
-    import matplotlib
-
-    matplotlib.use("Agg")
-
     args = parse(argv, "results/fig6")
     res = run_sweep([np.pi / 2], args, "fig6")
     plot(res, args.out_dir / "fig6.png")

@@ -136,12 +136,9 @@ def summarise(res, layer=None) -> list[str]:
     return lines
 
 
-def plot(res, path, layer=None):
-    """LLE map (and convergence spread) to ``path``; ``layer`` from :func:`load_layer` adds IIIa/IIIb outlines."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def plot(res, path=None, layer=None, dpi=None):
+    """LLE map (and convergence spread) to ``path``; ``layer`` from :func:`load_layer` adds IIIa/IIIb outlines.
+    Returns the Figure (drawn without pyplot)."""
     from matplotlib.colors import LogNorm, SymLogNorm
     from matplotlib.lines import Line2D
 
@@ -149,19 +146,19 @@ def plot(res, path, layer=None):
 
     S, O = res["sigma"], res["omega"] / np.pi  # the house axes: omega in units of pi rad/s
     lle = np.ma.masked_invalid(res["lle"])
-    fig, axes = plt.subplots(1, 2, figsize=(11.5, 4.8), constrained_layout=True,
-                             gridspec_kw={"width_ratios": [1.25, 1]})
+    fig = sty.figure((12, 5.2))
+    axes = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.2, 1]})
     lim = float(np.nanmax(np.abs(res["lle"]))) if np.isfinite(res["lle"]).any() else 1.0
     norm = SymLogNorm(linthresh=LLE_POSITIVE, linscale=1.0, vmin=-lim, vmax=lim, base=10)
-    im = axes[0].pcolormesh(S, O, lle, cmap="RdBu_r", norm=norm, shading="nearest")
-    fig.colorbar(im, ax=axes[0], label="largest Lyapunov exponent (1/s; symlog, linear within \u00b10.01)")
-    axes[0].set_title(f"(a) LLE, φ₀ = {sty.pi_fraction(res['phi0'])}, fit over "
-                      f"{res['t_transient']:g}-{res['t_total']:g} s; dark grey: diverged / failed", fontsize=9)
+    im = axes[0].pcolormesh(S, O, lle, cmap=sty.RATE_CMAP, norm=norm, shading="nearest")
+    fig.colorbar(im, ax=axes[0], label=f"largest Lyapunov exponent (1/s; linear within ±{LLE_POSITIVE:g})")
+    axes[0].set_title(f"(a) largest Lyapunov exponent, φ₀ = {sty.pi_fraction(res['phi0'])},\nfit over "
+                      f"{res['t_transient']:g}-{res['t_total']:g} s; dark grey: diverged or failed", fontsize=10)
     sp = np.ma.masked_invalid(np.maximum(res["spread"], 1e-6))
     im = axes[1].pcolormesh(S, O, sp, cmap="viridis", norm=LogNorm(vmin=1e-6, vmax=max(float(sp.max()), 1e-5)),
                             shading="nearest")
     fig.colorbar(im, ax=axes[1], label="|slope 1st half − 2nd half| (1/s)")
-    axes[1].set_title("(b) convergence: spread of the two half-window fits", fontsize=9)
+    axes[1].set_title("(b) convergence: spread of the\ntwo half-window fits", fontsize=10)
     handles = []
     if layer is not None:
         om, sg, mode, names = layer
@@ -171,15 +168,15 @@ def plot(res, path, layer=None):
                 for ax in axes:
                     ax.contour(sg, om / np.pi, (mode == names.index(name)).astype(float), levels=[0.5],
                                colors=color, linewidths=0.9)
-                handles.append(Line2D([], [], color=color, lw=0.9, label=f"sweep {name}"))
+                handles.append(Line2D([], [], color=color, lw=0.9, label=f"outline of the sweep's {name}"))
     for ax in axes:
         ax.set_facecolor(sty.MODE_COLORS["diverged"])
-        ax.set_xlabel(sty.LABELS["sigma"])
-        ax.set_ylabel(sty.LABELS["omega"])
-        if handles:
-            ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.8)
-    fig.savefig(path, dpi=sty.DPI)
-    plt.close(fig)
+        sty.sigma_axis(ax)
+        sty.omega_axis(ax)
+    if handles:  # one legend under both panels: it covers neither map
+        fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9)
+    fig.suptitle("Largest Lyapunov exponent of the steady state (not in the paper)", fontsize=11)
+    return sty.save(fig, path, dpi)
 
 
 def main(argv=None) -> int:

@@ -95,9 +95,9 @@ def compare(res, path: Path) -> tuple[list[str], dict]:
     d = np.load(path)
     io, js = _sub_index(res["omega"], d["omega"]), _sub_index(res["sigma"], d["sigma"])
     names = [str(x) for x in d["mode_names"]]
-    from mpajax._style import pi_fraction
+    from mpajax._style import map_name, pi_fraction
 
-    layers = {f"{path.stem}, φ₀ = {pi_fraction(p0)}": (d["omega"], d["sigma"], d["mode"][k], names)
+    layers = {f"{map_name(path.stem)}, φ₀ = {pi_fraction(p0)}": (d["omega"], d["sigma"], d["mode"][k], names)
               for k, p0 in enumerate(d["phi0"])}
     if io is None or js is None:
         return [f"{path}: grid not a superset of the stability grid; plotted, no cell table"], layers
@@ -111,21 +111,21 @@ def compare(res, path: Path) -> tuple[list[str], dict]:
     return lines, layers
 
 
-def plot(res, layers: dict, path: Path):
+def plot(res, layers: dict, path: Path | None = None, dpi=None):
     """Top row: phi = 0 kind and stability, growth rate, multipliers; below, the sweep layers' modes, three to a
-    row, every panel in the house style (mpajax._style) so each reads at 100 %."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    row, every panel in the house style (mpajax._style) so each reads at 100 %. Returns the Figure (drawn
+    without pyplot)."""
     from matplotlib.colors import LogNorm, SymLogNorm
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     from mpajax import _style as sty
 
     S, O = res["sigma"], res["omega"] / np.pi
     ncol = 3
     nrow = 1 + -(-len(layers) // ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 4.1 * nrow + 0.4), layout="constrained", squeeze=False)
+    fig = sty.figure((5.0 * ncol, 4.1 * nrow + 0.9))
+    axes = fig.subplots(nrow, ncol, squeeze=False)
     ax = axes[0, 0]
     cmap, norm = sty.category_cmap(CATS)
     ax.pcolormesh(S, O, res["category"], cmap=cmap, norm=norm, shading="nearest")
@@ -139,10 +139,13 @@ def plot(res, layers: dict, path: Path):
     ax.set_title("(b) transverse growth rate:\nmax Re(eig) or max log|μ| / T", fontsize=10)
     ax = axes[0, 2]
     mu = np.ma.masked_invalid(res["max_mu"])
-    im = ax.pcolormesh(S, O, mu, cmap="viridis", norm=LogNorm(vmin=max(mu.min(), 1e-12), vmax=mu.max()),
-                       shading="nearest")
-    fig.colorbar(im, ax=ax, label="max |μ| (orbits)", shrink=0.9)
-    ax.set_title("(c) largest transverse Floquet multiplier\n(grey: equilibrium, none)", fontsize=10)
+    if mu.count():
+        im = ax.pcolormesh(S, O, mu, cmap="viridis", norm=LogNorm(vmin=max(mu.min(), 1e-12), vmax=mu.max()),
+                           shading="nearest")
+        fig.colorbar(im, ax=ax, label="max |μ| (orbits)", shrink=0.9)
+    else:
+        sty.note(ax, "no periodic orbit on this grid: φ = 0 is an equilibrium in every cell")
+    ax.set_title("(c) largest transverse Floquet multiplier\n(light grey: an equilibrium, none)", fontsize=10)
     ax.set_facecolor(sty.MODE_COLORS["stopped"])
     mode_names = None
     for i, (title, (om, sg, mode, names)) in enumerate(layers.items()):
@@ -154,19 +157,21 @@ def plot(res, layers: dict, path: Path):
     for ax in axes.flat[3 + len(layers):]:
         ax.set_visible(False)
     for ax in axes.flat[:3 + len(layers)]:
-        ax.contour(S, O, res["stable"].astype(float), levels=[0.5], colors="k", linewidths=0.9)
-        ax.contour(S, O, res["kind"].astype(float), levels=[0.5], colors="w", linewidths=0.9, linestyles="--")
+        if 0 < res["stable"].mean() < 1:
+            ax.contour(S, O, res["stable"].astype(float), levels=[0.5], colors="k", linewidths=0.9)
+        if 0 < res["kind"].mean() < 1:
+            ax.contour(S, O, res["kind"].astype(float), levels=[0.5], colors="w", linewidths=0.9, linestyles="--")
         sty.sigma_axis(ax)
         sty.omega_axis(ax)
-    if mode_names is not None:  # one legend for every mode panel, under the figure (no panel loses width)
-        from matplotlib.patches import Patch
-
-        fig.legend([Patch(color=sty.color_of(n)) for n in mode_names], [f"mode {n}" for n in mode_names],
-                   loc="outside lower center", ncol=len(mode_names), fontsize=9)
-    fig.suptitle("Stability of the synchronous solution φ = 0 (black: stable / unstable boundary; "
-                 "white dashed: equilibrium / orbit boundary)", fontsize=11)
-    fig.savefig(path, dpi=sty.DPI)
-    plt.close(fig)
+    # one legend under the figure: the lines on every panel, and the colours of the mode panels
+    handles = [Line2D([], [], color="k", lw=0.9), Line2D([], [], color="0.5", lw=0.9, ls="--")]
+    labels = ["stable / unstable boundary of φ = 0", "equilibrium / orbit boundary (white, dashed)"]
+    if mode_names is not None:
+        handles += [Patch(color=sty.color_of(n)) for n in mode_names]
+        labels += [f"mode {n}" for n in mode_names]
+    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 5), fontsize=9)
+    fig.suptitle("Stability of the synchronous solution φ = 0 (not in the paper)", fontsize=11)
+    return sty.save(fig, path, dpi)
 
 
 def main(argv=None) -> int:

@@ -74,15 +74,12 @@ def report_markdown(res: dict, title: str = "Sim-to-real report", notes: list[st
         lines += ["", n]
     return "\n".join(lines) + "\n"
 
-def plot_sim_to_real(res: dict, path, title: str | None = None) -> None:
+def plot_sim_to_real(res: dict, path=None, title: str | None = None, dpi: float = 110):
     """PNG: measured vs predicted theta and phi (mod 2 pi) over the held-out part, before and after (the
     closed-loop predictions from each restart), the free-run window features, and the per-restart
-    prediction errors (closed loop theta and phi, open loop theta)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    prediction errors (closed loop theta and phi, open loop theta). Saved to ``path`` (if given); returns the
+    Figure, drawn without pyplot (no backend is selected)."""
+    from .. import _style as st
     from .._io import atomic_path
 
     s = res["series"]
@@ -90,7 +87,7 @@ def plot_sim_to_real(res: dict, path, title: str | None = None) -> None:
     held = t >= res["t_split"]
     style = {"before": dict(color="tab:red", ls="--"), "after": dict(color="tab:blue", ls="-")}
     names = [n for n in ("before", "after") if n in s]
-    fig = plt.figure(figsize=(13, 11), constrained_layout=True)
+    fig = st.figure((13, 11))
     gs = fig.add_gridspec(4, 6, height_ratios=[1.2, 1.2, 1.0, 1.0])
     ax = fig.add_subplot(gs[0, :])
     ax.plot(t[held], s["theta"][held], color="k", lw=1.6, label="measured")
@@ -100,7 +97,7 @@ def plot_sim_to_real(res: dict, path, title: str | None = None) -> None:
                     label=f"{n}: {res['horizon']:g} s closed-loop prediction" if r == 0 else None)
     for tr in s["t_restart"]:
         ax.axvline(tr, color="0.7", lw=0.6, zorder=0)
-    ax.set(xlabel="time t [s]", ylabel=r"pendulum angle $\theta$ [rad]",
+    ax.set(xlabel=st.LABELS["t"], ylabel=st.LABELS["theta"],
            title="held-out part: restarts from the measured state (grey lines)")
     ax.legend(loc="upper right", fontsize=8, ncol=3)
     ax.grid(alpha=0.3)
@@ -112,29 +109,27 @@ def plot_sim_to_real(res: dict, path, title: str | None = None) -> None:
                     label=f"{n}: prediction" if r == 0 else None)
     for tr in s["t_restart"]:
         ax.axvline(tr, color="0.7", lw=0.6, zorder=0)
-    ax.set(xlabel="time t [s]", ylabel=r"$\phi=\phi_1-\phi_2$ mod $2\pi$ [rad]", ylim=(0, 2 * np.pi),
-           yticks=np.linspace(0, 2 * np.pi, 5), yticklabels=["0", r"$\pi/2$", r"$\pi$", r"$3\pi/2$", r"$2\pi$"])
+    st.phase_axis(ax, label=st.LABELS["phi_wrapped"])
+    ax.set(xlabel=st.LABELS["t"])
     ax.legend(loc="upper right", fontsize=8, ncol=3, markerscale=4)
     ax.grid(alpha=0.3)
     mid = 0.5 * (s["edges"][:-1] + s["edges"][1:])
-    for j, (col, lab) in enumerate(((0, r"circular mean of $\phi$ [rad]"), (2, r"swing of $\theta$ [rad]"))):
+    for j, (col, lab) in enumerate(((0, "circular mean of φ (rad)"), (2, "swing of θ (rad)"))):
         ax = fig.add_subplot(gs[2, 3 * j: 3 * j + 3])
         ax.plot(mid, s["features_meas"][:, col], "o-", color="k", label="measured")
         for n in names:
             ax.plot(mid, s[n]["features"][:, col], "s" if n == "before" else "^", color=style[n]["color"],
                     ls=style[n]["ls"], label=f"{n}: free run from the split")
         if col == 0:
-            ax.set(ylim=(0, 2 * np.pi), yticks=np.linspace(0, 2 * np.pi, 5),
-                   yticklabels=["0", r"$\pi/2$", r"$\pi$", r"$3\pi/2$", r"$2\pi$"])
-        ax.set(xlabel=f"window centre t [s] ({res['window']:.3g} s windows)", ylabel=lab,
+            st.phase_axis(ax)
+        ax.set(xlabel=f"window centre t (s) ({res['window']:.3g} s windows)", ylabel=lab,
                title="free run over the held-out part, per window")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
     width = 0.35 * res["horizon"]
-    panels = (("err_theta", "pred_theta_rms", r"$\theta$ RMS error [rad]", "closed loop"),
-              ("err_phi", "pred_phi_rms", r"$\phi$ RMS error (wrapped) [rad]", "closed loop"),
-              ("err_open_loop", "pred_open_loop_theta_rms", r"$\theta$ RMS error [rad]",
-               "open loop"))
+    panels = (("err_theta", "pred_theta_rms", "θ RMS error (rad)", "closed loop"),
+              ("err_phi", "pred_phi_rms", "φ RMS error, wrapped (rad)", "closed loop"),
+              ("err_open_loop", "pred_open_loop_theta_rms", "θ RMS error (rad)", "open loop"))
     for j, (key, tot_key, lab, kind) in enumerate(panels):
         ax = fig.add_subplot(gs[3, 2 * j: 2 * j + 2])
         top = 0.0
@@ -143,15 +138,16 @@ def plot_sim_to_real(res: dict, path, title: str | None = None) -> None:
             top = max(top, float(np.max(e[np.isfinite(e)], initial=0.0)))
             ax.bar(s["t_restart"] + (i + 0.5) * width, e, width=width, color=style[n]["color"],
                    alpha=0.8, label=f"{n} (overall {res['summary'][n][tot_key]:.3g} rad)")
-        ax.set(xlabel="restart time t [s]", ylabel=lab, ylim=(0, 1.7 * top if top > 0 else 1.0),
+        ax.set(xlabel="restart time t (s)", ylabel=lab, ylim=(0, 1.7 * top if top > 0 else 1.0),
                title=f"{kind}: {res['horizon']:g} s-ahead error per restart")
         ax.title.set_fontsize(10)
         ax.legend(fontsize=7.5, loc="upper center")
         ax.grid(alpha=0.3, axis="y")
     c = res["controller"]
     fig.suptitle(title or (f"sim-to-real on the held-out part ({res['t_split']:.1f}-{res['t_end']:.1f} s): "
-                           f"omega {c['omega'] / np.pi:.3g}pi rad/s, sigma {c['sigma']:g} rad/(s N), "
-                           f"A {c['A'] / 1e6:.3g} MPa"))
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+                           f"ω = {st.pi_multiple(c['omega'])} rad/s, σ = {st.num(c['sigma'])} rad/(s·N), "
+                           f"A = {c['A'] / 1e6:.3g} MPa"))
+    if path is not None:
+        with atomic_path(path) as tmp:
+            st.save(fig, tmp, dpi)
+    return fig

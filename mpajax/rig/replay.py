@@ -99,14 +99,10 @@ def replay(path: str | Path, plot: str | Path | None = None, window: float = 10.
     return summary
 
 
-def plot_replay(log: LoadedLog, sol, path, span: float = 3.0) -> None:
+def plot_replay(log: LoadedLog, sol, path=None, span: float = 3.0, dpi=None):
     """Pressures (commanded, measured, simulated) and angle over the first and last ``span`` s; phase
-    difference over the whole run, rig against simulation."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    difference over the whole run, rig against simulation. Saved to ``path`` (if given); returns the Figure,
+    drawn without pyplot (no backend is selected)."""
     from .. import _style as st
     from .._io import atomic_path
 
@@ -120,44 +116,46 @@ def plot_replay(log: LoadedLog, sol, path, span: float = 3.0) -> None:
     late = st.PAPER_WINDOWS["rig"] if t_end >= st.PAPER_WINDOWS["rig"][1] else (t_end - span, t_end)
     windows = [(0.0, min(span, t_end))] + ([late] if t_end > 2 * span else [])
     c1, c2 = st.CHANNEL_COLORS[1], st.CHANNEL_COLORS[2]
-    fig = plt.figure(figsize=(11, 8), constrained_layout=True)
+    fig = st.figure((12.5, 8.4))
     gs = fig.add_gridspec(3, len(windows))
     for j, (a, b) in enumerate(windows):
         r, s = (t >= a) & (t <= b), (ts >= a) & (ts <= b)
         ax = fig.add_subplot(gs[0, j])
         # rig: command solid, measured dotted; simulation: a broad pale band per MPA, so the two simulated
         # pressures are told apart by colour (and from the rig's curves by width)
-        ax.plot(ts[s], p1_s[s] / 1e6, color=c1, lw=4, alpha=0.25, label="$P_1$ simulation")
-        ax.plot(ts[s], p2_s[s] / 1e6, color=c2, lw=4, alpha=0.25, label="$P_2$ simulation")
-        ax.plot(t[r], d["p1_cmd"][r] / 1e6, color=c1, lw=1.2, label="$P_1$ command")
-        ax.plot(t[r], d["p2_cmd"][r] / 1e6, color=c2, lw=1.2, label="$P_2$ command")
-        ax.plot(t[r], d["p1_meas"][r] / 1e6, color=c1, ls=":", label="$P_1$ measured")
-        ax.plot(t[r], d["p2_meas"][r] / 1e6, color=c2, ls=":", label="$P_2$ measured")
+        ax.plot(ts[s], p1_s[s] / 1e6, color=c1, lw=4, alpha=0.25, label="P₁ simulation")
+        ax.plot(ts[s], p2_s[s] / 1e6, color=c2, lw=4, alpha=0.25, label="P₂ simulation")
+        ax.plot(t[r], d["p1_cmd"][r] / 1e6, color=c1, lw=1.2, label="P₁ command")
+        ax.plot(t[r], d["p2_cmd"][r] / 1e6, color=c2, lw=1.2, label="P₂ command")
+        ax.plot(t[r], d["p1_meas"][r] / 1e6, color=c1, ls=":", label="P₁ measured")
+        ax.plot(t[r], d["p2_meas"][r] / 1e6, color=c2, ls=":", label="P₂ measured")
         ax.set(xlabel=st.LABELS["t"], ylabel=st.LABELS["pressure"], xlim=(a, b))
         ax.set_title(f"(a) input pressures, {a:.0f}-{b:.0f} s", fontsize=10)
-        if j == 0:
-            ax.legend(loc="best", fontsize=7, ncol=3)
+        if j == 0:  # one legend per row, outside the panels: it covers no curve
+            fig.legend(*ax.get_legend_handles_labels(), loc="outside right upper", fontsize=8)
         st.style_axes(ax)
         ax = fig.add_subplot(gs[1, j])
-        ax.plot(ts[s], th_s[s], color="k", lw=4, alpha=0.2, label="simulation")
-        ax.plot(t[r], d["theta"][r], color="k", lw=1.2, label="rig")
+        ax.plot(ts[s], th_s[s], color="k", lw=4, alpha=0.2, label="θ simulation")
+        ax.plot(t[r], d["theta"][r], color="k", lw=1.2, label="θ rig")
         ax.set(xlabel=st.LABELS["t"], ylabel=st.LABELS["theta"], xlim=(a, b))
         ax.set_title(f"(b) pendulum angle, {a:.0f}-{b:.0f} s", fontsize=10)
         if j == 0:
-            ax.legend(loc="best", fontsize=7)
+            fig.legend(*ax.get_legend_handles_labels(), loc="outside right center", fontsize=8)
         st.style_axes(ax)
     ax = fig.add_subplot(gs[2, :])
-    ax.plot(*st.broken_phase(ts, np.asarray(sol.phi)), color="k", lw=4, alpha=0.2, label="simulation")
-    ax.plot(*st.broken_phase(t, d["phi1"] - d["phi2"]), color="#6a3d9a", lw=1.0, label="rig")
+    st.phase_band(ax, ts, np.asarray(sol.phi), color="0.45", label="simulation", alpha=0.3, lw=3)
+    how = st.phase_band(ax, t, d["phi1"] - d["phi2"], color="#6a3d9a", label="rig", alpha=0.35)
     st.phase_axis(ax, label=st.LABELS["phi_wrapped"])
     ax.set(xlabel=st.LABELS["t"], xlim=(0, t_end))
-    ax.legend(loc="upper right", fontsize=7)
+    ax.set_title(st.phase_title(how), fontsize=10)
+    fig.legend(*ax.get_legend_handles_labels(), loc="outside right lower", fontsize=8)
     st.style_axes(ax)
     c = log.meta.get("params", {})
     nan = float("nan")
-    fig.suptitle(f"rig run {log.meta.get('preset') or ''}: ω = {c.get('omega', nan) / np.pi:.3g}π rad/s, "
-                 f"σ = {c.get('sigma', nan):g}, A = {c.get('A', nan) / 1e6:.3g} MPa, "
+    fig.suptitle(f"rig run {log.meta.get('preset') or ''}: ω = {st.pi_multiple(c.get('omega', nan))} rad/s, "
+                 f"σ = {st.num(c.get('sigma', nan))} rad/(s·N), A = {c.get('A', nan) / 1e6:.3g} MPa, "
                  f"φ₀ = {st.pi_fraction(c.get('phi0', nan))}; simulated from the same start")
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=st.DPI)
-    plt.close(fig)
+    if path is not None:
+        with atomic_path(path) as tmp:
+            st.save(fig, tmp, dpi)
+    return fig
