@@ -519,7 +519,7 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
         log(f"reproduce: sweeps {n} x {n} (Fig. 6, Fig. 10, in parallel) [{time.time() - t0:.0f} s]")
         with ThreadPoolExecutor(2) as pool:
             fig6, fig10 = pool.map(lambda s: sweep_result(s, out, n=n, method=method), ("fig6", "fig10"))
-        maps = [fig6["png"], fig10["png"], _fig10_extras(fig10["png"])]
+        map_pngs = [fig6["png"], fig10["png"], _fig10_extras(fig10["png"])]
         c9 = rig_claim(out)  # the direction phi moves: the same under either measure
         for m in claims:
             claims[m] |= sweep_claims(fig6, fig10, m) | {"C9": c9}
@@ -557,7 +557,7 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
     lines += beyond_paper_lines(bnd, lya, fig6, cont)
     lines += rig_lines(rig_cases, rig_pty)
     lines += ["## Figures", ""]
-    for p in [*figs, *maps, *extra]:
+    for p in [*figs, *map_pngs, *extra]:
         rel = os.path.relpath(p, out)
         lines += [f"![{Path(rel).stem}]({rel})", ""]
     with atomic_path(report) as tmp:
@@ -566,7 +566,7 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
         import shutil
 
         gallery.mkdir(parents=True, exist_ok=True)
-        by_stem = {Path(p).stem: Path(p) for p in [*figs, *maps, *extra]}
+        by_stem = {Path(p).stem: Path(p) for p in [*figs, *map_pngs, *extra]}
         for stem in (s for s in GALLERY if s in by_stem):  # a refused rig case has no figure
             shutil.copyfile(by_stem[stem], gallery / f"{stem}.png")
     log(f"reproduce: wrote {report} [{time.time() - t0:.0f} s]")

@@ -48,7 +48,7 @@ phase difference phi has moved from pi/2 to near pi: the two actuators coordinat
 
 **Here.** The same two windows from one 80 s run. C1 holds: phi settles near pi (the 70-80 s window metrics
 are printed below) and the swing is period-1. The paper does not plot phi; the third panel of the `mpajax simulate`
-figure does (wrapped into [0, 2 pi), broken at each wrap).
+figure does (on [0, 2π): over a long run, the range φ covers in each second and its mean where that is narrow).
 
 **Differences.** The model's unknown parameters (A, gamma, braid angle, rubber) are calibrated, not the
 paper's, so amplitudes and wave shapes differ in detail (docs/model.md)."""),

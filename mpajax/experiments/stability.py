@@ -145,7 +145,7 @@ def plot(res, layers: dict, path: Path | None = None, dpi=None):
         fig.colorbar(im, ax=ax, label="max |μ| (orbits)", shrink=0.9)
     else:
         sty.note(ax, "no periodic orbit on this grid: φ = 0 is an equilibrium in every cell")
-    ax.set_title("(c) largest transverse Floquet multiplier\n(light grey: an equilibrium, none)", fontsize=10)
+    ax.set_title("(c) largest transverse Floquet multiplier\n(light grey: an equilibrium, no multiplier)", fontsize=10)
     ax.set_facecolor(sty.MODE_COLORS["stopped"])
     mode_names = None
     for i, (title, (om, sg, mode, names)) in enumerate(layers.items()):
