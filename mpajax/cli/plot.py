@@ -1,5 +1,5 @@
-"""``mpajax plot FILE [--var NAME] [--phi0 P] --plot F.png``: draw any sweep file (.npz or .nc; a map per phi0
-layer) or simulate file (the Figs. 4/5 layout) in the house style (mpajax/_style.py)."""
+"""``mpajax plot FILE [--var NAME] [--phi0 P] [--dpi N] [--title T] --plot F.png``: draw any sweep file (.npz or
+.nc; a map per phi0 layer) or simulate file (the Figs. 4/5 layout) in the house style (mpajax/_style.py)."""
 
 from __future__ import annotations
 
@@ -20,6 +20,10 @@ def add_commands(sub) -> None:
                    "writes (.png, .pdf, .svg, ...) (required)")
     p.add_argument("--out", type=file_path, metavar="FIG", dest="out_old", help="deprecated spelling of --plot "
                    "(--out is a data file everywhere else), kept for one release; default: none")
+    p.add_argument("--dpi", type=number, default=None, help="resolution of a raster figure, dots per inch, "
+                   "10 to 1200 (default 120; e.g. 200 for slides, 300 for print)")
+    p.add_argument("--title", default=None, help="title over the figure ('' for none; default: the file and "
+                   "its grid, or the run's parameters); $...$ is matplotlib mathtext, a literal $ is \\$")
     p.set_defaults(run=_run)
 
 
@@ -35,7 +39,8 @@ def _run(args) -> int:
     if args.plot is None:
         raise UsageError("plot: the following arguments are required: --plot FIG")
     try:
-        out = plot_file(args.file, args.plot, var=args.var, phi0=args.phi0, flag=flag)
+        out = plot_file(args.file, args.plot, var=args.var, phi0=args.phi0, dpi=args.dpi, title=args.title,
+                        flag=flag)
     except PlotError as e:
         raise UsageError(str(e)) from None
     print(f"wrote {out}")
