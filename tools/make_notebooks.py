@@ -16,8 +16,8 @@ from mpajax.plotting import style as S
 # the library draws on Figure objects without pyplot, so it never changes this backend; its functions return
 # Figures, which `display(fig)` (or a cell's last line) shows inline
 
-# MPAJAX_OUT if set (the tests set it), else _output/ beside this notebook, which git ignores
-OUT = Path(os.environ.get("MPAJAX_OUT") or ("_output/reproduce-quick" if R.quick_mode() else "_output/reproduce"))
+# MPAJAX_OUT if set (the tests set it), else the checkout's results/: the folder `mpajax reproduce` writes
+OUT = R.default_out()
 print("arrays in", OUT, "| quick mode" if R.quick_mode() else "")'''
 
 
