@@ -52,8 +52,8 @@ def add_commands(sub) -> None:
                    "is sent again first (1); default: 0")
     v.add_argument("--freeze-clock-after", type=number, help="the firmware clock stops S s (rig time) after the "
                    "first command, frames keep coming; default: never")
-    v.add_argument("--seq-jump-after", type=number, help="seq jumps by 30000 S s after the first command; "
-                   "default: never")
+    v.add_argument("--seq-jump-after", type=number, help="seq jumps far forward (mpajax.rig.virtual.SEQ_JUMP) S s "
+                   "after the first command; default: never")
     v.add_argument("--rail-after", type=number, help="load cell 1 reads 0 counts S s after the first command; "
                    "default: never")
     v.add_argument("--leak-after", type=number, help="MPA 1 loses its pressure S s after the first command (a "

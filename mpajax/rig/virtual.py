@@ -129,17 +129,24 @@ class VirtualFirmware:
             self.vents += 1
 
 
+# The faults' sizes: what a lying sender does, chosen so the bridge's checks must catch each one.
+SEQ_JUMP = 30000  # a forward seq jump, far beyond any count of frames lost in transit
+STALE_LAG = 10  # a stale frame is the one sent this many frames earlier, again, bit for bit
+MAX_INJECTED_RECORDS = 10000  # Stats.injected keeps the first this many faults (a long run stays small)
+MAX_LATE_S = 0.05  # s: a sample slot this far behind the wall clock re-anchors the schedule instead of bursting
+
+
 @dataclass
 class FaultPlan:
     garbage: float = 0.0  # probability per sensor frame of a garbage burst (then a delimiter) before it
     truncate: float = 0.0  # probability per sensor frame of a cut-short copy (then a delimiter) before it
     drop: float = 0.0  # probability per sensor frame that it is not sent (its seq is used up)
     stall_after: float | None = None  # s of rig time after the first command: then no more frames are sent
-    # A lying sender (the bridge must drop, or fault and vent; issue 13):
+    # A lying sender (the bridge must drop, or fault and vent):
     duplicate: float = 0.0  # probability per sensor frame that it is sent twice (bit-identical)
-    stale: float = 0.0  # probability per sensor frame that the frame sent 10 before it is sent again first
+    stale: float = 0.0  # probability per sensor frame that the frame sent STALE_LAG before it is sent again first
     freeze_after: float | None = None  # s after the first command: t_us stops advancing (frames keep coming)
-    seq_jump_after: float | None = None  # s after the first command: seq jumps forward by 30000, once
+    seq_jump_after: float | None = None  # s after the first command: seq jumps forward by SEQ_JUMP, once
     rail_after: float | None = None  # s after the first command: load cell 1 reads 0 counts (disconnected)
     leak_after: float | None = None  # s after the first command: MPA 1 loses its pressure (a leak, a burst MPA
     # or no supply): its regulator drives it towards 0 whatever the set-point; the monitor reads what is there
@@ -166,7 +173,8 @@ class Stats:
     t_rig: float = 0.0
     max_sp: list = field(default_factory=lambda: [0, 0])
     sp_final: list = field(default_factory=lambda: [0, 0])  # set-point codes in force when serving ended
-    injected: list = field(default_factory=list)  # [seq of the frame it preceded, kind], the first 10000
+    injected: list = field(default_factory=list)  # [seq of the frame it preceded, kind], the first
+    # MAX_INJECTED_RECORDS
 
 
 def open_pty() -> tuple[int, int, str]:
@@ -200,7 +208,7 @@ class VirtualRig:
         self.seq = 0
         self.tx_seq_hello = 0
         self.t_first_cmd: float | None = None
-        self._recent: list[bytes] = []  # the last 10 frames (for stale copies)
+        self._recent: list[bytes] = []  # the last STALE_LAG frames (for stale copies)
         self._frozen_us: int | None = None
         self._jumped = False
 
@@ -261,7 +269,7 @@ class VirtualRig:
         f, rng, st = self.faults, self.rng, self.stats
         if self._after(f.seq_jump_after) and not self._jumped:
             self._jumped = True
-            self.seq = (self.seq + 30000) & 0xFFFF
+            self.seq = (self.seq + SEQ_JUMP) & 0xFFFF
             st.injected.append([self.seq, "seq_jump"])
         seq = self.seq
         wire = encode(self.sensor_frame(), seq)
@@ -270,7 +278,7 @@ class VirtualRig:
         active = self.t_first_cmd is not None
 
         def note(kind):
-            if len(st.injected) < 10000:
+            if len(st.injected) < MAX_INJECTED_RECORDS:
                 st.injected.append([seq, kind])
 
         if active and f.garbage and rng.random() < f.garbage:
@@ -282,8 +290,8 @@ class VirtualRig:
             out += wire[:int(rng.integers(1, len(wire) - 1))] + b"\x00"
             st.truncated += 1
             note("truncate")
-        if active and f.stale and len(self._recent) == 10 and rng.random() < f.stale:
-            out += self._recent[0]  # the frame of seq - 10 again, bit for bit
+        if active and f.stale and len(self._recent) == STALE_LAG and rng.random() < f.stale:
+            out += self._recent[0]  # the frame of seq - STALE_LAG again, bit for bit
             st.stale += 1
             note("stale")
         if active and f.drop and rng.random() < f.drop:
@@ -296,7 +304,7 @@ class VirtualRig:
                 out += wire
                 st.duplicates += 1
                 note("duplicate")
-        self._recent = [*self._recent[-9:], wire]
+        self._recent = [*self._recent[-(STALE_LAG - 1):], wire]
         return out
 
     def _on_bytes(self, fd: int, data: bytes, t_now_tick: int) -> None:
@@ -342,7 +350,7 @@ class VirtualRig:
                 now = time.monotonic()
                 due = w0 + frame_tick / ticks_per_wall
                 if now >= due:
-                    if now - due > 0.05:  # fell behind (a loaded machine): re-anchor instead of bursting
+                    if now - due > MAX_LATE_S:  # fell behind (a loaded machine): re-anchor, do not burst
                         w0 += now - due
                         st.late += 1
                     self._advance(frame_tick)
@@ -353,8 +361,8 @@ class VirtualRig:
                         self._write(fd, self._frame_bytes())
                     frame_tick += self.frame_ticks
                     # As the firmware's receive interrupt does: commands are taken at every sample even while
-                    # the loop is behind its schedule (a rig that only wrote frames until it caught up once read
-                    # none for a whole run on a loaded core: no watchdog feed, no fault start).
+                    # the loop is behind its schedule, so a starved rig still feeds its watchdog and starts its
+                    # faults on time.
                     self._receive(fd, 0.0, frame_tick, ticks_per_wall, w0)
                     continue
                 if self._receive(fd, due - now, frame_tick, ticks_per_wall, w0) == "no client":
