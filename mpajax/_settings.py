@@ -201,11 +201,18 @@ class Settings:
         return np.minimum(ts[ts <= self.t_final * (1 + 1e-12)], self.t_final)
 
     def window_times(self) -> np.ndarray:
-        """The samples of the trajectory grid inside the window (at least 3)."""
+        """The samples of the trajectory grid inside the window (at least 3): the entries of
+        ``sample_times()`` there, bit for bit, built from the window's indices alone (a long run's whole grid
+        would not fit in memory)."""
         n = int(round(self.t_final / self.dt))
-        ts = np.linspace(0.0, n * self.dt, n + 1)
-        ts = ts[ts <= self.t_final * (1 + 1e-12)]
-        ts = ts[(ts >= self.window[0]) & (ts <= self.window[1])]
+        stop = n * self.dt
+        step = stop / n  # as np.linspace(0, stop, n + 1) spaces its points; its last one is stop itself
+        w0, w1 = self.window
+        i0, i1 = max(0, math.ceil(w0 / step) - 1), min(n, math.floor(w1 / step) + 1)
+        ts = np.arange(i0, i1 + 1, dtype=float) * step
+        if i1 == n:
+            ts[-1] = stop
+        ts = ts[(ts <= self.t_final * (1 + 1e-12)) & (ts >= w0) & (ts <= w1)]
         if ts.size < 3:
             raise SettingsError("window", self.window, f"holds {ts.size} samples at dt = {self.dt:g} s: need at "
                                 "least 3")

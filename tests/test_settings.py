@@ -102,6 +102,19 @@ def test_sample_counts_match_the_grids():
     assert Settings(method="rk4").n_steps() == 3200
 
 
+def test_window_times_are_the_grid_samples_in_the_window():
+    """The window's samples are sample_times()' entries there, bit for bit, built without the whole grid (a
+    1e9 s run's would be 745 GiB)."""
+    for t_final, dt, window in ((80.0, 0.01, None), (20.0, 0.01, None), (80.3, 0.07, (12.345, 80.3)),
+                                (3.0, 0.007, (0.0, 3.0)), (100.0, 0.025, (33.3, 66.6)), (1.0, 0.3, (0.0, 1.0))):
+        s = Settings(t_final=t_final, dt=dt, window=window)
+        ts = s.sample_times()
+        want = ts[(ts >= s.window[0]) & (ts <= s.window[1])]
+        got = s.window_times()
+        assert got.dtype == want.dtype and np.array_equal(got, want), (t_final, dt, window)
+    assert Settings(t_final=1e9).window_times().size == 1001
+
+
 def test_simulate_settings_and_keywords_are_one_thing():
     """Keyword options of simulate are the settings they replace: the same solve, bit for bit."""
     p = Params().replace(omega=0.2 * math.pi, sigma=-0.075, phi0=math.pi / 2)
