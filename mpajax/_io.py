@@ -1,8 +1,8 @@
 """Output files: checked before any work, written at the end, atomically; strict JSON.
 
 - :func:`check_output` refuses an output path before a command starts its work: a directory, a file name
-  without the expected suffix (for a figure: any format matplotlib writes), a folder that cannot be made or
-  written to.
+  without the expected suffix (for a figure: any format matplotlib writes), a folder that does not exist or
+  cannot be written to.
 - :func:`atomic_path` writes one file through a temporary beside it, renamed onto it only if the write
   succeeded; :class:`Outputs` stages several, so that a command that fails after rendering one of them
   leaves none: nothing that looks like a result.
@@ -111,8 +111,8 @@ def _writable_folder(folder: Path, what: str):
 
 def check_output(path, flag: str, suffixes: tuple[str, ...] | str | None = None, *, plot: bool = False) -> None:
     """Refuse an output file path before any work: OutputError (one line naming ``flag``) when ``path`` is a
-    folder, lacks one of ``suffixes`` (``".npz"``; ``plot``: a format matplotlib writes), or lies where this
-    process cannot write. None is no output."""
+    folder, lacks one of ``suffixes`` (``".npz"``; ``plot``: a format matplotlib writes), lies in a folder that
+    does not exist, or where this process cannot write. None is no output."""
     if path is None:
         return
     path = Path(path)
@@ -131,7 +131,10 @@ def check_output(path, flag: str, suffixes: tuple[str, ...] | str | None = None,
             raise OutputError(f"{what}: the file name must end in {' or '.join(allowed)}")
     if path.exists() and not os.access(path, os.W_OK):
         raise OutputError(f"{what}: exists and is not writable")
-    _writable_folder(path.parent, what)
+    parent = path.parent
+    if not parent.exists():  # a typo in a folder name must not create folders: make it first
+        raise OutputError(f"{what}: the folder {parent} does not exist (create it first)")
+    _writable_folder(parent, what)
 
 
 def check_output_dir(path, flag: str) -> None:

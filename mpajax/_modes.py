@@ -15,10 +15,16 @@ __all__ = ["MODE_NAMES", "MODE_RULE", "MOTION_NAMES", "MOTION_RULE", "classify_m
            "motion_of_irregular", "REGION_NAMES", "REGION_RULE", "AMP_REGION_NAMES", "AMP_REGION_RULE",
            "classify_region", "classify_amp_region"]
 
-MODE_NAMES = ("diverged", "stopped", "irregular", "I", "II", "IIIa", "IIIb")
+# A name's code is its index (files store both); names are only ever appended.
+MODE_NAMES = ("diverged", "stopped", "irregular", "I", "II", "IIIa", "IIIb", "max_steps")
+# The stored ``result`` code of a solve that ran out of steps (_results.MAX_STEPS_RESULT; checked by
+# tests/test_results.py): written here so that labelling a file needs no solver import.
+MAX_STEPS_RESULT = 1
 
 
 MODE_RULE = (
+    ("max_steps", "the solver ran out of steps (result max_steps_reached) before t_final: not a divergence; "
+                  "rerun with a larger --max-steps"),
     ("diverged", "divergence cause != none, or the solver failed, or a window metric is not finite"),
     ("stopped", "Eq. 9 over the whole window: max |phi_i'| < 1e-2 rad/s and theta swing < 1e-3 rad"),
     ("irregular", f"phi not locked (phi_R < {LOCKED_R}) or theta peaks not period-1 "
@@ -33,10 +39,11 @@ MODE_RULE = (
 # A second, independent label of the same cells, added after the maps were seen: it splits the mode
 # rule's "irregular" (which stays as it was fixed) by what the phase difference does, so that no claim
 # check reads it. docs/sweep.md, "Motion label".
-MOTION_NAMES = ("diverged", "stopped", "locked", "drifting", "multi-peak", "bounded")
+MOTION_NAMES = ("diverged", "stopped", "locked", "drifting", "multi-peak", "bounded", "max_steps")
 
 
 MOTION_RULE = (
+    ("max_steps", "as the mode rule"),
     ("diverged", "as the mode rule"),
     ("stopped", "as the mode rule"),
     ("locked", "the mode rule's I, II, IIIa or IIIb (phi_R >= 0.8, theta period-1)"),
@@ -52,21 +59,28 @@ def mode_code(name: str) -> int:
     return MODE_NAMES.index(name)
 
 
+def out_of_steps_mask(m: dict) -> np.ndarray:
+    """Cells whose solve ran out of steps (in files written before this label, stored with divergence
+    solver_failure)."""
+    return np.asarray(m["result"]) == MAX_STEPS_RESULT
+
+
 def classify_mode(m: dict) -> np.ndarray:
     """int8 codes into MODE_NAMES from arrays of per-cell metrics (any common shape)."""
     phi_bar = np.asarray(m["phi_bar"], dtype=float)
     keys = ("phi_bar", "phi_R", "amplitude", "swing", "alternation", "peak_spread")
     finite = np.all([np.isfinite(np.asarray(m[k], dtype=float)) for k in keys], axis=0)
-    diverged = (np.asarray(m["divergence"]) != 0) | (np.asarray(m["result"]) != 0) | ~finite
+    out_of_steps = out_of_steps_mask(m)
+    diverged = ~out_of_steps & ((np.asarray(m["divergence"]) != 0) | (np.asarray(m["result"]) != 0) | ~finite)
     with np.errstate(invalid="ignore"):
         irregular = (np.asarray(m["phi_R"]) < LOCKED_R) | (
             (np.asarray(m["peak_spread"]) > PEAK_SPREAD) & (np.asarray(m["swing"]) >= REST_SWING))
         quarter = np.mod(np.rint(np.nan_to_num(phi_bar) / (np.pi / 2)), 4).astype(int)  # nearest k pi/2
         alternating = np.asarray(m["alternation"]) >= ALTERNATING
     code = np.select(
-        [diverged, np.asarray(m["stopped"], dtype=bool), irregular, quarter == 0, (quarter == 1) | (quarter == 3),
-         alternating],
-        [mode_code(n) for n in ("diverged", "stopped", "irregular", "I", "II", "IIIb")],
+        [out_of_steps, diverged, np.asarray(m["stopped"], dtype=bool), irregular, quarter == 0,
+         (quarter == 1) | (quarter == 3), alternating],
+        [mode_code(n) for n in ("max_steps", "diverged", "stopped", "irregular", "I", "II", "IIIb")],
         default=mode_code("IIIa"))
     return code.astype(np.int8)
 
@@ -86,8 +100,9 @@ def classify_motion(m: dict, window_s: float) -> np.ndarray:
         multi = (np.asarray(m["peak_spread"]) > PEAK_SPREAD) & (np.asarray(m["swing"]) >= REST_SWING)
     irregular = mode == mode_code("irregular")
     code = np.select(
-        [mode == mode_code("diverged"), mode == mode_code("stopped"), ~irregular, slip >= DRIFT, multi],
-        [names.index(n) for n in ("diverged", "stopped", "locked", "drifting", "multi-peak")],
+        [mode == mode_code("max_steps"), mode == mode_code("diverged"), mode == mode_code("stopped"), ~irregular,
+         slip >= DRIFT, multi],
+        [names.index(n) for n in ("max_steps", "diverged", "stopped", "locked", "drifting", "multi-peak")],
         default=names.index("bounded"))
     return code.astype(np.int8)
 
@@ -102,9 +117,10 @@ def motion_of_irregular(mode, motion) -> dict[str, int]:
 # The paper's own regions (Sec. 3.2-3.3, Fig. 6), read through its own measure, the plain mean phi_mean.
 # A third label beside the mode rule and the motion label (both stay as they are). Written down in
 # docs/sweep.md ("The paper's regions") before any map was drawn with it.
-REGION_NAMES = ("diverged", "I", "II", "IIIa", "IIIb", "other")
+REGION_NAMES = ("diverged", "I", "II", "IIIa", "IIIb", "other", "max_steps")
 
 REGION_RULE = (
+    ("max_steps", "as the mode rule"),
     ("diverged", "as the mode rule"),
     ("I", "phi_mean within pi/4 of 0 or of 2 pi ('0 rad or 2 pi rad'; a phase pinned at 0 reads 0)"),
     ("II", "phi_mean within pi/4 of pi/2 (stays at the initial pi/2)"),
@@ -113,10 +129,11 @@ REGION_RULE = (
     ("other", "phi_mean within pi/4 of 3 pi/2 (a value the paper names no region for)"),
 )
 
-AMP_REGION_NAMES = ("diverged", "i", "ii", "iii", "iv", "none")
+AMP_REGION_NAMES = ("diverged", "i", "ii", "iii", "iv", "none", "max_steps")
 AMP_REST = 0.02  # rad: |amplitude| below this reads as the paper's "0 rad" (region ii)
 
 AMP_REGION_RULE = (
+    ("max_steps", "as the mode rule"),
     ("diverged", "as the mode rule (the paper's hatched band)"),
     ("none", "omega <= 0: the paper describes regions i-iv for omega > 0 only"),
     ("ii", f"|amplitude| < {AMP_REST} rad: the pendulum at rest ('0 rad')"),
@@ -136,16 +153,18 @@ def classify_region(m: dict) -> np.ndarray:
 
     A cell that is not diverged needs a finite phi_mean (a file written before phi_mean has none: rerun it)."""
     pm = np.asarray(m["phi_mean"], dtype=float)
-    diverged = classify_mode(m) == mode_code("diverged")
-    if np.any(~diverged & ~np.isfinite(pm)):
+    mode = classify_mode(m)
+    diverged, out_of_steps = mode == mode_code("diverged"), mode == mode_code("max_steps")
+    if np.any(~diverged & ~out_of_steps & ~np.isfinite(pm)):
         raise ValueError("region: phi_mean is missing (NaN) on cells that did not diverge; a sweep written "
                          "before phi_mean existed has none: rerun it")
     with np.errstate(invalid="ignore"):
         quarter = np.mod(np.rint(np.nan_to_num(pm) / (np.pi / 2)), 4).astype(int)  # nearest k pi/2, 2 pi -> 0
         alternating = np.asarray(m["alternation"]) >= ALTERNATING
     code = np.select(
-        [diverged, quarter == 0, quarter == 1, (quarter == 2) & ~alternating, quarter == 2],
-        [region_code("diverged"), region_code("I"), region_code("II"), region_code("IIIa"), region_code("IIIb")],
+        [out_of_steps, diverged, quarter == 0, quarter == 1, (quarter == 2) & ~alternating, quarter == 2],
+        [region_code("max_steps"), region_code("diverged"), region_code("I"), region_code("II"), region_code("IIIa"),
+         region_code("IIIb")],
         default=region_code("other"))
     return code.astype(np.int8)
 
@@ -159,9 +178,10 @@ def classify_amp_region(m: dict, omega, sigma) -> np.ndarray:
     amp = np.asarray(m["amplitude"], dtype=float)
     if amp.shape[-2:] != (omega.size, sigma.size):
         raise ValueError(f"amplitude shape {amp.shape} does not end in (omega, sigma) = ({omega.size}, {sigma.size})")
-    diverged = classify_mode(m) == mode_code("diverged")
+    mode = classify_mode(m)
+    diverged, out_of_steps = mode == mode_code("diverged"), mode == mode_code("max_steps")
     with np.errstate(invalid="ignore"):
-        rest = ~diverged & (np.abs(amp) < AMP_REST)
+        rest = ~diverged & ~out_of_steps & (np.abs(amp) < AMP_REST)
     order = np.argsort(-sigma, kind="stable")  # sigma decreasing along the last axis
     inv = np.argsort(order, kind="stable")
 
@@ -172,8 +192,9 @@ def classify_amp_region(m: dict, omega, sigma) -> np.ndarray:
 
     names = AMP_REGION_NAMES
     code = np.select(
-        [diverged, np.broadcast_to(omega[:, None] <= 0, amp.shape), rest, seen_before(diverged), seen_before(rest)],
-        [names.index(n) for n in ("diverged", "none", "ii", "iv", "iii")], default=names.index("i"))
+        [out_of_steps, diverged, np.broadcast_to(omega[:, None] <= 0, amp.shape), rest, seen_before(diverged),
+         seen_before(rest)],
+        [names.index(n) for n in ("max_steps", "diverged", "none", "ii", "iv", "iii")], default=names.index("i"))
     return code.astype(np.int8)
 
 
@@ -189,7 +210,7 @@ def label_sweep(res: dict, window_s: float) -> dict:
     """Every label a sweep file holds, from its metrics, in place (returns ``res``): diverged, the mode rule,
     the motion label over a window of ``window_s`` s, the paper's regions, and the name lists. The one labelling
     that ``sweep``, the claims and the calibration scripts use."""
-    res["diverged"] = np.asarray(res["divergence"]) != 0
+    res["diverged"] = (np.asarray(res["divergence"]) != 0) & ~out_of_steps_mask(res)
     res["mode"] = classify_mode(res)
     res["motion"] = classify_motion(res, window_s)
     res["mode_names"], res["motion_names"] = np.array(MODE_NAMES), np.array(MOTION_NAMES)

@@ -10,8 +10,10 @@ an item is its index in a tuple of names written here, so a file stays readable 
 - ``divergence``: index into ``DIVERGENCE_CAUSES`` (0 "none", 1 "over_the_top", 2 "overstretched",
   3 "non_finite", 4 "solver_failure"); sweep files also store the tuple as ``cause_names``.
 - ``result``: index into ``SOLVER_RESULTS``, the names of diffrax's ``RESULTS`` (0 "successful",
-  11 "event_occurred", ...), in diffrax's own order so files written before this module read the same;
-  optimistix's ``RESULTS`` (root finds, fits), which diffrax's extends, share the table.
+  1 "max_steps_reached", 11 "event_occurred", ...), in diffrax's own order so files written before this
+  module read the same; optimistix's ``RESULTS`` (root finds, fits), which diffrax's extends, share the table.
+  A solve that ran out of steps is ``max_steps_reached`` with divergence "none": its own outcome, never a
+  divergence (``OUTCOMES``).
 
 The fits of ``mpajax.identify`` end in a ``FitOutcome`` the same way (``FitResult.outcome``, written by name
 in its JSON: ``FIT_OUTCOMES``), and a refused fit's ``IdentificationError`` carries one too.
@@ -27,8 +29,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import optimistix as optx
 
-__all__ = ["Divergence", "DIVERGENCE_CAUSES", "SOLVER_RESULTS", "divergence_code", "result_code", "cause_name",
-           "FitOutcome", "FIT_OUTCOMES", "fit_outcome_name"]
+__all__ = ["Divergence", "DIVERGENCE_CAUSES", "SOLVER_RESULTS", "MAX_STEPS_RESULT", "OUTCOMES", "divergence_code",
+           "result_code", "cause_name", "FitOutcome", "FIT_OUTCOMES", "fit_outcome_name"]
 
 
 class Divergence(eqx.Enumeration):
@@ -63,6 +65,10 @@ DIVERGENCE_CAUSES = ("none", "over_the_top", "overstretched", "non_finite", "sol
 SOLVER_RESULTS = ("successful", "max_steps_reached", "singular", "breakdown", "stagnation", "conlim",
                   "nonfinite_input", "nonlinear_max_steps_reached", "nonlinear_divergence", "nonfinite",
                   "dt_min_reached", "event_occurred", "max_steps_rejected", "internal_error")
+MAX_STEPS_RESULT = SOLVER_RESULTS.index("max_steps_reached")  # the stored code of a solve out of steps
+# How a solve ended (``Solution.outcome``, simulate's summary): reached t_final, left the model's domain, or ran
+# out of max_steps first.
+OUTCOMES = ("completed", "diverged", "max_steps")
 
 
 def _code(item, enum, names):

@@ -53,6 +53,19 @@ class Solution(eqx.Module):
         return self.divergence != Divergence.none
 
     @property
+    def out_of_steps(self) -> jax.Array:
+        """Whether the solve stopped at ``max_steps`` before t_final: not a divergence (rerun with more steps)."""
+        return self.result == dfx.RESULTS.max_steps_reached
+
+    @property
+    def outcome(self) -> str:
+        """How the solve ended (``_results.OUTCOMES``): "completed" (reached t_final), "diverged" (left the
+        model's domain: ``cause`` says how) or "max_steps" (ran out of steps first)."""
+        if bool(self.diverged):
+            return "diverged"
+        return "max_steps" if bool(self.out_of_steps) else "completed"
+
+    @property
     def cause(self) -> str:
         """The divergence's name (``_results.DIVERGENCE_CAUSES``), e.g. "over_the_top"."""
         return cause_name(self.divergence)
@@ -73,10 +86,11 @@ def _diverging(t, y, args, **kw):
 
 def _classify(y_end, result, params: Params) -> Divergence:
     """The cause read from the state where the solve stopped (the checks of ``_diverging``, first match wins);
-    a solver failure with the state still inside the domain is ``solver_failure``."""
+    a solver failure with the state still inside the domain is ``solver_failure``. Running out of
+    ``max_steps`` is not a divergence: ``none`` (the solve's ``result`` says it)."""
     L1, L2 = mpa_lengths(params.pendulum, y_end[0])
     event = result == dfx.RESULTS.event_occurred
-    failed = (result != dfx.RESULTS.successful) & ~event
+    failed = (result != dfx.RESULTS.successful) & ~event & (result != dfx.RESULTS.max_steps_reached)
     D = Divergence
     cause = D.where(failed, D.solver_failure, D.none)
     cause = D.where(jnp.maximum(L1, L2) >= params.mpa.b, D.overstretched, cause)
@@ -134,7 +148,8 @@ def simulate(params: Params, t_final: float | None = None, *, settings: Settings
     atol 1e-9, float64) says how; ``t_final`` and keyword ``options`` (any Settings field: ``dt``, ``rtol``,
     ``atol``, ``solver``, ``max_steps``, ``dt0``) replace its values. Samples every ``dt`` seconds (or at
     ``ts``). A solve that leaves the model's domain stops there and is reported in ``Solution.divergence``;
-    one that runs out of ``max_steps`` in ``Solution.result``; nothing raises inside the solve.
+    one that runs out of ``max_steps`` in ``Solution.result`` (``Solution.outcome`` "max_steps", not a
+    divergence); nothing raises inside the solve.
     """
     s = Settings.build(settings, t_final=t_final, **options)
     if s.fixed:

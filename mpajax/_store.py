@@ -32,7 +32,7 @@ import numpy as np
 
 from ._io import atomic_path
 
-__all__ = ["StoreError", "map_rows", "spec_key"]
+__all__ = ["StoreError", "Progress", "clock_time", "map_rows", "spec_key"]
 
 FORMAT = 2  # of the store folder; 1: manifest with a key only, chunks without spec or hash
 _META = ("_key", "_spec", "_digest")  # chunk entries beside index and the per-cell arrays
@@ -281,17 +281,75 @@ class _Store:
         return {k: res[k] for k in self.keys}
 
 
-def _progress(done, total, rate, stream, tag="", name="sweep"):
-    eta = (total - done) / rate if rate > 0 else float("inf")
-    eta_s = "?" if not math.isfinite(eta) else time.strftime("%H:%M:%S", time.gmtime(eta))
-    print(f"{name}: {tag}{done}/{total} cells ({100 * done / max(total, 1):.1f}%), {rate:.2f} cells/s, ETA {eta_s}",
-          file=stream, flush=True)
+class Progress:
+    """The progress of a map over ``total`` cells (``done`` of them already in its store): after each finished
+    batch, ``update(n)`` prints ``NAME: TAG done/total cells (x%), R cells/s, ETA H:MM:SS`` on ``stream`` (None:
+    prints nothing).
+
+    The rate is an exponential moving average (weight ``alpha`` per batch) of the batches' seconds per cell,
+    so one slow or fast batch moves the ETA a little, not all the way; the first batch, which also compiles,
+    counts only until a second one is in. With ``budget_s``, the first rate measured without the compile (the
+    second batch) is checked once: a run that it puts more than ``BUDGET_SLACK`` over the budget stops there
+    with a LimitError that gives the estimate (its finished batches are in ``store``, a rerun resumes).
+    ``clock`` (seconds) is for tests."""
+
+    BUDGET_SLACK = 1.25  # a rate measured on two batches is noisy: a run just over the budget goes on
+
+    def __init__(self, total: int, done: int = 0, *, stream=None, name: str = "sweep", tag: str = "",
+                 budget_s: float | None = None, store=None, alpha: float = 0.3, clock=time.perf_counter):
+        self.total, self.done, self.stream, self.name, self.tag = int(total), int(done), stream, name, tag
+        self.budget_s, self.store, self.alpha, self.clock = budget_s, store, alpha, clock
+        self.t0 = self._last = clock()
+        self.batches, self.sec_per_cell = 0, None
+
+    @property
+    def rate(self) -> float:
+        """Cells per second, smoothed (0 before the first batch)."""
+        return 1.0 / self.sec_per_cell if self.sec_per_cell else 0.0
+
+    def eta(self) -> float:
+        return (self.total - self.done) * self.sec_per_cell if self.sec_per_cell else math.inf
+
+    def update(self, n: int) -> None:
+        now = self.clock()
+        per_cell = (now - self._last) / max(int(n), 1)
+        self._last, self.done, self.batches = now, self.done + int(n), self.batches + 1
+        if self.batches <= 2:  # the second batch replaces the first, which carried the compile
+            self.sec_per_cell = per_cell
+        else:
+            self.sec_per_cell = self.alpha * per_cell + (1 - self.alpha) * self.sec_per_cell
+        if self.stream is not None:
+            share = 100 * self.done / max(self.total, 1)
+            print(f"{self.name}: {self.tag}{self.done}/{self.total} cells ({share:.1f}%), {self.rate:.3g} cells/s, "
+                  f"ETA {clock_time(self.eta())}", file=self.stream, flush=True)
+        if self.budget_s is not None and self.batches == 2:
+            self._check_budget(now)
+
+    def _check_budget(self, now: float) -> None:
+        from ._limits import LimitError, hours
+
+        spent = now - self.t0
+        total_s = spent + self.eta()
+        if total_s > self.BUDGET_SLACK * self.budget_s:
+            where = f" in {self.store}" if self.store else ""
+            raise LimitError(f"{self.name}: stopped after {self.done:,} of {self.total:,} cells: at the measured "
+                             f"{self.rate:.3g} cells/s it would take about {hours(total_s)}, more than --max-hours "
+                             f"{self.budget_s / 3600:.3g}; the finished cells are kept{where}: rerun with --max-hours "
+                             f"{math.ceil(total_s / 3600 * 1.2)} to resume and allow it")
+
+
+def clock_time(seconds: float) -> str:
+    """H:MM:SS (hours not wrapped at a day), or "?" for an unknown time."""
+    if not math.isfinite(seconds):
+        return "?"
+    s = int(round(seconds))
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
 
 
 def map_rows(grid_fn, omega, sigma, fields, *, dtypes=None, chunks: int = 8, store=None, spec: dict | None = None,
              what: str = "map", tag: str = "map", stream=sys.stderr) -> dict:
     """``grid_fn(omega_block, sigma)`` over all of ``omega`` in ``chunks`` equal row blocks (one compile; the
-    last block padded), with the sweep's progress line (cells done, rate including the compile, ETA) after
+    last block padded), with the sweep's progress line (cells done, smoothed rate, ETA: :class:`Progress`) after
     each block.
 
     ``grid_fn`` returns an object whose attributes ``fields`` are shaped (rows, len(sigma), ...) (e.g.
@@ -307,7 +365,8 @@ def map_rows(grid_fn, omega, sigma, fields, *, dtypes=None, chunks: int = 8, sto
     st = None if store is None else _Store(store, full, n_om * n_sg, keys=fields, dtypes=dtypes, what=what,
                                            stream=stream)
     done_cells = np.zeros(n_om * n_sg, bool) if st is None else st.done_mask()
-    parts, t0, computed, total = {}, time.time(), 0, n_om * n_sg
+    parts, total = {}, n_om * n_sg
+    progress = Progress(total, int(done_cells.sum()), stream=stream, name=tag)
     for start in range(0, n_om, rows):
         om = omega[start:start + rows]
         index = np.arange(start * n_sg, (start + om.size) * n_sg)
@@ -320,8 +379,7 @@ def map_rows(grid_fn, omega, sigma, fields, *, dtypes=None, chunks: int = 8, sto
             parts[start] = out
         else:  # kept on disk only: gathered from the store at the end
             st.write(index, {k: v.reshape(index.size, *v.shape[2:]) for k, v in out.items()})
-        computed += index.size
-        _progress(int(index[-1]) + 1, total, computed / (time.time() - t0), stream, name=tag)
+        progress.update(index.size)
     if st is not None:
         return {k: v.reshape(n_om, n_sg, *v.shape[1:]) for k, v in st.gather().items()}
     return {k: np.concatenate([parts[s][k] for s in sorted(parts)], 0) for k in fields}

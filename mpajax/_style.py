@@ -28,6 +28,7 @@ MODE_COLORS = {
     "II": "#9467bd",         # purple: phi near pi/2 (or 3 pi/2)
     "IIIa": "#8c564b",       # brown: phi near pi, steady speeds
     "IIIb": "#e377c2",       # pink: phi near pi, alternating
+    "max_steps": "0.60",     # mid grey: the solver ran out of steps before t_final (no result, not a divergence)
 }
 MOTION_COLORS = {
     "diverged": MODE_COLORS["diverged"],

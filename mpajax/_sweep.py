@@ -16,7 +16,6 @@ import hashlib
 import json
 import os
 import sys
-import time
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -29,13 +28,14 @@ from ._dataset import SweepData
 from ._dynamics import initial_state
 from ._fixedstep import fixed_batch
 from ._io import atomic_path
+from ._limits import FIXED_LANES, LANE_ALIGN, batch_lanes, chunk_lanes
 from ._metrics import oscillator_metrics, window_metrics
 from ._modes import MODE_NAMES, MOTION_NAMES, label_sweep
 from ._params import Params
 from ._results import DIVERGENCE_CAUSES, Divergence, divergence_code, result_code
 from ._settings import FIELDS, Settings
 from ._simulate import solve, traced
-from ._store import _progress, _Store
+from ._store import Progress, _Store
 
 __all__ = ["sweep", "sweep_cells", "distributed_init", "grid_cells", "chunk_lanes", "default_vmap_width",
            "save_sweep", "METRIC_KEYS", "STORE_VERSION", "FIXED_LANES"]
@@ -47,9 +47,6 @@ METRIC_KEYS = ("phi_mean", "phi_mean_raw", "phi_bar", "phi_R", "amplitude", "n_p
                "speed2", "alternation", "speed_cv", "eq9_residual", "peak_spread", "stopped", "t_end", "divergence",
                "result", "num_steps")
 _INT_KEYS = {"divergence": np.int8, "result": np.int16, "num_steps": np.int64, "stopped": np.bool_}
-# Rough device bytes per cell and window sample: the (T, 4) saved states plus the vector field and
-# metric temporaries over them (measured peak / cell on CPU is below this).
-_BYTES_PER_SAMPLE = 4 * 8 * 12
 
 
 def grid_cells(omega, sigma, phi0, extra: dict | None = None) -> tuple[dict[str, np.ndarray], tuple[int, ...]]:
@@ -198,15 +195,9 @@ def _cached_batch_fn(ts, settings, devices, vmap_width):
     return _FN_CACHE[key]
 
 
-def chunk_lanes(n_window: int, mem_budget: float = 512e6, cap: int = 256) -> int:
-    """Cells per device per call from a device-memory budget (bytes), capped: a vmapped adaptive
-    solve runs until its slowest lane finishes, so small batches waste less on stragglers."""
-    per_cell = n_window * _BYTES_PER_SAMPLE
-    return int(max(1, min(cap, mem_budget // per_cell)))
-
-
-FIXED_LANES = 128  # cells per batch of the fixed-step kernel on the CPU (benchmarks/README.md)
-_LANE_ALIGN = 32  # 4 AVX-512 vectors of float64 (also covers AVX2 and its unrolling)
+# How many cells a batch holds (chunk_lanes, FIXED_LANES, batch_lanes) is written in _limits, which the
+# pre-flight estimates read before JAX loads.
+_LANE_ALIGN = LANE_ALIGN  # 4 AVX-512 vectors of float64 (also covers AVX2 and its unrolling)
 
 
 def sweep_key(cells: dict, base: Params, settings: Settings) -> str:
@@ -261,7 +252,7 @@ def _barrier(key: str) -> None:
 
 def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings | None = None, lanes=None,
                 vmap_width=None, mem_budget=512e6, devices=None, store=None, progress=False, process_index=None,
-                process_count=None, jobs=None, **options) -> dict | None:
+                process_count=None, jobs=None, max_seconds=None, **options) -> dict | None:
     """Metrics of flat cells {leaf: (n,)} (any Params leaf names: omega, sigma, phi0, A, gamma, ...).
 
     ``settings`` (a :class:`~mpajax.Settings`; default ``Settings()``, the adaptive solve of ``simulate``) says
@@ -286,6 +277,10 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
     ``jobs`` (CPU hosts, needs ``store``): this process and ``jobs - 1`` spawned worker processes of one
     device each take the shares of a ``jobs``-process run, then this one gathers the store
     (benchmarks/parallel.py measures what it gains).
+
+    ``max_seconds``: a time budget checked once, at the first rate measured without the compile (the second
+    batch): a run it puts over the budget stops there with a ``LimitError`` giving the estimate
+    (``_store.Progress``); its finished batches stay in the store.
     """
     settings = Settings.build(settings, **options)
     if jobs is not None and int(jobs) > 1:
@@ -297,7 +292,7 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
         if jax.default_backend() != "cpu":  # every worker would see every accelerator
             raise ValueError(f"jobs is for CPU hosts; on {jax.default_backend()} use the devices (--devices)")
         execution = {"lanes": lanes, "vmap_width": vmap_width, "mem_budget": mem_budget}
-        return _run_jobs(cells, params, store, int(jobs), settings, execution, progress)
+        return _run_jobs(cells, params, store, int(jobs), settings, execution, progress, max_seconds)
     base = Params() if params is None else params
     cells = {k: np.asarray(v, dtype=float).ravel() for k, v in cells.items()}
     n = {v.size for v in cells.values()}
@@ -315,12 +310,7 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
         raise ValueError("a multi-process sweep needs a store (out=FILE.npz) that every process can see")
     ts = settings.window_times()
     devices = list(devices or jax.local_devices())
-    if lanes is None and settings.fixed:  # one loop over the lanes: on the CPU sized for the cache,
-        # on an accelerator as many as the memory budget holds
-        cpu = devices[0].platform == "cpu"
-        lanes = min(FIXED_LANES, chunk_lanes(ts.size, mem_budget)) if cpu else chunk_lanes(ts.size, mem_budget,
-                                                                                            cap=1 << 16)
-    lanes = lanes or chunk_lanes(ts.size, mem_budget)  # per device, so 1 and N devices batch alike
+    lanes = batch_lanes(ts.size, settings.fixed, devices[0].platform == "cpu", mem_budget, lanes)
     vmap_width = min(vmap_width or default_vmap_width(devices, lanes), lanes)
     batch = lanes * len(devices)
     key = sweep_key(cells, base, settings)
@@ -334,8 +324,9 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
     todo = own[~done[own]]
     fn, sharding = _cached_batch_fn(ts, settings, devices, vmap_width) if todo.size else (None, None)
     results = {}
-    t0, computed, stream = time.perf_counter(), 0, sys.stderr
     tag = f"[process {process_index}/{process_count}] " if process_count > 1 else ""
+    tracker = Progress(own.size, own.size - todo.size, stream=sys.stderr if progress else None, tag=tag,
+                       budget_s=max_seconds, store=st.path if st else None)
     for first in range(0, todo.size, batch):
         need = todo[first:first + batch]
         idx = np.concatenate([need, np.full(batch - need.size, need[0])])  # pad: one compiled shape
@@ -350,9 +341,7 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
             for k, v in out.items():
                 results.setdefault(k, np.zeros(n, _INT_KEYS.get(k, np.float64)))[need] = v
         done[need] = True
-        computed += need.size
-        if progress:
-            _progress(own.size - todo.size + computed, own.size, computed / (time.perf_counter() - t0), stream, tag)
+        tracker.update(need.size)
     if coordinated:
         _barrier(key)  # every process has written its chunks
     if st is None:
@@ -376,7 +365,7 @@ def _job(cells: dict, params: dict, store: str, index: int, jobs: int, settings:
                 process_index=index, process_count=jobs, **execution)
 
 
-def _run_jobs(cells, params, store, jobs, settings: Settings, execution: dict, progress):
+def _run_jobs(cells, params, store, jobs, settings: Settings, execution: dict, progress, max_seconds=None):
     import multiprocessing as mp
 
     base = Params() if params is None else params
@@ -389,7 +378,7 @@ def _run_jobs(cells, params, store, jobs, settings: Settings, execution: dict, p
         p.start()
     try:
         sweep_cells(cells, base, settings=settings, store=store, process_index=0, process_count=jobs,
-                    progress=progress, **execution)
+                    progress=progress, max_seconds=max_seconds, **execution)
         for p in procs:
             p.join()
         failed = [f"{i} (exit code {p.exitcode})" for i, p in enumerate(procs, 1) if p.exitcode != 0]

@@ -140,7 +140,7 @@ CASES = {
     "sweep-huge": (["sweep", "--omega", "0:1:100000", "--sigma", "0:1:100000", "--phi0", "0"], "--max-memory"),
     "sweep-long": (["sweep", "--omega", "0:1:4000", "--sigma", "0:0.1:4000", "--phi0", "0", "--max-memory", "100",
                     "--method", "adaptive"], "--max-hours"),
-    "sweep-long-rk4": (["sweep", "--omega", "0:1:20000", "--sigma", "0:0.1:4000", "--phi0", "0", "--max-memory",
+    "sweep-long-rk4": (["sweep", "--omega", "0:1:40000", "--sigma", "0:0.1:4000", "--phi0", "0", "--max-memory",
                         "100", "--method", "rk4"], "--max-hours"),
     "sweep-typo": (["sweep", *G, "--params", "typo.json"], "unknown parameter"),
     "sweep-out-place": (["sweep", *G, "--out", "/proc/nope/x.npz"], "--out /proc/nope/x.npz"),

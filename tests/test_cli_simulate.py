@@ -38,6 +38,7 @@ def test_diverging_run_is_reported_with_cause_and_time(tmp_path, capsys):
                  "--out", str(out)]) == 0
     line = capsys.readouterr().out
     assert "diverged (over_the_top)" in line, line
+    assert json.loads(str(np.load(out)["summary_json"]))["outcome"] == "diverged"
     t_end = float(line.split("simulated ", 1)[1].split(" s", 1)[0])
     assert 1.0 < t_end < 10.0 and np.load(out)["t"][-1] <= 10.0
     # the 0-10 s window holds the samples before the divergence: its metrics are theirs, not NaN
@@ -65,6 +66,7 @@ def test_flags_override_preset_and_negative_values(tmp_path, capsys):
     assert main(["simulate", "--preset", "exp16", "--sigma", "0.01", "--t-final", "0.5", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["t_end"] == pytest.approx(0.5) and summary["diverged"] is False
+    assert summary["outcome"] == "completed"
     assert {"phi_mean", "phi_mean_raw", "phi_bar", "phi_R"} <= set(summary)
 
 

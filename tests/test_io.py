@@ -36,8 +36,11 @@ def test_check_output_places(tmp_path):
         with pytest.raises(OutputError, match="permission denied"):
             check_output(ro / "x.npz", "--out", ".npz")
         ro.chmod(0o700)
-    for ok in ("a.png", "a.PDF", "a.svg", "a.jpg", "sub/dir/a.tiff"):
-        check_output(tmp_path / ok, "--plot", plot=True)  # a folder still to be made is fine
+    for ok in ("a.png", "a.PDF", "a.svg", "a.jpg"):
+        check_output(tmp_path / ok, "--plot", plot=True)
+    with pytest.raises(OutputError, match="the folder .*sub/dir does not exist"):  # a typo makes no folders
+        check_output(tmp_path / "sub/dir/a.tiff", "--plot", plot=True)
+    assert not (tmp_path / "sub").exists()
     check_output(None, "--out", ".npz")
 
 

@@ -8,7 +8,14 @@ import numpy as np
 import optimistix as optx
 
 import mpajax
-from mpajax._results import DIVERGENCE_CAUSES, SOLVER_RESULTS, Divergence, divergence_code, result_code
+from mpajax._results import (
+    DIVERGENCE_CAUSES,
+    MAX_STEPS_RESULT,
+    SOLVER_RESULTS,
+    Divergence,
+    divergence_code,
+    result_code,
+)
 
 
 def test_every_stored_divergence_code_maps_to_its_name():
@@ -26,6 +33,9 @@ def test_every_diffrax_result_has_one_stored_code():
         if hasattr(optx.RESULTS, name):
             assert int(result_code(getattr(optx.RESULTS, name))) == i
     assert SOLVER_RESULTS[0] == "successful"  # files read result == 0 as success
+    from mpajax._modes import MAX_STEPS_RESULT as labelled  # the label rule's copy, which imports no solver
+
+    assert SOLVER_RESULTS[MAX_STEPS_RESULT] == "max_steps_reached" and labelled == MAX_STEPS_RESULT
 
 
 def test_codes_of_a_batch_under_jit():

@@ -13,13 +13,15 @@ from pathlib import Path
 
 from .._numbers import number, parse_number, parse_pressure, pressure
 
-__all__ = ["EXIT_USAGE", "UsageError", "Parser", "number", "pressure", "key_value", "add_param_flags",
+__all__ = ["EXIT_USAGE", "EXIT_MAX_STEPS", "UsageError", "Parser", "number", "pressure", "key_value", "add_param_flags",
            "add_run_flags", "add_output_flags", "base_params", "load_params_file", "params_file", "params_from_args",
            "plant_from_args",
            "resolve_params", "check_out", "check_out_dir", "add_limit_flags", "print_json",
-           "join_negative_values", "PRESSURE_KEYS", "SETTINGS_FLAGS", "add_solver_flags", "settings_from_args"]
+           "join_negative_values", "PRESSURE_KEYS", "SETTINGS_FLAGS", "add_solver_flags", "settings_from_args",
+           "check_run_given", "run_t_final"]
 
 EXIT_USAGE = 2
+EXIT_MAX_STEPS = 3  # the run ended: its files are written, but a solve ran out of --max-steps before t_final
 
 
 class UsageError(Exception):
@@ -182,11 +184,34 @@ def resolve_params(args):
     (docs/cli.md, "Parameters"). omega, sigma and phi0 must each come from one of them."""
     from .._paramfile import resolve_run
 
+    check_run_given(args)
     file = params_file(args.params) if getattr(args, "params", None) else None
-    params, t_final = resolve_run(file=file, preset=getattr(args, "preset", None), flags=_flag_values(args))
+    params, _ = resolve_run(file=file, preset=getattr(args, "preset", None), flags=_flag_values(args))
+    return params, run_t_final(args)
+
+
+def run_t_final(args) -> float | None:
+    """The duration of one run without loading the model: --t-final, else the preset's, else None (the
+    settings' default)."""
     if getattr(args, "t_final", None) is not None:
-        t_final = args.t_final
-    return params, t_final  # None: the settings' default
+        return args.t_final
+    if getattr(args, "preset", None) is not None:
+        from .._presets import PRESETS  # a plain table: no JAX
+
+        return PRESETS[args.preset]["t_final"]
+    return None
+
+
+def check_run_given(args) -> None:
+    """Before the model loads: a run needs a --preset, a --params file (read later, with the model) or each
+    of --omega, --sigma and --phi0 (a flag or --set)."""
+    if getattr(args, "preset", None) is not None or getattr(args, "params", None):
+        return
+    given = _flag_values(args)
+    missing = [k for k in ("omega", "sigma", "phi0") if k not in given]
+    if missing:
+        raise UsageError("give --preset NAME, a --params file that holds omega, sigma and phi0, or all of --omega, "
+                         f"--sigma and --phi0 (missing: {', '.join(missing)})")
 
 
 def check_out(path: Path | None, suffix: str | None, flag: str, *, plot: bool = False):
@@ -211,12 +236,15 @@ SETTINGS_FLAGS = {"t_final": "--t-final", "window": "--window", "dt": "--dt", "m
 
 
 def add_solver_flags(p):
-    """--rtol and --atol of the adaptive solve (defaults: Settings')."""
+    """--rtol, --atol and --max-steps of the adaptive solve (defaults: Settings')."""
     from .._settings import Settings
 
     p.add_argument("--rtol", type=number, help=f"relative tolerance of the solver (1); default: {Settings.rtol:g}")
     p.add_argument("--atol", type=number, help="absolute tolerance of the solver, in the state's units (rad, "
                    f"rad/s); default: {Settings.atol:g}")
+    p.add_argument("--max-steps", type=int, metavar="N", help="most steps of one adaptive solve (count); a run "
+                   "estimated to need more is refused before it starts, one that runs out ends with exit code "
+                   f"{EXIT_MAX_STEPS}; default: {Settings.max_steps}")
 
 
 def settings_from_args(args, **values):
@@ -225,7 +253,7 @@ def settings_from_args(args, **values):
     takes the Settings default. A value out of range is a UsageError naming its flag."""
     from .._settings import Settings, SettingsError
 
-    for field in ("rtol", "atol", "dt", "method", "step"):
+    for field in ("rtol", "atol", "dt", "method", "step", "max_steps"):
         if getattr(args, field, None) is not None:
             values.setdefault(field, getattr(args, field))
     if getattr(args, "two_phase", False):
@@ -242,8 +270,11 @@ def add_limit_flags(p, *, hours: bool = False):
     p.add_argument("--max-memory", type=number, metavar="GB", help="refuse a run whose estimated memory exceeds "
                    "this, GiB; default: the memory the system reports available")
     if hours:
-        p.add_argument("--max-hours", type=number, metavar="H", help="refuse a CPU run whose estimated time "
-                       "exceeds this, h; default: 12 h")
+        from .._limits import DEFAULT_MAX_HOURS
+
+        p.add_argument("--max-hours", type=number, metavar="H", help="refuse a run whose estimated time (from a "
+                       "rate measured on this machine) exceeds this, h; default: "
+                       f"{DEFAULT_MAX_HOURS:g} h")
 
 
 def print_json(obj):

@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from .common import (
+    EXIT_MAX_STEPS,
     add_limit_flags,
     add_output_flags,
     add_param_flags,
     add_run_flags,
     add_solver_flags,
     check_out,
+    check_run_given,
     number,
     print_json,
     resolve_params,
+    run_t_final,
     settings_from_args,
 )
 
@@ -38,18 +42,30 @@ def add_commands(sub) -> None:
 
 
 def _run(args) -> int:
+    from .._limits import check_trajectory
+
+    # Everything that needs no model first, before JAX loads: output paths, that a run is named, the
+    # settings and the trajectory's memory.
+    check_out(args.out, ".npz", "--out")
+    check_out(args.plot, None, "--plot", plot=True)
+    check_run_given(args)
+    settings = settings_from_args(args, t_final=run_t_final(args))
+    check_trajectory(settings, max_memory_gb=args.max_memory)
+
     import numpy as np
 
     from .._io import Outputs, dumps
-    from .._limits import check_trajectory
+    from .._limits import check_steps, needs_step_probe
     from .._metrics import window_metrics
     from .._simulate import simulate
 
-    params, t_final = resolve_params(args)
-    check_out(args.out, ".npz", "--out")
-    check_out(args.plot, None, "--plot", plot=True)
-    settings = settings_from_args(args, t_final=t_final)
-    check_trajectory(settings, max_memory_gb=args.max_memory)
+    params, _ = resolve_params(args)
+    if needs_step_probe(settings):  # a long run: estimate its steps from its first seconds
+        from .._preflight import probe_steps
+
+        steps, reached, diverged = probe_steps(params, settings)
+        if not diverged:
+            check_steps(settings, steps, max(reached, 1e-9))
     sol = simulate(params, settings=settings)
     t_final, window = settings.t_final, settings.window
     sig = sol.signals()
@@ -60,8 +76,9 @@ def _run(args) -> int:
     for k in ("p1", "p2", "f1", "f2"):
         arrays[k] = np.asarray(sig[k])[ok]
     met = {k: float(v) for k, v in window_metrics(sol.t, sol.y, window).items()}
-    summary = {"t_end": float(sol.t_end), "diverged": bool(sol.diverged), "cause": sol.cause,
-               "num_steps": int(sol.num_steps), "window": list(window), **met}
+    outcome = sol.outcome
+    summary = {"t_end": float(sol.t_end), "outcome": outcome, "diverged": bool(sol.diverged), "cause": sol.cause,
+               "num_steps": int(sol.num_steps), "max_steps": settings.max_steps, "window": list(window), **met}
     pdict = params.to_dict()
     with Outputs() as out:  # both files appear at the end, or neither
         if args.out:
@@ -79,10 +96,16 @@ def _run(args) -> int:
         print_json(summary)
     else:
         # a divergence can stop the solve within milliseconds: show enough digits to see where
-        t_end = f"{float(sol.t_end):.3g}" if sol.diverged else f"{float(sol.t_end):.2f}"
-        state = f"diverged ({sol.cause})" if sol.diverged else "steady"
+        t_end = f"{float(sol.t_end):.2f}" if outcome == "completed" else f"{float(sol.t_end):.3g}"
+        state = {"completed": "steady", "diverged": f"diverged ({sol.cause})",
+                 "max_steps": f"out of steps (--max-steps {settings.max_steps}) before t_final = {t_final:g} s"}
+        state = state[outcome]
         print(f"simulated {t_end} s in {int(sol.num_steps)} steps: {state}; "
               f"window {window[0]:g}-{window[1]:g} s: phi_mean = {met['phi_mean']:.4f} rad (plain mean), "
               f"phi_bar = {met['phi_bar']:.4f} rad (circular, R = {met['phi_R']:.3f}), "
               f"amplitude = {met['amplitude']:.4f} rad")
+    if outcome == "max_steps":
+        print(f"mpajax: incomplete: the solve ran out of steps at t = {float(sol.t_end):.3g} s of {t_final:g} s "
+              f"(--max-steps {settings.max_steps}); give a larger --max-steps to reach t_final", file=sys.stderr)
+        return EXIT_MAX_STEPS
     return 0

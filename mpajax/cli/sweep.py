@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 
 from .common import (
+    EXIT_MAX_STEPS,
     UsageError,
     add_limit_flags,
     add_output_flags,
@@ -100,7 +102,7 @@ def _grid(args):
 def _check(args, window):
     """The flags that are not settings (those: ``settings_from_args``), before any work."""
     check_out(args.out, ".npz", "--out")
-    chunks = args.out.with_name(args.out.name[:-4] + ".chunks")
+    chunks = _sweep_chunks(args.out)
     if chunks.exists() and not chunks.is_dir():
         raise UsageError(f"--out {args.out}: {chunks} (the chunk store) exists and is not a folder")
     for flag, v in (("--chunk", args.chunk), ("--vmap-width", args.vmap_width), ("--devices", args.devices),
@@ -133,22 +135,56 @@ def _check(args, window):
 _MAX_COUNT = 65536  # cells per batch, devices, jobs, processes
 
 
-def _preflight(args, grid, settings):
-    """Before any device starts or array is allocated: the parameters with every axis's ends (their ranges),
-    and the grid's memory and time (mpajax._limits; --max-memory, --max-hours)."""
-    from .._limits import check_sweep
-
+def _check_ranges(args, grid):
+    """The parameters with every axis's end (their ranges): needs the model."""
     base = params_from_args(args, run_flags=False)
     for name in ("omega", "sigma"):
         for v in grid[name][:2]:
             base.replace(**{name: v})
     for v in grid["phi0"]:
         base.replace(phi0=v)
+    return base
+
+
+def _plan(args, grid, settings, processes: int):
+    """The sweep's batches and memory (mpajax._limits: the formulas the run follows), refused over
+    --max-memory, and on the CPU a run too long for any machine; plain Python, so it runs before JAX loads."""
+    from .._limits import check_sweep_bound, check_sweep_memory, sweep_plan
+
     n_cells = grid["omega"][2] * grid["sigma"][2] * len(grid["phi0"])
-    platform = "cpu" if args.coordinator is None and _cpu_only() else "accelerator"
-    workers = args.jobs or args.devices or 1
-    check_sweep(n_cells, settings, platform=platform, workers=workers, max_memory_gb=args.max_memory,
-                max_hours=args.max_hours)
+    cpu = _cpu_only()
+    plan = sweep_plan(n_cells, settings, lanes=args.chunk, mem_budget=args.mem_budget * 1e6,
+                      devices=args.devices or 1, processes=processes, cpu=cpu)
+    check_sweep_memory(plan, max_memory_gb=args.max_memory)
+    if cpu and args.coordinator is None:
+        check_sweep_bound(plan, max_hours=args.max_hours)
+    return plan
+
+
+def _check_time(args, plan, settings, cells, params, devices, vmap_width) -> None:
+    """A sweep that may be long is timed before it starts (mpajax._preflight: a short calibration run of its
+    own batch program) and refused over --max-hours, or over --max-steps when its slowest calibration cell
+    would run out of steps. A rerun that resumes from FILE.chunks/ is checked after its first batches
+    instead (the cells left are known only there)."""
+    from .._limits import check_steps, check_sweep_time, hours, needs_calibration
+
+    if _sweep_chunks(args.out).exists() or not needs_calibration(plan, args.max_hours):
+        return
+    from .._preflight import sweep_rate
+
+    rate = sweep_rate(cells, params, settings, plan, device=devices[0], vmap_width=vmap_width)
+    seconds = check_sweep_time(plan, rate.lane_seconds_per_s, compile_s=rate.compile_s, max_hours=args.max_hours,
+                               source=rate.describe())
+    if rate.steps_per_s is not None:
+        check_steps(settings, rate.steps_per_s * rate.t_cal, rate.t_cal, what="its slowest calibration cell")
+    if not args.quiet:
+        print(f"sweep: estimated {hours(seconds)} for {plan.n_cells:,} cells at "
+              f"{plan.n_cells / max(seconds - rate.compile_s, 1e-9):.3g} cells/s ({rate.describe()})",
+              file=sys.stderr, flush=True)
+
+
+def _sweep_chunks(out: Path) -> Path:
+    return out.with_name(out.name[:-4] + ".chunks")
 
 
 def _cpu_only() -> bool:
@@ -164,17 +200,20 @@ def _cpu_only() -> bool:
 
 
 def _run_sweep(args) -> int:
+    import io
     import shutil
-    import sys
-
-    import numpy as np
-
-    from .. import _sweep
 
     grid, window = _grid(args)
     _check(args, window)
     settings = settings_from_args(args, t_final=args.t_final, window=window)
-    _preflight(args, grid, settings)
+    plan = _plan(args, grid, settings, args.jobs or args.num_processes or 1)  # before JAX loads
+
+    import numpy as np
+
+    from .. import _sweep
+    from .._limits import DEFAULT_MAX_HOURS
+
+    params = _check_ranges(args, grid)
     # Host devices must be requested before the backend starts. One by default: on the 2-core machine two
     # host devices in one process measured 0.80-0.90x of one, --jobs 2 processes 1.41x (benchmarks/parallel.py).
     _sweep._local_cpu_devices(args.devices or 1)
@@ -191,20 +230,30 @@ def _run_sweep(args) -> int:
         if args.devices > len(devices):
             raise UsageError(f"--devices {args.devices}: only {len(devices)} local devices")
         devices = devices[: args.devices]
-    params = params_from_args(args, run_flags=False)
     axes = {k: np.linspace(*grid[k]) for k in ("omega", "sigma")}
-    jobs = args.jobs
+    jobs, decision = args.jobs, io.StringIO()  # said once the run is allowed: a refusal stays one line
     if (jobs is None and settings.fixed and not split and args.coordinator is None
             and args.devices in (None, 1) and jax.default_backend() == "cpu"):
         from .._jobs import auto_jobs
 
-        n_cells = grid["omega"][2] * grid["sigma"][2] * len(grid["phi0"])
-        jobs = auto_jobs(n_cells, args.chunk or _sweep.FIXED_LANES, stream=None if args.quiet else sys.stderr)
+        jobs = auto_jobs(plan.n_cells, args.chunk or _sweep.FIXED_LANES, stream=decision)
+        if jobs > 1:
+            plan = _plan(args, grid, settings, jobs)
+    cells, _ = _sweep.grid_cells(axes["omega"], axes["sigma"], np.asarray(grid["phi0"]))
+    vmap_width = args.vmap_width or _sweep.default_vmap_width(devices, plan.lanes)
+    try:
+        _check_time(args, plan, settings, cells, params, devices, vmap_width)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if not args.quiet:
+        print(decision.getvalue(), end="", file=sys.stderr, flush=True)
+    # under jax.distributed a process stopping alone would leave the others at a barrier: no budget there
+    budget = None if args.coordinator is not None else 3600.0 * (args.max_hours or DEFAULT_MAX_HOURS)
     try:
         res = _sweep.sweep(axes["omega"], axes["sigma"], np.asarray(grid["phi0"]), params, settings=settings,
                            out=args.out, lanes=args.chunk, vmap_width=args.vmap_width,
                            mem_budget=args.mem_budget * 1e6, devices=devices, progress=not args.quiet, jobs=jobs,
-                           **split)
+                           max_seconds=budget, **split)
     except ValueError as e:
         raise UsageError(str(e)) from None
     except _sweep.SweepJobError as e:  # a worker of --jobs died: say so on one line; the chunks are kept
@@ -225,8 +274,15 @@ def _run_sweep(args) -> int:
     counts = {str(names[c]): int(n) for c, n in zip(*np.unique(res["mode"], return_counts=True), strict=True)}
     motion = {str(res["motion_names"][c]): int(n)
               for c, n in zip(*np.unique(res["motion"], return_counts=True), strict=True)}
+    out_of_steps = counts.get("max_steps", 0)
     if args.json:
-        print_json({"out": str(args.out), "cells": int(res["mode"].size), "modes": counts, "motion": motion})
+        print_json({"out": str(args.out), "cells": int(res["mode"].size), "modes": counts, "motion": motion,
+                    "max_steps": out_of_steps})
     else:
         print(f"wrote {args.out}: {res['mode'].size} cells, modes {counts}, motion {motion}", file=sys.stdout)
+    if out_of_steps:
+        print(f"mpajax: incomplete: {out_of_steps} of {res['mode'].size} cells ran out of solver steps before "
+              f"t_final (--max-steps {settings.max_steps}; labelled max_steps in {args.out}): give a larger "
+              "--max-steps to finish them", file=sys.stderr)
+        return EXIT_MAX_STEPS
     return 0
