@@ -16,6 +16,7 @@ import hashlib
 import json
 import os
 import sys
+import time
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -358,11 +359,44 @@ class SweepJobError(RuntimeError):
     """A worker process of ``sweep(..., jobs=N)`` failed (its finished chunks are kept)."""
 
 
-def _job(cells: dict, params: dict, store: str, index: int, jobs: int, settings: dict, execution: dict) -> None:
-    """A spawned worker of ``jobs`` (a fresh interpreter): one host device, its share into the store."""
+def _job(cells: dict, params: dict, store: str, index: int, jobs: int, settings: dict, execution: dict,
+         parent: int | None = None) -> None:
+    """A spawned worker of ``jobs`` (a fresh interpreter): one host device, its share into the store. It ends
+    when ``parent`` (the process that started it) dies."""
+    _end_with_parent(parent)
     _local_cpu_devices(1)
     sweep_cells(cells, Params.from_dict(params), settings=Settings.from_dict(settings), store=store,
                 process_index=index, process_count=jobs, **execution)
+
+
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _end_with_parent(parent: int | None, interval: float = 0.5) -> None:
+    """End this process when ``parent`` dies (a SIGKILL of the command leaves no one to terminate its workers):
+    on Linux the kernel sends SIGKILL at once (``prctl(PR_SET_PDEATHSIG)``), and everywhere a thread that polls
+    the parent's pid every ``interval`` s. Killed between batches or inside one, a worker leaves the store
+    as a kill of the command does: whole chunks only, resumable."""
+    if parent is None:
+        return
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):  # no prctl in this libc: the thread below still watches
+            pass
+    if os.getppid() != parent:  # the parent died before the signal was set
+        os._exit(1)
+    import threading
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(interval)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="mpajax-parent-watch", daemon=True).start()
 
 
 def _run_jobs(cells, params, store, jobs, settings: Settings, execution: dict, progress, max_seconds=None):
@@ -372,7 +406,7 @@ def _run_jobs(cells, params, store, jobs, settings: Settings, execution: dict, p
     cells = {k: np.asarray(v, dtype=float).ravel() for k, v in cells.items()}
     ctx = mp.get_context("spawn")  # fresh interpreters: jax and its device count start clean
     procs = [ctx.Process(target=_job, args=(cells, base.to_dict(), str(store), i, jobs, settings.to_dict(),
-                                            execution), daemon=True)
+                                            execution, os.getpid()), daemon=True)
              for i in range(1, jobs)]
     for p in procs:
         p.start()

@@ -189,6 +189,43 @@ def test_local_jobs_worker_killed_then_resume(tmp_path, ref, cli_run):
     _same_file(ref, out)
 
 
+def _running(pid) -> bool:
+    """Whether ``pid`` is a process that still runs (a zombie waiting for its new parent has ended)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="finds the worker through /proc")
+def test_local_jobs_parent_killed_worker_ends_then_resume(tmp_path, ref, cli_run):
+    """SIGKILL of a --jobs command: its worker ends with it instead of computing and writing its share on
+    (3 s pauses after each chunk give it ~15 s of work left), writes nothing more, and the store it leaves
+    resumes to the same file."""
+    out = tmp_path / "pk.npz"
+    env = dict(_paused_env(), MPAJAX_TEST_CHUNK_PAUSE="3")
+    proc = subprocess.Popen(_cli(*RUN, "--out", str(out), "--jobs", "2"), env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    chunks, t0 = tmp_path / "pk.chunks", time.time()
+    while not any(int(np.load(f)["index"][0]) % 2 for f in chunks.glob("c*.npz")) and time.time() - t0 < 90:
+        time.sleep(0.05)  # until the worker (odd cells) has written a chunk
+    workers = _spawned_children(proc.pid)
+    assert len(workers) == 1
+    proc.kill()
+    proc.wait()
+    t0 = time.time()
+    while _running(workers[0]) and time.time() - t0 < 5:
+        time.sleep(0.02)
+    assert not _running(workers[0]), "the worker outlived its parent"
+    left = sorted(f.name for f in chunks.glob("c*.npz"))
+    time.sleep(1.0)
+    assert sorted(f.name for f in chunks.glob("c*.npz")) == left and not out.exists()
+    again = cli_run(["sweep", *RUN, "--out", out])
+    assert again.returncode == 0, again.stderr
+    _same_file(ref, out)
+
+
 @pytest.mark.parametrize("extra,needle", [
     (["--coordinator", "127.0.0.1:1234"], "go together"),
     (["--jobs", "0"], ">= 1"),
