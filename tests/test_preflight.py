@@ -4,6 +4,7 @@ its own outcome; the progress line is smoothed and a run over its time budget st
 
 import io
 import json
+import re
 import subprocess
 import sys
 
@@ -127,33 +128,30 @@ def test_sweep_over_its_budget_keeps_its_chunks_and_resumes(tmp_path):
     assert len(list(store.glob("c*.npz"))) == 3 and whole["t_end"].shape == (6,)
 
 
-def test_simulate_that_would_run_out_of_steps_is_refused(tmp_path, capsys):
-    """fig5 for 1e5 s at the default 2^20 steps: a probe of its first 100 s (through the run's own program)
-    puts it at ~1e7 steps: refused with the estimate and --max-steps, nothing written. ~5 s."""
-    out = tmp_path / "long.npz"
-    assert main(["simulate", "--preset", "fig5", "--t-final", "1e5", "--dt", "10", "--out", str(out)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    assert err.startswith("mpajax: error: --t-final 100000: the solve needs about ") and "e+06 steps" in err, err
-    assert "more than --max-steps 1048576" in err and "or --max-steps " in err, err
-    assert list(tmp_path.iterdir()) == []
-
-
-def test_a_run_out_of_steps_is_its_own_outcome(tmp_path, capsys, monkeypatch):
-    """A solve that runs out of max_steps before t_final did not diverge: Solution.outcome "max_steps", cause
-    none; the command writes what it computed, says so, and exits 3 (docs/cli.md). The probe that would refuse
-    it first is switched off here. ~4 s (one compile, shared by both)."""
+def test_simulate_that_would_run_out_of_steps_is_refused_and_one_that_does_says_so(tmp_path, capsys, monkeypatch):
+    """fig5 for 20 s within 200 steps: a probe of its first 2 s (as far as its steps reach), through the run's
+    own program, puts it at ~2e3 steps: refused with the estimate and the --max-steps that allows it, nothing
+    written. A solve that runs out anyway (the probe switched off) did not diverge: Solution.outcome
+    "max_steps", cause none; the command writes what it computed, says so, and exits 3 (docs/cli.md). ~5 s
+    (one compile for all three)."""
     import mpajax
     from mpajax import _limits
 
+    run = ["simulate", "--preset", "fig5", "--t-final", "20", "--max-steps", "200"]
+    out = tmp_path / "short.npz"
+    assert main([*run, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and not out.exists(), err
+    assert err.startswith("mpajax: error: --t-final 20: the solve needs about ") and " steps (" in err, err
+    # the probe ran out of its 200 steps before 2 s: its rate is over the seconds it reached
+    assert re.search(r"over the first 1\.\d+ s\), more than --max-steps 200: use a shorter --t-final, or "
+                     r"--max-steps \d+ to allow it$", err), err
     p = mpajax.Params().replace(omega=0.2 * np.pi, sigma=-0.075, phi0=np.pi / 2)
     sol = mpajax.simulate(p, 20.0, max_steps=200)
     assert sol.outcome == "max_steps" and not bool(sol.diverged) and sol.cause == "none"
     assert float(sol.t_end) < 20.0 and int(sol.num_steps) == 200
     monkeypatch.setattr(_limits, "needs_step_probe", lambda settings: False)
-    out = tmp_path / "short.npz"
-    assert main(["simulate", "--preset", "fig5", "--t-final", "20", "--max-steps", "200", "--json",
-                 "--out", str(out)]) == 3
+    assert main([*run, "--json", "--out", str(out)]) == 3
     cap = capsys.readouterr()
     summary = json.loads(cap.out.strip().splitlines()[-1])
     assert summary["outcome"] == "max_steps" and summary["diverged"] is False and summary["cause"] == "none"
