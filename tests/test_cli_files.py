@@ -51,7 +51,7 @@ def no_solve(monkeypatch):
     t = np.linspace(0.0, 1.0, 101)
     z = np.sin(t)
     sol = types.SimpleNamespace(t=t, theta=z, theta_dot=z, phi1=z, phi2=-z, y=np.stack([z] * 4, 1), t_end=1.0,
-                                diverged=False, cause="none", num_steps=10,
+                                diverged=False, cause="none", num_steps=10, outcome="completed",
                                 signals=lambda: {"p1": z, "p2": z, "f1": z, "f2": z})
     monkeypatch.setattr(sim, "simulate", lambda params, settings: sol)
     monkeypatch.setattr(metrics, "window_metrics", lambda t, y, w: {k: 0.5 for k in
