@@ -25,7 +25,7 @@ def main(argv=None):
     ap.add_argument("--steps", default="0.025,0.04")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
-    from mpajax._modes import MODE_NAMES, MOTION_NAMES
+    from mpajax._modes import LOCKED_MODES, MODE_NAMES, MOTION_NAMES
     from mpajax._sweep import sweep_cells
 
     rng = np.random.default_rng(a.seed)
@@ -55,13 +55,13 @@ def main(argv=None):
         run(f"rk4 step {h:g} s", method="rk4", step=h)
     ref = runs["adaptive rtol 1e-8"][0]
     names = list(MODE_NAMES)
-    locked = np.isin(ref["mode"], [names.index(n) for n in ("I", "II", "IIIa", "IIIb")])
+    locked = np.isin(ref["mode"], [names.index(n) for n in LOCKED_MODES])
     print(f"reference: {int(locked.sum())} locked cells, modes "
           f"{ {n: int((ref['mode'] == i).sum()) for i, n in enumerate(names)} }")
     for label, (m, cpu) in runs.items():
         if label.startswith("adaptive"):
             continue
-        both = locked & np.isin(m["mode"], [names.index(n) for n in ("I", "II", "IIIa", "IIIb")])
+        both = locked & np.isin(m["mode"], [names.index(n) for n in LOCKED_MODES])
         diff = {k: np.nonzero(m[k] != ref[k])[0].tolist() for k in ("mode", "motion", "region") if k in m}
         phases = {k: float(_circ(m[k], ref[k])[both].max()) for k in ("phi_bar", "phi_mean") if k in m}
         da = np.abs(m["amplitude"] - ref["amplitude"])

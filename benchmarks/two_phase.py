@@ -26,7 +26,7 @@ def main(argv=None):
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from mpajax._modes import MODE_NAMES
+    from mpajax._modes import LOCKED_MODES, MODE_NAMES
     from mpajax._sweep import sweep_cells
 
     rng = np.random.default_rng(args.seed)
@@ -43,7 +43,7 @@ def main(argv=None):
     from mpajax._modes import classify_mode
 
     ma, mb = classify_mode(out[False]), classify_mode(out[True])
-    locked = (ma == mb) & np.isin(ma, [MODE_NAMES.index(n) for n in ("stopped", "I", "II", "IIIa", "IIIb")])
+    locked = (ma == mb) & np.isin(ma, [MODE_NAMES.index(n) for n in ("stopped", *LOCKED_MODES)])
     print(f"{platform.processor() or platform.machine()}, jax {jax.__version__}, {args.cells} Fig. 6 cells, 1 device")
     for tp in (False, True):
         name = "two-phase" if tp else "default  "

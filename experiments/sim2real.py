@@ -61,8 +61,9 @@ def compute(out_dir: Path | str = "results/sim2real", *, preset: str = "fig5", d
 
     from mpajax import Params
     from mpajax import preset as named
-    from mpajax.identify import identify_split, sim_to_real, virtual_log, with_log_controller
+    from mpajax.identify import identify_split, sim_to_real, with_log_controller
     from mpajax.results import rig_log
+    from mpajax.rig import virtual_log
     from mpajax.rig.runlog import load_log
 
     t0 = time.time()

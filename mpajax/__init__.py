@@ -30,8 +30,9 @@ _EXPORTS = {
     "_fixedstep": ("fixed_batch",),
     "_io": ("atomic_path",),
     "_metrics": ("circular_mean", "oscillator_metrics", "plain_mean", "window_metrics"),
-    "_modes": ("AMP_REGION_NAMES", "MODE_NAMES", "MOTION_NAMES", "REGION_NAMES", "classify_amp_region", "classify_mode",
-               "classify_motion", "classify_region", "label_sweep"),
+    "_modes": ("AMP_REGION_NAMES", "LOCKED_MODES", "MODE_NAMES", "MODE_OF_REGION", "MOTION_NAMES", "REGION_NAMES",
+               "classify_amp_region", "classify_mode", "classify_motion", "classify_region", "label_counts",
+               "label_sweep"),
     "_oscillator": ("controller_step", "phase_difference", "phase_velocity", "pressure"),
     "_params": ("MPA", "Controller", "ParameterError", "Params", "Pendulum"),
     "_pendulum": ("angular_acceleration", "contraction_velocities", "moment_arms", "mpa_lengths"),
@@ -102,13 +103,16 @@ if _typing.TYPE_CHECKING:
     from ._metrics import plain_mean as plain_mean
     from ._metrics import window_metrics as window_metrics
     from ._modes import AMP_REGION_NAMES as AMP_REGION_NAMES
+    from ._modes import LOCKED_MODES as LOCKED_MODES
     from ._modes import MODE_NAMES as MODE_NAMES
+    from ._modes import MODE_OF_REGION as MODE_OF_REGION
     from ._modes import MOTION_NAMES as MOTION_NAMES
     from ._modes import REGION_NAMES as REGION_NAMES
     from ._modes import classify_amp_region as classify_amp_region
     from ._modes import classify_mode as classify_mode
     from ._modes import classify_motion as classify_motion
     from ._modes import classify_region as classify_region
+    from ._modes import label_counts as label_counts
     from ._modes import label_sweep as label_sweep
     from ._oscillator import controller_step as controller_step
     from ._oscillator import phase_difference as phase_difference

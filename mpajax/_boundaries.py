@@ -1,4 +1,4 @@
-"""Stability boundaries of the phi = 0 solution located by gradient (issue 4, item 3).
+"""Stability boundaries of the phi = 0 solution located by gradient (docs/stability.md, "Boundaries by gradient").
 
 A boundary is a root of a smooth *indicator* of a parameter (sigma, omega or any other Params leaf),
 found by a safeguarded Newton iteration (Newton steps inside a sign-change bracket, bisection when a

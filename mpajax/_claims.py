@@ -4,29 +4,40 @@ C1-C4 from single runs (``run_features``, ``claims_c1_c4``), C5-C8 from the swee
 C9 from the four rig cases simulated (``claim_c9``), and the report's table of both measures
 (``claims_table``). ``_reproduce`` only makes the runs and maps these read.
 
-Each claim is a set of inequalities on measured quantities; the thresholds come from
-mpajax/_metrics.py, where every one is written once, and are documented in docs/model.md. Calibration
-and reports use these, never a looser copy.
+Each claim is one table of named conditions on measured quantities: it holds when all of them do, and the
+names of those that do not are the reason it does not. The thresholds are mpajax/_metrics.py's, where each
+is written once (documented in docs/model.md); the window measures are its ``window_metrics``,
+``oscillator_metrics`` and ``alternation_sides``. Calibration and reports use these, never a looser copy.
 """
 
 from __future__ import annotations
 
 import warnings
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from ._dynamics import signals, vector_field
 from ._metrics import (
     ALTERNATING,
+    AMP_REL,
+    AMP_REST,
     LOCKED_R,
     NEAR,
     PERIODIC_REL,
+    PRESSURE_ON,
+    PRESSURE_STEADY,
     REST_SWING,
+    RIG_REST,
     STEADY_SPEED_CV,
     STOP_SPEED,
+    SYNC_TOL,
+    alternation_sides,
+    oscillator_metrics,
     window_metrics,
 )
-from ._modes import motion_of_irregular
+from ._modes import MODE_OF_REGION, mode_names_of, motion_of_irregular
+from ._oscillator import pressure
 from ._params import Params
 from ._settings import DEFAULT_WINDOW
 
@@ -59,6 +70,12 @@ THRESHOLDS = {  # the values are _metrics' (one home for every threshold); the k
     "stop_speed": STOP_SPEED,  # C4: |mean oscillator speed| below this, rad/s
     "rest_swing": REST_SWING,  # C4: pendulum swing below this, rad
     "eq9": STOP_SPEED,  # C4: |omega - sigma f cos(theta)| (= |phi_i'|, Eq. 9) below this, rad/s
+    "pressure_on": PRESSURE_ON,  # C4: each pressure above this fraction of A
+    "pressure_steady": PRESSURE_STEADY,  # C4: each pressure's std below this fraction of A
+    "sync": SYNC_TOL,  # C5: max |phi| and max amplitude of the phi0 = 0 cells below this, rad
+    "amp_rel": AMP_REL,  # C7: an amplitude within this fraction of pi/3 or pi/6
+    "amp_rest": AMP_REST,  # C7: amplitude below this: the paper's "0"
+    "rig_rest": RIG_REST,  # C9: mean phi within this of phi0, swing below it, rad
 }
 
 
@@ -82,53 +99,44 @@ def _recurrence(t, x, lags=(0.3, 10.0), window=C1_PERIODIC_WINDOW):
     return best
 
 
-_LINEAR_COEFFS = None
+@jax.jit
+def _run_measures(t, y, params, window):
+    """The window measures of one run and both pressures (Eq. 7) at every sample, in one compiled call per
+    sample count and parameter structure (the vector field's S1..S4 computed inside it, once)."""
+    m = window_metrics(t, y, window) | oscillator_metrics(t, y, params, window)
+    m["alternation_sides"] = alternation_sides(t, y, params, window)
+    return m, pressure(params.controller, jnp.stack([y[:, 2], y[:, 3]]))
 
 
-def _linear_coefficients(mpa):
-    """linear_coefficients (Eq. 18's S1..S4) under jit: one compile for every MPA of the same structure."""
-    global _LINEAR_COEFFS
-    if _LINEAR_COEFFS is None:
-        import jax
+def run_features(t, y, params: Params, window: tuple[float, float] = DEFAULT_WINDOW) -> dict:
+    """Measured quantities of one run (samples t, y on a uniform grid reaching at least window[1]).
 
-        from ._tension import linear_coefficients
-
-        _LINEAR_COEFFS = jax.jit(linear_coefficients)
-    return _LINEAR_COEFFS(mpa)
-
-
-def run_features(t, y, params, window=DEFAULT_WINDOW) -> dict:
-    """Measured quantities of one run (samples t, y on a uniform grid reaching at least window[1])."""
+    The window metrics (``window_metrics``: phi_mean, phi_bar, phi_R, amplitude, swing, speeds), the oscillator
+    metrics (``oscillator_metrics``: alternation, speed_cv, eq9_residual, ...), ``alternation_both`` (each
+    oscillator is the slow one at some time, ``alternation_sides``), the pressures' window minimum ``p_min``
+    and largest std ``p_std`` (Pa), and ``recurrence`` of (theta, P1/A, P2/A) over C1_PERIODIC_WINDOW."""
     t, y = np.asarray(t), np.asarray(y)
     ok = np.isfinite(y[:, 0])
     if not ok.all() or t[-1] < window[1] - 1e-9:
         return {"diverged": True}
-    m = {k: float(v) for k, v in window_metrics(t, y, window).items()}
-    # S1..S4 once (compiled), not by an eager jax.grad at each of the four tension evaluations: that
-    # took ~1 s of every run's features, 20x the rest
-    coeffs = _linear_coefficients(params.mpa) if params.mpa.tension_model == "linear" else None
-    s = signals(y, params, coeffs)
-    dy = np.asarray(vector_field(0.0, y, params, coeffs))
+    m, P = _run_measures(jnp.asarray(t), jnp.asarray(y), params, tuple(float(w) for w in window))
+    sides = np.asarray(m.pop("alternation_sides"))
+    P = np.asarray(P)
     sel = (t >= window[0]) & (t <= window[1])
-    sp1, sp2 = dy[sel, 2], dy[sel, 3]
-    fast, slow = np.maximum(np.abs(sp1), np.abs(sp2)), np.minimum(np.abs(sp1), np.abs(sp2))
-    A = float(params.controller.A)
-    x = np.stack([np.asarray(y[:, 0]), np.asarray(s["p1"]) / max(A, 1e-9), np.asarray(s["p2"]) / max(A, 1e-9)], 1)
-    f1, f2 = np.asarray(s["f1"])[sel], np.asarray(s["f2"])[sel]
-    eq9 = np.abs(float(params.controller.omega) - float(params.controller.sigma) * np.stack([f1, f2])
-                 * np.cos(np.asarray(y[sel, 0])))
+    A = max(float(params.controller.A), 1e-9)
     return {
-        "diverged": False, **m,
-        "speed_cv": float(max(np.std(sp1) / max(abs(np.mean(sp1)), 1e-12),
-                              np.std(sp2) / max(abs(np.mean(sp2)), 1e-12))),
-        "alternation": float(np.mean((slow < 0.2 * fast) & (fast > 0.5 * abs(float(params.controller.omega))))),
-        "alternation_both": bool(np.any((np.abs(sp1) < 0.2 * fast) & (fast > 0)) and
-                                 np.any((np.abs(sp2) < 0.2 * fast) & (fast > 0))),
-        "recurrence": _recurrence(t, x),
-        "p_min": float(min(np.min(np.asarray(s["p1"])[sel]), np.min(np.asarray(s["p2"])[sel]))),
-        "p_std": float(max(np.std(np.asarray(s["p1"])[sel]), np.std(np.asarray(s["p2"])[sel]))),
-        "eq9_residual": float(np.max(eq9)),
+        "diverged": False, **{k: (bool(v) if k == "stopped" else float(v)) for k, v in m.items()},
+        "alternation_both": bool(sides.all()),
+        "recurrence": _recurrence(t, np.stack([y[:, 0], P[0] / A, P[1] / A], 1)),
+        "p_min": float(P[:, sel].min()),
+        "p_std": float(np.std(P[:, sel], axis=1).max()),
     }
+
+
+def _judged(conds: dict[str, bool], measured: str) -> tuple[bool, str, str]:
+    """A claim's (holds, measured, why not) from its table of conditions: it holds when every condition does, and
+    "why not" names those that do not."""
+    return all(conds.values()), measured, "; ".join(f"not {c}" for c, ok in conds.items() if not ok)
 
 
 MEASURES = ("paper", "circular")
@@ -140,8 +148,7 @@ def claim_conditions(f5: dict, f7: dict, f9: dict, A: float, measure: str = "pap
     A claim holds when all its conditions do; the names of those that fail are the reason it does not.
     ``measure``: "paper" reads "near pi" through the paper's average phase difference phi_mean (its plain
     mean of phi mod 2 pi; docs/model.md), "circular" through the circular mean phi_bar and requires the
-    phase locked (phi_R > 0.8), as the project did before it read the paper's measure. C3 and C4 do not
-    depend on the measure.
+    phase locked (phi_R > LOCKED_R). C3 and C4 do not depend on the measure.
     """
     if measure not in MEASURES:
         raise ValueError(f"measure {measure!r}: must be one of {', '.join(MEASURES)}")
@@ -155,7 +162,8 @@ def claim_conditions(f5: dict, f7: dict, f9: dict, A: float, measure: str = "pap
         return {text: bool(test()) for text, test in conds}
 
     def anti(f):
-        periodic = ("periodic (recurrence < 5 %)", lambda: f["recurrence"] < T["periodic_rel"])
+        periodic = (f"periodic (recurrence < {100 * T['periodic_rel']:g} %)",
+                    lambda: f["recurrence"] < T["periodic_rel"])
         if measure == "paper":
             return [("phi_mean within pi/4 of pi", lambda: abs(f["phi_mean"] - np.pi) < T["anti_phase"]), periodic]
         return [("phi_bar within pi/4 of pi", lambda: abs(f["phi_bar"] - np.pi) < T["anti_phase"]),
@@ -172,7 +180,8 @@ def claim_conditions(f5: dict, f7: dict, f9: dict, A: float, measure: str = "pap
             ("oscillators stopped",
              lambda: abs(f9["speed1"]) < T["stop_speed"] and abs(f9["speed2"]) < T["stop_speed"]),
             ("pendulum at rest", lambda: f9["swing"] < T["rest_swing"]),
-            ("pressures constant and non-zero", lambda: f9["p_min"] > 0.01 * A and f9["p_std"] < 1e-3 * A),
+            ("pressures constant and non-zero",
+             lambda: f9["p_min"] > T["pressure_on"] * A and f9["p_std"] < T["pressure_steady"] * A),
             ("Eq. 9 holds", lambda: f9["eq9_residual"] < T["eq9"])]),
     }
 
@@ -186,7 +195,6 @@ def claims_c1_c4(feats: dict, measure: str = "paper") -> dict:
     """C1-C4 from the features (``run_features``) of the fig5, fig7 and fig9 runs, ``feats[name]``:
     {claim: (holds, measured, why not)} (``measure``: see claim_conditions)."""
     A = float(Params().controller.A)
-    got = claim_checks(feats["fig5"], feats["fig7"], feats["fig9"], A, measure)
     f5, f7, f9 = feats["fig5"], feats["fig7"], feats["fig9"]
 
     def g(f, k):
@@ -196,7 +204,7 @@ def claims_c1_c4(feats: dict, measure: str = "paper") -> dict:
         return (f"phi_mean {g(f, 'phi_mean'):.3f} rad" if measure == "paper" else
                 f"phi_bar {g(f, 'phi_bar'):.3f} rad, phi_R {g(f, 'phi_R'):.2f}")
 
-    why = {
+    measured = {
         "C1": f"{phase(f5)}, recurrence {g(f5, 'recurrence'):.3f}, amplitude {g(f5, 'amplitude'):.3f} rad",
         "C2": f"{phase(f7)}, recurrence {g(f7, 'recurrence'):.3f}, "
               f"amplitude {g(f7, 'amplitude'):.3f} rad vs C1's {g(f5, 'amplitude'):.3f}",
@@ -205,11 +213,10 @@ def claims_c1_c4(feats: dict, measure: str = "paper") -> dict:
         "C4": f"mean speeds {g(f9, 'speed1'):.2g}, {g(f9, 'speed2'):.2g} rad/s; swing {g(f9, 'swing'):.2g} rad; "
               f"min pressure {g(f9, 'p_min') / 1e3:.1f} kPa; Eq. 9 residual {g(f9, 'eq9_residual'):.2g} rad/s",
     }
-    conds = claim_conditions(f5, f7, f9, A, measure)
-    return {k: (got[k], why[k], "; ".join(f"not {c}" for c, ok in conds[k].items() if not ok)) for k in got}
+    return {k: _judged(c, measured[k]) for k, c in claim_conditions(f5, f7, f9, A, measure).items()}
 
 
-def _near(x, c, tol=np.pi / 4):
+def _near(x, c, tol=NEAR):
     return np.abs(np.angle(np.exp(1j * (x - c)))) < tol
 
 
@@ -231,14 +238,16 @@ def _with_regions(res: dict) -> dict:
     return add_regions(dict(res))
 
 
-def _labels(res: dict, measure: str) -> tuple[str, list[str]]:
-    """The label array a map claim reads: the paper's regions (phi_mean) or the mode rule (phi_bar, phi_R)."""
-    key = "region" if measure == "paper" else "mode"
-    return key, [str(x) for x in res[f"{key}_names"]]
+def _labels(res: dict, measure: str) -> tuple[str, list[str], dict[str, str]]:
+    """The label array a map claim reads, its names, and the name of each of the paper's regions I..IIIb in it:
+    the paper's regions themselves (phi_mean), or the mode rule's labels that read them (phi_bar, phi_R)."""
+    if measure == "paper":
+        return "region", [str(x) for x in res["region_names"]], {r: r for r in MODE_OF_REGION}
+    return "mode", list(mode_names_of(res["mode_names"])), dict(MODE_OF_REGION)
 
 
 def _near0(res: dict, k: int, measure: str) -> np.ndarray:
-    """Cells whose average phase difference reads 0 / 2 pi (within pi/4), not diverged."""
+    """Cells whose average phase difference reads 0 / 2 pi (within NEAR), not diverged."""
     x = res["phi_mean"][k] if measure == "paper" else res["phi_bar"][k]
     return _near(x, 0.0) & ~res["diverged"][k]
 
@@ -267,61 +276,64 @@ def _between_iii(label: np.ndarray, names: list[str], motion: np.ndarray | None,
     return txt
 
 
-def sweep_claims(fig6: dict, fig10: dict, measure: str = "paper") -> dict:
-    """C5-C8 measured on the sweep arrays: {claim: (holds, measured, why not)}.
-
-    ``measure`` "paper": through phi_mean and the paper's regions (``region``, docs/sweep.md "The paper's
-    regions"); "circular": through phi_bar / phi_R and the mode rule, as before the paper's measure was read."""
-    if measure not in ("paper", "circular"):
-        raise ValueError(f"measure {measure!r}: must be paper or circular")
-    fig6, fig10 = _with_regions(fig6), _with_regions(fig10)
-    key, names = _labels(fig6, measure)
-    phase = "phi_mean" if measure == "paper" else "phi_bar"
-    out = {}
+def _c5(fig10: dict, phase: str) -> tuple[bool, str, str]:
+    """C5 on the phi0 = 0 layer: phi and the pendulum stay exactly at 0 in every cell."""
     k0 = int(np.argmin(np.abs(fig10["phi0"])))
-    kpi = int(np.argmin(np.abs(fig10["phi0"] - np.pi)))
     ok = ~fig10["diverged"][k0]
     dev = float(np.nanmax(np.abs(np.angle(np.exp(1j * fig10[phase][k0][ok])))))
     amp = float(np.nanmax(np.abs(fig10["amplitude"][k0][ok])))
-    c5 = dev < 1e-9 and amp < 1e-9 and not fig10["diverged"][k0].any()
-    out["C5"] = (c5, f"phi0 = 0, {ok.size} cells: max abs({phase}) = {dev:.2g} rad, max amplitude = {amp:.2g} rad, "
-                 f"{int((~ok).sum())} diverged", "" if c5 else "phi left 0 or the pendulum moved in some cells")
-    mode = fig6[key][0]
-    counts = {nm: int((mode == i).sum()) for i, nm in enumerate(names)}
+    conds = {f"phi stays 0 (max abs({phase}) < {SYNC_TOL:g} rad)": dev < SYNC_TOL,
+             f"the pendulum stays at rest (max amplitude < {SYNC_TOL:g} rad)": amp < SYNC_TOL,
+             "no cell diverged": not fig10["diverged"][k0].any()}
+    return _judged(conds, f"phi0 = 0, {ok.size} cells: max abs({phase}) = {dev:.2g} rad, max amplitude = {amp:.2g} "
+                   f"rad, {int((~ok).sum())} diverged")
+
+
+def _c6(fig6: dict, measure: str) -> tuple[bool, str, str]:
+    """C6 on the phi0 = pi/2 layer: the paper's regions all present, IIIa and IIIb two separate regions."""
     from scipy import ndimage
 
-    iii = np.isin(mode, [names.index("IIIa"), names.index("IIIb")])
-    lab, ncomp = ndimage.label(iii)
-    a_comp = set(np.unique(lab[mode == names.index("IIIa")])) - {0}
-    b_comp = set(np.unique(lab[mode == names.index("IIIb")])) - {0}
+    key, names, lab = _labels(fig6, measure)
+    label = fig6[key][0]
+    counts = {nm: int((label == i).sum()) for i, nm in enumerate(names)}
+    a, b = names.index(lab["IIIa"]), names.index(lab["IIIb"])
+    comp, _ = ndimage.label(np.isin(label, [a, b]))
+    a_comp, b_comp = set(np.unique(comp[label == a])) - {0}, set(np.unique(comp[label == b])) - {0}
     separate = bool(a_comp) and bool(b_comp) and not (a_comp & b_comp)
-    need = ["I", "II", "IIIa", "IIIb"] + (["irregular"] if measure == "circular" else [])
-    missing = [m for m in need if counts[m] == 0]
-    c6 = not missing and separate
+    need = [lab[r] for r in ("I", "II", "IIIa", "IIIb")] + (["irregular"] if measure == "circular" else [])
+    conds = {f"{m} cells present": counts[m] > 0 for m in need}
+    conds[f"{lab['IIIa']} and {lab['IIIb']} in separate regions"] = separate
     mnames = [str(x) for x in fig6["motion_names"]] if "motion" in fig6 else []
     extra = (_motion_of_irregular(fig6) if measure == "circular" else
-             _between_iii(mode, names, fig6["motion"][0] if "motion" in fig6 else None, mnames)
+             _between_iii(label, names, fig6["motion"][0] if "motion" in fig6 else None, mnames)
              + "; the paper's measure has no test for chaos (docs/lyapunov.md, 'The chaotic band')")
-    out["C6"] = (c6, f"phi0 = pi/2 {key} counts " + ", ".join(f"{k} {v}" for k, v in counts.items())
-                 + f"; IIIa and IIIb {'in separate' if separate else 'not in separate'} regions" + extra,
-                 "; ".join([f"no {m} cells" for m in missing] + ([] if separate else ["IIIa/IIIb not two regions"])))
-    # C7 on every omega > 0 row, sigma decreasing: the paper's sequence as an ordered subsequence of the
-    # row's runs of equal label (amplitudes within 30 % of pi/3 and pi/6). Reported: the best row. Region I
-    # is the paper's "0" region: under the mode rule it shows as I or stopped.
-    zero = ("I",) if measure == "paper" else ("I", "stopped")
-    want = [lambda r: abs(r[1] - np.pi / 3) < 0.3 * np.pi / 3, lambda r: r[0] in zero and r[1] < 0.02,
-            lambda r: r[0] == "II" and abs(r[1] - np.pi / 6) < 0.3 * np.pi / 6, lambda r: r[0] == "diverged",
-            lambda r: r[0] != "diverged"]
-    steps = ["amplitude ~pi/3", "amplitude 0 (I)", "amplitude ~pi/6 (II)", "a diverging band", "steady again"]
+    return _judged(conds, f"phi0 = pi/2 {key} counts " + ", ".join(f"{k} {v}" for k, v in counts.items())
+                   + f"; {lab['IIIa']} and {lab['IIIb']} {'in separate' if separate else 'not in separate'} regions"
+                   + extra)
+
+
+def _c7(fig6: dict, measure: str) -> tuple[bool, str, str]:
+    """C7 on every omega > 0 row, sigma decreasing: the paper's sequence as an ordered subsequence of the row's
+    runs of equal label, each run's median amplitude within AMP_REL of pi/3 and pi/6 (and below AMP_REST for
+    the paper's "0"). Reported: the best row. The paper's "0" region I shows under the mode rule as its label of
+    region I or as stopped."""
+    key, names, lab = _labels(fig6, measure)
+    label = fig6[key][0]
+    zero = (lab["I"],) if measure == "paper" else (lab["I"], "stopped")
+    want = [lambda r: abs(r[1] - np.pi / 3) < AMP_REL * np.pi / 3, lambda r: r[0] in zero and r[1] < AMP_REST,
+            lambda r: r[0] == lab["II"] and abs(r[1] - np.pi / 6) < AMP_REL * np.pi / 6,
+            lambda r: r[0] == "diverged", lambda r: r[0] != "diverged"]
+    steps = ["amplitude ~pi/3", f"amplitude 0 ({lab['I']})", f"amplitude ~pi/6 ({lab['II']})", "a diverging band",
+             "steady again"]
     best = (-1, 0, [])
     for i in np.flatnonzero(fig6["omega"] > 0):
         runs, j0 = [], len(fig6["sigma"]) - 1
         for j in range(len(fig6["sigma"]) - 1, -1, -1):
-            if j == 0 or mode[i, j - 1] != mode[i, j]:
+            if j == 0 or label[i, j - 1] != label[i, j]:
                 with warnings.catch_warnings():  # a diverged run has no amplitude: NaN, not a warning
                     warnings.simplefilter("ignore", RuntimeWarning)
                     amp = float(np.nanmedian(fig6["amplitude"][0, i, j:j0 + 1]))
-                runs.append((names[mode[i, j]], amp))
+                runs.append((names[label[i, j]], amp))
                 j0 = j - 1
         it, found = iter(runs), 0
         for w in want:
@@ -331,7 +343,8 @@ def sweep_claims(fig6: dict, fig10: dict, measure: str = "paper") -> dict:
         if found > best[0]:
             best = (found, i, runs)
     found, i, runs = best
-    c7 = found == len(want)
+    conds = {f"an omega > 0 row's sequence reaches {step} (step {n + 1} of {len(steps)})": found > n
+             for n, step in enumerate(steps)}
     shown = "; ".join(f"{m} (amp {a:.2f})" for m, a in runs[:12]) + (" ..." if len(runs) > 12 else "")
     levels = ""
     if measure == "paper" and "amp_region" in fig6:
@@ -342,14 +355,32 @@ def sweep_claims(fig6: dict, fig10: dict, measure: str = "paper") -> dict:
             parts.append(f"{r} {int(sel.sum())} cells" + (f" (median amp {np.median(fig6['amplitude'][0][sel]):.2f})"
                                                             if sel.any() else ""))
         levels = "; amp_region over omega > 0: " + ", ".join(parts) + " (paper: i ~1.05, iii ~0.52)"
-    out["C7"] = (c7, f"best omega > 0 row, omega = {fig6['omega'][i] / np.pi:.2f}pi, sigma decreasing: {shown}"
-                 + levels,
-                 "" if c7 else f"no omega > 0 row has the sequence past step {found} of 5; missing: {steps[found]}")
+    return _judged(conds, f"best omega > 0 row, omega = {fig6['omega'][i] / np.pi:.2f}pi, sigma decreasing: {shown}"
+                   + levels)
+
+
+def _c8(fig6: dict, fig10: dict, measure: str, phase: str) -> tuple[bool, str, str]:
+    """C8: the phi ~ 0 region is smaller with phi0 = pi than with phi0 = pi/2."""
+    kpi = int(np.argmin(np.abs(fig10["phi0"] - np.pi)))
     f_half = float(_near0(fig6, 0, measure).mean())
     f_pi = float(_near0(fig10, kpi, measure).mean())
-    out["C8"] = (f_pi < f_half, f"{phase} within pi/4 of 0: {100 * f_pi:.1f} % of cells with phi0 = pi, "
-                 f"{100 * f_half:.1f} % with phi0 = pi/2", "" if f_pi < f_half else "the region is not smaller")
-    return out
+    conds = {f"the {phase} ~ 0 region smaller with phi0 = pi than with phi0 = pi/2": f_pi < f_half}
+    return _judged(conds, f"{phase} within pi/4 of 0: {100 * f_pi:.1f} % of cells with phi0 = pi, "
+                   f"{100 * f_half:.1f} % with phi0 = pi/2")
+
+
+def sweep_claims(fig6: dict, fig10: dict, measure: str = "paper") -> dict:
+    """C5-C8 measured on the sweep arrays: {claim: (holds, measured, why not)}.
+
+    ``measure`` "paper": through phi_mean and the paper's regions (``region``, docs/sweep.md "The paper's
+    regions"); "circular": through phi_bar / phi_R and the mode rule's labels of those regions
+    (``MODE_OF_REGION``)."""
+    if measure not in MEASURES:
+        raise ValueError(f"measure {measure!r}: must be one of {', '.join(MEASURES)}")
+    fig6, fig10 = _with_regions(fig6), _with_regions(fig10)
+    phase = "phi_mean" if measure == "paper" else "phi_bar"
+    return {"C5": _c5(fig10, phase), "C6": _c6(fig6, measure), "C7": _c7(fig6, measure),
+            "C8": _c8(fig6, fig10, measure, phase)}
 
 
 RIG_CASES = ("exp13", "exp14", "exp15", "exp16")
@@ -357,27 +388,32 @@ RIG_CASES = ("exp13", "exp14", "exp15", "exp16")
 
 def claim_c9(runs: dict) -> tuple[bool, str, str]:
     """C9 on the model: the exp13-16 runs (``runs[name] = (t, y, params)``, sampled to at least 70 s), phase
-    difference and swing over 60-70 s. Returns (holds, the measurements, why not where it fails)."""
+    difference and swing over 60-70 s. Returns (holds, the measurements, why not where it fails).
+
+    "phi decreases / increases" is the direction phi moved, its unwrapped mean over the window against the run's
+    phi0: the same under either measure (the window's phi_mean and phi_bar are shown beside it)."""
+    window = (60.0, 70.0)
     res = {}
     for name in RIG_CASES:
         t, y, params = runs[name]
-        sel = (t >= 60) & (t <= 70)
-        phi = y[sel, 2] - y[sel, 3]
-        f = run_features(t, y, params, window=(60.0, 70.0))
-        res[name] = (float(np.mean(phi)), float(f.get("swing", np.nan)), float(f.get("alternation", np.nan)),
-                     float(f.get("phi_mean", np.nan)), float(f.get("phi_bar", np.nan)))
-    h = np.pi / 2
-    ok = (abs(res["exp13"][0]) < 0.01 and abs(res["exp14"][0]) < 0.01 and res["exp13"][1] < 0.01
-          and res["exp14"][1] < 0.01 and res["exp15"][0] < h and res["exp16"][0] > h and res["exp16"][2] > 0.2)
-    # "phi decreases / increases" is the direction phi moved (its unwrapped mean against phi0), the same under
-    # either measure; phi_mean and phi_bar of the window are shown beside it.
-    txt = "; ".join(f"{k}: mean phi (unwrapped) {v[0]:.3f} rad, phi_mean {v[3]:.3f}, phi_bar {v[4]:.3f} rad, "
-                    f"swing {v[1]:.3f} rad, alternation {v[2]:.2f}" for k, v in res.items())
-    why = ([] if res["exp15"][0] < h else ["exp15: phi did not decrease"]) \
-        + ([] if res["exp16"][0] > h else ["exp16: phi back below pi/2 by 60-70 s"]) \
-        + ([] if res["exp16"][2] > 0.2 else ["exp16: no alternation (feedback weak against omega: region II)"]) \
-        + ([] if abs(res["exp13"][0]) < 0.01 and abs(res["exp14"][0]) < 0.01 else ["phi0 = 0 cases left 0"])
-    return ok, txt + " (60-70 s)", "; ".join(why)
+        sel = (t >= window[0]) & (t <= window[1])
+        f = run_features(t, y, params, window=window)
+        res[name] = {"phi": float(np.mean(y[sel, 2] - y[sel, 3])), "phi0": float(params.controller.phi0),
+                     **{k: float(f.get(k, np.nan)) for k in ("swing", "alternation", "phi_mean", "phi_bar")}}
+    e13, e14, e15, e16 = (res[n] for n in RIG_CASES)
+    conds = {
+        f"phi stays at phi0 in exp13 and exp14 (within {RIG_REST:g} rad)":
+            abs(e13["phi"] - e13["phi0"]) < RIG_REST and abs(e14["phi"] - e14["phi0"]) < RIG_REST,
+        f"amplitude ~0 in exp13 and exp14 (swing < {RIG_REST:g} rad)":
+            e13["swing"] < RIG_REST and e14["swing"] < RIG_REST,
+        "phi decreases in exp15": e15["phi"] < e15["phi0"],
+        "phi increases in exp16 (above phi0 by 60-70 s)": e16["phi"] > e16["phi0"],
+        f"the oscillators alternate in exp16 (alternation > {ALTERNATING})": e16["alternation"] > ALTERNATING,
+    }
+    txt = "; ".join(f"{k}: mean phi (unwrapped) {v['phi']:.3f} rad, phi_mean {v['phi_mean']:.3f}, phi_bar "
+                    f"{v['phi_bar']:.3f} rad, swing {v['swing']:.3f} rad, alternation {v['alternation']:.2f}"
+                    for k, v in res.items())
+    return _judged(conds, txt + " (60-70 s)")
 
 
 def claims_table(paper: dict, circular: dict) -> list[str]:

@@ -1,13 +1,13 @@
 """A sweep file as a labelled data set: arrays on the (phi0, omega, sigma) grid with coordinates, units,
 category names and the parameters that made it (``mpajax.load_sweep``).
 
-``mpajax.sweep`` returns one and ``mpajax.load_sweep`` opens one. ``SweepData`` keeps the dict access of the
-dict a sweep used to return (``res["mode"]``, ``"motion" in res``, ``res["x"] = ...``, ``res | {...}``,
-``np.savez(f, **res)``) and adds attribute access, ``.to_xarray()`` and ``.to_dataframe()`` (optional extra
-``mpajax[data]``: xarray, pandas).
+``mpajax.sweep`` returns one and ``mpajax.load_sweep`` opens one. ``SweepData`` is a mapping of the file's
+arrays (``res["region"]``, ``"motion" in res``, ``res["x"] = ...``, ``res | {...}``, ``np.savez(f, **res)``)
+with attribute access, ``.to_xarray()`` and ``.to_dataframe()`` (optional extra ``mpajax[data]``: xarray,
+pandas).
 
-``read_sweep`` (the file's arrays as a dict, older files brought up to date) lives here, not in ``_sweep``, so
-``_sweep`` can build a ``SweepData`` without an import cycle.
+``read_sweep`` (the file's arrays as a dict, a file of an older version brought up to date) lives here, not in
+``_sweep``, so ``_sweep`` can build a ``SweepData`` without an import cycle.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ _UNITS = {"phi_mean": "rad", "phi_mean_raw": "rad", "phi_bar": "rad", "phi_R": "
           "n_peaks": "1", "swing": "rad", "posture": "rad", "speed1": "rad/s", "speed2": "rad/s",
           "alternation": "1", "speed_cv": "1", "eq9_residual": "rad/s", "peak_spread": "1", "stopped": "bool",
           "t_end": "s", "divergence": "code", "result": "code", "num_steps": "1", "diverged": "bool",
-          "mode": "code", "motion": "code", "region": "code"}
+          "mode": "code", "motion": "code", "region": "code", "amp_region": "code"}
 _DESCRIPTIONS = {
     "phi_mean": "the paper's average phase difference: plain mean of (phi1 - phi2) mod 2 pi over the window",
     "phi_mean_raw": "plain mean of (phi1 - phi2) mod 2 pi without the pin-at-0 rule",
@@ -40,9 +40,10 @@ _DESCRIPTIONS = {
     "phi_R": "resultant length of phi over the window (1: locked)",
     "amplitude": "mean of the local maxima of theta over the window",
     "swing": "(max - min) / 2 of theta over the window",
-    "mode": "mode label (docs/sweep.md, mode rule)",
+    "mode": "mode-rule label on the circular mean (docs/sweep.md, mode rule)",
     "motion": "motion label of phi (docs/sweep.md, motion label)",
-    "region": "the paper's region label",
+    "region": "the paper's region label (Fig. 6a) on the plain mean phi_mean",
+    "amp_region": "the paper's amplitude region (Fig. 6b)",
     "divergence": "divergence cause code (cause_names)",
 }
 _INFO = ("params_json", "sweep_json", "summary_json")
@@ -78,7 +79,7 @@ class SweepData(MutableMapping):
     ``ds.phi_mean`` is ``ds["phi_mean"]``. ``ds.to_xarray()`` gives a labelled ``xarray.Dataset``, so
     ``ds.to_xarray().phi_mean.sel(phi0=np.pi / 2, method="nearest").plot()`` draws a map.
 
-    It is a mutable mapping, as the dict ``mpajax.sweep`` returned before: ``ds["speed_diff"] = a`` adds an
+    It is a mutable mapping, as a dict of the file's arrays is: ``ds["speed_diff"] = a`` adds an
     array (shaped like the grid, it joins ``data`` and the xarray / pandas views); ``coords``, ``data``,
     ``categories``, ``params`` and ``settings`` are views of the arrays, recomputed on every access. A
     coordinate cannot be deleted, and one can only be replaced by an array of the same length.
@@ -166,7 +167,7 @@ class SweepData(MutableMapping):
         return f"<SweepData{src}: {shape}; arrays {', '.join(self.data)}>"
 
     def labels(self, key: str) -> np.ndarray:
-        """The names of a categorical array's codes, e.g. ``ds.labels("mode")`` -> array of "IIIa", ...."""
+        """The names of a categorical array's codes, e.g. ``ds.labels("region")`` -> array of "IIIa", ...."""
         return np.asarray(self.categories[key], dtype=object)[np.asarray(self._raw[key])]
 
     # -- labelled views ---------------------------------------------------------------------------------
@@ -216,9 +217,9 @@ class SweepData(MutableMapping):
 
 
 def read_sweep(path: str | Path) -> dict:
-    """The arrays of a sweep file as a plain dict (no checks of the layout). A file written before a metric or
-    label existed gets it derived where it can be (the motion and region labels) and NaN where it cannot
-    (phi_mean), with a warning."""
+    """The arrays of a sweep file as a plain dict (no checks of the layout). A file of an older version that lacks
+    a metric or label gets it derived where it can be (the motion and region labels) and NaN where it cannot
+    (phi_mean), with a warning; its mode-rule names are read as today's (``_modes.mode_names_of``)."""
     from ._modes import (
         AMP_REGION_NAMES,
         MOTION_NAMES,
@@ -226,24 +227,27 @@ def read_sweep(path: str | Path) -> dict:
         classify_amp_region,
         classify_motion,
         classify_region,
+        mode_names_of,
     )
 
     with np.load(path, allow_pickle=False) as z:
         res = {k: (str(z[k]) if z[k].dtype.kind == "U" and z[k].ndim == 0 else z[k]) for k in z.files}
+    if "mode_names" in res:  # the mode rule's names of mpajax 0.1.0 (the paper's numerals) read as today's
+        res["mode_names"] = np.array(mode_names_of(res["mode_names"]))
     has_phi_mean = "phi_mean" in res
     if not has_phi_mean and "phi_bar" in res:
-        # A file written before phi_mean (the paper's plain mean) cannot give it: it needs the window's
-        # samples. NaN, never a stand-in such as phi_bar; rerun the sweep to fill it.
+        # A file without phi_mean (the paper's plain mean) cannot give it: it needs the window's samples.
+        # NaN, never a stand-in such as phi_bar; rerun the sweep to fill it.
         warnings.warn(f"{path}: written before phi_mean existed; phi_mean and phi_mean_raw are NaN "
                       "(rerun the sweep to compute them)", stacklevel=3)
         for k in ("phi_mean", "phi_mean_raw"):
             res[k] = np.full(np.shape(res["phi_bar"]), np.nan)
-    if "motion" not in res and "sweep_json" in res:  # a file written before the motion label: derive it
+    if "motion" not in res and "sweep_json" in res:  # a file without the motion label: derive it
         w0, w1 = json.loads(res["sweep_json"])["settings"]["window"]
         res["motion"] = classify_motion(res, w1 - w0)
         res["motion_names"] = np.array(MOTION_NAMES)
     need = ("phi_mean", "alternation", "amplitude", "divergence", "result", "omega", "sigma")
-    if "region" not in res and has_phi_mean and all(k in res for k in need):  # a file written before the region labels
+    if "region" not in res and has_phi_mean and all(k in res for k in need):  # a file without the region labels
         res["region"] = classify_region(res)
         res["amp_region"] = classify_amp_region(res, res["omega"], res["sigma"])
         res["region_names"], res["amp_region_names"] = np.array(REGION_NAMES), np.array(AMP_REGION_NAMES)
@@ -255,9 +259,9 @@ def load_sweep(path: str | Path) -> SweepData:
 
     Returns a :class:`SweepData`, the same object ``mpajax.sweep`` returns: the arrays shaped (phi0, omega,
     sigma), the coordinates, units, category names and the parameters, with dict access (``res["mode"]``)
-    and ``.to_xarray()`` / ``.to_dataframe()`` when the ``data`` extra is installed. Files written before a
-    metric or label existed get it derived where it can be (the motion label) and NaN where it cannot, with
-    a warning.
+    and ``.to_xarray()`` / ``.to_dataframe()`` when the ``data`` extra is installed. A file of an older version
+    that lacks a metric or label gets it derived where it can be (the motion and region labels) and NaN where it
+    cannot, with a warning.
     """
     p = Path(path)
     if not p.exists():

@@ -1,8 +1,8 @@
 """How many local processes a CPU sweep runs: one per core that is free at start-up, when the grid is large
 enough to repay a process's start (interpreter, import, compile).
 
-Plain Python (no JAX): the command line and ``reproduce`` decide before a backend starts. How the choice was
-measured: benchmarks/parallel.py and benchmarks/README.md.
+Plain Python (no JAX): the command line and ``reproduce`` decide before a backend starts. The measurements
+behind the choice: benchmarks/parallel.py and benchmarks/README.md.
 """
 
 from __future__ import annotations

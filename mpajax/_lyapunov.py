@@ -23,7 +23,7 @@ Tangent norm. The state mixes rad and rad/s, so v is measured as
 tau being the gravity time scale of the rod (1 / its small-swing angular frequency without the MPAs;
 0.19 s for Table 1): a rate error of 1/tau rad/s weighs as much as an angle error of 1 rad. Any fixed
 norm gives the same exponent in the limit; the weight only changes the bounded wobble of L, which the
-slope averages out (tau from 0.02 s to 1 s moved it by < 1e-3 1/s on an unstable orbit; docs/lyapunov.md).
+slope averages out (docs/lyapunov.md: the exponent for other weights).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ import numpy as np
 
 from ._dynamics import initial_state, vector_field
 from ._params import Params
-from ._results import divergence_code, result_code
+from ._results import NO_DIVERGENCE, NON_FINITE, SUCCESSFUL, divergence_code, result_code
 from ._settings import Settings
 from ._simulate import _classify, _diverging, make_solver
 from ._variational import variational_rhs
@@ -67,15 +67,15 @@ class Lyapunov(eqx.Module):
     lle_mean: jax.Array  # 1/s: (log|v(t_total)| - log|v(t_transient)|) / (t_total - t_transient) (Benettin)
     spread: jax.Array  # 1/s: |slope over the first half of the window - slope over the second half|
     history: jax.Array  # (n_intervals,) running lle_mean over [t_transient, t_k], 1/s; NaN before t_transient
-    result: jax.Array  # stored RESULTS code (_results.SOLVER_RESULTS) of the first failing interval; 0 = all succeeded
-    divergence: jax.Array  # stored cause code (_results.DIVERGENCE_CAUSES; 0 = none)
+    result: jax.Array  # stored RESULTS code (_results.SOLVER_RESULTS) of the first failing interval, else SUCCESSFUL
+    divergence: jax.Array  # stored cause code (_results.DIVERGENCE_CAUSES; NO_DIVERGENCE)
     t_end: jax.Array  # s: time reached (t_total unless it failed)
     y_end: jax.Array  # (4,) state at t_end
     num_steps: jax.Array  # accepted + rejected steps over all intervals
 
     @property
     def ok(self) -> jax.Array:
-        return (self.result == 0) & (self.divergence == 0) & jnp.isfinite(self.lle)
+        return (self.result == SUCCESSFUL) & (self.divergence == NO_DIVERGENCE) & jnp.isfinite(self.lle)
 
 
 def tangent_scale(params: Params):
@@ -118,15 +118,15 @@ def lyapunov(params: Params, *, settings: Settings | None = None, t_transient: f
 
     ``y0`` defaults to the paper's initial state for ``params.phi0`` (``initial_state``: theta = theta_dot
     = 0, phi1 = phi0, phi2 = 0). The state and one tangent are integrated from t = 0 to ``t_total`` in
-    ``t_total / renorm`` adaptive solves (PID; ``settings``, a :class:`~mpajax.Settings` with keyword ``options``
-    replacing its values, gives solver, rtol and atol on state and tangent alike, as in ``simulate``;
-    ``max_steps`` bounds each interval's solve), the tangent renormalised after
+    ``t_total / renorm`` adaptive solves (PID; ``settings``, a :class:`~mpajax.Settings` with keyword
+    ``options`` replacing its values, gives solver, rtol, atol and the first step dt0 on state and tangent
+    alike, as in ``simulate``; ``max_steps`` bounds each interval's solve), the tangent renormalised after
     each. L(t) = log |v(t)| (with the renormalisations added back) is sampled ``n_sub`` times per
     interval; ``lle`` is the least-squares slope of L over [t_transient, t_total]. On a regular state
     L = lambda t + (a bounded, periodic wobble), and the slope's error then falls as 1/T^2 against
     1/T for the end-point difference ``lle_mean`` (Benettin's average); sampling much faster than the
-    wobble keeps it from aliasing into a slow drift (0.5 s samples against the 1.49 s synchronous orbit of
-    omega 0.2 pi, sigma -0.17 biased both estimates by +0.03 1/s over a 40 s window).
+    wobble keeps it from aliasing into a slow drift (docs/lyapunov.md, "Method": sampling at the
+    renormalisations alone biases both estimates).
 
     ``t_transient``, ``t_total``, ``renorm`` and ``n_sub`` are Python numbers (they fix the loop
     lengths); the times are multiples of ``renorm``. A state that leaves the model's domain (over the
@@ -170,11 +170,11 @@ def lyapunov(params: Params, *, settings: Settings | None = None, t_transient: f
         logs = jnp.log(norm(sol.ys[1][:n_sub]))  # log |v| at the sub-samples; v(t0) has norm 1
         n = norm(v1)
         code = result_code(sol.result)
-        good = ok & (code == 0) & jnp.all(jnp.isfinite(logs)) & jnp.all(jnp.isfinite(y1)) & (n > 0)
+        good = ok & (code == SUCCESSFUL) & jnp.all(jnp.isfinite(logs)) & jnp.all(jnp.isfinite(y1)) & (n > 0)
         first_fail = ok & ~good
         res = jnp.where(first_fail, code, res).astype(_INT)
-        # A successful solve with a finite state but a non-finite tangent counts as non-finite (code 3).
-        div = jnp.where(first_fail, jnp.where((code == 0) & jnp.all(jnp.isfinite(y1)), 3,
+        # A successful solve with a finite state but a non-finite tangent counts as non-finite.
+        div = jnp.where(first_fail, jnp.where((code == SUCCESSFUL) & jnp.all(jnp.isfinite(y1)), NON_FINITE,
                                               divergence_code(_classify(y1, sol.result, params))), div).astype(_INT)
         t_end = jnp.where(good, t1, jnp.where(first_fail, sol.ts[last], t_end))
         steps = steps + jnp.where(ok, sol.stats["num_steps"], 0).astype(_INT)
@@ -184,9 +184,9 @@ def lyapunov(params: Params, *, settings: Settings | None = None, t_transient: f
         v_out = jnp.where(good, v1 / n, v)
         return (y_out, v_out, dt_next, good, res, div, t_end, steps), jnp.where(good, logs, jnp.nan)
 
-    zero_i = jnp.zeros((), dtype=_INT)
-    carry0 = (y_init, v_init, jnp.asarray(min(1e-3, renorm), dtype=float), jnp.asarray(True), zero_i, zero_i,
-              jnp.zeros((), dtype=float), zero_i)
+    carry0 = (y_init, v_init, jnp.asarray(min(s.dt0, renorm), dtype=float), jnp.asarray(True),
+              jnp.asarray(SUCCESSFUL, dtype=_INT), jnp.asarray(NO_DIVERGENCE, dtype=_INT), jnp.zeros((), dtype=float),
+              jnp.zeros((), dtype=_INT))
     (y_end, _, _, ok, res, div, t_end, steps), logs = jax.lax.scan(
         interval, carry0, jnp.arange(n_all, dtype=float))
 

@@ -13,12 +13,12 @@ import jax.numpy as jnp
 
 from ._settings import DEFAULT_WINDOW
 
-__all__ = ["window_metrics", "circular_mean", "plain_mean", "oscillator_metrics", "PIN_TOL"]
+__all__ = ["window_metrics", "circular_mean", "plain_mean", "oscillator_metrics", "alternation_sides", "PIN_TOL"]
 
 TWO_PI = 2.0 * jnp.pi
 # rad: a sample of phi within this of 0 (mod 2 pi) reads as exactly 0 in phi_mean. Far above the solver's
-# noise on a phase pinned at 0 (about 1e-8 rad on the fig9 cell at rtol 1e-8), far below one colour step
-# of a 256-colour 0..2 pi scale (0.025 rad); docs/model.md, "The paper's phase average".
+# noise on a phase pinned at 0, far below one colour step of a 256-colour 0..2 pi scale (0.025 rad);
+# docs/model.md, "The paper's phase average".
 PIN_TOL = 1e-3
 
 
@@ -94,9 +94,9 @@ def window_metrics(t, y, window=DEFAULT_WINDOW) -> dict[str, jax.Array]:
     return out
 
 
-# Every threshold, written once: the metrics below, the sweep's mode rule (mpajax/_modes.py) and the claim
-# checks (mpajax/_claims.py THRESHOLDS) import them, so a sweep cell and a claim check call the same thing
-# "locked", "alternating" or "stopped".
+# Every threshold, written once: the metrics below, the labels (mpajax/_modes.py), the claim checks
+# (mpajax/_claims.py THRESHOLDS) and the report import them, so a sweep cell and a claim check call the same
+# thing "locked", "alternating" or "stopped".
 ALTERNATION_SLOW = 0.2  # the slower oscillator runs below this fraction of the faster one
 ALTERNATION_FAST = 0.5  # ... while the faster one runs above this fraction of |omega|
 STOP_SPEED = 1e-2  # rad/s: Eq. 9, |phi_i'| below this counts as stopped
@@ -108,6 +108,35 @@ DRIFT = 2.0 * math.pi  # rad: a net change of phi of a full turn over the window
 NEAR = math.pi / 4  # rad: a phase within this of pi (or 0, pi/2) is "near" it
 PERIODIC_REL = 0.05  # best self-recurrence error, relative to the signal's spread: periodic below
 STEADY_SPEED_CV = 0.5  # std / |mean| of an oscillator's speed below this: a steady speed (Fig. 8a)
+AMP_REST = 0.02  # rad: |amplitude| below this reads as the paper's "0 rad" (amplitude region ii, claim C7)
+AMP_REL = 0.3  # an amplitude within this fraction of the paper's pi/3 or pi/6 is "about" it (claim C7)
+PRESSURE_ON = 1e-2  # fraction of A: a pressure above this is "non-zero" (claim C4)
+PRESSURE_STEADY = 1e-3  # fraction of A: a pressure whose std over the window is below this is "constant" (C4)
+SYNC_TOL = 1e-9  # rad: |phi| and amplitude below this on every cell of a phi0 = 0 map: "phi stays 0" (C5)
+RIG_REST = 1e-2  # rad: a rig case's mean phi within this of phi0, and its swing below it: "stays" (claim C9)
+LLE_POSITIVE = 1e-2  # 1/s: a largest Lyapunov exponent above this is counted as positive in the summaries
+LLE_RESOLUTION = 0.03  # 1/s: the 40 s fit window cannot tell |LLE| below this from 0 (docs/lyapunov.md)
+
+
+def _phase_speeds(t, y, params, window) -> tuple[jax.Array, jax.Array]:
+    """(the window mask, the vector field at the samples): Eq. 6's phase velocities are its last two columns.
+    A sample outside the window (or non-finite, after a divergence) is evaluated at the state 0: its speeds are
+    masked anyway, and stay finite."""
+    from ._dynamics import vector_field
+
+    inw = (t >= window[0]) & (t <= window[1]) & jnp.isfinite(y[..., 0])
+    return inw, vector_field(0.0, jnp.where(inw[..., None], y, 0.0), params)
+
+
+def alternation_sides(t, y, params, window=DEFAULT_WINDOW) -> jax.Array:
+    """Whether each oscillator is the slow one at some window sample: bool (..., 2), for oscillators 1 and 2.
+
+    Slow as in ``oscillator_metrics``' alternation (below ALTERNATION_SLOW of the faster one, which is not at
+    rest): both True when the oscillators take turns (Fig. 8b), one when the same one always lags."""
+    inw, w = _phase_speeds(t, y, params, window)
+    a = jnp.abs(w[..., 2:4])
+    fast = a.max(-1, keepdims=True)
+    return jnp.any(inw[..., None] & (a < ALTERNATION_SLOW * fast) & (fast > 0), axis=-2)
 
 
 def oscillator_metrics(t, y, params, window=DEFAULT_WINDOW) -> dict[str, jax.Array]:
@@ -117,19 +146,16 @@ def oscillator_metrics(t, y, params, window=DEFAULT_WINDOW) -> dict[str, jax.Arr
     finite difference), so they are exact for the sampled states.
 
     alternation   fraction of window samples where one oscillator nearly stops while the other runs:
-                  min(|w1|, |w2|) < 0.2 max(|w1|, |w2|) and max(|w1|, |w2|) > 0.5 |omega| (Fig. 8b)
+                  min(|w1|, |w2|) < ALTERNATION_SLOW max(|w1|, |w2|) and max(|w1|, |w2|) > ALTERNATION_FAST
+                  |omega| (Fig. 8b)
     speed_cv      max_i std(w_i) / |mean(w_i)|: 0 for constant speeds (Fig. 8a)
     eq9_residual  max over the window and i of |omega - sigma f_mi cos(theta)| = |w_i|, rad/s (Eq. 9)
     peak_spread   (max - min) of the theta peaks / (2 swing): 0 for a period-1 swing
-    stopped       Eq. 9 holds over the whole window (eq9_residual < 1e-2 rad/s) and the pendulum is at
-                  rest (swing < 1e-3 rad): the oscillators stopped at an equilibrium (Fig. 9)
+    stopped       Eq. 9 holds over the whole window (eq9_residual < STOP_SPEED) and the pendulum is at
+                  rest (swing < REST_SWING): the oscillators stopped at an equilibrium (Fig. 9)
     """
-    from ._dynamics import vector_field
-
     theta = y[..., 0]
-    inw = (t >= window[0]) & (t <= window[1]) & jnp.isfinite(theta)
-    ysafe = jnp.where(inw[..., None], y, 0.0)
-    w = vector_field(0.0, ysafe, params)
+    inw, w = _phase_speeds(t, y, params, window)
     w1, w2 = jnp.abs(w[..., 2]), jnp.abs(w[..., 3])
     fast, slow = jnp.maximum(w1, w2), jnp.minimum(w1, w2)
     n = jnp.maximum(inw.sum(-1).astype(theta.dtype), 1.0)

@@ -1,51 +1,73 @@
-"""The written mode rule of a sweep cell (docs/sweep.md, "Mode rule").
+"""The labels of a sweep cell, pure NumPy functions of its stored metrics (docs/sweep.md, "Labels").
 
-A pure NumPy function of the stored per-cell metrics, applied in this order; the first rule that
-matches labels the cell. Thresholds are fixed here, once, and were not tuned to the paper's maps.
+Three labellings of the same cells, each with its own names so that none can be read as another:
+
+- the paper's regions (``region``: I, II, IIIa, IIIb from the paper's own measure, the plain mean phi_mean, as in
+  Fig. 6a; ``amp_region``: i-iv of Fig. 6b). Every summary reports the paper's regions by these names.
+- the mode rule (``mode``) on the circular mean phi_bar and the resultant length phi_R: diverged, stopped,
+  irregular, and the locked states by the phase they lock to: in-phase (phi_bar near 0), quadrature (near
+  pi/2 or 3 pi/2), anti-phase (near pi, steady speeds) and anti-phase-alternating (near pi, the oscillators
+  alternate). The claims' circular-measure column reads it.
+- the motion label (``motion``), which splits the mode rule's irregular cells by what phi does.
+
+Each rule is applied in its order; the first that matches labels the cell. The thresholds are _metrics'.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-# the thresholds live in _metrics, once (REST_SWING: below it the peak test is noise)
-from ._metrics import ALTERNATING, DRIFT, LOCKED_R, PEAK_SPREAD, REST_SWING
+from ._metrics import ALTERNATING, AMP_REST, DRIFT, LOCKED_R, PEAK_SPREAD, REST_SWING, STOP_SPEED
+from ._results import NO_DIVERGENCE, SUCCESSFUL
 
-__all__ = ["MODE_NAMES", "MODE_RULE", "MOTION_NAMES", "MOTION_RULE", "classify_mode", "classify_motion", "mode_code",
-           "motion_of_irregular", "REGION_NAMES", "REGION_RULE", "AMP_REGION_NAMES", "AMP_REGION_RULE",
-           "classify_region", "classify_amp_region"]
+__all__ = ["MODE_NAMES", "LOCKED_MODES", "MODE_RULE", "MOTION_NAMES", "MOTION_RULE", "classify_mode",
+           "classify_motion", "mode_code", "motion_of_irregular", "REGION_NAMES", "REGION_RULE", "AMP_REGION_NAMES",
+           "AMP_REGION_RULE", "classify_region", "classify_amp_region", "mode_names_of", "MODE_OF_REGION",
+           "label_counts"]
 
-MODE_NAMES = ("diverged", "stopped", "irregular", "I", "II", "IIIa", "IIIb")
+LOCKED_MODES = ("in-phase", "quadrature", "anti-phase", "anti-phase-alternating")
+MODE_NAMES = ("diverged", "stopped", "irregular", *LOCKED_MODES)
+
+# The mode rule's label for each of the paper's regions read through the circular measure (the claims'
+# circular column). Sweep files of mpajax 0.1.0 store these region names for the mode rule's codes, which are
+# the same: such a file reads with MODE_NAMES (``mode_names_of``).
+MODE_OF_REGION = {"I": "in-phase", "II": "quadrature", "IIIa": "anti-phase", "IIIb": "anti-phase-alternating"}
 
 
 MODE_RULE = (
     ("diverged", "divergence cause != none, or the solver failed, or a window metric is not finite"),
-    ("stopped", "Eq. 9 over the whole window: max |phi_i'| < 1e-2 rad/s and theta swing < 1e-3 rad"),
+    ("stopped", f"Eq. 9 over the whole window: max |phi_i'| < {STOP_SPEED:g} rad/s and theta swing < "
+                f"{REST_SWING:g} rad"),
     ("irregular", f"phi not locked (phi_R < {LOCKED_R}) or theta peaks not period-1 "
                   f"(peak_spread > {PEAK_SPREAD} with swing >= {REST_SWING} rad)"),
-    ("I", "locked, phi_bar within pi/4 of 0 (or 2 pi)"),
-    ("II", "locked, phi_bar within pi/4 of pi/2 or of 3 pi/2"),
-    ("IIIa", f"locked, phi_bar within pi/4 of pi, alternation < {ALTERNATING} (steady speeds, Fig. 8a)"),
-    ("IIIb", f"locked, phi_bar within pi/4 of pi, alternation >= {ALTERNATING} (alternating, Fig. 8b)"),
+    ("in-phase", "locked, phi_bar within pi/4 of 0 (or 2 pi)"),
+    ("quadrature", "locked, phi_bar within pi/4 of pi/2 or of 3 pi/2"),
+    ("anti-phase", f"locked, phi_bar within pi/4 of pi, alternation < {ALTERNATING} (steady speeds, Fig. 8a)"),
+    ("anti-phase-alternating", f"locked, phi_bar within pi/4 of pi, alternation >= {ALTERNATING} "
+                               "(alternating, Fig. 8b)"),
 )
 
 
-# A second, independent label of the same cells, added after the maps were seen: it splits the mode
-# rule's "irregular" (which stays as it was fixed) by what the phase difference does, so that no claim
-# check reads it. docs/sweep.md, "Motion label".
+# A label beside the mode rule that no claim check reads: it splits the mode rule's "irregular" by what the
+# phase difference does (docs/sweep.md, "Motion label").
 MOTION_NAMES = ("diverged", "stopped", "locked", "drifting", "multi-peak", "bounded")
 
 
 MOTION_RULE = (
     ("diverged", "as the mode rule"),
     ("stopped", "as the mode rule"),
-    ("locked", "the mode rule's I, II, IIIa or IIIb (phi_R >= 0.8, theta period-1)"),
+    ("locked", f"the mode rule's {', '.join(LOCKED_MODES)} (phi_R >= {LOCKED_R}, theta period-1)"),
     ("drifting", "|phi(end) - phi(start)| = |speed1 - speed2| x window length >= 2 pi: phi slips a full turn"),
     ("multi-peak", f"theta peaks not period-1 (peak_spread > {PEAK_SPREAD}, swing >= {REST_SWING} rad): "
                    "period-n, quasi-periodic or chaotic (the Lyapunov map tells which)"),
     ("bounded", f"phi_R < {LOCKED_R} with less than a full turn of slip and theta period-1: a periodic motion "
                 "whose phase difference swings widely about its mean"),
 )
+
+
+def mode_names_of(names) -> tuple[str, ...]:
+    """The mode rule's names for a file's stored ``mode_names`` (those of mpajax 0.1.0 read as MODE_NAMES)."""
+    return tuple(MODE_OF_REGION.get(str(n), str(n)) for n in np.asarray(names).ravel())
 
 
 def mode_code(name: str) -> int:
@@ -57,7 +79,7 @@ def classify_mode(m: dict) -> np.ndarray:
     phi_bar = np.asarray(m["phi_bar"], dtype=float)
     keys = ("phi_bar", "phi_R", "amplitude", "swing", "alternation", "peak_spread")
     finite = np.all([np.isfinite(np.asarray(m[k], dtype=float)) for k in keys], axis=0)
-    diverged = (np.asarray(m["divergence"]) != 0) | (np.asarray(m["result"]) != 0) | ~finite
+    diverged = (np.asarray(m["divergence"]) != NO_DIVERGENCE) | (np.asarray(m["result"]) != SUCCESSFUL) | ~finite
     with np.errstate(invalid="ignore"):
         irregular = (np.asarray(m["phi_R"]) < LOCKED_R) | (
             (np.asarray(m["peak_spread"]) > PEAK_SPREAD) & (np.asarray(m["swing"]) >= REST_SWING))
@@ -66,8 +88,9 @@ def classify_mode(m: dict) -> np.ndarray:
     code = np.select(
         [diverged, np.asarray(m["stopped"], dtype=bool), irregular, quarter == 0, (quarter == 1) | (quarter == 3),
          alternating],
-        [mode_code(n) for n in ("diverged", "stopped", "irregular", "I", "II", "IIIb")],
-        default=mode_code("IIIa"))
+        [mode_code(n) for n in ("diverged", "stopped", "irregular", "in-phase", "quadrature",
+                                "anti-phase-alternating")],
+        default=mode_code("anti-phase"))
     return code.astype(np.int8)
 
 
@@ -75,7 +98,7 @@ def classify_motion(m: dict, window_s: float) -> np.ndarray:
     """int8 codes into MOTION_NAMES from the per-cell metrics and the window length (s).
 
     Cells the mode rule calls irregular become drifting, multi-peak or bounded; every other cell keeps
-    its mode (I..IIIb -> locked).
+    its mode (the LOCKED_MODES -> locked).
     """
     if not (np.isfinite(window_s) and window_s > 0):
         raise ValueError(f"window length {window_s!r} s must be a finite number > 0")
@@ -99,9 +122,8 @@ def motion_of_irregular(mode, motion) -> dict[str, int]:
                                                                                          "drifting")}
 
 
-# The paper's own regions (Sec. 3.2-3.3, Fig. 6), read through its own measure, the plain mean phi_mean.
-# A third label beside the mode rule and the motion label (both stay as they are). Written down in
-# docs/sweep.md ("The paper's regions") before any map was drawn with it.
+# The paper's own regions (Sec. 3.2-3.3, Fig. 6a), read through its own measure, the plain mean phi_mean
+# (docs/sweep.md, "The paper's regions").
 REGION_NAMES = ("diverged", "I", "II", "IIIa", "IIIb", "other")
 
 REGION_RULE = (
@@ -114,7 +136,6 @@ REGION_RULE = (
 )
 
 AMP_REGION_NAMES = ("diverged", "i", "ii", "iii", "iv", "none")
-AMP_REST = 0.02  # rad: |amplitude| below this reads as the paper's "0 rad" (region ii)
 
 AMP_REGION_RULE = (
     ("diverged", "as the mode rule (the paper's hatched band)"),
@@ -134,7 +155,7 @@ def region_code(name: str) -> int:
 def classify_region(m: dict) -> np.ndarray:
     """int8 codes into REGION_NAMES: the paper's Fig. 6a regions from phi_mean (any common shape).
 
-    A cell that is not diverged needs a finite phi_mean (a file written before phi_mean has none: rerun it)."""
+    A cell that is not diverged needs a finite phi_mean (a file of a version without it has none: rerun it)."""
     pm = np.asarray(m["phi_mean"], dtype=float)
     diverged = classify_mode(m) == mode_code("diverged")
     if np.any(~diverged & ~np.isfinite(pm)):
@@ -189,8 +210,27 @@ def label_sweep(res: dict, window_s: float) -> dict:
     """Every label a sweep file holds, from its metrics, in place (returns ``res``): diverged, the mode rule,
     the motion label over a window of ``window_s`` s, the paper's regions, and the name lists. The one labelling
     that ``sweep``, the claims and the calibration scripts use."""
-    res["diverged"] = np.asarray(res["divergence"]) != 0
+    res["diverged"] = np.asarray(res["divergence"]) != NO_DIVERGENCE
     res["mode"] = classify_mode(res)
     res["motion"] = classify_motion(res, window_s)
     res["mode_names"], res["motion_names"] = np.array(MODE_NAMES), np.array(MOTION_NAMES)
     return add_regions(res)
+
+
+# The labellings a summary reports, each under its own name: the paper's regions first.
+SUMMARY_LABELS = {"regions": "region", "amp_regions": "amp_region", "modes": "mode", "motion": "motion"}
+
+
+def label_counts(res) -> dict[str, dict[str, int]]:
+    """Cells per label of a sweep (``sweep``'s result or ``load_sweep``'s): {"regions": the paper's regions
+    (I, II, IIIa, IIIb, ...), "amp_regions": i-iv, "modes": the mode rule's labels, "motion": the motion label},
+    each {name: cells} for the names that occur, in code order; a labelling the sweep lacks is left out."""
+    out = {}
+    for what, key in SUMMARY_LABELS.items():
+        if key not in res:
+            continue
+        names = (mode_names_of(res["mode_names"]) if key == "mode" else
+                 [str(x) for x in np.asarray(res[f"{key}_names"]).ravel()])
+        codes, n = np.unique(np.asarray(res[key]), return_counts=True)
+        out[what] = {names[c]: int(k) for c, k in zip(codes, n, strict=True)}
+    return out

@@ -61,7 +61,7 @@ import optimistix as optx
 
 from ._dynamics import vector_field
 from ._params import Params
-from ._results import result_code
+from ._results import SUCCESSFUL, result_code
 from ._simulate import make_solver
 from ._simulate import traced as _traced
 from ._stability import NEUTRAL
@@ -151,8 +151,7 @@ class _Corrected(eqx.Module):
     Phi_half: jax.Array  # (4, 5) at T/2
     Phi_T: jax.Array  # (4, 5) at T
     f0: jax.Array  # F(y0)
-    fT: jax.Array  # F(y(T))
-    result: jax.Array  # optimistix RESULTS as its stored code (_results.SOLVER_RESULTS; 0 = successful)
+    result: jax.Array  # optimistix RESULTS as its stored code (_results.SOLVER_RESULTS; SUCCESSFUL)
     ode_result: jax.Array  # diffrax RESULTS code (_results.SOLVER_RESULTS) of the final evaluation
     steps: jax.Array  # Newton iterations
 
@@ -174,8 +173,8 @@ def _correct(X0, a, b, params, cfg, newton_tol, newton_steps):
     yE, PhiE, frac = (ys[N_SAMPLES // 2], Phi_h, 0.5) if symmetric else (ode.ys[0][-1], Phi_T, 1.0)
     _, JR = _rows(y0, yE, PhiE, F(0.0, yE, p), frac, symmetric, winding)
     J = jnp.concatenate([JR, jnp.eye(6, dtype=X.dtype)[section][None], a[None]], axis=0)
-    return _Corrected(X, J, ys, Phi_h, Phi_T, F(0.0, y0, p), F(0.0, ode.ys[0][-1], p), result_code(sol.result),
-                      result_code(ode.result), sol.stats["num_steps"])
+    return _Corrected(X, J, ys, Phi_h, Phi_T, F(0.0, y0, p), result_code(sol.result), result_code(ode.result),
+                      sol.stats["num_steps"])
 
 
 def shooting_residual(params: Params, y0, T, *, param: str = "sigma", winding=(1, 1), section: int = 2,
@@ -227,7 +226,7 @@ class Orbit(eqx.Module):
     symmetry_defect: float  # max |y(T/2) - S y0 - 2 pi (0, 0, a, b)|, nearest integers a, b: 0 if symmetric
     monodromy: np.ndarray  # (4, 4)
     samples: np.ndarray  # (N_SAMPLES + 1, 4) the orbit at k T / N_SAMPLES
-    result: int  # optimistix RESULTS code of the Newton solve (0 = successful)
+    result: int  # optimistix RESULTS code of the Newton solve (_results.SUCCESSFUL: it converged)
     ode_result: int  # diffrax RESULTS code of the final evaluation
     newton_steps: int
     jacobian: np.ndarray  # (6, 6) of the solved system at the solution (rows: R, section, fixing row)
@@ -257,7 +256,7 @@ class Orbit(eqx.Module):
 
     @property
     def converged(self) -> bool:
-        return (self.result == 0 and self.ode_result == 0 and bool(np.isfinite(self.residual))
+        return (self.result == SUCCESSFUL and self.ode_result == SUCCESSFUL and bool(np.isfinite(self.residual))
                 and self.residual < self.tol and self.T > 0)
 
     @property
@@ -592,7 +591,7 @@ def _locate(start: Orbit, end: Orbit, t, ds, solve, q, typ, tol, iters, D):
         X_pred = X_pred + (s - (t / D) @ (X_pred - start.X)) * D * t  # onto the hyperplane (round-off)
         # Near a singular point Newton's step test may fail with the residual at round-off: the residual decides.
         o = solve(X_pred, t, NEWTON_STEPS)
-        good = (o.ode_result == 0 and np.isfinite(o.residual) and o.residual < o.tol and o.T > 0
+        good = (o.ode_result == SUCCESSFUL and np.isfinite(o.residual) and o.residual < o.tol and o.T > 0
                 and (not start.symmetric or o.symmetry_defect < SYMMETRIC))
         return o, (o.tests()[q] if good else np.nan)
 

@@ -21,6 +21,7 @@ import numpy as np
 from ._claims import CLAIMS, RIG_CASES, claim_c9, claims_c1_c4, claims_table, run_features, sweep_claims
 from ._dataset import load_sweep, map_settings
 from ._io import atomic_path
+from ._metrics import LLE_POSITIVE, LLE_RESOLUTION
 from ._params import Params
 from ._presets import preset
 from ._settings import Settings
@@ -95,7 +96,7 @@ def sweep_result(script: str, out: Path | None = None, *, n: int | None = None, 
     path = d / f"{script}.npz"
     if path.exists():
         with np.load(path) as z:
-            # written before phi_mean and the paper's regions, or by the other method: recompute
+            # a file without the paper's regions (an older version's), or of the other method: recompute
             stale = "region" not in z.files or map_settings(z)["method"] != method
         if stale:
             import shutil
@@ -208,9 +209,9 @@ def beyond_paper_lines(bnd: dict, lya: dict, fig6: dict, cont: dict | None = Non
     lle = np.asarray(lya["lle"], dtype=float)
     fin = lle[np.isfinite(lle)]
     lines += ["", f"Largest Lyapunov exponent, phi0 = pi/2, {lle.shape[0]} x {lle.shape[1]} cells (docs/lyapunov.md): "
-              f"max {fin.max():.3g} 1/s, {int((fin > 0.01).sum())} of {fin.size} finite cells above 0.01 1/s "
-              f"(the 40 s fit window cannot tell |LLE| < ~0.03 1/s from 0), {int((~np.isfinite(lle)).sum())} "
-              "diverged."]
+              f"max {fin.max():.3g} 1/s, {int((fin > LLE_POSITIVE).sum())} of {fin.size} finite cells above "
+              f"{LLE_POSITIVE:g} 1/s (the 40 s fit window cannot tell |LLE| < ~{LLE_RESOLUTION:g} 1/s from 0), "
+              f"{int((~np.isfinite(lle)).sum())} diverged."]
     io = np.abs(fig6["omega"][None, :] - lya["omega"][:, None]).argmin(1)
     js = np.abs(fig6["sigma"][None, :] - lya["sigma"][:, None]).argmin(1)
     if np.allclose(fig6["omega"][io], lya["omega"]) and np.allclose(fig6["sigma"][js], lya["sigma"]):
@@ -220,10 +221,11 @@ def beyond_paper_lines(bnd: dict, lya: dict, fig6: dict, cont: dict | None = Non
         if irr.size:
             lines[-1] += (f" On the {irr.size} cells the sweep labels irregular (where the paper puts its "
                           f"chaotic band) the exponent is at most {irr.max():.3g} 1/s (median "
-                          f"{np.median(irr):.2g}): no positive exponent marks chaos there." if irr.max() < 0.03 else
+                          f"{np.median(irr):.2g}): no positive exponent marks chaos there."
+                          if irr.max() < LLE_RESOLUTION else
                           f" On the {irr.size} cells labelled irregular: max {irr.max():.3g} 1/s, median "
-                          f"{np.median(irr):.2g}, {int((irr > 0.03).sum())} above 0.03 1/s (what longer windows make "
-                          "of those: docs/lyapunov.md).")
+                          f"{np.median(irr):.2g}, {int((irr > LLE_RESOLUTION).sum())} above {LLE_RESOLUTION:g} 1/s "
+                          "(what longer windows make of those: docs/lyapunov.md).")
     lines.append("")
     if cont is not None:
         lines += cont_lines(cont)
@@ -292,9 +294,8 @@ def rig_log(name: str, out: Path | None = None, *, duration: float = 20.0, speed
     must not cut them short (the watchdog's own tests use the built-in 100 ms). The firmware's 200 ms
     command watchdog is not relaxed: a run whose bridge was starved for it is degraded (docs/rig.md) and is
     rerun, up to ``attempts`` times in all, then refused (RigCaseDegraded). At ``speed`` 1 that watchdog has
-    the real rig's 200 ms of wall time (at 5x, 40 ms: 22-66 % of samples vented on a loaded machine, and 2x
-    still vented at a load average of 27 on 2 cores). Each attempt's vent count is kept beside the log
-    (``rig_attempts``).
+    the real rig's 200 ms of wall time; faster speeds shorten it, and vent on a loaded machine (docs/rig.md,
+    "Virtual-rig runs in mpajax reproduce"). Each attempt's vent count is kept beside the log (``rig_attempts``).
 
     ``pty=False`` (the default in quick mode, MPAJAX_QUICK=1, as the quick reproduce): the same case made in
     rig time in this process by ``mpajax.rig.virtual_log`` (the virtual rig's plant and firmware under the
@@ -358,7 +359,7 @@ def _vent_counts(v: dict) -> dict:
 
 def rig_attempts(path: Path) -> list[dict]:
     """The vent counts of each run ``rig_log`` made for a cached log (a fault stop as {"failed": its line};
-    empty for a log cached before)."""
+    empty for a log cached without them)."""
     f = Path(path).with_suffix(".attempts.json")
     return json.loads(f.read_text()) if f.exists() else []
 
@@ -455,11 +456,9 @@ def fig8_speeds(out: Path, path: Path):
 
 # -- the report ---------------------------------------------------------------------------------------
 
-# Seconds of each virtual-rig case in a quick reproduce (the full one runs the paper's 70 s). In rig time (the
-# quick default) a 20 s case took 5.2 s (loaded machine). Not shorter for a quick run over a pty (rig_pty=True),
-# where the degraded rule (over 1 % of the samples vented) must stay judgeable: at 10 s two watchdog vents (about 10
-# samples each at load ~18) are over 1 % of 1,001 samples; measured at load ~18, a 10 s case took 3 runs and
-# 36.8 CPU-s, a 20 s one 1 run, 9.8 CPU-s.
+# Seconds of each virtual-rig case in a quick reproduce (the full one runs the paper's 70 s). Not shorter, so that
+# a quick run over a pty (rig_pty=True) keeps the degraded rule (over 1 % of the samples vented) judgeable: in a
+# shorter case a couple of watchdog vents under load are already over 1 % (docs/rig.md, "Virtual-rig runs").
 RIG_QUICK_S = 20.0
 
 GALLERY = ("fig5", "fig7", "fig8", "fig9", "fig6", "fig10", "stability", "boundaries", "lyapunov", "continuation",
@@ -487,8 +486,8 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
     t0 = time.time()
     from concurrent.futures import ThreadPoolExecutor
 
-    # The work runs as separate processes wherever it can (measured: processes scale on the 2-vCPU CI
-    # machine, in-process threads and host devices do not; docs/sweep.md); threads here only wait on them.
+    # The work runs as separate processes wherever it can (processes scale on the CPU, in-process threads and
+    # host devices do not: benchmarks/README.md, docs/sweep.md); threads here only wait on them.
     # The virtual-rig runs (rig and bridge processes, rig-time paced) go on beside everything else; their
     # plots are drawn at the end in this thread (pyplot is not thread-safe).
     rig_names = ("exp13", "exp14", "exp15", "exp16")

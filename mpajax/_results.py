@@ -10,14 +10,16 @@ an item is its index in a tuple of names written here, so a file stays readable 
 - ``divergence``: index into ``DIVERGENCE_CAUSES`` (0 "none", 1 "over_the_top", 2 "overstretched",
   3 "non_finite", 4 "solver_failure"); sweep files also store the tuple as ``cause_names``.
 - ``result``: index into ``SOLVER_RESULTS``, the names of diffrax's ``RESULTS`` (0 "successful",
-  11 "event_occurred", ...), in diffrax's own order so files written before this module read the same;
+  11 "event_occurred", ...), in diffrax's own order, so a code means the same to diffrax and to a file;
   optimistix's ``RESULTS`` (root finds, fits), which diffrax's extends, share the table.
 
 The fits of ``mpajax.identify`` end in a ``FitOutcome`` the same way (``FitResult.outcome``, written by name
 in its JSON: ``FIT_OUTCOMES``), and a refused fit's ``IdentificationError`` carries one too.
 
 The codes are computed through the public comparison (``item == Enumeration.name``), never from an
-enumeration's private value; ``tests/test_results.py`` checks that every stored integer maps back to its name.
+enumeration's private value, and read by name: a stored code is compared with ``SUCCESSFUL``,
+``NO_DIVERGENCE`` or ``NON_FINITE``, an item with its enumeration's member. ``tests/test_results.py`` checks
+that every stored integer maps back to its name.
 """
 
 from __future__ import annotations
@@ -27,8 +29,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import optimistix as optx
 
-__all__ = ["Divergence", "DIVERGENCE_CAUSES", "SOLVER_RESULTS", "divergence_code", "result_code", "cause_name",
-           "FitOutcome", "FIT_OUTCOMES", "fit_outcome_name"]
+__all__ = ["Divergence", "DIVERGENCE_CAUSES", "SOLVER_RESULTS", "NO_DIVERGENCE", "NON_FINITE", "SUCCESSFUL",
+           "divergence_code", "result_code", "cause_name", "FitOutcome", "FIT_OUTCOMES", "fit_outcome_name"]
 
 
 class Divergence(eqx.Enumeration):
@@ -63,6 +65,11 @@ DIVERGENCE_CAUSES = ("none", "over_the_top", "overstretched", "non_finite", "sol
 SOLVER_RESULTS = ("successful", "max_steps_reached", "singular", "breakdown", "stagnation", "conlim",
                   "nonfinite_input", "nonlinear_max_steps_reached", "nonlinear_divergence", "nonfinite",
                   "dt_min_reached", "event_occurred", "max_steps_rejected", "internal_error")
+
+# The stored codes that code reads by name: a cell or solve that stayed in the domain / succeeded.
+NO_DIVERGENCE = DIVERGENCE_CAUSES.index("none")
+NON_FINITE = DIVERGENCE_CAUSES.index("non_finite")
+SUCCESSFUL = SOLVER_RESULTS.index("successful")
 
 
 def _code(item, enum, names):

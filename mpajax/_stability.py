@@ -31,7 +31,7 @@ import numpy as np
 
 from ._dynamics import vector_field
 from ._params import Params
-from ._results import result_code
+from ._results import SUCCESSFUL, result_code
 from ._simulate import make_solver
 from ._variational import variational_rhs
 
@@ -60,7 +60,7 @@ class Stability(eqx.Module):
     rate: jax.Array  # largest transverse growth rate, 1/s: max Re(eig), or max log|mu| / T
     stable: jax.Array  # bool: phi = 0 attracts every nearby state
     coupling: jax.Array  # max |upper-right block| of Q M Q^T: 0 if the manifold is invariant (a check)
-    result: jax.Array  # diffrax RESULTS code of the period solve (0 = successful; 0 for an equilibrium)
+    result: jax.Array  # diffrax RESULTS code of the period solve (SUCCESSFUL for an equilibrium)
 
     @property
     def multipliers(self) -> jax.Array:
@@ -213,8 +213,8 @@ def stability(params: Params, **kw) -> Stability:
     return Stability(
         kind=jnp.where(eq, 0, 1), period=jnp.where(eq, jnp.nan, T), phase=pick(e[0], o[0]),
         trivial=pick(e[1], o[1]), transverse=pick(e[2], o[2]), rate=pick(e[3], o[3]),
-        stable=pick(e[4], o[4]) & pick(True, o[6] == 0), coupling=pick(e[5], o[5]),
-        result=jnp.where(eq, 0, o[6]))
+        stable=pick(e[4], o[4]) & pick(True, o[6] == SUCCESSFUL), coupling=pick(e[5], o[5]),
+        result=jnp.where(eq, SUCCESSFUL, o[6]))
 
 
 @eqx.filter_jit
@@ -258,7 +258,7 @@ def stability_summary(params: Params) -> dict:
         "phase": float(r.phase),
         "meaning": ("Floquet multipliers: trivial (phase direction) first, then transverse" if periodic
                     else "Jacobian eigenvalues, 1/s: along the manifold first, then transverse"),
-        "solver_ok": int(r.result) == 0,
+        "solver_ok": int(r.result) == SUCCESSFUL,
         "omega": float(params.controller.omega), "sigma": float(params.controller.sigma),
         "A": float(params.controller.A), "tension_model": params.mpa.tension_model,
     }

@@ -18,16 +18,27 @@ __all__ = ["MODE_COLORS", "MOTION_COLORS", "REGION_COLORS", "AMP_REGION_COLORS",
            "plain_numbers", "broken_phase", "mode_legend", "style_axes", "panel_title", "pi_fraction", "run_title"]
 
 # -- categorical colours -------------------------------------------------------------------------------
-# The two shared names (diverged, stopped) mean the same in the mode and motion labels and get the same
-# colour; no other colour is used by both, so green, say, is only ever "bounded".
-MODE_COLORS = {
+# The paper's regions (``region``: I..IIIb from phi_mean, as in Fig. 6a). The mode rule's label of each region
+# (mpajax._modes.MODE_OF_REGION: in-phase for I, ...) shares its colour, so a mode map reads against a region
+# map at a glance. The names diverged and stopped mean the same in the mode and motion labels and get the same
+# colour; no other colour is used by two labellings that mean different things, so green, say, is only ever
+# "bounded".
+REGION_COLORS = {
     "diverged": "0.30",      # dark grey (and hatched on the maps)
-    "stopped": "0.86",       # light grey: the Eq. 9 equilibrium, pendulum at rest
-    "irregular": "#bcbd22",  # olive
     "I": "#d62728",          # red: phi near 0
-    "II": "#9467bd",         # purple: phi near pi/2 (or 3 pi/2)
+    "II": "#9467bd",         # purple: phi near pi/2
     "IIIa": "#8c564b",       # brown: phi near pi, steady speeds
     "IIIb": "#e377c2",       # pink: phi near pi, alternating
+    "other": "#dbdb8d",      # phi near 3 pi/2 (no region of the paper)
+}
+MODE_COLORS = {
+    "diverged": REGION_COLORS["diverged"],
+    "stopped": "0.86",       # light grey: the Eq. 9 equilibrium, pendulum at rest
+    "irregular": "#bcbd22",  # olive
+    "in-phase": REGION_COLORS["I"],
+    "quadrature": REGION_COLORS["II"],
+    "anti-phase": REGION_COLORS["IIIa"],
+    "anti-phase-alternating": REGION_COLORS["IIIb"],
 }
 MOTION_COLORS = {
     "diverged": MODE_COLORS["diverged"],
@@ -37,9 +48,7 @@ MOTION_COLORS = {
     "multi-peak": "#17becf",  # cyan
     "bounded": "#2ca02c",    # green
 }
-# The paper's regions (``region``: I..IIIb from phi_mean, as in Fig. 6a) share the mode colours; the amplitude
-# regions of Fig. 6b (``amp_region``: i-iv along decreasing sigma) get their own.
-REGION_COLORS = {n: MODE_COLORS[n] for n in ("diverged", "I", "II", "IIIa", "IIIb")} | {"other": "#dbdb8d"}
+# The amplitude regions of Fig. 6b (``amp_region``: i-iv along decreasing sigma) get their own colours.
 AMP_REGION_COLORS = {"diverged": MODE_COLORS["diverged"], "i": "#66c2a5", "ii": "#fc8d62", "iii": "#8da0cb",
                      "iv": "#e78ac3", "none": "#f0f0f0"}
 # Stability of phi = 0 (and of continued orbits): blues stable, reds unstable, dark for equilibria.
@@ -105,13 +114,12 @@ PHASE_KEYS = frozenset({"phi_mean", "phi_mean_raw", "phi_bar"})
 PAPER_WINDOWS = {"fig4": (0.0, 3.0), "fig5": (67.0, 70.0), "fig7": (67.0, 70.0), "fig8": (67.0, 70.0),
                  "fig9": (0.0, 100.0), "rig": (60.0, 70.0)}
 
-FIGSIZE_PANEL = (4.2, 3.6)  # one map panel, inches: read at 100 % at the default dpi
 DPI = 120
 
 
 def color_of(name: str) -> str:
-    """The colour of a mode, motion, region, amplitude-region or stability label (regions I..IIIb use the mode
-    colours). Mode names win where a name is in several tables, and those tables agree on it."""
+    """The colour of a mode, motion, region, amplitude-region or stability label. A name in several tables
+    (diverged, stopped) has the same colour in each."""
     for table in (MODE_COLORS, MOTION_COLORS, REGION_COLORS, AMP_REGION_COLORS, STABILITY_COLORS):
         if name in table:
             return table[name]

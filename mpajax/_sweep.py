@@ -48,7 +48,7 @@ METRIC_KEYS = ("phi_mean", "phi_mean_raw", "phi_bar", "phi_R", "amplitude", "n_p
                "result", "num_steps")
 _INT_KEYS = {"divergence": np.int8, "result": np.int16, "num_steps": np.int64, "stopped": np.bool_}
 # Rough device bytes per cell and window sample: the (T, 4) saved states plus the vector field and
-# metric temporaries over them (measured peak / cell on CPU is below this).
+# metric temporaries over them (an upper bound of the CPU's peak per cell).
 _BYTES_PER_SAMPLE = 4 * 8 * 12
 
 
@@ -126,8 +126,8 @@ def _fixed_batch_cells(cells, base, ts, settings: Settings):
 
 def default_vmap_width(devices, lanes: int) -> int:
     """Cells vectorised together per device: all lanes on an accelerator; 1 on the CPU, where a
-    vmapped adaptive solve measured 3x slower per cell (every lane steps until the slowest is done,
-    and branches become selects) and rounds differently from the single-run solve (docs/sweep.md)."""
+    vmapped adaptive solve is slower per cell (every lane steps until the slowest is done, and branches
+    become selects) and rounds differently from the single-run solve (docs/sweep.md, "CPU vs vmap")."""
     return 1 if devices[0].platform == "cpu" else lanes
 
 
@@ -212,8 +212,8 @@ _LANE_ALIGN = 32  # 4 AVX-512 vectors of float64 (also covers AVX2 and its unrol
 def sweep_key(cells: dict, base: Params, settings: Settings) -> str:
     """Hash of everything that determines the per-cell values (not the batching or devices)."""
     h = hashlib.sha256()
-    # A parameter set to None is "not set": leaving it out keeps stores written before an optional
-    # parameter existed (e.g. MPA.S_fit) valid, since None reproduces the earlier behaviour.
+    # A parameter set to None is "not set" (e.g. MPA.S_fit): it is left out, so that adding an optional
+    # parameter leaves the key of every run that does not set it, and the stores it names, as they are.
     params = {k: v for k, v in base.to_dict().items() if v is not None}
     h.update(json.dumps({"v": STORE_VERSION, "params": params, "settings": settings.to_dict()},
                         sort_keys=True).encode())

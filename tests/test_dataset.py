@@ -63,9 +63,10 @@ def test_load_sweep_keeps_dict_access_and_labels(sweep_file):
     assert ds.units["omega"] == "rad/s" and ds.units["amplitude"] == "rad"
     assert ds.params["sigma"] == pytest.approx(mpajax.Params().controller.sigma)
     assert ds.settings["t_final"] == 6.0
-    # phi0 = 0 keeps phi = 0 (paper Sec. 3.4): every such cell is labelled I or stopped
-    names = ds.labels("mode")
-    assert set(names[0].ravel()) <= {"I", "stopped"}
+    # phi0 = 0 keeps phi = 0 (paper Sec. 3.4): every such cell is the paper's region I, and locked in phase or
+    # stopped under the mode rule
+    assert set(ds.labels("region")[0].ravel()) == {"I"}
+    assert set(ds.labels("mode")[0].ravel()) <= {"in-phase", "stopped"}
     merged = ds | {"png": "x.png"}
     assert isinstance(merged, dict) and merged["png"] == "x.png" and "mode" in merged
 

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from mpajax._fixedstep import _hermite, step_plan
-from mpajax._modes import MODE_NAMES
+from mpajax._modes import LOCKED_MODES, MODE_NAMES
 from mpajax._settings import Settings
 from mpajax._sweep import sweep, sweep_key
 
 PI = np.pi
 # A fixed 6 x 9 subgrid of the 201 x 201 Fig. 6 map (every 40th omega, every 25th sigma): stopped,
-# irregular, II, IIIa and diverged cells among them.
+# irregular, quadrature, anti-phase and diverged cells among them.
 OMEGA = np.linspace(-2 * PI, 2 * PI, 201)[::40]
 SIGMA = np.linspace(-0.2, 0.2, 201)[::25]
 # Agreement demanded of the fast path (issue 16): phases of locked cells, amplitudes, labels.
@@ -46,7 +46,7 @@ def test_fast_path_agrees_with_adaptive(both):
     for key in _labels(ref):
         diff = {(int(i), int(j)) for _, i, j in zip(*np.nonzero(ref[key] != fast[key]), strict=True)}
         assert diff <= BOUNDARY, (key, sorted(diff))
-    locked = np.isin(ref["mode"], [names.index(n) for n in ("I", "II", "IIIa", "IIIb")])
+    locked = np.isin(ref["mode"], [names.index(n) for n in LOCKED_MODES])
     assert locked.sum() >= 5, "the subgrid was chosen to hold locked cells"
     phases = [k for k in ("phi_bar", "phi_mean") if k in ref]
     for k in phases:

@@ -61,17 +61,21 @@ def test_bad_data_is_refused_with_the_reason():
 def test_static_fit_outcomes_by_name():
     """A static fit ends converged, or stopped by its step limit (max_evaluations: its last point, with a note);
     a refused one raises with the outcome not_identifiable. Each by name, in the result's JSON or the error."""
-    from mpajax.identify import FIT_OUTCOMES, FitOutcome, fit_outcome_name
+    from mpajax.identify import FIT_OUTCOMES, FitOutcome, fit_outcome_name, require_converged
 
-    assert FIT_OUTCOMES == ("converged", "max_evaluations", "failed", "not_identifiable") == tuple(
-        fit_outcome_name(getattr(FitOutcome, n)) for n in FIT_OUTCOMES)
+    for name in FIT_OUTCOMES:  # each outcome's stored name reads back as that outcome
+        assert fit_outcome_name(getattr(FitOutcome, name)) == name
     P, L, v, f = synthetic(0, "linear", n=200)
     done = fit_linear(P, L, v, f)
     assert done.converged and done.to_dict()["outcome"] == "converged"
+    require_converged(done, "the fit")
     short = fit_linear(P, L, v, f, max_steps=1)
     assert not short.converged and bool(short.outcome == FitOutcome.max_evaluations)
     assert json.loads(json.dumps(short.to_dict()))["outcome"] == "max_evaluations"
     assert any("stopped after 1 step(s)" in n for n in short.notes)
+    with pytest.raises(IdentificationError, match=r"the fit did not converge \(max_evaluations\)") as e:
+        require_converged(short, "the fit")  # not written out: its values are its last point
+    assert fit_outcome_name(e.value.outcome) == "max_evaluations"
     assert max(abs(short.values[k] - done.values[k]) / done.stderr[k] for k in done.names) > 10  # not the minimum
     for bad in ((np.full_like(P, 5e4), L, v, f), (P[:6], L[:6], v[:6], f[:6]), (P, L, np.zeros_like(v), f)):
         with pytest.raises(IdentificationError) as e:
@@ -177,16 +181,45 @@ def test_identify_cli_refuses_an_unconverged_fit(tmp_path, capsys, rig_logs, mon
     real fit's result) is not written: exit 2, one line naming the outcome, no output file."""
     import dataclasses
 
-    import mpajax.identify as ident
+    import mpajax.identify.static as static
 
-    real = ident.fit_static
-    monkeypatch.setattr(ident, "fit_static", lambda *a, **k: dataclasses.replace(
-        real(*a, **k), outcome=ident.FitOutcome.max_evaluations))
+    real = static.fit_linear
+    monkeypatch.setattr(static, "fit_linear", lambda *a, **k: dataclasses.replace(
+        real(*a, **k), outcome=static.FitOutcome.max_evaluations))
     out = tmp_path / "id.json"
     assert main(["identify", str(rig_logs["linear"]), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "linear fit did not converge (max_evaluations)" in err, err
     assert not out.exists()
+
+
+def test_identify_static_whole_log_or_its_first_part(rig_logs, tmp_path):
+    """The library's identification is the command line's: the whole log, or its first part (the held-out part
+    starts at the split's sample, and a split that leaves no room for the report's predictions is refused before
+    any fit); the residual figure plots each fitted sample at its pressure, on a figure of its own."""
+    from mpajax.identify import (
+        Sim2RealError,
+        identify_static,
+        plot_static_fit,
+        split_index,
+        with_log_controller,
+    )
+    from mpajax.rig.runlog import load_log
+
+    log = load_log(rig_logs["linear"])
+    base = with_log_controller(mp.Params().replace(tension_model="linear"), log)
+    params, fit, n_id = identify_static(log, base)
+    out = tmp_path / "id.json"
+    assert main(["identify", str(rig_logs["linear"]), "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["fit"]["values"] == pytest.approx(fit.values, rel=1e-12)
+    # two samples (one per MPA) of each log sample
+    assert n_id == len(log) and fit.n <= 2 * n_id and params.mpa.gamma == pytest.approx(fit.values["gamma"])
+    fig = plot_static_fit(fit, log, base, tmp_path / "r.png")
+    assert (tmp_path / "r.png").read_bytes()[:4] == b"\x89PNG" and fig.axes[0].lines[0].get_xdata().size == fit.n
+    _, half, n_half = identify_static(log, base, split=0.5)
+    assert n_half == split_index(log.data["t"], 0.5) < n_id and half.n <= 2 * n_half
+    with pytest.raises(Sim2RealError, match="held-out part is too short"):
+        identify_static(log, base, split=0.99, horizon=1.5)
 
 
 def test_identify_cli_errors(tmp_path, capsys):

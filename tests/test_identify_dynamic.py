@@ -23,7 +23,8 @@ from _logedit import with_nan_rows
 
 import mpajax as mp
 from mpajax.cli import main
-from mpajax.identify import fit_static_dynamic, virtual_log, with_log_controller
+from mpajax.identify import fit_static_dynamic, with_log_controller
+from mpajax.rig import virtual_log
 
 SEEDS = (1, 2, 3)
 N_FIT = 301  # samples fitted: 3 s at 100 Hz
@@ -111,6 +112,34 @@ def test_cli_dynamic_report_split(logs, tmp_path, capsys):
     assert "the held-out part holds NaN: the open-loop prediction error is not scored" in capsys.readouterr().out
     d2 = json.loads(pj2.read_text())["dynamic"]
     assert d2["values"] == d["values"] and d2["stderr"] == d["stderr"] and d2["heldout_rms_after"] is None
+
+
+def test_identify_dynamic_without_a_split_scores_what_follows(logs):
+    """Without a split the dynamic fit takes the log's first DYNAMIC_SHARE, at most fit_seconds of it, and the
+    three parameter sets (before identification, static fit, static + dynamic) are scored on the samples after
+    it; a log leaving fewer than MIN_SCORED samples after that share is refused before any fit."""
+    from mpajax.identify import DYNAMIC_SHARE, MIN_SCORED, IdentificationError, identify_dynamic, identify_static
+    from mpajax.rig.runlog import load_log
+
+    log = load_log(logs["path"])
+    base = with_log_controller(mp.Params().replace(tension_model="linear"), log)
+    params, fit, n_id = identify_static(log, base)
+    d, p_dyn = identify_dynamic(log, base, params, fit, n_id=n_id, fit_seconds=3.5)  # 3 segments, as above
+    assert d["fit_samples"] == d["heldout_start"] == 350 and not d["heldout_is_split"]
+    assert d["heldout_samples"] == len(log) - 350 and d["outcome"] == "converged"
+    assert d["heldout_rms_after"] < d["heldout_rms_before"] < d["heldout_rms_base"]  # defaults far off
+    assert p_dyn.mpa.gamma == pytest.approx(d["values"]["gamma"])
+
+    def first(n):
+        return type(log)(log.meta, {k: np.asarray(v)[:n] for k, v in log.data.items()}, log.events, log.end)
+
+    short, enough = 60, 70
+    assert short - int(DYNAMIC_SHARE * short) < MIN_SCORED <= enough - int(DYNAMIC_SHARE * enough)
+    with pytest.raises(IdentificationError, match="too short to hold out"):
+        identify_dynamic(first(short), base, params, fit, n_id=short)
+    # past that check, the fit itself finds too few samples for a 1 s segment
+    with pytest.raises(IdentificationError, match="for one 1 s segment"):
+        identify_dynamic(first(enough), base, params, fit, n_id=enough)
 
 
 def test_dynamic_fit_outcomes_by_name(logs):

@@ -21,7 +21,7 @@ import mpajax
 ROOT = Path(mpajax.__file__).parent
 REPO = ROOT.parent
 _JAX = ("jax", "jaxlib", "equinox", "diffrax", "optimistix", "lineax")
-IDENTIFY_ORDER = ("logdata", "replay", "static", "dynamic", "scoring", "report")
+IDENTIFY_ORDER = ("logdata", "replay", "static", "dynamic", "scoring", "report", "pipeline")
 
 
 def _dotted(name: str) -> str:

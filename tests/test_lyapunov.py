@@ -84,7 +84,7 @@ def test_unstable_orbit_lle_is_the_floquet_rate(omega, sigma):
 
 
 def test_irregular_band_cell_is_not_chaotic():
-    """omega 0.2 pi, sigma -0.13, phi0 pi/2: between the sweep's IIIa (sigma -0.094 .. -0.072 at this
+    """omega 0.2 pi, sigma -0.13, phi0 pi/2: between the sweep's anti-phase strip (sigma -0.094 .. -0.072 at this
     omega) and the paper's region-IIIb point sigma -0.17 (Fig. 7), in the band the paper calls chaotic.
     The sweep labels it irregular (phi not locked, phi_R 0.03 over 70-80 s; theta peaks period-1,
     peak_spread 4e-4). Its LLE is 0 to 1e-4 1/s, unchanged when renorm is halved and the tolerances are

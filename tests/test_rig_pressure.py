@@ -114,7 +114,7 @@ def test_rig_json_summary_of_a_completed_run(tmp_path, rigs, fast_config, capsys
 
 def test_a_leaking_mpa_on_the_virtual_rig_trips_the_pressure_fault():
     """The virtual rig (plant, regulator lag, monitor noise; stepped in rig time with the commands 2 ms
-    late, as `identify.virtual_log` does, so no load-dependent watchdog vent interrupts the stretch) with
+    late, as `mpajax.rig.virtual_log` does, so no load-dependent watchdog vent interrupts the stretch) with
     `leak_after` = 0.2 s: MPA 1 loses its pressure whatever the set-point. The step stops once its monitor
     has read more than 50 kPa below the set-point for over 1 s, and only then; without the leak, 3 s of
     exp16 pass."""

@@ -23,9 +23,9 @@ from mpajax.identify import (
     replay_error,
     report_markdown,
     sim_to_real,
-    virtual_log,
     with_log_controller,
 )
+from mpajax.rig import virtual_log
 from mpajax.rig.protocol import FLAG_VENTED
 
 REAL = mp.Params().replace(tension_model="conservation", braid_angle=math.radians(31.5), C1=0.39e6, gamma=-80.0)

@@ -12,7 +12,7 @@ import pytest
 
 import mpajax
 from mpajax._dataset import load_sweep
-from mpajax._modes import MODE_NAMES, MOTION_NAMES, classify_mode, classify_motion, motion_of_irregular
+from mpajax._modes import LOCKED_MODES, MODE_NAMES, MOTION_NAMES, classify_mode, classify_motion, motion_of_irregular
 from mpajax._sweep import grid_cells, sweep, sweep_cells
 
 PI = np.pi
@@ -88,7 +88,7 @@ def test_two_phase_error_bound():
     assert json.loads(b["sweep_json"])["settings"]["two_phase"] is True
     np.testing.assert_array_equal(a["mode"], b["mode"])
     names = list(MODE_NAMES)
-    locked = np.isin(a["mode"], [names.index(n) for n in ("I", "II", "IIIa", "IIIb", "stopped")])
+    locked = np.isin(a["mode"], [names.index(n) for n in (*LOCKED_MODES, "stopped")])
     assert locked.sum() >= 4
     assert np.max(_circ(a["phi_bar"], b["phi_bar"])[locked]) < 1e-6
     for k in ("phi_R", "amplitude", "swing", "posture", "speed1", "speed2", "alternation"):
@@ -165,13 +165,13 @@ def test_mode_rule_order():
             "alternation": np.array([0, 0, 0, 0.5, 0, 0, 0]), "stopped": np.array([0, 0, 0, 0, 0, 1, 0], bool),
             "divergence": np.array([0, 0, 0, 0, 0, 0, 1]), "result": np.zeros(7)}
     got = [MODE_NAMES[c] for c in classify_mode(base)]
-    assert got == ["I", "II", "IIIa", "IIIb", "irregular", "stopped", "diverged"]
+    assert got == ["in-phase", "quadrature", "anti-phase", "anti-phase-alternating", "irregular", "stopped", "diverged"]
     nan = dict(base, phi_bar=np.full(7, np.nan), divergence=np.zeros(7))
     assert all(MODE_NAMES[c] == "diverged" for c in classify_mode(nan))
 
 
 def test_motion_rule_splits_irregular_only():
-    """locked = the mode rule's I..IIIb; irregular cells split by their net phase slip and theta peaks."""
+    """locked = the mode rule's locked labels; irregular cells split by their net phase slip and theta peaks."""
     n = 8
     base = {"phi_bar": np.full(n, 0.1), "phi_R": np.array([1, 0.2, 0.2, 0.2, 0.2, 1, 1, 0.9]),
             "amplitude": np.ones(n), "swing": np.ones(n), "peak_spread": np.array([0, 0, 0.3, 0, 0.3, 0, 0, 0.3]),
@@ -184,20 +184,27 @@ def test_motion_rule_splits_irregular_only():
     # a longer window turns the same mean slip rate into a full turn
     assert MOTION_NAMES[classify_motion(base, 200.0)[1]] == "drifting"
     mode = classify_mode(base)
-    locked = np.isin(mode, [MODE_NAMES.index(m) for m in ("I", "II", "IIIa", "IIIb")])
+    locked = np.isin(mode, [MODE_NAMES.index(m) for m in LOCKED_MODES])
     assert np.array_equal(locked, classify_motion(base, 10.0) == MOTION_NAMES.index("locked"))
     assert motion_of_irregular(mode, classify_motion(base, 10.0)) == {"bounded": 1, "multi-peak": 2, "drifting": 2}
     with pytest.raises(ValueError, match="window length"):
         classify_motion(base, 0.0)
 
 
-def test_public_api():
-    """The sweep is reachable from the package (importing it does not start a backend: host devices can
-    still be chosen afterwards, which test_two_host_devices_identical relies on in its subprocess)."""
-    assert mpajax.sweep is sweep and mpajax.sweep_cells is sweep_cells
-    assert mpajax.load_sweep is mpajax._dataset.load_sweep
-    assert mpajax.classify_mode is classify_mode and mpajax.classify_motion is classify_motion
-    assert mpajax.MODE_NAMES == MODE_NAMES and mpajax.MOTION_NAMES == MOTION_NAMES
+def test_public_labels_are_the_files(full):
+    """The package's classifiers and name tables label a sweep as its file does: applied to the sweep's
+    metrics they give its labels, and each labelling's names name its codes (the summary counts by them)."""
+    window = 10.0  # the sweep's 70-80 s
+    for key, got, names in (("mode", mpajax.classify_mode(full), mpajax.MODE_NAMES),
+                            ("motion", mpajax.classify_motion(full, window), mpajax.MOTION_NAMES),
+                            ("region", mpajax.classify_region(full), mpajax.REGION_NAMES)):
+        np.testing.assert_array_equal(got, full[key], err_msg=key)
+        assert [str(n) for n in full[f"{key}_names"]] == list(names), key
+    counts = mpajax.label_counts(full)
+    assert sum(counts["regions"].values()) == sum(counts["modes"].values()) == full["mode"].size
+    assert counts["modes"] == {n: int((full["mode"] == c).sum()) for c, n in enumerate(mpajax.MODE_NAMES)
+                               if (full["mode"] == c).any()}
+    assert set(counts["regions"]) <= set(mpajax.REGION_NAMES) and set(counts["modes"]) <= set(mpajax.MODE_NAMES)
 
 
 def test_motion_derived_for_files_written_before_it(full, tmp_path):
@@ -207,6 +214,19 @@ def test_motion_derived_for_files_written_before_it(full, tmp_path):
     old = load_sweep(tmp_path / "old.npz")
     np.testing.assert_array_equal(old["motion"], full["motion"])
     assert list(old["motion_names"]) == list(MOTION_NAMES)
+
+
+def test_mode_names_of_older_files_read_as_todays(full, tmp_path):
+    """A file of mpajax 0.1.0 names the mode rule's locked codes with the paper's numerals: it loads with
+    today's names on the same codes, so its summary and the claims' circular column read it as a new file."""
+    from mpajax._sweep import save_sweep
+
+    legacy = np.array(["diverged", "stopped", "irregular", "I", "II", "IIIa", "IIIb"])
+    save_sweep(tmp_path / "old.npz", {**full, "mode_names": legacy})
+    old = load_sweep(tmp_path / "old.npz")
+    assert list(old["mode_names"]) == list(MODE_NAMES) and old.categories["mode"] == list(MODE_NAMES)
+    np.testing.assert_array_equal(old["mode"], full["mode"])
+    assert mpajax.label_counts(old) == mpajax.label_counts(full)
 
 
 def test_wide_phase_swing_is_bounded_not_drifting():

@@ -148,16 +148,17 @@ fig, axs = plt.subplots(1, 2, figsize=(11, 4.6), constrained_layout=True)
 for ax, k in zip(axs, range(len(f10.coords["phi0"]))):
     p0 = S.pi_fraction(f10.coords["phi0"][k])
     plotting.draw_map(ax, f10, phase, k, title=f"({'ab'[k]}) {phase}, phi0 = {p0}")'''),
-    ("md", """## Cells per mode and per motion label, and claims C5-C8 as measured
+    ("md", """## Cells per region of the paper, per mode-rule label and per motion label, and claims C5-C8 as measured
 
 The motion label (read by no claim check) splits the mode rule's irregular cells by what phi does."""),
-    ("code", '''for key in ("mode", "motion"):
+    ("code", '''for key in ("region", "mode", "motion"):
     names = f6.categories[key]
     rows = [("fig6 phi0=pi/2", f6[key][0])] + [(f"fig10 phi0={S.pi_fraction(p)}", f10[key][k])
                                               for k, p in enumerate(f10.coords["phi0"])]
-    print(f"{key:<18}" + "".join(f"{n:>11}" for n in names))
+    w = [max(11, len(n) + 1) for n in names]
+    print(f"{key:<18}" + "".join(f"{n:>{k}}" for n, k in zip(names, w)))
     for label, m in rows:
-        print(f"{label:<18}" + "".join(f"{int((m == i).sum()):>11}" for i in range(len(names))))
+        print(f"{label:<18}" + "".join(f"{int((m == i).sum()):>{k}}" for i, k in enumerate(w)))
 for cid, (holds, measured, why) in R.sweep_claims(f6, f10).items():
     print(f"{cid}: {'holds' if holds else 'does not hold'} | {measured}" + (f" | {why}" if why else ""))'''),
 ])

@@ -62,8 +62,6 @@ def add_commands(sub) -> None:
 
 
 def _run(args) -> int:
-    import numpy as np
-
     from .._io import Outputs, dumps
     from .._limits import check_duration
     from .._paramfile import params_of_log
@@ -71,12 +69,12 @@ def _run(args) -> int:
     from ..identify import (
         IdentificationError,
         Sim2RealError,
-        check_split,
-        fit_static,
-        identified_params,
-        identify_split,
-        samples_from_log,
+        identify_dynamic,
+        identify_static,
+        plot_static_fit,
+        sim_to_real_report,
         with_log_controller,
+        write_sim_to_real,
     )
     from ..rig.runlog import load_log
 
@@ -116,35 +114,41 @@ def _run(args) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            if split is not None:  # the fit sees the samples before the split only
-                check_split(log.data["t"], split, args.horizon if args.report is not None else 1e-9)
-                params, fit, n_id = identify_split(log, base, model=args.model, split=split,
-                                                   pressure=args.pressure)
-                head = {k: v[:n_id] for k, v in log.data.items()}
-            else:
-                head, n_id = log.data, len(log)
-                P, L, v, f = samples_from_log(head, base, pressure=args.pressure)
-                fit = fit_static(P, L, v, f, base, args.model)
-                params = identified_params(base, fit)
+            params, fit, n_id = identify_static(log, base, model=args.model, split=split, pressure=args.pressure,
+                                                horizon=args.horizon if args.report is not None else None)
         except (IdentificationError, Sim2RealError) as e:
             raise UsageError(f"{args.log}: {e}") from None
-    _refuse_unconverged(fit, f"{args.log}: the {fit.model} fit")
     notes = pre_notes + [str(w.message) for w in caught] + fit.notes
     out = {"params": params.to_dict(), "fit": fit.to_dict() | {"notes": notes}, "log": str(args.log)}
     if split is not None:
         out["split"] = {"fraction": split, "fit_samples": n_id, "heldout_samples": len(log) - n_id}
     dyn_params = None
     if args.dynamic:
-        out["dynamic"], dyn_params = _dynamic(log, base, params, fit, args, n_id)
-    report = _report(log, base, params, split, args, dyn_params) if args.report is not None else None
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # the static fit's NaN warning was printed with the first fit
+                out["dynamic"], dyn_params = identify_dynamic(log, base, params, fit, model=args.model,
+                                                              pressure=args.pressure, n_id=n_id,
+                                                              fit_seconds=args.fit_seconds)
+        except (IdentificationError, Sim2RealError) as e:
+            raise UsageError(f"--dynamic: {e}") from None
+    report = None
+    if args.report is not None:
+        try:
+            res, report_notes = sim_to_real_report(
+                log, base, params, split=split, horizon=args.horizon, model=args.model, dynamic=dyn_params,
+                before_source=f"--params {args.params}" if args.params else "the built-in defaults",
+                source=str(args.log))
+        except Sim2RealError as e:
+            raise UsageError(f"--report: {e}") from None
     with Outputs() as staged:  # every file at the end, or none
         if args.out:
             Path(staged.stage(args.out)).write_text(dumps(out, indent=1) + "\n")
         if args.plot:
-            P, L, v, f = samples_from_log(head, base, pressure=args.pressure)
-            _plot(fit, P[np.isfinite(P) & np.isfinite(L) & np.isfinite(v) & np.isfinite(f)], staged.stage(args.plot))
-        if report is not None:
-            report = report(staged)
+            plot_static_fit(fit, log, base, staged.stage(args.plot), pressure=args.pressure, stop=n_id)
+        if args.report is not None:
+            report = write_sim_to_real(res, report_notes, args.report, title=f"Sim-to-real report: {args.log.name}",
+                                       stage=staged.stage)
     if args.json:
         print_json(out["fit"] | ({"report": report} if report else {})
                    | ({"dynamic": out["dynamic"]} if args.dynamic else {}))
@@ -169,92 +173,6 @@ def _run(args) -> int:
                 print(f"  with the dynamic fit's parameters: theta RMS {c['pred_theta_rms']:.3g} rad (closed loop), "
                       f"{c['pred_open_loop_theta_rms']:.3g} rad (open loop); phi RMS {c['pred_phi_rms']:.3g} rad")
     return 0
-
-
-def _report(log, before, after, split, args, dynamic=None):
-    """Compute the sim-to-real comparison; return a function that writes DIR/sim2real.{png,json,md} through
-    an :class:`mpajax._io.Outputs` and returns the before/after summary (and after_dynamic, with --dynamic)."""
-    from .._io import dumps
-    from ..identify import Sim2RealError, plot_sim_to_real, report_markdown, sim_to_real, to_json
-
-    try:
-        res = sim_to_real(log, before, after, split=split, horizon=args.horizon,
-                          extra=None if dynamic is None else {"after_dynamic": dynamic})
-    except Sim2RealError as e:
-        raise UsageError(f"--report: {e}") from None
-    res["log"] = str(args.log)
-    res["model"] = args.model
-    before_src = f"--params {args.params}" if args.params else "the built-in defaults"
-    notes = [f"before: {before_src} with the log's controller settings; after: the {args.model} fit of the first "
-             f"{split:g} of the log ({res['n_id']} samples), `mpajax identify --report`."]
-    if dynamic is not None:
-        notes.append("after_dynamic: the dynamic fit's gamma and tension parameters (`--dynamic`: fitted inside "
-                     "the same first part, jointly with the static fit as their prior). It is scored like the "
-                     "others: the open-loop replay uses the same estimated lag, not the dynamic fit's, and its "
-                     "angle offset is not applied.")
-
-    def write(staged) -> dict:
-        d = Path(args.report)
-        plot_sim_to_real(res, staged.stage(d / "sim2real.png"))
-        Path(staged.stage(d / "sim2real.json")).write_text(dumps(to_json(res), indent=1))
-        Path(staged.stage(d / "sim2real.md")).write_text(
-            report_markdown(res, f"Sim-to-real report: {args.log.name}", notes))
-        return res["summary"] | {"restarts": res["restarts"]}
-
-    return write
-
-
-def _dynamic(log, base, params, fit, args, n_id):
-    """``fit_static_dynamic`` on the --split part (without one: the first 70 % of the log), at most
-    --fit-seconds of it, then the open-loop prediction error (from the measured state every segment, as
-    long as the fit's segments) on the held-out part for the parameters before identification, the static
-    fit, and the static + dynamic fit. Returns (the JSON block, the static + dynamic parameters)."""
-    import math
-
-    import numpy as np
-
-    from ..identify import IdentificationError, Sim2RealError, estimate_lag, fit_static_dynamic, prediction_error
-
-    t = np.asarray(log.data["t"])
-    N = t.size
-    n_fit = int(min(n_id if n_id < N else 0.7 * N, np.searchsorted(t, t[0] + args.fit_seconds)))
-    held = n_id if n_id < N else n_fit  # with --split the held-out part; else what follows the dynamic fit
-    if N - held < 20:
-        raise UsageError(f"--dynamic: the log is too short to hold out a test stretch ({N} samples)")
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the static fit's NaN warning was printed with the first fit
-            p_dyn, static, dyn, offsets = fit_static_dynamic(log, base, model=args.model, stop=n_id, dyn_stop=n_fit,
-                                                             pressure=args.pressure, first=fit)
-        tau_e, d_e = estimate_lag(log, held)  # the lag the "before" sets are replayed with
-    except (IdentificationError, Sim2RealError) as e:
-        raise UsageError(f"--dynamic: {e}") from None
-    _refuse_unconverged(static, f"--dynamic: the {static.model} static refit")
-    _refuse_unconverged(dyn, "--dynamic: the dynamic fit")
-    dt = float(np.median(np.diff(t)))
-    v = dyn.values | {k: dyn.fixed[k] for k in ("tau", "delay", "theta_offset") if k in dyn.fixed}
-
-    def score(p, tau, delay, off=0.0):  # 1 s-ahead open-loop predictions, through the fit's compiled kernel
-        e = prediction_error(log, p, tau, delay, off, start=held, segment=dyn.fixed["segment"],
-                             segments=dyn.fixed["segments"])
-        return e if math.isfinite(e) else None  # None: the held-out part holds NaN, nothing to score
-
-    out = dyn.to_dict() | {
-        "fit_samples": n_fit, "heldout_start": held, "heldout_samples": N - held, "heldout_is_split": n_id < N,
-        "lag_estimate": {"tau": tau_e, "delay": d_e * dt},
-        "heldout_rms_base": score(base, tau_e, d_e * dt),
-        "heldout_rms_before": score(params, tau_e, d_e * dt),
-        "heldout_rms_after": score(p_dyn, v["tau"], v["delay"], v["theta_offset"]),
-        "offset_rounds": offsets, "static_refit": static.to_dict(), "params": p_dyn.to_dict()}
-    return out, p_dyn
-
-
-def _refuse_unconverged(fit, what: str) -> None:
-    """A fit that stopped short is not written out (its values are not a minimum): exit 2, naming the outcome."""
-    from ..identify import FitOutcome, fit_outcome_name
-
-    if not fit.converged:
-        raise UsageError(f"{what} did not converge ({fit_outcome_name(fit.outcome)}): {FitOutcome[fit.outcome]}")
 
 
 def _print_dynamic(d, model, base):
@@ -282,20 +200,3 @@ def _print_dynamic(d, model, base):
         print(f"note: the dynamic step raised the held-out prediction error ({errs[1]:.4g} -> {errs[2]:.4g} rad): "
               "where the model lacks something, its values compensate for it; check them on held-out data before "
               "using them")
-
-
-def _plot(fit, P, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
-    a.plot(P / 1e6, fit.residuals, ".", ms=2, alpha=0.5)
-    a.axhline(0, color="k", lw=0.8)
-    a.set(xlabel="pressure P [MPa]", ylabel="residual f_model - f_measured [N]", title=f"{fit.model} model")
-    a.grid(alpha=0.3)
-    b.hist(fit.residuals, bins=60, color="tab:gray")
-    b.set(xlabel="residual [N]", ylabel="samples", title=f"RMS {fit.rms:.3g} N, cond {fit.cond:.3g}")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)

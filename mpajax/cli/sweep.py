@@ -50,7 +50,8 @@ def add_commands(sub) -> None:
     p.add_argument("--mem-budget", type=number, default=512.0, help="device memory per device for a chunk, MB; "
                    "default: 512 MB")
     p.add_argument("--devices", type=int, help="number of local devices (count); default: 1 host device on the "
-                   "CPU (more measured slower than one on 2 cores: use --jobs), all GPUs")
+                   "CPU (more share one process's cores and do not speed it up: use --jobs; benchmarks/README.md), "
+                   "all GPUs")
     g = p.add_argument_group("multi-process", "several processes share the cells through FILE.chunks/ "
                              "(a file system they all see); docs/sweep.md, 'Multi-process and multi-host runs'")
     g.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed: address of process 0's "
@@ -60,14 +61,14 @@ def add_commands(sub) -> None:
     g.add_argument("--process-id", type=int, help="this process, 0 .. N-1 (without --coordinator: an "
                    "independent job that computes its share; rerun without these flags to assemble); default: none")
     g.add_argument("--jobs", type=int, help="CPU hosts: run as N local processes of one device each sharing "
-                   "FILE.chunks/; this one shows its share's progress and writes FILE.npz (2 cores: 1.41x for "
-                   "2,304 cells; benchmarks/parallel.py measures a machine); default: with --method rk4 one per core "
-                   "idle at start (load average) when the grid has at least 8 chunks per job, else one process")
+                   "FILE.chunks/; this one shows its share's progress and writes FILE.npz (the speed-up on a "
+                   "machine: benchmarks/parallel.py); default: with --method rk4 one per core idle at start (load "
+                   "average) when the grid has at least 8 chunks per job, else one process")
     p.add_argument("--clean", action="store_true", help="remove FILE.chunks/ after the file is written; "
                    "default: kept")
     add_limit_flags(p, hours=True)
-    add_output_flags(p, quiet_help="no progress lines on stderr", json_help="print the summary (file, cells, mode "
-                     "and motion counts) as one JSON object")
+    add_output_flags(p, quiet_help="no progress lines on stderr", json_help="print the summary (file, cells, the "
+                     "paper's regions, amplitude regions, mode and motion counts) as one JSON object")
     p.set_defaults(run=_run_sweep)
 
 
@@ -175,8 +176,8 @@ def _run_sweep(args) -> int:
     _check(args, window)
     settings = settings_from_args(args, t_final=args.t_final, window=window)
     _preflight(args, grid, settings)
-    # Host devices must be requested before the backend starts. One by default: on the 2-core machine two
-    # host devices in one process measured 0.80-0.90x of one, --jobs 2 processes 1.41x (benchmarks/parallel.py).
+    # Host devices must be requested before the backend starts. One by default: host devices in one process do
+    # not scale on the CPU where processes do (benchmarks/README.md, "parallel.py").
     _sweep._local_cpu_devices(args.devices or 1)
     split = {}
     if args.coordinator is not None:  # before any device is used
@@ -221,12 +222,12 @@ def _run_sweep(args) -> int:
         return 0
     if args.clean:
         shutil.rmtree(_sweep._chunk_dir(args.out), ignore_errors=True)
-    names = res["mode_names"]
-    counts = {str(names[c]): int(n) for c, n in zip(*np.unique(res["mode"], return_counts=True), strict=True)}
-    motion = {str(res["motion_names"][c]): int(n)
-              for c, n in zip(*np.unique(res["motion"], return_counts=True), strict=True)}
+    from .._modes import label_counts
+
+    counts = label_counts(res)
     if args.json:
-        print_json({"out": str(args.out), "cells": int(res["mode"].size), "modes": counts, "motion": motion})
+        print_json({"out": str(args.out), "cells": int(res["mode"].size), **counts})
     else:
-        print(f"wrote {args.out}: {res['mode'].size} cells, modes {counts}, motion {motion}", file=sys.stdout)
+        print(f"wrote {args.out}: {res['mode'].size} cells, the paper's regions {counts['regions']}, amplitude "
+              f"regions {counts['amp_regions']}, modes {counts['modes']}, motion {counts['motion']}", file=sys.stdout)
     return 0

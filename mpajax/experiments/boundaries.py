@@ -1,4 +1,4 @@
-"""Boundaries of the phi = 0 solution on a 1-D slice, located by gradient (issue 4, item 3).
+"""Boundaries of the phi = 0 solution on a 1-D slice, located by gradient (docs/stability.md).
 
     python experiments/boundaries.py [--omega-pi 0.2] [--n 201] [--out-dir results/boundaries]
                                      [--sweep results/fig6/fig6.npz ...] [--quick]
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-TOL = 1e-9  # root tolerance in sigma (the issue asks for 1e-4 or better)
+TOL = 1e-9  # root tolerance in sigma: far below the grid step, so the root, not the bracket, is reported
 RTOL, RTOL_TIGHT = 1e-10, 1e-12
 FD_STEP = 1e-6
 SIDE = 0.01  # sigma offset of the direct-simulation checks on each side of a Floquet boundary

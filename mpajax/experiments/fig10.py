@@ -33,7 +33,7 @@ def plot(res, path) -> None:
 
     n = f"{len(res['sigma'])}×{len(res['omega'])}"
     # the paper's (a) phi0 = 0 and (b) phi0 = pi side by side, one row per quantity: every panel the size of
-    # fig6.png's, readable at 100 % (a 4-wide row was 3120 px); the two amplitude panels share one scale
+    # fig6.png's, readable at 100 % (a row of four would be too wide to read); the amplitude panels share one scale
     fig, axs = plt.subplots(4, 2, figsize=(12.5, 18), constrained_layout=True)
     top = amplitude_top(res)
     for k, (tag, lab) in enumerate((("a", "0"), ("b", "π"))):

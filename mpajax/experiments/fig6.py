@@ -31,8 +31,8 @@ def parse(argv, default_out: str):
     ap.add_argument("--out-dir", type=Path, default=Path(default_out))
     ap.add_argument("--t-final", type=float, default=80.0)
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default 1)")
-    ap.add_argument("--jobs", type=int, default=1, help="local processes sharing the chunk store (2 cores: "
-                    "--jobs 2 measured 1.41x; benchmarks/parallel.py)")
+    ap.add_argument("--jobs", type=int, default=1, help="local processes sharing the chunk store (the speed-up "
+                    "on a machine: benchmarks/parallel.py)")
     ap.add_argument("--method", choices=["rk4", "adaptive"], default="rk4",
                     help="rk4 (default): the fixed-step map path of mpajax sweep, step 0.025 s; adaptive: the "
                     "solve of simulate, Tsit5 rtol 1e-8 (the reference; docs/sweep.md)")
@@ -122,9 +122,13 @@ def summarize(res, k, rows=(0.2, 0.5, 1.0, 1.5)) -> str:
             i = int(np.argmin(np.abs(res["omega"] / np.pi - w)))
             lines.append(f"  regions, omega = {res['omega'][i] / np.pi:.2f} pi, sigma decreasing: "
                          + _runs(res, k, i, res["region"][k][i], rn))
-    near0 = (np.abs(np.angle(np.exp(1j * res["phi_bar"][k]))) < np.pi / 4) & ~res["diverged"][k]
+    from mpajax._metrics import NEAR
+    from mpajax._modes import MODE_OF_REGION
+
+    near0 = (np.abs(np.angle(np.exp(1j * res["phi_bar"][k]))) < NEAR) & ~res["diverged"][k]
+    in_phase = MODE_OF_REGION["I"]
     lines.append(f"  phi_bar within pi/4 of 0 (not diverged): {int(near0.sum())} cells "
-                 f"({100 * near0.mean():.1f} %); mode I {int((mode == names.index('I')).sum())}")
+                 f"({100 * near0.mean():.1f} %); mode {in_phase} {int((mode == names.index(in_phase)).sum())}")
     if "motion" in res:
         from mpajax._modes import motion_of_irregular
 
@@ -149,20 +153,6 @@ def _runs(res, k, i, labels, names) -> str:
             segs.append(f"{names[labels[j]]} [{res['sigma'][j0]:+.3f}..{res['sigma'][j]:+.3f}] amp {amp}")
             j0 = j - 1
     return "; ".join(segs)
-
-
-def draw_phi_bar(ax, res, k, title):
-    # Diverged cells have no phi_bar: grey and hatched, never the white of twilight's 0 / 2 pi.
-    pb = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["phi_bar"][k]), res["phi_bar"][k])
-    ax.set_facecolor(_DIVERGED)
-    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, pb, cmap="twilight", vmin=0,
-                       vmax=2 * np.pi, shading="nearest")
-    _hatch_diverged(ax, res, k)
-    cb = ax.figure.colorbar(im, ax=ax, ticks=[0, np.pi / 2, np.pi, 3 * np.pi / 2, 2 * np.pi])
-    cb.ax.set_yticklabels(["0", "π/2", "π", "3π/2", "2π"])
-    cb.set_label("φ̄ (rad)")
-    _axes(ax, title + " (grey, hatched: diverged)")
-    label_regions(ax, res, k)
 
 
 def draw_phi_mean(ax, res, k, title):
@@ -197,12 +187,14 @@ def outline_regions(ax, res, k, key="region", skip=("diverged",)):
 
 def draw_locking(ax, res, k, title):
     """phi_R, the circular resultant length of phi over the window: 1 locked, small where phi swings widely
-    or slips. The white contour is the mode rule's locking threshold 0.8."""
+    or slips. The white contour is the mode rule's locking threshold LOCKED_R."""
+    from mpajax._metrics import LOCKED_R
+
     R = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["phi_R"][k]), res["phi_R"][k])
     ax.set_facecolor(_DIVERGED)
     im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, R, cmap="magma", vmin=0, vmax=1, shading="nearest")
-    if R.count() and R.min() < 0.8 < R.max():
-        ax.contour(res["sigma"], res["omega"] / np.pi, R.filled(1.0), levels=[0.8], colors="w", linewidths=0.6)
+    if R.count() and R.min() < LOCKED_R < R.max():
+        ax.contour(res["sigma"], res["omega"] / np.pi, R.filled(1.0), levels=[LOCKED_R], colors="w", linewidths=0.6)
     _hatch_diverged(ax, res, k)
     ax.figure.colorbar(im, ax=ax).set_label("φ_R, resultant length of φ (1: locked)")
     _axes(ax, title + " (grey, hatched: diverged)")

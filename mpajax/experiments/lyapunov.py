@@ -7,8 +7,8 @@ Each cell runs ``mpajax._lyapunov.lyapunov`` from the paper's initial state (the
 phi1 = phi0, phi2 = 0): state and tangent to 110 s, the exponent fitted over 70-110 s (docs/lyapunov.md).
 Writes lyapunov.npz (omega, sigma, phi0, lle, lle_mean, spread, result, divergence, num_steps, seconds)
 and lyapunov.png: (a) the LLE on a diverging colormap centred at 0, (b) the convergence spread; with
-``--sweep`` the IIIa / IIIb outlines of the sweep's mode labels (its layer at the same phi0) are drawn on
-both, and where the grid is a subset of the sweep's, LLE statistics per mode are printed.
+``--sweep`` the outlines of the paper's regions IIIa / IIIb in the sweep (its layer at the same phi0) are drawn
+on both, and where the grid is a subset of the sweep's, LLE statistics per mode-rule label are printed.
 ``--quick`` (or MPAJAX_QUICK=1): a 21 x 21 grid (a subset of the 201 sweeps), about a minute on 2 cores.
 Each finished row block is kept in OUT_DIR/lyapunov.chunks: a killed run, rerun with the same arguments,
 resumes from the blocks it had finished.
@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
+from mpajax._metrics import LLE_POSITIVE
 from mpajax._numbers import number
 from mpajax.experiments._output import write_outputs
 
 QUICK_N = 21
-LLE_POSITIVE = 0.01  # 1/s: cells above it are counted and listed (a threshold for the summary only)
 
 
 def parse(argv):
@@ -86,9 +86,11 @@ def compute(n: int = 51, phi0: float = math.pi / 2, *, chunks: int = 8, stream=s
 def load_layer(path: Path, phi0: float, key: str = "mode"):
     """(omega, sigma, labels, names) of the sweep's layer at ``phi0`` (``key``: mode, or region, the paper's
     regions), or None if it has none (or no such label)."""
-    d = np.load(path)
+    from mpajax import load_sweep
+
+    d = load_sweep(path)  # a file of mpajax 0.1.0 too: its regions derived, its mode names read as today's
     k = np.flatnonzero(np.isclose(d["phi0"], phi0, atol=1e-9))
-    if k.size == 0 or key not in d.files:
+    if k.size == 0 or key not in d:
         return None
     return d["omega"], d["sigma"], d[key][k[0]], [str(x) for x in d[f"{key}_names"]]
 
@@ -154,7 +156,8 @@ def plot(res, path, layer=None):
     lim = float(np.nanmax(np.abs(res["lle"]))) if np.isfinite(res["lle"]).any() else 1.0
     norm = SymLogNorm(linthresh=LLE_POSITIVE, linscale=1.0, vmin=-lim, vmax=lim, base=10)
     im = axes[0].pcolormesh(S, O, lle, cmap="RdBu_r", norm=norm, shading="nearest")
-    fig.colorbar(im, ax=axes[0], label="largest Lyapunov exponent (1/s; symlog, linear within \u00b10.01)")
+    fig.colorbar(im, ax=axes[0],
+                 label=f"largest Lyapunov exponent (1/s; symlog, linear within \u00b1{LLE_POSITIVE:g})")
     axes[0].set_title(f"(a) LLE, φ₀ = {sty.pi_fraction(res['phi0'])}, fit over "
                       f"{res['t_transient']:g}-{res['t_total']:g} s; dark grey: diverged / failed", fontsize=9)
     sp = np.ma.masked_invalid(np.maximum(res["spread"], 1e-6))
@@ -165,7 +168,10 @@ def plot(res, path, layer=None):
     handles = []
     if layer is not None:
         om, sg, mode, names = layer
-        for name in ("IIIa", "IIIb"):
+        from mpajax._modes import MODE_OF_REGION
+
+        # the paper's IIIa / IIIb, or the mode rule's labels of them where the layer is the mode rule's
+        for name in ("IIIa", "IIIb") if "IIIa" in names else (MODE_OF_REGION["IIIa"], MODE_OF_REGION["IIIb"]):
             color = sty.color_of(name)
             if name in names and np.any(mode == names.index(name)):
                 for ax in axes:

@@ -10,7 +10,9 @@ Layers, each importing only those above it in this list:
   and the open-loop errors of a parameter set;
 - :mod:`.scoring`: the held-out sim-to-real errors before and after identification; the in-process
   virtual-rig log;
-- :mod:`.report`: its JSON, Markdown and figure.
+- :mod:`.report`: its JSON, Markdown and figure;
+- :mod:`.pipeline`: what ``mpajax identify`` does with a log (the static fit of all of it or of its first part,
+  the dynamic step scored on samples it did not fit, the report, the residual figure).
 
 Every fit returns a :class:`FitResult` whose ``outcome`` is a :class:`FitOutcome` (``converged``, or
 ``max_evaluations``: stopped at its limit); a refused fit raises :class:`IdentificationError` with its
@@ -34,13 +36,20 @@ from .logdata import setpoints as setpoints
 from .logdata import split_index as split_index
 from .logdata import vented as vented
 from .logdata import with_log_controller as with_log_controller
+from .pipeline import DYNAMIC_SHARE as DYNAMIC_SHARE
+from .pipeline import MIN_SCORED as MIN_SCORED
+from .pipeline import identify_dynamic as identify_dynamic
+from .pipeline import identify_static as identify_static
+from .pipeline import plot_static_fit as plot_static_fit
+from .pipeline import require_converged as require_converged
+from .pipeline import sim_to_real_report as sim_to_real_report
+from .pipeline import write_sim_to_real as write_sim_to_real
 from .replay import replay_plant as replay_plant
 from .report import plot_sim_to_real as plot_sim_to_real
 from .report import report_markdown as report_markdown
 from .report import to_json as to_json
 from .scoring import check_split as check_split
 from .scoring import sim_to_real as sim_to_real
-from .scoring import virtual_log as virtual_log
 from .static import FitResult as FitResult
 from .static import fit_conservation as fit_conservation
 from .static import fit_linear as fit_linear

@@ -2,7 +2,7 @@
 the angle offset from a log's angle and monitored pressures, by multiple shooting through the open-loop
 plant (:mod:`.replay`, forward-mode Jacobians), with the static fit as the prior of the tension parameters;
 and the open-loop errors a parameter set leaves on a stretch of a log (``replay_error``,
-``prediction_error``) through the same compiled kernel.
+``prediction_error``) through the same plant model.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from .._params import Params
 from .._results import FitOutcome
 from .logdata import IdentificationError, Sim2RealError, estimate_lag, log_data, samples_from_log, setpoints
 from .replay import _explicit_S, _jump_times, _replay_exact, _replay_exact_jit
-from .static import FitResult, _check_identifiable, fit_static, identified_params
+from .static import GAMMA_SCALE, FitResult, _check_identifiable, fit_static, identified_params
 
 __all__ = ["fit_dynamic", "fit_static_dynamic", "dynamic_params", "replay_error", "prediction_error",
            "DYNAMIC_NAMES", "STATIC_NAMES"]
@@ -52,7 +52,7 @@ def _with_static(p: Params, z, gamma):
 def _dyn_globals(g_free, args):
     """(gamma, tau, delay in samples, theta offset) from the fitted ones; held ones from args["g0"]."""
     g = args["g0"].at[jnp.asarray(args["free"])].set(g_free)
-    return 100.0 * g[0], jnp.exp(g[1]), g[2], g[3]
+    return GAMMA_SCALE * g[0], jnp.exp(g[1]), g[2], g[3]
 
 def _segment_out(v, nf, seg, args):
     """One shooting segment, v = (fitted globals, held static values z, start state): its data residuals
@@ -67,12 +67,26 @@ def _segment_out(v, nf, seg, args):
                          m[2] * (P[:, 1] - p2_m) / sig_p])
     return jnp.concatenate([r, ys[-1], P[-1]])
 
+def _kernel_args(free, g0, params: Params, t, u1, u2, idx, theta, p1, p2, mask, sigma=None, jumps=None) -> dict:
+    """The arguments of the segment kernels: which globals are fitted (``free``) and the held ones (``g0``), the
+    plant, the drive (u1, u2 per sample, Pa), and per segment (rows of ``idx``, sample indices into t and the
+    drive) the sample times, the interval of each step, the measured angle and pressures and the residual
+    weights; ``sigma`` (noise levels) and ``jumps`` (the solver's steps) where they are known already."""
+    out = {"free": free, "g0": jnp.asarray(g0), "params": params, "u1": jnp.asarray(u1), "u2": jnp.asarray(u2),
+           "ts": jnp.asarray(t[idx]), "kk": jnp.asarray(idx[:, :-1]), "theta": jnp.asarray(theta),
+           "p1": jnp.asarray(p1), "p2": jnp.asarray(p2), "mask": jnp.asarray(mask)}
+    return out | ({} if sigma is None else {"sigma": jnp.asarray(sigma)}) | ({} if jumps is None else {"jumps": jumps})
+
+
+def _segments(args):
+    return (args["ts"], args["kk"], args["jumps"], args["theta"], args["p1"], args["p2"], args["mask"])
+
+
 def _dyn_blocks(gz, S, args):
     """Every segment's outputs (``_segment_out``) and their Jacobian with respect to (fitted globals, z,
     that segment's start): the multiple-shooting Jacobian is block sparse, so each segment needs only
     those tangents, not one per unknown of the whole fit."""
     nf = len(args["free"])
-    seg = (args["ts"], args["kk"], args["jumps"], args["theta"], args["p1"], args["p2"], args["mask"])
 
     def one(s, sg):
         def f(v):
@@ -82,12 +96,19 @@ def _dyn_blocks(gz, S, args):
         J, out = jax.jacfwd(f, has_aux=True)(jnp.concatenate([gz, s]))
         return out, J
 
-    return jax.vmap(one)(S, seg)
+    return jax.vmap(one)(S, _segments(args))
+
+
+def _dyn_outputs(gz, S, args):
+    """Every segment's outputs alone (``_segment_out``), for scoring a parameter set: no tangents."""
+    nf = len(args["free"])
+    return jax.vmap(lambda s, sg: _segment_out(jnp.concatenate([gz, s]), nf, sg, args))(S, _segments(args))
 
 
 # Module level, jitted once: logs of the same length with the same segments, fitted unknowns and tension
 # model share one compile (the data, weights and parameter values are arguments).
 _dyn_blocks_jit = eqx.filter_jit(_dyn_blocks)
+_dyn_outputs_jit = eqx.filter_jit(_dyn_outputs)
 
 
 def _lm(evaluate, x, *, max_nfev: int = 300, tol: float = 1e-10):
@@ -232,7 +253,7 @@ def _start_values(st: _Stretch, params: Params, free, init, tau0, gamma0, delay0
     """Step 2: start values of gamma, tau, the delay and the offset. From ``init`` when it is a dynamic fit of
     the same stretch with the same unknowns (``warm``), else gamma from ``gamma0`` or ``params``, tau and the
     delay from ``estimate_lag`` unless given, the offset 0. Returns (warm, tau0, delay0 (s), gamma0,
-    gvec = the scaled globals (gamma / 100, log tau, delay in samples, offset))."""
+    gvec = the scaled globals (gamma / GAMMA_SCALE, log tau, delay in samples, offset))."""
     nf = len(free)
     warm = (init is not None and init.model == "dynamic" and init.unknowns is not None
             and init.names[:nf] == tuple(DYNAMIC_NAMES[i] for i in free)
@@ -251,7 +272,7 @@ def _start_values(st: _Stretch, params: Params, free, init, tau0, gamma0, delay0
         delay0 = d_e * st.dt if delay0 is None else delay0
     g0 = float(params.mpa.gamma) if gamma0 is None else float(gamma0)
     off0 = float({**init.fixed, **init.values}.get("theta_offset", 0.0)) if warm else 0.0
-    return warm, tau0, delay0, g0, np.array([g0 / 100.0, math.log(tau0), delay0 / st.dt, off0])
+    return warm, tau0, delay0, g0, np.array([g0 / GAMMA_SCALE, math.log(tau0), delay0 / st.dt, off0])
 
 
 @dataclass
@@ -304,10 +325,7 @@ class _Shooting:
         self.R = 3 * (st.per + 1)  # data residuals per segment
         self.n_data = int(st.mask.sum())
         i, f = st.idx, st.fill
-        self.args = {"free": free, "g0": jnp.asarray(gvec), "params": pa, "u1": jnp.asarray(st.u1),
-                     "u2": jnp.asarray(st.u2), "ts": jnp.asarray(st.t[i]), "kk": jnp.asarray(i[:, :-1]),
-                     "theta": jnp.asarray(f[0][i]), "p1": jnp.asarray(f[1][i]), "p2": jnp.asarray(f[2][i]),
-                     "mask": jnp.asarray(st.mask)}
+        self.args = _kernel_args(free, gvec, pa, st.t, st.u1, st.u2, i, f[0][i], f[1][i], f[2][i], st.mask)
 
     def z_of(self, xv):
         """The tension parameters: fitted in units of their static errors, or held."""
@@ -425,7 +443,7 @@ def _dynamic_result(prob: _Shooting, st: _Stretch, x, r, J, sigma, iterations, o
     full = {"gamma": gamma, "tau": tau, "delay": dl * dt, "theta_offset": off}
     if joint:
         full |= dict(zip(znames_fit, prob.z_of(x).tolist(), strict=True))
-    scale = np.array([{"gamma": 100.0, "tau": tau, "delay": dt, "theta_offset": 1.0}[nm] for nm in names]
+    scale = np.array([{"gamma": GAMMA_SCALE, "tau": tau, "delay": dt, "theta_offset": 1.0}[nm] for nm in names]
                      + (prob.dz(x).tolist() if joint else []))
     cov_r = cov[: nf + nzf, : nf + nzf] * np.outer(scale, scale)  # of the reported values
     se = dict(zip(names + znames_fit, np.sqrt(np.maximum(np.diag(cov_r), 0.0)).tolist(), strict=True))
@@ -551,8 +569,8 @@ def prediction_error(data, params: Params, tau: float, delay: float = 0.0, theta
     less ``theta_offset``, theta' the centred 5-sample slope, the monitored pressures) and runs for
     ``segment`` s, driven as in ``fit_dynamic`` (the set-points delayed by ``delay`` s, lag ``tau``); the
     samples after each start are scored (a last, partial segment too). The predictions go through the
-    dynamic fit's compiled kernel, ``segments`` at a time: with the fit's segment length and count, no
-    new compile. NaN where the stretch holds NaN.
+    dynamic fit's segment model without its tangents, ``segments`` at a time (one compile per segment length
+    and count). NaN where the stretch holds NaN.
     """
     d, log = log_data(data), data
     t = np.asarray(d["t"], float)
@@ -576,7 +594,7 @@ def prediction_error(data, params: Params, tau: float, delay: float = 0.0, theta
     thd = np.full(tt.size, np.nan)
     thd[a0 - 2: N] = centred_slopes(t[a0 - 2: N], th[a0 - 2: N])
     pa = _explicit_S(params)
-    g = np.array([float(params.mpa.gamma) / 100.0, math.log(tau), delay / dt, 0.0])
+    g = np.array([float(params.mpa.gamma) / GAMMA_SCALE, math.log(tau), delay / dt, 0.0])
     idx = np.arange(segments)[:, None] * per + np.arange(per + 1)[None, :]
     sq, n = 0.0, 0
     for c in range(nchunk):
@@ -584,13 +602,11 @@ def prediction_error(data, params: Params, tau: float, delay: float = 0.0, theta
         k0 = b + idx[:, 0]
         S = np.stack([th[k0], np.where(k0 < N, thd[np.minimum(k0, N - 1)], 0.0), p1[k0], p2[k0]], 1)
         m = ((b + idx) < N) & (idx % per != 0)  # scored: inside the log, after each start
-        args = {"free": (0, 1, 2, 3), "g0": jnp.asarray(g), "params": pa, "u1": jnp.asarray(w1[b: b + n_win]),
-                "u2": jnp.asarray(w2[b: b + n_win]), "ts": jnp.asarray(tt[b + idx]), "kk": jnp.asarray(idx[:, :-1]),
-                "theta": jnp.asarray(th[b + idx]), "p1": jnp.asarray(p1[b + idx]), "p2": jnp.asarray(p2[b + idx]),
-                "mask": jnp.ones((segments, 3, per + 1)), "sigma": jnp.ones(2),
-                "jumps": jnp.asarray(np.stack([_jump_times(tt[b + i], delay / dt) for i in idx]))}
-        out, _ = _dyn_blocks_jit(jnp.asarray(np.concatenate([g, _static_values(pa)])),
-                                 jnp.asarray(np.nan_to_num(S) / _STATE_SCALE), args)
+        jumps = jnp.asarray(np.stack([_jump_times(tt[b + i], delay / dt) for i in idx]))
+        args = _kernel_args((0, 1, 2, 3), g, pa, tt[b:], w1[b: b + n_win], w2[b: b + n_win], idx, th[b + idx],
+                            p1[b + idx], p2[b + idx], np.ones((segments, 3, per + 1)), sigma=np.ones(2), jumps=jumps)
+        out = _dyn_outputs_jit(jnp.asarray(np.concatenate([g, _static_values(pa)])),
+                               jnp.asarray(np.nan_to_num(S) / _STATE_SCALE), args)
         e = np.asarray(out)[:, : per + 1]  # model - (measured - offset), rad
         sq, n = sq + float(np.sum(e[m] ** 2)), n + int(m.sum())
     return math.sqrt(sq / n) if n else math.nan

@@ -21,8 +21,8 @@ Error measures on the held-out part (all in rad):
 theta' of a measured state is the least-squares slope over 5 samples centred on it (inside the held-out
 part). The regulator lag and command delay for (b) are estimated from the identification part
 (``estimate_lag``) and are the same for every parameter set, so the comparison is about the parameters alone.
-``virtual_log`` (re-exported from ``mpajax.rig.harness``) makes a deterministic virtual-rig log in-process
-(tests, experiments/sim2real.py).
+The logs of the tests and experiments/sim2real.py come from ``mpajax.rig.virtual_log`` (deterministic,
+in-process).
 """
 
 from __future__ import annotations
@@ -35,7 +35,6 @@ import numpy as np
 from .._derivative import centred_slopes
 from .._params import Params
 from .._simulate import simulate
-from ..rig.harness import virtual_log  # noqa: F401 - re-exported (mpajax.identify.virtual_log)
 from .logdata import (
     CONTROLLER_KEYS,
     Sim2RealError,
@@ -48,7 +47,7 @@ from .logdata import (
 )
 from .replay import _explicit_S, _jump_times, _replay_exact_jit
 
-__all__ = ["check_split", "sim_to_real", "virtual_log", "MIN_RESTARTS"]
+__all__ = ["check_split", "sim_to_real", "MIN_RESTARTS"]
 
 MIN_RESTARTS = 2
 
@@ -193,7 +192,7 @@ def sim_to_real(log, params_before: Params, params_after: Params, *, split: floa
     summary, series = {}, {}
     for name, p in runs.items():
         cl = [simulate(p, float(g[-1]), ts=g, y0=[theta[k], thd[k], phi1[k], phi2[k]]) for k in starts]
-        # a loop, not vmap: the batched solve took 3x longer to compile than it saves
+        # a loop, not vmap: compiling the batched solve costs more than batching saves on these few restarts
         ol = np.stack([open_loop(p, k) for k in starts])
         th_cl = np.stack([np.asarray(cl[row[int(k)]].theta[: m + 1]) for k in ks])
         ph_cl = np.stack([np.asarray(cl[row[int(k)]].phi[: m + 1]) for k in ks])

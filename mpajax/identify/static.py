@@ -93,7 +93,8 @@ def _check_identifiable(J, names, n):
 
 # The residuals and transforms are module-level and the data travel in ``args`` as arrays, padded to a
 # power of two (``_padded``), so the jitted solve below is traced once per model and size class.
-_LINEAR_SCALE = np.array([1e-3, 1e-2, 1e4, 1e3, 1e2])  # typical S1..S4, gamma: LM works on O(1) unknowns
+GAMMA_SCALE = 100.0  # N s/m: every fit works on gamma / GAMMA_SCALE, an O(1) unknown like the others
+_LINEAR_SCALE = np.array([1e-3, 1e-2, 1e4, 1e3, GAMMA_SCALE])  # typical S1..S4, gamma: LM works on O(1) unknowns
 
 def _padded(P, L, v, f):
     """(P, L, v, f) as arrays padded with copies of the first sample, and the weights (1, then 0 on the
@@ -113,14 +114,14 @@ def _linear_transform(y):
 
 def _conservation_mpa(mpa, y):
     return eqx.tree_at(lambda m: (m.braid_angle, m.C1, m.C2, m.gamma), mpa,
-                       (y[0], jnp.exp(y[1]), jnp.exp(y[2]), 100.0 * y[3]))
+                       (y[0], jnp.exp(y[1]), jnp.exp(y[2]), GAMMA_SCALE * y[3]))
 
 def _conservation_residual(y, args):
     Pa, La, va, fa, w, mpa = args
     return w * ((conservation_tension(_conservation_mpa(mpa, y), Pa, La, va) - fa) / 10.0)
 
 def _conservation_transform(y):
-    return jnp.stack([y[0], jnp.exp(y[1]), jnp.exp(y[2]), 100.0 * y[3]])
+    return jnp.stack([y[0], jnp.exp(y[1]), jnp.exp(y[2]), GAMMA_SCALE * y[3]])
 
 @eqx.filter_jit
 def _jacobian(residual, y, args):
@@ -179,7 +180,7 @@ def fit_conservation(P, L, v, f, mpa: MPA | None = None, *, max_steps: int = 200
     P, L, v, f = _clean(P, L, v, f)
     names = ("braid_angle", "C1", "C2", "gamma")
     y0 = jnp.asarray([float(mpa.braid_angle), math.log(max(float(mpa.C1), 1.0)), math.log(max(float(mpa.C2), 1.0)),
-                      float(mpa.gamma) / 100.0])
+                      float(mpa.gamma) / GAMMA_SCALE])
     # Eq. 14 reads neither S_fit, tension_model nor slack: dropped, and the geometry as arrays, so that
     # MPAs differing in those or in their values share one compiled fit.
     geom = jax.tree.map(lambda a: jnp.asarray(a, dtype=float),

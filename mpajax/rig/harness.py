@@ -1,7 +1,6 @@
 """An in-process virtual-rig run (no pty, no wall clock): deterministic logs for tests, identification and
 quick reports. The virtual rig's plant and firmware (``virtual``) under the bridge's own per-sample step
-(``sample.SampleStep``), written as a run log (``runlog``). Re-exported as ``mpajax.rig.virtual_log`` and, for
-the code that made logs before it lived here, ``mpajax.identify.virtual_log``.
+(``sample.SampleStep``), written as a run log (``runlog``). Re-exported as ``mpajax.rig.virtual_log``.
 """
 
 from __future__ import annotations
