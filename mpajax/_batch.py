@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import equinox as eqx
 import jax.numpy as jnp
 
@@ -10,11 +12,16 @@ from ._params import Params
 from ._settings import Settings
 from ._simulate import solve
 
+if TYPE_CHECKING:
+    from typing import Any
+
+    from jax.typing import ArrayLike
+
 __all__ = ["simulate_batch"]
 
 
-def simulate_batch(params: Params, ts, t_final: float | None = None, *, settings: Settings | None = None,
-                   **options):
+def simulate_batch(params: Params, ts: ArrayLike, t_final: float | None = None, *, settings: Settings | None = None,
+                   **options: Any):
     """Solve every cell of a batch: array leaves of ``params`` carry a leading batch axis.
 
     ``settings``, ``t_final`` and ``options`` as in :func:`mpajax.simulate`. Returns (ts, ys (B, T, 4), t_end (B,),

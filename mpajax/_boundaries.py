@@ -21,6 +21,7 @@ The brackets come from neighbouring cells of a stability grid whose labels diffe
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import equinox as eqx
 import jax
@@ -29,6 +30,9 @@ import numpy as np
 
 from . import _stability as st
 from ._params import Params, _owner_of
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["Boundary", "INDICATORS", "indicator", "indicator_fn", "locate", "slice_boundaries", "bracket_kind",
            "transverse_growth"]
@@ -166,8 +170,8 @@ def bracket_kind(kind_a: int, kind_b: int, stable_a: bool, stable_b: bool) -> st
     return "floquet" if kind_a == 1 else "eigen"
 
 
-def slice_boundaries(omega: float, sigma, params: Params | None = None, *, tol: float = 1e-9,
-                     grid=None, rtol: float = 1e-10, atol: float = 1e-10) -> tuple[list[Boundary], dict]:
+def slice_boundaries(omega: float, sigma: ArrayLike, params: Params | None = None, *, tol: float = 1e-9,
+                     grid: dict | None = None, rtol: float = 1e-10, atol: float = 1e-10) -> tuple[list[Boundary], dict]:
     """Every boundary of the phi = 0 solution along sigma at fixed omega.
 
     ``sigma``: increasing grid (the sweep's sigma axis). Neighbouring cells whose kind or stability

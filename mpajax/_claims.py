@@ -13,6 +13,7 @@ is written once (documented in docs/model.md); the window measures are its ``win
 from __future__ import annotations
 
 import warnings
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
@@ -40,6 +41,9 @@ from ._modes import MODE_OF_REGION, mode_names_of, motion_of_irregular
 from ._oscillator import pressure
 from ._params import Params
 from ._settings import DEFAULT_WINDOW
+
+if TYPE_CHECKING:
+    from jax.typing import ArrayLike
 
 __all__ = ["CLAIMS", "run_features", "claim_checks", "claim_conditions", "claims_c1_c4", "sweep_claims", "claim_c9",
            "claims_table", "RIG_CASES", "THRESHOLDS", "MEASURES"]
@@ -108,7 +112,7 @@ def _run_measures(t, y, params, window):
     return m, pressure(params.controller, jnp.stack([y[:, 2], y[:, 3]]))
 
 
-def run_features(t, y, params: Params, window: tuple[float, float] = DEFAULT_WINDOW) -> dict:
+def run_features(t: ArrayLike, y: ArrayLike, params: Params, window: tuple[float, float] = DEFAULT_WINDOW) -> dict:
     """Measured quantities of one run (samples t, y on a uniform grid reaching at least window[1]).
 
     The window metrics (``window_metrics``: phi_mean, phi_bar, phi_R, amplitude, swing, speeds), the oscillator

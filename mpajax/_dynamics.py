@@ -6,6 +6,8 @@ this same code in float64 NumPy.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from ._oscillator import phase_velocity, pressure
@@ -14,10 +16,13 @@ from ._pendulum import angular_acceleration, contraction_velocities, mpa_lengths
 from ._tension import elastic_energy, tension
 from ._xp import Array, namespace
 
+if TYPE_CHECKING:
+    from types import ModuleType
+
 __all__ = ["signals", "vector_field", "initial_state", "total_energy", "plant_vector_field"]
 
 
-def initial_state(params: Params, xp=None) -> Array:
+def initial_state(params: Params, xp: ModuleType | None = None) -> Array:
     """theta = 0, theta_dot = 0, phi1 = phi0, phi2 = 0 (so phi = phi1 - phi2 starts at phi0)."""
     phi0 = params.controller.phi0
     xp = xp or namespace(phi0)
@@ -25,7 +30,7 @@ def initial_state(params: Params, xp=None) -> Array:
     return xp.stack([z, z, z + phi0, z], axis=-1)
 
 
-def signals(y, params: Params, coeffs=None) -> dict[str, Array]:
+def signals(y: Array, params: Params, coeffs: tuple | None = None) -> dict[str, Array]:
     """Derived signals at state(s) y (last axis = 4): pressures (Eq. 7), MPA lengths (Eq. 3),
     contraction velocities (Eq. 4) and tensions (Eq. 5 or 14)."""
     xp = namespace(y)
@@ -64,7 +69,7 @@ def _on_pair_axis(xp, tree):
     return jax.tree.map(lambda a: a[None] if np.ndim(a) else a, tree)
 
 
-def vector_field(t, y, params: Params, coeffs=None) -> Array:
+def vector_field(t: Array, y: Array, params: Params, coeffs: tuple | None = None) -> Array:
     """dy/dt for the closed loop. ``t`` is unused (autonomous); kept for diffrax's signature."""
     del t
     xp = namespace(y)
@@ -78,8 +83,8 @@ def vector_field(t, y, params: Params, coeffs=None) -> Array:
     ], axis=-1)
 
 
-def plant_vector_field(theta, theta_dot, P1, P2, params: Params,
-                       coeffs=None) -> tuple[Array, Array, Array, Array]:
+def plant_vector_field(theta: Array, theta_dot: Array, P1: Array, P2: Array, params: Params,
+                       coeffs: tuple | None = None) -> tuple[Array, Array, Array, Array]:
     """Mechanics alone with the MPA pressures as inputs: (theta', theta'', f1, f2).
 
     The virtual rig integrates this with the regulator dynamics in between; the controller
@@ -89,7 +94,7 @@ def plant_vector_field(theta, theta_dot, P1, P2, params: Params,
     return theta_dot, angular_acceleration(params.pendulum, theta, s["f1"], s["f2"]), s["f1"], s["f2"]
 
 
-def total_energy(y, params: Params, coeffs=None) -> Array:
+def total_energy(y: Array, params: Params, coeffs: tuple | None = None) -> Array:
     """Kinetic + gravity + rubber elastic energy, J. Conserved when A = 0 and gamma = 0."""
     theta, theta_dot = y[..., 0], y[..., 1]
     L1, L2 = mpa_lengths(params.pendulum, theta)

@@ -17,6 +17,8 @@ gives the measured differences and speed.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import diffrax as dfx
 import jax
 import jax.numpy as jnp
@@ -26,6 +28,9 @@ from ._dynamics import initial_state, vector_field
 from ._results import SOLVER_RESULTS, divergence_code
 from ._simulate import _classify, _diverging
 from ._tension import linear_coefficients
+
+if TYPE_CHECKING:
+    from ._params import Params
 
 __all__ = ["METHODS", "step_plan", "fixed_batch"]
 
@@ -62,7 +67,7 @@ def _lane_axes(p):
     return jax.tree.map(lambda x: 0 if jnp.ndim(x) else None, p)
 
 
-def fixed_batch(cells: dict, base, ts: np.ndarray, t_final: float, h: float, method: str = "rk4"):
+def fixed_batch(cells: dict, base: Params, ts: np.ndarray, t_final: float, h: float, method: str = "rk4"):
     """Window samples of a batch of cells {leaf: (lanes,)} by fixed-step RK4, all lanes in one loop.
 
     Returns (ys (lanes, T, 4), t_end, divergence, result, num_steps (lanes,)): per lane, the outputs

@@ -29,6 +29,7 @@ slope averages out (docs/lyapunov.md: the exponent for other weights).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import diffrax as dfx
 import equinox as eqx
@@ -42,6 +43,11 @@ from ._results import NO_DIVERGENCE, NON_FINITE, SUCCESSFUL, divergence_code, re
 from ._settings import Settings
 from ._simulate import _classify, _diverging, make_solver
 from ._variational import variational_rhs
+
+if TYPE_CHECKING:
+    from typing import Any
+
+    from jax.typing import ArrayLike
 
 __all__ = ["Lyapunov", "lyapunov", "lyapunov_grid", "tangent_scale", "T_TRANSIENT", "T_TOTAL", "RENORM", "N_SUB"]
 
@@ -112,8 +118,8 @@ def _intervals(t_transient: float, t_total: float, renorm: float) -> tuple[int, 
 
 
 def lyapunov(params: Params, *, settings: Settings | None = None, t_transient: float = T_TRANSIENT,
-             t_total: float = T_TOTAL, renorm: float = RENORM, n_sub: int = N_SUB, y0=None,
-             max_steps: int = MAX_STEPS_PER_INTERVAL, **options) -> Lyapunov:
+             t_total: float = T_TOTAL, renorm: float = RENORM, n_sub: int = N_SUB, y0: ArrayLike | None = None,
+             max_steps: int = MAX_STEPS_PER_INTERVAL, **options: Any) -> Lyapunov:
     """LLE of Eqs. 1-8 (``vector_field``) along the trajectory from ``y0``, 1/s (pure; jit/vmap-able).
 
     ``y0`` defaults to the paper's initial state for ``params.phi0`` (``initial_state``: theta = theta_dot
@@ -221,7 +227,8 @@ def _grid(params: Params, omega, sigma, phi0, batch_size, kw):
     return jax.lax.map(cell, jnp.stack([omega, sigma], axis=-1), batch_size=batch_size)
 
 
-def lyapunov_grid(omega, sigma, phi0, params: Params | None = None, *, batch_size: int = 1, **kw) -> Lyapunov:
+def lyapunov_grid(omega: ArrayLike, sigma: ArrayLike, phi0: float, params: Params | None = None, *, batch_size: int = 1,
+                  **kw: Any) -> Lyapunov:
     """:func:`lyapunov` over the grid omega x sigma at one initial phase difference ``phi0``.
 
     Leaves shaped (len(omega), len(sigma), ...). One compiled call: ``lax.map`` over the cells,

@@ -7,11 +7,17 @@ functions give for the same samples.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
 
 from ._settings import DEFAULT_WINDOW
+
+if TYPE_CHECKING:
+    from jax.typing import ArrayLike
+
+    from ._params import Params
 
 __all__ = ["window_metrics", "circular_mean", "plain_mean", "oscillator_metrics", "alternation_sides", "PIN_TOL"]
 
@@ -22,7 +28,7 @@ TWO_PI = 2.0 * jnp.pi
 PIN_TOL = 1e-3
 
 
-def circular_mean(phi, mask=None) -> tuple[jax.Array, jax.Array]:
+def circular_mean(phi: ArrayLike, mask: ArrayLike | None = None) -> tuple[jax.Array, jax.Array]:
     """Circular mean in [0, 2 pi) and resultant length R in [0, 1] (R = 1: perfectly locked)."""
     mask = jnp.ones(jnp.shape(phi), bool) if mask is None else mask
     n = jnp.maximum(mask.sum(-1).astype(phi.dtype), 1.0)
@@ -32,7 +38,7 @@ def circular_mean(phi, mask=None) -> tuple[jax.Array, jax.Array]:
     return jnp.mod(jnp.arctan2(s, c), TWO_PI), jnp.hypot(c, s)
 
 
-def plain_mean(phi, mask=None, pin_tol=PIN_TOL) -> tuple[jax.Array, jax.Array]:
+def plain_mean(phi: ArrayLike, mask: ArrayLike | None = None, pin_tol: float = PIN_TOL) -> tuple[jax.Array, jax.Array]:
     """The paper's average phase difference: the plain mean of phi mod 2 pi, and the same without the pin rule.
 
     Returns (phi_mean, phi_mean_raw). phi_mean_raw is the mean of phi wrapped into [0, 2 pi). In phi_mean a
@@ -47,7 +53,7 @@ def plain_mean(phi, mask=None, pin_tol=PIN_TOL) -> tuple[jax.Array, jax.Array]:
     return jnp.where(mask & ~pinned, w, 0.0).sum(-1) / n, raw
 
 
-def window_metrics(t, y, window=DEFAULT_WINDOW) -> dict[str, jax.Array]:
+def window_metrics(t: ArrayLike, y: ArrayLike, window: tuple[float, float] = DEFAULT_WINDOW) -> dict[str, jax.Array]:
     """Metrics of the samples with window[0] <= t <= window[1].
 
     phi_mean  the paper's average phase difference: plain mean of phi = (phi1 - phi2) mod 2 pi, [0, 2 pi) rad,
@@ -128,7 +134,8 @@ def _phase_speeds(t, y, params, window) -> tuple[jax.Array, jax.Array]:
     return inw, vector_field(0.0, jnp.where(inw[..., None], y, 0.0), params)
 
 
-def alternation_sides(t, y, params, window=DEFAULT_WINDOW) -> jax.Array:
+def alternation_sides(t: ArrayLike, y: ArrayLike, params: Params,
+                      window: tuple[float, float] = DEFAULT_WINDOW) -> jax.Array:
     """Whether each oscillator is the slow one at some window sample: bool (..., 2), for oscillators 1 and 2.
 
     Slow as in ``oscillator_metrics``' alternation (below ALTERNATION_SLOW of the faster one, which is not at
@@ -139,7 +146,8 @@ def alternation_sides(t, y, params, window=DEFAULT_WINDOW) -> jax.Array:
     return jnp.any(inw[..., None] & (a < ALTERNATION_SLOW * fast) & (fast > 0), axis=-2)
 
 
-def oscillator_metrics(t, y, params, window=DEFAULT_WINDOW) -> dict[str, jax.Array]:
+def oscillator_metrics(t: ArrayLike, y: ArrayLike, params: Params,
+                       window: tuple[float, float] = DEFAULT_WINDOW) -> dict[str, jax.Array]:
     """Oscillator-speed metrics of the window samples (paper Sec. 3.3, Figs. 8-9).
 
     The phase velocities w_i = phi_i' are Eq. 6 evaluated at the samples (the vector field, not a

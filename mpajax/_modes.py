@@ -15,10 +15,17 @@ Each rule is applied in its order; the first that matches labels the cell. The t
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from ._metrics import ALTERNATING, AMP_REST, DRIFT, LOCKED_R, PEAK_SPREAD, REST_SWING, STOP_SPEED
 from ._results import NO_DIVERGENCE, SUCCESSFUL
+
+if TYPE_CHECKING:
+    from collections.abc import Mapping
+
+    from numpy.typing import ArrayLike
 
 __all__ = ["MODE_NAMES", "LOCKED_MODES", "MODE_RULE", "MOTION_NAMES", "MOTION_RULE", "classify_mode",
            "classify_motion", "mode_code", "motion_of_irregular", "REGION_NAMES", "REGION_RULE", "AMP_REGION_NAMES",
@@ -171,7 +178,7 @@ def classify_region(m: dict) -> np.ndarray:
     return code.astype(np.int8)
 
 
-def classify_amp_region(m: dict, omega, sigma) -> np.ndarray:
+def classify_amp_region(m: dict, omega: ArrayLike, sigma: ArrayLike) -> np.ndarray:
     """int8 codes into AMP_REGION_NAMES: the paper's Fig. 6b regions i-iv on a (..., omega, sigma) grid.
 
     Each omega > 0 row is read as the paper reads it, with sigma decreasing: a moving cell is i before the
@@ -221,7 +228,7 @@ def label_sweep(res: dict, window_s: float) -> dict:
 SUMMARY_LABELS = {"regions": "region", "amp_regions": "amp_region", "modes": "mode", "motion": "motion"}
 
 
-def label_counts(res) -> dict[str, dict[str, int]]:
+def label_counts(res: Mapping) -> dict[str, dict[str, int]]:
     """Cells per label of a sweep (``sweep``'s result or ``load_sweep``'s): {"regions": the paper's regions
     (I, II, IIIa, IIIb, ...), "amp_regions": i-iv, "modes": the mode rule's labels, "motion": the motion label},
     each {name: cells} for the names that occur, in code order; a labelling the sweep lacks is left out."""

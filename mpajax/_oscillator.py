@@ -12,24 +12,25 @@ from ._xp import Array, namespace
 __all__ = ["phase_velocity", "pressure", "phase_difference", "controller_step"]
 
 
-def phase_velocity(ctrl: Controller, f, theta) -> Array:
+def phase_velocity(ctrl: Controller, f: Array, theta: Array) -> Array:
     """Eq. 6: phi_i' = omega - sigma f_mi cos(theta), rad/s."""
     xp = namespace(f, theta)
     return ctrl.omega - ctrl.sigma * f * xp.cos(theta)
 
 
-def pressure(ctrl: Controller, phi) -> Array:
+def pressure(ctrl: Controller, phi: Array) -> Array:
     """Eq. 7: P_i = A (1 - sin(phi_i)), Pa, in [0, 2A]."""
     xp = namespace(phi)
     return ctrl.A * (1.0 - xp.sin(phi))
 
 
-def phase_difference(phi1, phi2) -> Array:
+def phase_difference(phi1: Array, phi2: Array) -> Array:
     """Eq. 8: phi = phi1 - phi2, rad (unwrapped)."""
     return phi1 - phi2
 
 
-def controller_step(ctrl: Controller, phi1, phi2, f1, f2, theta, dt) -> tuple[Array, Array, Array, Array]:
+def controller_step(ctrl: Controller, phi1: Array, phi2: Array, f1: Array, f2: Array, theta: Array,
+                    dt: Array) -> tuple[Array, Array, Array, Array]:
     """One sample of the rig's controller: advance Eq. 6 over ``dt`` and return the new phases and
     the pressure commands of Eq. 7.
 

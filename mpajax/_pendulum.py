@@ -23,13 +23,13 @@ def attachment_distances(pend: Pendulum, theta) -> tuple[Array, Array]:
     return d1, d2
 
 
-def mpa_lengths(pend: Pendulum, theta) -> tuple[Array, Array]:
+def mpa_lengths(pend: Pendulum, theta: Array) -> tuple[Array, Array]:
     """Eq. 3: L_mi = d_i - l_wi, m."""
     d1, d2 = attachment_distances(pend, theta)
     return d1 - pend.lw1, d2 - pend.lw2
 
 
-def contraction_velocities(pend: Pendulum, theta, theta_dot) -> tuple[Array, Array]:
+def contraction_velocities(pend: Pendulum, theta: Array, theta_dot: Array) -> tuple[Array, Array]:
     """Eq. 4: v_i = -dL_mi/dt (positive while MPA i shortens), m/s."""
     xp = namespace(theta, theta_dot)
     d1, d2 = attachment_distances(pend, theta)
@@ -37,7 +37,7 @@ def contraction_velocities(pend: Pendulum, theta, theta_dot) -> tuple[Array, Arr
     return pend.l1 * pend.l3 * c / d1, -pend.l2 * pend.l3 * c / d2
 
 
-def moment_arms(pend: Pendulum, theta) -> tuple[Array, Array]:
+def moment_arms(pend: Pendulum, theta: Array) -> tuple[Array, Array]:
     """Eq. 2 times l3: l3 cos(alpha), l3 cos(beta) with cos(alpha) = l1 cos(theta)/d1, m."""
     xp = namespace(theta)
     d1, d2 = attachment_distances(pend, theta)
@@ -45,7 +45,7 @@ def moment_arms(pend: Pendulum, theta) -> tuple[Array, Array]:
     return pend.l3 * pend.l1 * c / d1, pend.l3 * pend.l2 * c / d2
 
 
-def angular_acceleration(pend: Pendulum, theta, f1, f2) -> Array:
+def angular_acceleration(pend: Pendulum, theta: Array, f1: Array, f2: Array) -> Array:
     """Eq. 1: theta'' = (f1 l3 cos(alpha) - f2 l3 cos(beta) - m g l0 sin(theta) / 2) / I, rad/s^2."""
     xp = namespace(theta, f1, f2)
     r1, r2 = moment_arms(pend, theta)

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
 import diffrax as dfx
 import equinox as eqx
@@ -66,6 +67,11 @@ from ._simulate import make_solver
 from ._simulate import traced as _traced
 from ._stability import NEUTRAL
 from ._variational import variational_rhs
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from jax.typing import ArrayLike
 
 __all__ = ["Orbit", "Branch", "find_orbit", "orbit_guess", "continue_orbit", "shooting_residual", "return_factor",
            "sweep_metrics", "POINT_TYPES", "N_SAMPLES"]
@@ -326,8 +332,9 @@ def _run(X0, a, b, params, cfg, newton_tol, tol, newton_steps=NEWTON_STEPS) -> O
     return _orbit_from(c, params, cfg, tol)
 
 
-def find_orbit(params: Params, y_guess, T_guess, *, winding=(1, 1), param: str = "sigma", section: int = 2,
-               symmetric: bool | str = "auto", half_winding=None, rtol: float = 1e-11, atol: float = 1e-11,
+def find_orbit(params: Params, y_guess: ArrayLike, T_guess: float, *, winding: tuple[int, int] = (1, 1),
+               param: str = "sigma", section: int = 2, symmetric: bool | str = "auto",
+               half_winding: tuple[int, int] | None = None, rtol: float = 1e-11, atol: float = 1e-11,
                solver: str = "dopri8", max_steps: int = 2**14, newton_tol: float = 1e-10, tol: float = 1e-8) -> Orbit:
     """Newton shooting for the periodic orbit through the section y[section] = y_guess[section].
 
@@ -360,7 +367,7 @@ def find_orbit(params: Params, y_guess, T_guess, *, winding=(1, 1), param: str =
 
 
 def orbit_guess(params: Params, *, t_transient: float = 100.0, t_window: float = 40.0, n_periods: int = 4,
-                y0=None, section: int = 2, level: float = 0.0,
+                y0: ArrayLike | None = None, section: int = 2, level: float = 0.0,
                 dt: float = 2e-3) -> tuple[np.ndarray, float, tuple[int, int]]:
     """Initial guess for :func:`find_orbit` from a direct simulation (``mpajax.simulate``).
 
@@ -471,10 +478,10 @@ def _null_vector(J5, D, prev=None, direction=1.0):
     return t if t[5] * direction >= 0 else -t
 
 
-def continue_orbit(orbit: Orbit, *, ds: float = 0.02, n_steps: int = 200, bounds=(-0.2, 0.2), direction: float = 1.0,
-                   ds_min: float = 1e-5, ds_max: float = 0.5, p_scale: float = 0.01, T_max: float = 60.0,
-                   max_newton: int = 8, locate_tol: float = 1e-8, locate_iters: int = 40, keep_orbits: bool = False,
-                   progress=None) -> Branch:
+def continue_orbit(orbit: Orbit, *, ds: float = 0.02, n_steps: int = 200, bounds: tuple[float, float] = (-0.2, 0.2),
+                   direction: float = 1.0, ds_min: float = 1e-5, ds_max: float = 0.5, p_scale: float = 0.01,
+                   T_max: float = 60.0, max_newton: int = 8, locate_tol: float = 1e-8, locate_iters: int = 40,
+                   keep_orbits: bool = False, progress: Callable[[str], None] | None = None) -> Branch:
     """Pseudo-arclength continuation of ``orbit`` in its parameter (``orbit.param``) within ``bounds``.
 
     Arclength is measured in scaled variables u = (y0, T, p / p_scale). A step whose corrector fails (Newton

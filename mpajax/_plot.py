@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from . import _style as st
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from numpy.typing import ArrayLike
 
 __all__ = ["plot_timeseries", "timeseries_windows"]
 
@@ -18,8 +25,8 @@ def timeseries_windows(t_end: float, span: float = 3.0) -> list[tuple[float, flo
     return [first, (t_end - span, t_end)] if t_end > 2 * span else [first]
 
 
-def plot_timeseries(t, theta, phi, p1, p2, path, *, title: str = "", span: float = 3.0,
-                    windows: list[tuple[float, float]] | None = None) -> None:
+def plot_timeseries(t: ArrayLike, theta: ArrayLike, phi: ArrayLike, p1: ArrayLike, p2: ArrayLike, path: str | Path, *,
+                    title: str = "", span: float = 3.0, windows: list[tuple[float, float]] | None = None) -> None:
     """Pressures (Eq. 7) and angle over each window (default: ``timeseries_windows``), and the phase
     difference over the whole run, wrapped into [0, 2 pi) and broken at each wrap."""
     import matplotlib

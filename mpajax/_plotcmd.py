@@ -5,10 +5,16 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import _style as st
+
+if TYPE_CHECKING:
+    from collections.abc import Mapping
+
+    from matplotlib.axes import Axes
 
 __all__ = ["plot_file", "plot_sweep", "draw_map", "file_kind", "PlotError"]
 
@@ -41,7 +47,7 @@ def _layers(ds, phi0):
     return [k]
 
 
-def draw_map(ax, ds, var: str, k: int = 0, *, title: str | None = None, colorbar: bool = True) -> None:
+def draw_map(ax: Axes, ds: Mapping, var: str, k: int = 0, *, title: str | None = None, colorbar: bool = True) -> None:
     """Draw layer ``k`` (a phi0 index) of the sweep array ``var`` on ``ax`` over (sigma, omega / pi) in the house
     style: phases on the cyclic colormap over [0, 2 pi], labels (mode, motion, region) in their colours with a
     legend of their shares, other arrays on viridis; diverged cells dark grey and hatched."""
@@ -76,7 +82,7 @@ def draw_map(ax, ds, var: str, k: int = 0, *, title: str | None = None, colorbar
     ax.set_title(title, fontsize=10)
 
 
-def plot_sweep(ds, out, *, var: str | None = None, phi0: float | None = None) -> Path:
+def plot_sweep(ds: Mapping, out: str | Path, *, var: str | None = None, phi0: float | None = None) -> Path:
     """One map of ``var`` (default phi_mean, else phi_bar) per phi0 layer, or the layer ``phi0`` names, to ``out``."""
     import matplotlib
 
@@ -98,7 +104,7 @@ def plot_sweep(ds, out, *, var: str | None = None, phi0: float | None = None) ->
     return Path(out)
 
 
-def plot_file(path, out, *, var: str | None = None, phi0: float | None = None) -> Path:
+def plot_file(path: str | Path, out: str | Path, *, var: str | None = None, phi0: float | None = None) -> Path:
     """Draw ``path`` (a sweep or a simulate .npz) to the figure ``out`` (.png, .pdf, .svg, ...); PlotError on bad
     input, before any output is written."""
     from ._io import atomic_path

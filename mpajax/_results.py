@@ -81,7 +81,7 @@ def _code(item, enum, names):
     return code
 
 
-def divergence_code(item) -> jnp.ndarray:
+def divergence_code(item: Divergence) -> jnp.ndarray:
     """The stored integer of a ``Divergence`` item (index into ``DIVERGENCE_CAUSES``)."""
     return _code(item, Divergence, DIVERGENCE_CAUSES)
 
@@ -100,6 +100,6 @@ def cause_name(item) -> str:
     return DIVERGENCE_CAUSES[int(divergence_code(item))]
 
 
-def fit_outcome_name(item) -> str:
+def fit_outcome_name(item: FitOutcome) -> str:
     """The name of a concrete ``FitOutcome`` item, e.g. "max_evaluations" (``FIT_OUTCOMES``)."""
     return FIT_OUTCOMES[int(_code(item, FitOutcome, FIT_OUTCOMES))]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import diffrax as dfx
 import equinox as eqx
 import jax
@@ -12,6 +14,11 @@ from ._params import Params
 from ._pendulum import mpa_lengths
 from ._results import DIVERGENCE_CAUSES, Divergence, cause_name
 from ._settings import SOLVERS, Settings, SettingsError
+
+if TYPE_CHECKING:
+    from typing import Any
+
+    from jax.typing import ArrayLike
 
 __all__ = ["Solution", "simulate", "solve", "DIVERGENCE_CAUSES", "Divergence", "make_solver", "traced"]
 
@@ -118,7 +125,7 @@ def _solve(params: Params, y0, ts, t0, t1, solver, rtol, atol, dt0, max_steps):
     return ts, ys, t_end, _classify(y_end, sol.result, params), sol.result, sol.stats["num_steps"]
 
 
-def solve(params: Params, y0, ts, t0, t1, settings: Settings):
+def solve(params: Params, y0: ArrayLike, ts: ArrayLike, t0: float, t1: float, settings: Settings):
     """The adaptive solve of Eqs. 1-8 from ``y0`` at ``t0`` to ``t1``, saving at ``ts``, with the solver options
     of ``settings`` (solver, rtol, atol, dt0, max_steps; static, so a new tolerance compiles a new program).
     Returns (ts, ys, t_end, divergence, result, num_steps); usable inside jit and vmap."""
@@ -126,8 +133,8 @@ def solve(params: Params, y0, ts, t0, t1, settings: Settings):
                   jnp.asarray(settings.dt0), settings.max_steps)
 
 
-def simulate(params: Params, t_final: float | None = None, *, settings: Settings | None = None, ts=None,
-             y0=None, **options) -> Solution:
+def simulate(params: Params, t_final: float | None = None, *, settings: Settings | None = None,
+             ts: ArrayLike | None = None, y0: ArrayLike | None = None, **options: Any) -> Solution:
     """Integrate Eqs. 1-8 from the paper's initial state over [0, t_final] s.
 
     ``settings`` (a :class:`~mpajax.Settings`, default ``Settings()``: Tsit5, PID controller, rtol 1e-8,

@@ -22,6 +22,7 @@ Everything is gradient-safe (``jnp.where``, fixed-length loops) and vmappable ov
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import diffrax as dfx
 import equinox as eqx
@@ -34,6 +35,11 @@ from ._params import Params
 from ._results import SUCCESSFUL, result_code
 from ._simulate import make_solver
 from ._variational import variational_rhs
+
+if TYPE_CHECKING:
+    from typing import Any
+
+    from jax.typing import ArrayLike
 
 __all__ = ["Stability", "synchronous_rate", "has_equilibrium", "equilibrium_phase", "synchronous_period",
            "flow", "monodromy", "jacobian", "stability", "stability_grid", "stability_summary", "KINDS", "Q", "NEUTRAL"]
@@ -198,7 +204,7 @@ def _periodic(params: Params, T, **kw):
     return psi0, along.astype(jnp.complex128), mu, rate, stable, coupling, res
 
 
-def stability(params: Params, **kw) -> Stability:
+def stability(params: Params, **kw: Any) -> Stability:
     """Kind, period and linear stability of the phi = 0 solution at ``params`` (vmappable).
 
     Keywords go to :func:`flow` (rtol, atol, max_steps). Both branches are evaluated and selected with
@@ -225,7 +231,8 @@ def _grid(params: Params, omega, sigma, batch_size, kw):
     return jax.lax.map(cell, jnp.stack([omega, sigma], axis=-1), batch_size=batch_size)
 
 
-def stability_grid(omega, sigma, params: Params | None = None, *, batch_size: int = 1, **kw) -> Stability:
+def stability_grid(omega: ArrayLike, sigma: ArrayLike, params: Params | None = None, *, batch_size: int = 1,
+                   **kw: Any) -> Stability:
     """:func:`stability` over the grid omega x sigma; leaves shaped (len(omega), len(sigma), ...).
 
     One compiled call: ``lax.map`` over the cells, ``batch_size`` of them vmapped together (1 on the

@@ -26,11 +26,18 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import jax
 import numpy as np
 
 from ._io import atomic_path
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Sequence
+    from typing import TextIO
+
+    from numpy.typing import ArrayLike
 
 __all__ = ["StoreError", "map_rows", "spec_key"]
 
@@ -288,8 +295,9 @@ def _progress(done, total, rate, stream, tag="", name="sweep"):
           file=stream, flush=True)
 
 
-def map_rows(grid_fn, omega, sigma, fields, *, dtypes=None, chunks: int = 8, store=None, spec: dict | None = None,
-             what: str = "map", tag: str = "map", stream=sys.stderr) -> dict:
+def map_rows(grid_fn: Callable, omega: ArrayLike, sigma: ArrayLike, fields: Sequence[str], *,
+             dtypes: dict | None = None, chunks: int = 8, store: str | Path | None = None, spec: dict | None = None,
+             what: str = "map", tag: str = "map", stream: TextIO | None = sys.stderr) -> dict:
     """``grid_fn(omega_block, sigma)`` over all of ``omega`` in ``chunks`` equal row blocks (one compile; the
     last block padded), with the sweep's progress line (cells done, rate including the compile, ETA) after
     each block.

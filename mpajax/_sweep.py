@@ -19,6 +19,7 @@ import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import diffrax as dfx
 import jax
@@ -37,6 +38,12 @@ from ._settings import FIELDS, Settings
 from ._simulate import solve, traced
 from ._store import _progress, _Store
 
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+    from typing import Any
+
+    from jax.typing import ArrayLike
+
 __all__ = ["sweep", "sweep_cells", "distributed_init", "grid_cells", "chunk_lanes", "default_vmap_width",
            "save_sweep", "METRIC_KEYS", "STORE_VERSION", "FIXED_LANES"]
 
@@ -52,7 +59,8 @@ _INT_KEYS = {"divergence": np.int8, "result": np.int16, "num_steps": np.int64, "
 _BYTES_PER_SAMPLE = 4 * 8 * 12
 
 
-def grid_cells(omega, sigma, phi0, extra: dict | None = None) -> tuple[dict[str, np.ndarray], tuple[int, ...]]:
+def grid_cells(omega: ArrayLike, sigma: ArrayLike, phi0: ArrayLike,
+               extra: dict | None = None) -> tuple[dict[str, np.ndarray], tuple[int, ...]]:
     """Flatten the grid to cells in (phi0, omega, sigma) C order.
 
     ``extra`` maps other parameter leaves (``A``, ``gamma``, ``braid_angle``, ...) to scalars or arrays
@@ -259,9 +267,11 @@ def _barrier(key: str) -> None:
     multihost_utils.sync_global_devices(f"mpajax-sweep-{key}-{_BARRIERS[0]}")
 
 
-def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings | None = None, lanes=None,
-                vmap_width=None, mem_budget=512e6, devices=None, store=None, progress=False, process_index=None,
-                process_count=None, jobs=None, **options) -> dict | None:
+def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings | None = None,
+                lanes: int | None = None, vmap_width: int | None = None, mem_budget: float = 512e6,
+                devices: Sequence[jax.Device] | None = None, store: str | Path | None = None, progress: bool = False,
+                process_index: int | None = None, process_count: int | None = None, jobs: int | None = None,
+                **options: Any) -> dict | None:
     """Metrics of flat cells {leaf: (n,)} (any Params leaf names: omega, sigma, phi0, A, gamma, ...).
 
     ``settings`` (a :class:`~mpajax.Settings`; default ``Settings()``, the adaptive solve of ``simulate``) says
@@ -405,8 +415,9 @@ def _run_jobs(cells, params, store, jobs, settings: Settings, execution: dict, p
                        **execution)  # only gathers
 
 
-def sweep(omega, sigma, phi0, params: Params | None = None, *, settings: Settings | None = None,
-          extra: dict | None = None, out=None, **kw) -> SweepData | None:
+def sweep(omega: ArrayLike, sigma: ArrayLike, phi0: ArrayLike, params: Params | None = None, *,
+          settings: Settings | None = None, extra: dict | None = None, out: str | Path | None = None,
+          **kw: Any) -> SweepData | None:
     """Sweep the (omega, sigma, phi0) grid; arrays shaped (phi0, omega, sigma).
 
     ``settings`` and the keyword settings options as in :func:`sweep_cells`. ``out`` (FILE.npz): stream batches

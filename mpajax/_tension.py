@@ -34,12 +34,12 @@ def _nD0sq(mpa: MPA):
     return (mpa.n * math.pi * mpa.D0) ** 2
 
 
-def G1(mpa: MPA, L) -> Array:
+def G1(mpa: MPA, L: Array) -> Array:
     """Eq. 15: dV_b/dL of the bladder V_b = L (b^2 - L^2) / (4 pi n^2), m^2."""
     return (mpa.b**2 - 3.0 * L**2) / (4.0 * math.pi * mpa.n**2)
 
 
-def strain_energy_density(mpa: MPA, L) -> Array:
+def strain_energy_density(mpa: MPA, L: Array) -> Array:
     """Mooney-Rivlin W = C1 (I1 - 3) + C2 (I2 - 3) of the tube at length L, Pa.
 
     Stretches: axial L/L0, hoop D/D0 with D = sqrt(b^2 - L^2)/(n pi), radial from incompressibility.
@@ -52,7 +52,7 @@ def strain_energy_density(mpa: MPA, L) -> Array:
     return mpa.C1 * (I1 - 3.0) + mpa.C2 * (I2 - 3.0)
 
 
-def G2(mpa: MPA, L) -> Array:
+def G2(mpa: MPA, L: Array) -> Array:
     """Eq. 16: V_r dW/dL, N (closed form as printed; a test checks it against jax.grad of W)."""
     K = _nD0sq(mpa)  # (n pi D0)^2
     b2, L0 = mpa.b**2, mpa.L0
@@ -61,7 +61,7 @@ def G2(mpa: MPA, L) -> Array:
     return mpa.Vr * (mpa.C1 * c1 + mpa.C2 * c2)
 
 
-def conservation_tension(mpa: MPA, P, L, v) -> Array:
+def conservation_tension(mpa: MPA, P: Array, L: Array, v: Array) -> Array:
     """Eq. 10/14: f = -P G1(L) + G2(L) + gamma v, N."""
     return -P * G1(mpa, L) + G2(mpa, L) + mpa.gamma * v
 
@@ -81,7 +81,7 @@ def linear_coefficients(mpa: MPA) -> tuple[Array, Array, Array, Array]:
     return (-g1 + Lt * dg1, -dg1, dg2, g2 - Lt * dg2)
 
 
-def linear_tension(mpa: MPA, P, L, v, coeffs=None) -> Array:
+def linear_tension(mpa: MPA, P: Array, L: Array, v: Array, coeffs: tuple | None = None) -> Array:
     """Eq. 5/18: f = S1 P + S2 P L + S3 L + S4 + gamma v, N.
 
     ``coeffs`` (S1..S4) may be precomputed, as the NumPy rig path does to stay JAX-free at run time.
@@ -90,7 +90,7 @@ def linear_tension(mpa: MPA, P, L, v, coeffs=None) -> Array:
     return S1 * P + S2 * P * L + S3 * L + S4 + mpa.gamma * v
 
 
-def tension(mpa: MPA, P, L, v, coeffs=None) -> Array:
+def tension(mpa: MPA, P: Array, L: Array, v: Array, coeffs: tuple | None = None) -> Array:
     """Tension of the selected model; with ``mpa.slack`` it is clamped at 0 (an MPA cannot push)."""
     if mpa.tension_model == "linear":
         f = linear_tension(mpa, P, L, v, coeffs)
@@ -101,7 +101,7 @@ def tension(mpa: MPA, P, L, v, coeffs=None) -> Array:
     return f
 
 
-def elastic_energy(mpa: MPA, L, coeffs=None) -> Array:
+def elastic_energy(mpa: MPA, L: Array, coeffs: tuple | None = None) -> Array:
     """Potential of the pressure-free, rate-free tension, U(L) with dU/dL = f(P=0, L, v=0), J.
 
     Conservation model: V_r W(L) (exact, W(L0) = 0). Linear model: S3 L^2 / 2 + S4 L.

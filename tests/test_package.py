@@ -112,3 +112,31 @@ def test_reproduce_runs_the_experiments_from_the_package():
     for name in names:
         assert callable(importlib.import_module(f"mpajax.experiments.{name}").main), name
     assert "parents[" not in src and '"experiments"' not in src
+
+
+def test_public_functions_annotate_every_parameter():
+    """The package says `Typing :: Typed`: every function exported by mpajax (its __all__), mpajax.rig,
+    mpajax.identify and mpajax.plotting annotates each of its parameters (self and cls excepted), jitted ones
+    through the function they wrap."""
+    import importlib
+    import inspect
+
+    import mpajax
+
+    missing = []
+    for name in ("mpajax", "mpajax.rig", "mpajax.identify", "mpajax.plotting"):
+        mod = importlib.import_module(name)
+        public = getattr(mod, "__all__", None) or [n for n in vars(mod) if not n.startswith("_")]
+        for attr in public:
+            obj = getattr(mod, attr)
+            if inspect.isclass(obj) or inspect.ismodule(obj) or not callable(obj):
+                continue
+            fn = inspect.unwrap(obj)
+            if not inspect.isfunction(fn):
+                continue
+            bare = [p.name for p in inspect.signature(fn).parameters.values()
+                    if p.name not in ("self", "cls") and p.annotation is inspect.Parameter.empty]
+            if bare:
+                missing.append(f"{name}.{attr}({', '.join(bare)})")
+    assert mpajax.simulate in [getattr(mpajax, n) for n in mpajax.__all__], "the check sees the exports"
+    assert not missing, "parameters without annotations:\n" + "\n".join(sorted(set(missing)))

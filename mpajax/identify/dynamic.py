@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import equinox as eqx
 import jax
@@ -22,6 +23,13 @@ from .._results import FitOutcome
 from .logdata import IdentificationError, Sim2RealError, estimate_lag, log_data, samples_from_log, setpoints
 from .replay import _explicit_S, _jump_times, _replay_exact, _replay_exact_jit
 from .static import GAMMA_SCALE, FitResult, _check_identifiable, fit_static, identified_params
+
+if TYPE_CHECKING:
+    from typing import Any
+
+    from jax.typing import ArrayLike
+
+    from .logdata import LogLike
 
 __all__ = ["fit_dynamic", "fit_static_dynamic", "dynamic_params", "replay_error", "prediction_error",
            "DYNAMIC_NAMES", "STATIC_NAMES"]
@@ -139,10 +147,11 @@ def _lm(evaluate, x, *, max_nfev: int = 300, tol: float = 1e-10):
     r, J, aux = at(res.x)
     return res.x, r, J, aux, int(res.njev), FitOutcome.converged if res.status > 0 else FitOutcome.max_evaluations
 
-def fit_dynamic(data, params: Params, *, segment: float = 1.0, tau0: float | None = None,
-                gamma0: float | None = None, delay0: float | None = None, setpoints_pa=None, start: int = 0,
-                stop: int | None = None, fit_delay: bool = True, fit_offset: bool = True,
-                static: FitResult | None = None, init: FitResult | None = None, max_nfev: int = 300) -> FitResult:
+def fit_dynamic(data: LogLike, params: Params, *, segment: float = 1.0, tau0: float | None = None,
+                gamma0: float | None = None, delay0: float | None = None,
+                setpoints_pa: tuple[ArrayLike, ArrayLike] | None = None, start: int = 0, stop: int | None = None,
+                fit_delay: bool = True, fit_offset: bool = True, static: FitResult | None = None,
+                init: FitResult | None = None, max_nfev: int = 300) -> FitResult:
     """Fit gamma, the regulator lag tau, the set-points' delay and the angle-sensor offset to a log by
     multiple shooting through the open-loop plant (Eqs. 1-5 + a first-order regulator lag).
 
@@ -488,9 +497,9 @@ def dynamic_params(params: Params, dyn: FitResult) -> Params:
         return out.replace(braid_angle=v["braid_angle"], C1=max(v["C1"], 0.0), C2=max(v["C2"], 0.0))
     return out
 
-def fit_static_dynamic(data, base: Params, *, model: str = "linear", stop: int | None = None,
+def fit_static_dynamic(data: LogLike, base: Params, *, model: str = "linear", stop: int | None = None,
                        dyn_stop: int | None = None, pressure: str = "meas", rounds: int = 4,
-                       first: FitResult | None = None, **dynamic_kw):
+                       first: FitResult | None = None, **dynamic_kw: Any):
     """The static fit (``fit_linear`` / ``fit_conservation`` on samples [0, stop)) and ``fit_dynamic`` on
     samples [0, dyn_stop) (default: stop), alternated: an angle-sensor offset biases the static fit (its
     lengths and velocities come from the logged angle), so each round refits it on theta less the
@@ -531,8 +540,9 @@ def fit_static_dynamic(data, base: Params, *, model: str = "linear", stop: int |
             off = new
     return dynamic_params(params, dyn), fit, dyn, offsets
 
-def replay_error(data, params: Params, tau: float, theta_offset: float = 0.0, *, start: int = 0,
-                 stop: int | None = None, delay: float = 0.0, setpoints_pa=None) -> float:
+def replay_error(data: LogLike, params: Params, tau: float, theta_offset: float = 0.0, *, start: int = 0,
+                 stop: int | None = None, delay: float = 0.0,
+                 setpoints_pa: tuple[ArrayLike, ArrayLike] | None = None) -> float:
     """RMS angle error (rad) of the open-loop plant replayed over samples [start, stop) of a log.
 
     Starts 2 samples in, from the measured state there (theta less ``theta_offset``, theta' as the slope
@@ -560,9 +570,9 @@ def replay_error(data, params: Params, tau: float, theta_offset: float = 0.0, *,
                               jnp.asarray(_jump_times(t[k:stop], delay / dt)))
     return float(np.sqrt(np.mean((np.asarray(ys[:, 0]) - theta[k:stop]) ** 2)))
 
-def prediction_error(data, params: Params, tau: float, delay: float = 0.0, theta_offset: float = 0.0, *,
+def prediction_error(data: LogLike, params: Params, tau: float, delay: float = 0.0, theta_offset: float = 0.0, *,
                      start: int = 0, stop: int | None = None, segment: float = 1.0, segments: int = 3,
-                     setpoints_pa=None) -> float:
+                     setpoints_pa: tuple[ArrayLike, ArrayLike] | None = None) -> float:
     """RMS angle error (rad) of ``segment``-s-ahead open-loop predictions over samples [start, stop).
 
     From 2 samples after ``start``, every ``segment`` s, the plant starts from the measured state (theta

@@ -8,12 +8,23 @@ A log is a :class:`mpajax.rig.runlog.LoadedLog` or its ``data`` dict of columns:
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
 
 from .._derivative import centred_slopes
 from .._params import Params
 from .._pendulum import contraction_velocities, mpa_lengths
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from ..rig.runlog import LoadedLog
+
+    LogLike: TypeAlias = LoadedLog | Mapping[str, ArrayLike]  # a run log, or its dict of columns
+else:
+    LogLike = Any
 
 __all__ = ["IdentificationError", "Sim2RealError", "log_data", "log_meta", "split_index", "with_log_controller",
            "setpoints", "vented", "estimate_lag", "delayed", "samples_from_log", "CONTROLLER_KEYS"]
@@ -46,7 +57,7 @@ def log_meta(log) -> dict:
     return getattr(log, "meta", None) or {}
 
 
-def split_index(t, split: float) -> int:
+def split_index(t: ArrayLike, split: float) -> int:
     """Index of the first held-out sample: the first with t >= t0 + split (t_end - t0)."""
     if not (isinstance(split, int | float) and math.isfinite(split) and 0.0 < split < 1.0):
         raise Sim2RealError(f"split = {split!r}: must be a fraction of the log's duration in (0, 1), e.g. 0.5")
@@ -55,13 +66,13 @@ def split_index(t, split: float) -> int:
         raise Sim2RealError(f"the log spans no time ({t.size} samples): nothing to split")
     return int(np.searchsorted(t, t[0] + split * (t[-1] - t[0]), side="left"))
 
-def with_log_controller(params: Params, log) -> Params:
+def with_log_controller(params: Params, log: LogLike) -> Params:
     """``params`` with the controller settings (omega, sigma, A, phi0) the log was run with."""
     p = log_meta(log).get("params", {})
     over = {k: float(p[k]) for k in CONTROLLER_KEYS if k in p}
     return params.replace(**over) if over else params
 
-def setpoints(log) -> tuple[np.ndarray, np.ndarray, str]:
+def setpoints(log: LogLike) -> tuple[np.ndarray, np.ndarray, str]:
     """The set-points (Pa) in force at each sample: the codes the firmware reports (``fw_sp1``, ``fw_sp2``,
     which show watchdog vents and clamping) through the log's DAC calibration; without a config in the
     log's metadata, the commanded ``p1_cmd``, ``p2_cmd``. Returns (u1, u2, which)."""
@@ -74,7 +85,7 @@ def setpoints(log) -> tuple[np.ndarray, np.ndarray, str]:
                 np.asarray([cfg.pressure_for(int(c)) for c in d["fw_sp2"]]), "fw_sp")
     return np.asarray(d["p1_cmd"], float), np.asarray(d["p2_cmd"], float), "p_cmd"
 
-def vented(log) -> np.ndarray:
+def vented(log: LogLike) -> np.ndarray:
     """Samples at which the firmware reports its watchdog vent (0 set-points) after the run started."""
     from ..rig.protocol import FLAG_VENTED
 
@@ -85,8 +96,8 @@ def vented(log) -> np.ndarray:
     v[:1] = False  # the boot frame: vented until the first command
     return v
 
-def estimate_lag(data, stop: int | None = None, *, setpoints_pa=None, min_delay: float = -1.0,
-                 max_delay: float = 6.0) -> tuple[float, float]:
+def estimate_lag(data: LogLike, stop: int | None = None, *, setpoints_pa: tuple[ArrayLike, ArrayLike] | None = None,
+                 min_delay: float = -1.0, max_delay: float = 6.0) -> tuple[float, float]:
     """Regulator lag tau (s) and command delay d (samples, fractional) from the set-points to the monitored
     pressures, fitted on samples [0, stop) only.
 
@@ -130,7 +141,7 @@ def estimate_lag(data, stop: int | None = None, *, setpoints_pa=None, min_delay:
     _, tau, dl = min((sse(tau, dl), tau, dl) for tau in taus for dl in ds)
     return float(tau), float(dl)
 
-def delayed(u, d: float):
+def delayed(u: ArrayLike, d: float):
     """``u`` (held per sample) delayed by d samples, fractional and possibly negative: sample k gets the
     mean over its interval, (1 - c) u[k - n] + c u[k - n - 1] with n = floor(d), c = d - n (ends held)."""
     u = np.asarray(u, float)

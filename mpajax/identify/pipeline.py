@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,6 +19,11 @@ from .logdata import IdentificationError, estimate_lag, log_data, samples_from_l
 from .report import plot_sim_to_real, report_markdown, to_json
 from .scoring import check_split, sim_to_real
 from .static import FitResult, fit_static, identified_params, identify_split
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from .logdata import LogLike
 
 __all__ = ["identify_static", "identify_dynamic", "require_converged", "plot_static_fit", "sim_to_real_report",
            "write_sim_to_real", "DYNAMIC_SHARE", "MIN_SCORED"]
@@ -34,7 +40,7 @@ def require_converged(fit: FitResult, what: str) -> None:
                                   f"{FitOutcome[fit.outcome]}", fit.outcome)
 
 
-def identify_static(log, base: Params, *, model: str = "linear", split: float | None = None,
+def identify_static(log: LogLike, base: Params, *, model: str = "linear", split: float | None = None,
                     pressure: str = "meas", horizon: float | None = None) -> tuple[Params, FitResult, int]:
     """The static fit of ``model`` on the log's samples before ``split`` (a fraction of its duration; None: all of
     them). With ``horizon`` (s) the split is first checked to leave room for the sim-to-real predictions of that
@@ -55,7 +61,7 @@ def identify_static(log, base: Params, *, model: str = "linear", split: float | 
     return params, fit, n_id
 
 
-def identify_dynamic(log, base: Params, params: Params, fit: FitResult, *, model: str = "linear",
+def identify_dynamic(log: LogLike, base: Params, params: Params, fit: FitResult, *, model: str = "linear",
                      pressure: str = "meas", n_id: int | None = None,
                      fit_seconds: float = 6.0) -> tuple[dict, Params]:
     """The dynamic step after a static fit, scored on samples it did not fit.
@@ -99,8 +105,8 @@ def identify_dynamic(log, base: Params, params: Params, fit: FitResult, *, model
     return out, p_dyn
 
 
-def plot_static_fit(fit: FitResult, log, base: Params, path=None, *, pressure: str = "meas",
-                    stop: int | None = None, dpi: float = 120):
+def plot_static_fit(fit: FitResult, log: LogLike, base: Params, path: str | Path | None = None, *,
+                    pressure: str = "meas", stop: int | None = None, dpi: float = 120):
     """The static fit's residuals against pressure, and their histogram, for the samples [0, stop) it was fitted
     on: a matplotlib Figure, also written to ``path`` where given (any format matplotlib writes, from the
     suffix). Drawn on its own Figure, so no backend is selected (a notebook shows the returned figure)."""
@@ -123,7 +129,7 @@ def plot_static_fit(fit: FitResult, log, base: Params, path=None, *, pressure: s
     return fig
 
 
-def sim_to_real_report(log, before: Params, after: Params, *, split: float, horizon: float = 1.5,
+def sim_to_real_report(log: LogLike, before: Params, after: Params, *, split: float, horizon: float = 1.5,
                        model: str = "linear", before_source: str = "the built-in defaults",
                        dynamic: Params | None = None, source: str = "") -> tuple[dict, list[str]]:
     """``sim_to_real`` of ``before`` and ``after`` (the ``model`` fit of the first ``split`` of the log), and
@@ -143,7 +149,8 @@ def sim_to_real_report(log, before: Params, after: Params, *, split: float, hori
     return res, notes
 
 
-def write_sim_to_real(res: dict, notes: list[str], directory, *, title: str, stage=None) -> dict:
+def write_sim_to_real(res: dict, notes: list[str], directory: str | Path, *, title: str,
+                      stage: Callable[[Path], str | Path] | None = None) -> dict:
     """DIR/sim2real.png, .json and .md of a ``sim_to_real_report``; ``stage`` (e.g. ``mpajax._io.Outputs.stage``)
     maps each final path to the path to write. Returns the summary per parameter set and the restarts."""
     from .._io import dumps

@@ -11,6 +11,7 @@ solved exactly per interval, switch included, and only the mechanics (theta, the
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import diffrax as dfx
 import equinox as eqx
@@ -21,6 +22,9 @@ import numpy as np
 from .._dynamics import plant_vector_field
 from .._params import Params
 from .._tension import linear_coefficients
+
+if TYPE_CHECKING:
+    from jax.typing import ArrayLike
 
 __all__ = ["replay_plant"]
 
@@ -103,7 +107,8 @@ def _jump_times(tseg, c0):
 _replay_exact_jit = eqx.filter_jit(_replay_exact)
 
 
-def replay_plant(params: Params, tau, y0, t, u1, u2, *, delay: float = 0.0, start: int = 0):
+def replay_plant(params: Params, tau: float, y0: ArrayLike, t: ArrayLike, u1: ArrayLike, u2: ArrayLike, *,
+                 delay: float = 0.0, start: int = 0):
     """The open-loop plant from y0 = (theta, theta', P1, P2) at t[0]: (theta, theta', P1, P2) at the
     sample times ``t``, shape (len(t), 4).
 

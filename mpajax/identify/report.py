@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 __all__ = ["METRICS", "to_json", "report_markdown", "plot_sim_to_real"]
 
@@ -74,7 +78,7 @@ def report_markdown(res: dict, title: str = "Sim-to-real report", notes: list[st
         lines += ["", n]
     return "\n".join(lines) + "\n"
 
-def plot_sim_to_real(res: dict, path, title: str | None = None) -> None:
+def plot_sim_to_real(res: dict, path: str | Path, title: str | None = None) -> None:
     """PNG: measured vs predicted theta and phi (mod 2 pi) over the held-out part, before and after (the
     closed-loop predictions from each restart), the free-run window features, and the per-restart
     prediction errors (closed loop theta and phi, open loop theta)."""

@@ -28,6 +28,7 @@ in-process).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import jax.numpy as jnp
 import numpy as np
@@ -46,6 +47,11 @@ from .logdata import (
     with_log_controller,
 )
 from .replay import _explicit_S, _jump_times, _replay_exact_jit
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from .logdata import LogLike
 
 __all__ = ["check_split", "sim_to_real", "MIN_RESTARTS"]
 
@@ -70,7 +76,7 @@ def _plan(t, split, horizon):
             f"{MIN_RESTARTS * m * dt + 3 * dt:.3g} s; lower the split or the horizon, or record a longer log")
     return n_id, m, ks
 
-def check_split(t, split: float, horizon: float = 1.5) -> int:
+def check_split(t: ArrayLike, split: float, horizon: float = 1.5) -> int:
     """Index of the first held-out sample, after checking that the split is in (0, 1) and that the held-out
     part holds at least 2 predictions of ``horizon`` s (Sim2RealError otherwise): before any fitting."""
     return _plan(t, split, horizon)[0]
@@ -103,7 +109,7 @@ def _log_vents(log) -> dict:
     return log_vents(log)
 
 
-def sim_to_real(log, params_before: Params, params_after: Params, *, split: float = 0.5, horizon: float = 1.5,
+def sim_to_real(log: LogLike, params_before: Params, params_after: Params, *, split: float = 0.5, horizon: float = 1.5,
                 window: float | None = None, tau: float | tuple[float, float] | None = None,
                 log_controller: bool = True, extra: dict[str, Params] | None = None) -> dict:
     """Sim-to-real errors of ``params_before`` and ``params_after`` on the held-out part of a rig log.

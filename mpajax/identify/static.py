@@ -15,7 +15,7 @@ import dataclasses
 import math
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import equinox as eqx
 import jax
@@ -27,6 +27,11 @@ from .._params import MPA, Params
 from .._results import FitOutcome, fit_outcome_name
 from .._tension import conservation_tension
 from .logdata import IdentificationError, log_data, samples_from_log, split_index
+
+if TYPE_CHECKING:
+    from jax.typing import ArrayLike
+
+    from .logdata import LogLike
 
 __all__ = ["FitResult", "fit_linear", "fit_conservation", "fit_static", "identified_params", "identify_split"]
 
@@ -159,7 +164,8 @@ def _solve(residual, y0, args, names, n, transform, max_steps):
 def _outcome_notes(outcome, steps) -> list[str]:
     return [] if outcome == FitOutcome.converged else [f"stopped after {steps} step(s): {FitOutcome[outcome]}"]
 
-def fit_linear(P, L, v, f, *, L_tilde: float = 0.3, max_steps: int = 2000) -> FitResult:
+def fit_linear(P: ArrayLike, L: ArrayLike, v: ArrayLike, f: ArrayLike, *, L_tilde: float = 0.3,
+               max_steps: int = 2000) -> FitResult:
     """Fit S1..S4 and gamma of Eq. 18 to samples (Pa, m, m/s, N). ``L_tilde`` is recorded only.
     ``max_steps``: Levenberg-Marquardt steps at most (then ``outcome`` is ``FitOutcome.max_evaluations``)."""
     P, L, v, f = _clean(P, L, v, f)
@@ -173,7 +179,8 @@ def fit_linear(P, L, v, f, *, L_tilde: float = 0.3, max_steps: int = 2000) -> Fi
                      int(P.size), r * 10.0, fixed={"L_tilde": float(L_tilde)},
                      notes=_outcome_notes(outcome, max_steps), cov=cov, outcome=outcome)
 
-def fit_conservation(P, L, v, f, mpa: MPA | None = None, *, max_steps: int = 2000) -> FitResult:
+def fit_conservation(P: ArrayLike, L: ArrayLike, v: ArrayLike, f: ArrayLike, mpa: MPA | None = None, *,
+                     max_steps: int = 2000) -> FitResult:
     """Fit braid_angle, C1, C2, gamma of Eq. 14 (wall, hence V_r, held: only V_r C1, V_r C2 are identifiable).
     ``max_steps``: as in :func:`fit_linear`."""
     mpa = MPA(tension_model="conservation") if mpa is None else mpa
@@ -195,7 +202,8 @@ def fit_conservation(P, L, v, f, mpa: MPA | None = None, *, max_steps: int = 200
                      notes=["V_r enters Eq. 16 only as V_r C1 and V_r C2: wall held at its given value",
                             *_outcome_notes(outcome, max_steps)], cov=cov, outcome=outcome)
 
-def fit_static(P, L, v, f, base: Params, model: str = "linear") -> FitResult:
+def fit_static(P: ArrayLike, L: ArrayLike, v: ArrayLike, f: ArrayLike, base: Params,
+               model: str = "linear") -> FitResult:
     """The static fit of ``model``: :func:`fit_linear` (Eq. 18) or :func:`fit_conservation` (Eq. 14), from
     ``base``'s geometry."""
     if model == "linear":
@@ -213,7 +221,7 @@ def identified_params(base: Params, fit: FitResult) -> Params:
     return base.replace(braid_angle=v["braid_angle"], C1=max(v["C1"], 0.0), C2=max(v["C2"], 0.0),
                         gamma=min(v["gamma"], 0.0), tension_model="conservation")
 
-def identify_split(log, before: Params, *, model: str = "linear", split: float = 0.5, pressure: str = "meas"):
+def identify_split(log: LogLike, before: Params, *, model: str = "linear", split: float = 0.5, pressure: str = "meas"):
     """Static fit (``fit_linear`` or ``fit_conservation``) of the identification part only.
 
     Returns (params_after, fit, n_id): ``before`` with the fitted values in place, the FitResult, and the

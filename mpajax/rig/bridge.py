@@ -15,6 +15,7 @@ import signal
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from .._oscillator import controller_step
 from .._params import Params
@@ -22,6 +23,12 @@ from .config import RigConfig
 from .protocol import Command, Decoder, Hello, HelloRequest, Sensor, encode
 from .runlog import RunLog
 from .sample import RigController, SampleStep, hello_fault
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+    from typing import TextIO
+
+    import serial
 
 __all__ = ["RigController", "BridgeResult", "BridgeError", "StopRequest", "run_bridge", "open_port",
            "wait_for_hello", "command_zero"]
@@ -140,9 +147,9 @@ class _Status:
             self.stream.flush()
 
 
-def run_bridge(ser, config: RigConfig, params: Params, duration: float, log: RunLog, *,
-               hello: Hello | None = None, step=controller_step, status=sys.stderr,
-               clock=time.monotonic, stop: StopRequest | None = None) -> BridgeResult:
+def run_bridge(ser: serial.Serial, config: RigConfig, params: Params, duration: float, log: RunLog, *,
+               hello: Hello | None = None, step: Callable = controller_step, status: TextIO | None = sys.stderr,
+               clock: Callable[[], float] = time.monotonic, stop: StopRequest | None = None) -> BridgeResult:
     """Run the control loop on an open port until ``duration`` s of rig time, a fault, a stop request or
     Ctrl-C. Whatever ends it (an exception too), zero pressure is commanded before anything is logged.
 

@@ -17,13 +17,16 @@ from .sample import SampleStep
 from .virtual import VirtualRig
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     from .._params import Params
+    from .config import RigConfig
 
 __all__ = ["virtual_log"]
 
 
-def virtual_log(params: Params, duration: float, *, seed: int = 0, latency: float = 0.002, config=None,
-                path=None, preset: str | None = None):
+def virtual_log(params: Params, duration: float, *, seed: int = 0, latency: float = 0.002,
+                config: RigConfig | None = None, path: str | Path | None = None, preset: str | None = None):
     """A run of the virtual rig's plant and firmware (``mpajax.rig.virtual``) under the bridge's loop,
     stepped in one process in rig time: the same physics, sensor quantisation and noise, controller,
     set-point rules and log columns as ``mpajax rig`` against ``mpajax virtual-rig``, but each command

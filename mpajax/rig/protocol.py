@@ -100,7 +100,7 @@ class HelloRequest:
 _KINDS = {k.TYPE: k for k in (Hello, Sensor, Command, HelloRequest)}
 
 
-def encode(msg, seq: int) -> bytes:
+def encode(msg: Hello | Sensor | Command | HelloRequest, seq: int) -> bytes:
     """The wire bytes of one frame: COBS(type | seq | payload | crc) + 0x00.
 
     Raises ValueError for a field that does not fit its type (a non-finite or out-of-range value

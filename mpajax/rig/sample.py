@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,6 +24,9 @@ from .._oscillator import controller_step
 from .._params import Controller
 from .config import P_REGULATOR_MAX_MPA, RigConfig
 from .protocol import FLAG_BOOT, FLAG_VENTED, Hello, Sensor
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["RigController", "SampleStep", "Sample", "setpoint_code", "sensor_fault", "hello_fault",
            "vented_mask", "vent_summary", "CLOCK_WINDOW", "CLOCK_RATIO"]
@@ -289,7 +293,7 @@ def _vent_dict(vented: int, events: int, samples: int, cfg: RigConfig) -> dict:
             "degraded_why": why}
 
 
-def vent_summary(fw_flags, cfg: RigConfig) -> dict:
+def vent_summary(fw_flags: ArrayLike, cfg: RigConfig) -> dict:
     """From a log's ``fw_flags``: vented samples, vent events, their share, and whether the run is degraded
     (share > ``safety.max_vented_share``) with the reason. The bridge's live counters give the same."""
     v = vented_mask(fw_flags)
