@@ -82,7 +82,7 @@ import mpajax  # noqa: E402,F401  (after the config, as a user script would)
 # one group per module for module-scoped fixtures, and modules that share a session-scoped fixture of this
 # file join one group. A test with its own `xdist_group` mark keeps it. Tests using none stay free, one
 # scheduling unit each. Fixtures named in _UNGROUPED are cheap helpers and group nothing.
-_UNGROUPED = {"cli_run"}
+_UNGROUPED = {"cli_run", "deferred_to_default_codegen"}
 # The rig tests paced by the wall clock (virtual rig and bridge processes on a pty, simavr in real time) run
 # one at a time, in one worker: beside them runs at most the other worker's test, not a second pair of
 # real-time processes.
@@ -107,7 +107,38 @@ def _shared_fixtures(item):
     return mods, sess
 
 
+# -- tests that must hold as users compile ----------------------------------------------------------------------
+#
+# A test marked `production_codegen` (an invariance the cheaper code generator could hide: phi = 0 kept exactly,
+# the fixed-step path's labels, Lyapunov, periodic orbits, identification) leaves this run when the suite
+# compiles with TEST_XLA_FLAGS and tests/test_codegen.py's DEFAULT_CODEGEN_RUNNER is collected too: that one
+# test runs them all in one subprocess under XLA's default flags, as users get them (a test runs once, not
+# twice). Run on their own (no runner collected), or with MPAJAX_TEST_DEFAULT_CODEGEN=1, they run here.
+DEFAULT_CODEGEN_RUNNER = "tests/test_codegen.py::test_production_codegen_tests_pass_under_the_default_code_generator"
+_DEFERRED = pytest.StashKey[list]()
+
+
+def _defer_to_default_codegen(config, items):
+    config.stash[_DEFERRED] = []
+    if os.environ.get("MPAJAX_TEST_DEFAULT_CODEGEN", "0") not in ("", "0"):
+        return
+    if not any(item.nodeid == DEFAULT_CODEGEN_RUNNER for item in items):
+        return
+    deferred = [item for item in items if item.get_closest_marker("production_codegen")]
+    if deferred:
+        config.stash[_DEFERRED] = [item.nodeid for item in deferred]
+        config.hook.pytest_deselected(items=deferred)
+        items[:] = [item for item in items if not item.get_closest_marker("production_codegen")]
+
+
+@pytest.fixture(scope="session")
+def deferred_to_default_codegen(request):
+    """The node ids of this run's `production_codegen` tests that tests/test_codegen.py runs (see above)."""
+    return list(request.config.stash.get(_DEFERRED, []))
+
+
 def pytest_collection_modifyitems(config, items):
+    _defer_to_default_codegen(config, items)
     parent = {}  # union-find over "module:<path>" and "fixture:<name>"
 
     def find(x):

@@ -1,10 +1,14 @@
 """The suite's cheaper XLA code generator (tests/conftest.py, TEST_XLA_FLAGS) against XLA's default one.
 
-The rest of the suite compiles with flags that halve XLA's compile time. Users compile with XLA's defaults.
-Here the library's key computations run in a subprocess with the default code generator, and their results
-are compared with the same computations in this process: the labels equal, the numbers within ten times the
-differences measured, and the phi = 0 invariance (Eq. 1's sum/difference form, which FMA contraction would
-break) held to 1e-10 under both (measured: exactly 0).
+The rest of the suite compiles with flags that halve XLA's compile time. Users compile with XLA's defaults,
+which vectorise and contract multiply-adds into FMAs where the test flags do not. Here
+
+- the library's key computations run in a subprocess with the default code generator, and their results are
+  compared with the same computations in this process: the labels equal, the numbers within ten times the
+  differences measured, and the phi = 0 invariance held exactly under both;
+- the tests marked `production_codegen` (the invariances and key results: phi = 0 kept exactly by simulate and
+  the adaptive sweep, C5, the fixed-step path's labels against the adaptive ones, Lyapunov, periodic orbits,
+  identification) run in one subprocess under the default code generator instead of here (tests/conftest.py).
 """
 
 import json
@@ -12,6 +16,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -72,8 +77,8 @@ def test_results_do_not_depend_on_the_code_generator(tmp_path):
         assert sorted(default.files) == sorted(mine)
         for k, a in mine.items():
             b = default[k]
-            if k.startswith("sync_"):  # the invariance, to the bound of test_dynamics, under both
-                assert np.all(a < 1e-10) and np.all(b < 1e-10), (k, a, b)
+            if k.startswith("sync_"):  # the invariance, exactly, under both
+                assert np.all(a == 0.0) and np.all(b == 0.0), (k, a, b)
             elif k.endswith("_mode"):
                 np.testing.assert_array_equal(a, b, err_msg=k)
             elif k.startswith("traj_"):  # 200 samples of 20 s: measured at most 1.6e-11 apart
@@ -82,8 +87,40 @@ def test_results_do_not_depend_on_the_code_generator(tmp_path):
                 np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12, err_msg=k)
 
 
+def test_test_code_generator_flags(monkeypatch):
+    """use_test_codegen adds TEST_XLA_FLAGS to XLA_FLAGS once, keeps a flag the user set (their value wins), and
+    adds nothing under MPAJAX_TEST_DEFAULT_CODEGEN=1; its subprocesses inherit the result."""
+    from _codegen import use_test_codegen
+
+    monkeypatch.delenv("MPAJAX_TEST_DEFAULT_CODEGEN", raising=False)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_backend_optimization_level=2 --xla_dump_to=/tmp/x")
+    use_test_codegen()
+    use_test_codegen()
+    flags = os.environ["XLA_FLAGS"].split()
+    assert flags == ["--xla_backend_optimization_level=2", "--xla_dump_to=/tmp/x",
+                     "--xla_cpu_use_fusion_emitters=false"], flags
+    child = subprocess.run([sys.executable, "-c", "import os; print(os.environ['XLA_FLAGS'])"], capture_output=True,
+                           text=True, timeout=60)
+    assert child.stdout.split() == flags
+    monkeypatch.setenv("MPAJAX_TEST_DEFAULT_CODEGEN", "1")
+    monkeypatch.delenv("XLA_FLAGS")
+    use_test_codegen()
+    assert "XLA_FLAGS" not in os.environ
+
+
 @pytest.mark.skipif(os.environ.get("MPAJAX_TEST_DEFAULT_CODEGEN", "0") not in ("", "0"),
-                    reason="the suite runs with the default code generator (MPAJAX_TEST_DEFAULT_CODEGEN=1)")
-def test_suite_runs_with_the_test_code_generator():
-    flags = os.environ.get("XLA_FLAGS", "").split()
-    assert all(f.split("=", 1)[0] in {g.split("=", 1)[0] for g in flags} for f in TEST_XLA_FLAGS), flags
+                    reason="the suite runs with the default code generator: the marked tests ran in it")
+def test_production_codegen_tests_pass_under_the_default_code_generator(deferred_to_default_codegen):
+    """Every `production_codegen` test of this run, in one subprocess compiling with XLA's default flags.
+
+    Each guards a bug the test flags can hide: e.g. Eq. 1's drive written plainly, f1 r1 - f2 r2, passes the
+    phi = 0 tests under the test flags (the two products are rounded alike) and fails them under the default
+    ones, whose FMA leaves a 1e-18 residue that an unstable phi = 0 orbit amplifies (docs/testing.md)."""
+    ids = deferred_to_default_codegen
+    if not ids:
+        pytest.skip("no production_codegen test collected in this run")
+    env = {k: v for k, v in _default_codegen_env().items() if not k.startswith("PYTEST_XDIST")}
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", *ids],
+                       capture_output=True, text=True, env=env, timeout=900, cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 0, r.stdout[-6000:] + r.stderr[-2000:]
+    assert f"{len(ids)} passed" in r.stdout, r.stdout[-2000:]

@@ -43,14 +43,18 @@ def test_numpy_and_jax_vector_fields_agree(model):
     np.testing.assert_allclose(F_np, np.asarray(F_j), rtol=1e-12, atol=1e-9)
 
 
+@pytest.mark.production_codegen
 @pytest.mark.parametrize("model", MODELS)
 def test_phi0_zero_stays_synchronous(model):
-    """C5: phi0 = 0 keeps phi1 - phi2 = 0 over 80 s (theta stays at rest)."""
-    for omega, sigma in [(0.2 * np.pi, -0.075), (0.8 * np.pi, 0.01), (-1.5 * np.pi, 0.15)]:
-        sol = mp.simulate(params(model, omega=omega, sigma=sigma, phi0=0.0), 80.0, dt=0.1)
+    """C5: phi0 = 0 keeps phi1 - phi2 = 0 and theta = 0 exactly over 80 s, also where the phi = 0 orbit is unstable
+    (omega -1.92 pi, sigma 0.094: any rounding asymmetry between the two sides grows to O(1) there)."""
+    for omega, sigma in [(0.2 * np.pi, -0.075), (0.8 * np.pi, 0.01), (-1.5 * np.pi, 0.15), (-1.92 * np.pi, 0.094)]:
+        # array leaves: one compile for every cell
+        p = params(model, omega=jnp.asarray(omega), sigma=jnp.asarray(sigma), phi0=jnp.asarray(0.0))
+        sol = mp.simulate(p, 80.0, dt=0.1)
         assert not bool(sol.diverged)
-        assert float(jnp.max(jnp.abs(sol.phi))) < 1e-10
-        assert float(jnp.max(jnp.abs(sol.theta))) < 1e-10
+        assert float(jnp.max(jnp.abs(sol.phi))) == 0.0, (omega, sigma)
+        assert float(jnp.max(jnp.abs(sol.theta))) == 0.0, (omega, sigma)
 
 
 @pytest.mark.parametrize("model", MODELS)

@@ -38,6 +38,7 @@ def _labels(res):
     return [k[:-6] for k in res if k.endswith("_names") and k[:-6] in res and np.asarray(res[k[:-6]]).dtype == np.int8]
 
 
+@pytest.mark.production_codegen
 def test_fast_path_agrees_with_adaptive(both):
     ref, fast = both
     assert {"mode", "motion"} <= set(_labels(ref)) and _labels(ref) == _labels(fast)

@@ -68,6 +68,7 @@ def test_stable_synchronous_orbit_has_zero_lle():
 
 # Unstable phi = 0 orbits (docs/stability.md cells). Started exactly on phi = 0 the state never leaves the
 # manifold (the sweep's C5), yet the tangent finds the unstable transverse direction.
+@pytest.mark.production_codegen
 @pytest.mark.parametrize("omega, sigma", [(0.2 * PI, -0.17), (0.8 * PI, -0.1), (-PI, 0.17)])
 def test_unstable_orbit_lle_is_the_floquet_rate(omega, sigma):
     p = _p(omega, sigma, 0.0)

@@ -120,6 +120,7 @@ def test_stability_change_agrees_with_simulation(branch):
         assert abs(g - o.max_floquet) < 2e-3, (o.p, g, o.max_floquet)
 
 
+@pytest.mark.production_codegen
 def test_uncoupled_point_sigma_zero():
     # sigma = 0: no feedback, the phases run at omega, every phase difference gives an orbit. The
     # anti-phase one has T = 2 pi / omega and a neutral multiplier 1 (the phase difference); on the

@@ -60,12 +60,17 @@ def test_paper_cells_and_labels(full):
     assert np.all(np.isfinite(full["t_end"]))
 
 
+@pytest.mark.production_codegen
 def test_phi0_zero_stays_synchronous():
-    """C5: phi0 = 0 gives phi_bar = 0 and amplitude 0 in every cell (the phi = 0 subspace is invariant)."""
+    """C5 on the adaptive path: phi0 = 0 gives phi_bar = phi_mean = 0 and amplitude 0 in every cell (the phi = 0
+    subspace is invariant), and the report's C5 judges it so under both measures."""
+    from mpajax._claims import _c5
+
     r = sweep(np.linspace(-2 * PI, 2 * PI, 3), np.linspace(-0.2, 0.2, 3), [0.0], lanes=2, **SHORT)
     assert np.all(r["divergence"] == 0)
-    assert np.all(_circ(r["phi_bar"], 0.0) == 0.0)
+    assert np.all(_circ(r["phi_bar"], 0.0) == 0.0) and np.all(r["phi_mean"] == 0.0)
     assert np.all(r["amplitude"] == 0.0)
+    assert _c5(r, "phi_mean")[0] and _c5(r, "phi_bar")[0]
 
 
 def test_vmap_width_matches_on_regular_cells():
