@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mpajax as mp
-from mpajax import claim_checks, divergence_code, run_features, simulate_batch
+from mpajax import THRESHOLDS, claim_checks, divergence_code, run_features, simulate_batch
 
 RANGES = {  # name: (lo, hi, log?)
     "braid_deg": (15.0, 35.0, False),
@@ -46,7 +46,7 @@ CELLS = {
     "amp_iii_0.8": (0.8 * PI, -0.020), "amp_iii_1.4": (1.4 * PI, -0.020),
 }
 TARGET_AMP = {"amp_i": PI / 3, "amp_iii": PI / 6}
-AMP_TOL = 0.3  # relative: the tolerance of C7's amplitude steps in mpajax._claims.sweep_claims
+AMP_TOL = THRESHOLDS["amp_rel"]  # relative: the tolerance of C7's amplitude steps (mpajax.sweep_claims)
 
 
 def fig6b_checks(f: dict) -> dict:

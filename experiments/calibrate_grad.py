@@ -113,7 +113,8 @@ def smooth_features(t, y, p, finite, window=WINDOW):
     a1, a2 = jnp.abs(w1), jnp.abs(w2)
     fast, slow = jnp.maximum(a1, a2), jnp.minimum(a1, a2)
     om = jnp.abs(p.controller.omega)
-    alt = jnp.mean(_soft_step(0.2 * fast - slow, 0.02 * om) * _soft_step(fast - 0.5 * om, 0.05 * om))
+    slow_at, fast_at = mp.THRESHOLDS["alternation_slow"], mp.THRESHOLDS["alternation_fast"]  # oscillator_metrics'
+    alt = jnp.mean(_soft_step(slow_at * fast - slow, 0.02 * om) * _soft_step(fast - fast_at * om, 0.05 * om))
     # The peak mean jumps when a small secondary peak appears or goes (a multi-peak swing): the loss reads a
     # soft maximum of theta instead, continuous and smooth: TAU log(mean exp(theta / TAU)), between max - TAU log N
     # and the max (about 0.02 rad under it for a sinusoidal swing)

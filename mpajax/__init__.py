@@ -23,7 +23,7 @@ if _os.environ.get("MPAJAX_X64", "1") != "0":
 _EXPORTS = {
     "_batch": ("simulate_batch",),
     "_boundaries": ("Boundary", "slice_boundaries"),
-    "_claims": ("CLAIMS", "MEASURES", "claim_checks", "run_features", "sweep_claims"),
+    "_claims": ("CLAIMS", "MEASURES", "THRESHOLDS", "claim_checks", "run_features", "sweep_claims"),
     "_dataset": ("SweepData", "load_sweep"),
     "_dynamics": ("initial_state", "plant_vector_field", "signals", "total_energy", "vector_field"),
     "_lyapunov": ("Lyapunov", "lyapunov", "lyapunov_grid"),
@@ -83,6 +83,7 @@ if _typing.TYPE_CHECKING:
     from ._boundaries import slice_boundaries as slice_boundaries
     from ._claims import CLAIMS as CLAIMS
     from ._claims import MEASURES as MEASURES
+    from ._claims import THRESHOLDS as THRESHOLDS
     from ._claims import claim_checks as claim_checks
     from ._claims import run_features as run_features
     from ._claims import sweep_claims as sweep_claims

@@ -21,6 +21,8 @@ import numpy as np
 
 from ._metrics import (
     ALTERNATING,
+    ALTERNATION_FAST,
+    ALTERNATION_SLOW,
     AMP_REL,
     AMP_REST,
     LOCKED_R,
@@ -71,6 +73,8 @@ THRESHOLDS = {  # the values are _metrics' (one home for every threshold); the k
     "periodic_rel": PERIODIC_REL,  # best self-recurrence error, relative to the signal's spread
     "steady_speed_cv": STEADY_SPEED_CV,  # C3 at -0.075: std/|mean| of each oscillator speed
     "alternation": ALTERNATING,  # C3 at -0.170: fraction of time one runs while the other nearly stops
+    "alternation_slow": ALTERNATION_SLOW,  # ... the slow one below this fraction of the fast one
+    "alternation_fast": ALTERNATION_FAST,  # ... the fast one above this fraction of |omega|
     "stop_speed": STOP_SPEED,  # C4: |mean oscillator speed| below this, rad/s
     "rest_swing": REST_SWING,  # C4: pendulum swing below this, rad
     "eq9": STOP_SPEED,  # C4: |omega - sigma f cos(theta)| (= |phi_i'|, Eq. 9) below this, rad/s

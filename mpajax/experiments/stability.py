@@ -75,8 +75,10 @@ def compute(n: int, *, chunks: int = 8, stream=sys.stderr, store: Path | None = 
 
 
 def summarise(res) -> list[str]:
+    from mpajax._results import SUCCESSFUL
+
     cat, n = res["category"], res["category"].size
-    lines = [f"{n} cells in {res['seconds']:.1f} s; solver failures: {int(np.sum(res['result'] != 0))}"]
+    lines = [f"{n} cells in {res['seconds']:.1f} s; solver failures: {int(np.sum(res['result'] != SUCCESSFUL))}"]
     lines += [f"  {name}: {int(np.sum(cat == k))}" for k, name in enumerate(CATS)]
     err = res["trivial_err"][np.isfinite(res["trivial_err"])]
     if err.size:
