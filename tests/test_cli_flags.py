@@ -86,7 +86,7 @@ def _write_log(path, params):
 @pytest.fixture
 def identify_base(monkeypatch, tmp_path):
     """run(argv) -> the Params the static fit would start from (the fit itself replaced by a tripwire)."""
-    import mpajax.identify as ident
+    import mpajax.identify.pipeline as ident  # where `mpajax identify` fits (identify_static)
     from mpajax import preset
     from mpajax.cli import main
     seen = {}
