@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
 import diffrax as dfx
 import equinox as eqx
@@ -61,11 +62,16 @@ import optimistix as optx
 
 from ._dynamics import vector_field
 from ._params import Params
-from ._results import result_code
+from ._results import SUCCESSFUL, result_code
 from ._simulate import make_solver
 from ._simulate import traced as _traced
 from ._stability import NEUTRAL
 from ._variational import variational_rhs
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from jax.typing import ArrayLike
 
 __all__ = ["Orbit", "Branch", "find_orbit", "orbit_guess", "continue_orbit", "shooting_residual", "return_factor",
            "sweep_metrics", "POINT_TYPES", "N_SAMPLES"]
@@ -151,8 +157,7 @@ class _Corrected(eqx.Module):
     Phi_half: jax.Array  # (4, 5) at T/2
     Phi_T: jax.Array  # (4, 5) at T
     f0: jax.Array  # F(y0)
-    fT: jax.Array  # F(y(T))
-    result: jax.Array  # optimistix RESULTS as its stored code (_results.SOLVER_RESULTS; 0 = successful)
+    result: jax.Array  # optimistix RESULTS as its stored code (_results.SOLVER_RESULTS; SUCCESSFUL)
     ode_result: jax.Array  # diffrax RESULTS code (_results.SOLVER_RESULTS) of the final evaluation
     steps: jax.Array  # Newton iterations
 
@@ -174,8 +179,8 @@ def _correct(X0, a, b, params, cfg, newton_tol, newton_steps):
     yE, PhiE, frac = (ys[N_SAMPLES // 2], Phi_h, 0.5) if symmetric else (ode.ys[0][-1], Phi_T, 1.0)
     _, JR = _rows(y0, yE, PhiE, F(0.0, yE, p), frac, symmetric, winding)
     J = jnp.concatenate([JR, jnp.eye(6, dtype=X.dtype)[section][None], a[None]], axis=0)
-    return _Corrected(X, J, ys, Phi_h, Phi_T, F(0.0, y0, p), F(0.0, ode.ys[0][-1], p), result_code(sol.result),
-                      result_code(ode.result), sol.stats["num_steps"])
+    return _Corrected(X, J, ys, Phi_h, Phi_T, F(0.0, y0, p), result_code(sol.result), result_code(ode.result),
+                      sol.stats["num_steps"])
 
 
 def shooting_residual(params: Params, y0, T, *, param: str = "sigma", winding=(1, 1), section: int = 2,
@@ -227,7 +232,7 @@ class Orbit(eqx.Module):
     symmetry_defect: float  # max |y(T/2) - S y0 - 2 pi (0, 0, a, b)|, nearest integers a, b: 0 if symmetric
     monodromy: np.ndarray  # (4, 4)
     samples: np.ndarray  # (N_SAMPLES + 1, 4) the orbit at k T / N_SAMPLES
-    result: int  # optimistix RESULTS code of the Newton solve (0 = successful)
+    result: int  # optimistix RESULTS code of the Newton solve (_results.SUCCESSFUL: it converged)
     ode_result: int  # diffrax RESULTS code of the final evaluation
     newton_steps: int
     jacobian: np.ndarray  # (6, 6) of the solved system at the solution (rows: R, section, fixing row)
@@ -257,7 +262,7 @@ class Orbit(eqx.Module):
 
     @property
     def converged(self) -> bool:
-        return (self.result == 0 and self.ode_result == 0 and bool(np.isfinite(self.residual))
+        return (self.result == SUCCESSFUL and self.ode_result == SUCCESSFUL and bool(np.isfinite(self.residual))
                 and self.residual < self.tol and self.T > 0)
 
     @property
@@ -327,8 +332,9 @@ def _run(X0, a, b, params, cfg, newton_tol, tol, newton_steps=NEWTON_STEPS) -> O
     return _orbit_from(c, params, cfg, tol)
 
 
-def find_orbit(params: Params, y_guess, T_guess, *, winding=(1, 1), param: str = "sigma", section: int = 2,
-               symmetric: bool | str = "auto", half_winding=None, rtol: float = 1e-11, atol: float = 1e-11,
+def find_orbit(params: Params, y_guess: ArrayLike, T_guess: float, *, winding: tuple[int, int] = (1, 1),
+               param: str = "sigma", section: int = 2, symmetric: bool | str = "auto",
+               half_winding: tuple[int, int] | None = None, rtol: float = 1e-11, atol: float = 1e-11,
                solver: str = "dopri8", max_steps: int = 2**14, newton_tol: float = 1e-10, tol: float = 1e-8) -> Orbit:
     """Newton shooting for the periodic orbit through the section y[section] = y_guess[section].
 
@@ -361,7 +367,7 @@ def find_orbit(params: Params, y_guess, T_guess, *, winding=(1, 1), param: str =
 
 
 def orbit_guess(params: Params, *, t_transient: float = 100.0, t_window: float = 40.0, n_periods: int = 4,
-                y0=None, section: int = 2, level: float = 0.0,
+                y0: ArrayLike | None = None, section: int = 2, level: float = 0.0,
                 dt: float = 2e-3) -> tuple[np.ndarray, float, tuple[int, int]]:
     """Initial guess for :func:`find_orbit` from a direct simulation (``mpajax.simulate``).
 
@@ -472,10 +478,10 @@ def _null_vector(J5, D, prev=None, direction=1.0):
     return t if t[5] * direction >= 0 else -t
 
 
-def continue_orbit(orbit: Orbit, *, ds: float = 0.02, n_steps: int = 200, bounds=(-0.2, 0.2), direction: float = 1.0,
-                   ds_min: float = 1e-5, ds_max: float = 0.5, p_scale: float = 0.01, T_max: float = 60.0,
-                   max_newton: int = 8, locate_tol: float = 1e-8, locate_iters: int = 40, keep_orbits: bool = False,
-                   progress=None) -> Branch:
+def continue_orbit(orbit: Orbit, *, ds: float = 0.02, n_steps: int = 200, bounds: tuple[float, float] = (-0.2, 0.2),
+                   direction: float = 1.0, ds_min: float = 1e-5, ds_max: float = 0.5, p_scale: float = 0.01,
+                   T_max: float = 60.0, max_newton: int = 8, locate_tol: float = 1e-8, locate_iters: int = 40,
+                   keep_orbits: bool = False, progress: Callable[[str], None] | None = None) -> Branch:
     """Pseudo-arclength continuation of ``orbit`` in its parameter (``orbit.param``) within ``bounds``.
 
     Arclength is measured in scaled variables u = (y0, T, p / p_scale). A step whose corrector fails (Newton
@@ -592,7 +598,7 @@ def _locate(start: Orbit, end: Orbit, t, ds, solve, q, typ, tol, iters, D):
         X_pred = X_pred + (s - (t / D) @ (X_pred - start.X)) * D * t  # onto the hyperplane (round-off)
         # Near a singular point Newton's step test may fail with the residual at round-off: the residual decides.
         o = solve(X_pred, t, NEWTON_STEPS)
-        good = (o.ode_result == 0 and np.isfinite(o.residual) and o.residual < o.tol and o.T > 0
+        good = (o.ode_result == SUCCESSFUL and np.isfinite(o.residual) and o.residual < o.tol and o.T > 0
                 and (not start.symmetric or o.symmetry_defect < SYMMETRIC))
         return o, (o.tests()[q] if good else np.nan)
 

@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from . import _style as st
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from matplotlib.figure import Figure
+    from numpy.typing import ArrayLike
 
 __all__ = ["plot_timeseries", "timeseries_windows", "PRESSURE_LABELS"]
 
@@ -20,8 +28,9 @@ def timeseries_windows(t_end: float, span: float = 3.0) -> list[tuple[float, flo
     return [first, (t_end - span, t_end)] if t_end > 2 * span else [first]
 
 
-def plot_timeseries(t, theta, phi, p1, p2, path=None, *, title: str = "", span: float = 3.0,
-                    windows: list[tuple[float, float]] | None = None, dpi: float | None = None):
+def plot_timeseries(t: ArrayLike, theta: ArrayLike, phi: ArrayLike, p1: ArrayLike, p2: ArrayLike,
+                    path: str | Path | None = None, *, title: str = "", span: float = 3.0,
+                    windows: list[tuple[float, float]] | None = None, dpi: float | None = None) -> Figure:
     """Pressures (Eq. 7) and angle over each window (default: ``timeseries_windows``), and the phase
     difference over the whole run on a [0, 2 pi) axis (``_style.phase_band``: its curve, or for a long run
     its range and circular mean per second). Saved to ``path`` (if given) at ``dpi``; returns the Figure,

@@ -5,10 +5,17 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import _style as st
+
+if TYPE_CHECKING:
+    from collections.abc import Mapping
+
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 __all__ = ["plot_file", "plot_sweep", "draw_map", "file_kind", "PlotError", "check_dpi", "check_title"]
 
@@ -45,7 +52,7 @@ AMPLITUDE_KEYS = frozenset({"amplitude", "swing"})
 DPI_RANGE = (10.0, 1200.0)
 
 
-def check_dpi(dpi) -> None:
+def check_dpi(dpi: float | None) -> None:
     """PlotError unless ``dpi`` is None or a number in DPI_RANGE."""
     if dpi is None:
         return
@@ -58,7 +65,7 @@ def check_dpi(dpi) -> None:
         raise PlotError(f"--dpi {shown}: allowed a number of dots per inch from {lo:g} to {hi:g} (default {st.DPI})")
 
 
-def check_title(title) -> None:
+def check_title(title: str | None) -> None:
     """PlotError unless ``title`` is None or text matplotlib can draw (a $...$ part must be valid mathtext)."""
     if title is None:
         return
@@ -82,7 +89,8 @@ def short_label(var: str) -> str:
     return label.rsplit(" (", 1)[0] if label.endswith(")") else label
 
 
-def draw_map(ax, ds, var: str, k: int = 0, *, title: str | None = None, colorbar: bool = True) -> None:
+def draw_map(ax: Axes, ds: Mapping, var: str, k: int = 0, *, title: str | None = None,
+             colorbar: bool = True) -> None:
     """Draw layer ``k`` (a phi0 index) of the sweep array ``var`` on ``ax`` over (sigma, omega) in the house
     style: phases on the cyclic colormap over [0, 2 pi]; amplitudes from 0 (the paper keeps negative values for
     divergence); labels (mode, motion, region) in their colours, named with their shares on a colour bar (with
@@ -138,8 +146,8 @@ def draw_map(ax, ds, var: str, k: int = 0, *, title: str | None = None, colorbar
     ax.set_title(title, fontsize=10)
 
 
-def plot_sweep(ds, out=None, *, var: str | None = None, phi0: float | None = None, dpi: float | None = None,
-               title: str | None = None):
+def plot_sweep(ds: Mapping, out: str | Path | None = None, *, var: str | None = None, phi0: float | None = None,
+               dpi: float | None = None, title: str | None = None) -> Figure:
     """One map of ``var`` (default phi_mean, else phi_bar) per phi0 layer, or the layer ``phi0`` names, saved to
     ``out`` (if given) at ``dpi``; ``title`` over them (default: the file and its grid; "" for none). Returns
     the Figure, drawn without pyplot (no backend is selected)."""
@@ -162,8 +170,8 @@ def plot_sweep(ds, out=None, *, var: str | None = None, phi0: float | None = Non
     return st.save(fig, out, dpi)
 
 
-def plot_file(path, out, *, var: str | None = None, phi0: float | None = None, dpi: float | None = None,
-              title: str | None = None, flag: str = "--plot") -> Path:
+def plot_file(path: str | Path, out: str | Path, *, var: str | None = None, phi0: float | None = None,
+              dpi: float | None = None, title: str | None = None, flag: str = "--plot") -> Path:
     """Draw ``path`` (a sweep .npz or .nc, or a simulate .npz) to the figure ``out`` (.png, .pdf, .svg, ...) at
     ``dpi`` (default ``_style.DPI``) under ``title`` (default: what the file is; "" for none); PlotError on bad
     input (``flag`` names the figure's flag in it), before any output is written."""

@@ -10,8 +10,8 @@ an item is its index in a tuple of names written here, so a file stays readable 
 - ``divergence``: index into ``DIVERGENCE_CAUSES`` (0 "none", 1 "over_the_top", 2 "overstretched",
   3 "non_finite", 4 "solver_failure"); sweep files also store the tuple as ``cause_names``.
 - ``result``: index into ``SOLVER_RESULTS``, the names of diffrax's ``RESULTS`` (0 "successful",
-  1 "max_steps_reached", 11 "event_occurred", ...), in diffrax's own order so files written before this
-  module read the same; optimistix's ``RESULTS`` (root finds, fits), which diffrax's extends, share the table.
+  1 "max_steps_reached", 11 "event_occurred", ...), in diffrax's own order, so a code means the same to diffrax
+  and to a file; optimistix's ``RESULTS`` (root finds, fits), which diffrax's extends, share the table.
   A solve that ran out of steps is ``max_steps_reached`` with divergence "none": its own outcome, never a
   divergence (``OUTCOMES``).
 
@@ -19,7 +19,9 @@ The fits of ``mpajax.identify`` end in a ``FitOutcome`` the same way (``FitResul
 in its JSON: ``FIT_OUTCOMES``), and a refused fit's ``IdentificationError`` carries one too.
 
 The codes are computed through the public comparison (``item == Enumeration.name``), never from an
-enumeration's private value; ``tests/test_results.py`` checks that every stored integer maps back to its name.
+enumeration's private value, and read by name: a stored code is compared with ``SUCCESSFUL``,
+``NO_DIVERGENCE`` or ``NON_FINITE``, an item with its enumeration's member. ``tests/test_results.py`` checks
+that every stored integer maps back to its name.
 """
 
 from __future__ import annotations
@@ -29,8 +31,9 @@ import equinox as eqx
 import jax.numpy as jnp
 import optimistix as optx
 
-__all__ = ["Divergence", "DIVERGENCE_CAUSES", "SOLVER_RESULTS", "MAX_STEPS_RESULT", "OUTCOMES", "divergence_code",
-           "result_code", "cause_name", "FitOutcome", "FIT_OUTCOMES", "fit_outcome_name"]
+__all__ = ["Divergence", "DIVERGENCE_CAUSES", "SOLVER_RESULTS", "NO_DIVERGENCE", "NON_FINITE", "SUCCESSFUL",
+           "MAX_STEPS_RESULT", "OUTCOMES", "divergence_code", "result_code", "cause_name", "FitOutcome",
+           "FIT_OUTCOMES", "fit_outcome_name"]
 
 
 class Divergence(eqx.Enumeration):
@@ -65,6 +68,11 @@ DIVERGENCE_CAUSES = ("none", "over_the_top", "overstretched", "non_finite", "sol
 SOLVER_RESULTS = ("successful", "max_steps_reached", "singular", "breakdown", "stagnation", "conlim",
                   "nonfinite_input", "nonlinear_max_steps_reached", "nonlinear_divergence", "nonfinite",
                   "dt_min_reached", "event_occurred", "max_steps_rejected", "internal_error")
+
+# The stored codes that code reads by name: a cell or solve that stayed in the domain / succeeded.
+NO_DIVERGENCE = DIVERGENCE_CAUSES.index("none")
+NON_FINITE = DIVERGENCE_CAUSES.index("non_finite")
+SUCCESSFUL = SOLVER_RESULTS.index("successful")
 MAX_STEPS_RESULT = SOLVER_RESULTS.index("max_steps_reached")  # the stored code of a solve out of steps
 # How a solve ended (``Solution.outcome``, simulate's summary): reached t_final, left the model's domain, or ran
 # out of max_steps first.
@@ -80,7 +88,7 @@ def _code(item, enum, names):
     return code
 
 
-def divergence_code(item) -> jnp.ndarray:
+def divergence_code(item: Divergence) -> jnp.ndarray:
     """The stored integer of a ``Divergence`` item (index into ``DIVERGENCE_CAUSES``)."""
     return _code(item, Divergence, DIVERGENCE_CAUSES)
 
@@ -99,6 +107,6 @@ def cause_name(item) -> str:
     return DIVERGENCE_CAUSES[int(divergence_code(item))]
 
 
-def fit_outcome_name(item) -> str:
+def fit_outcome_name(item: FitOutcome) -> str:
     """The name of a concrete ``FitOutcome`` item, e.g. "max_evaluations" (``FIT_OUTCOMES``)."""
     return FIT_OUTCOMES[int(_code(item, FitOutcome, FIT_OUTCOMES))]

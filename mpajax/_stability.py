@@ -22,6 +22,7 @@ Everything is gradient-safe (``jnp.where``, fixed-length loops) and vmappable ov
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import diffrax as dfx
 import equinox as eqx
@@ -31,9 +32,14 @@ import numpy as np
 
 from ._dynamics import vector_field
 from ._params import Params
-from ._results import result_code
+from ._results import SUCCESSFUL, result_code
 from ._simulate import make_solver
 from ._variational import variational_rhs
+
+if TYPE_CHECKING:
+    from typing import Any
+
+    from jax.typing import ArrayLike
 
 __all__ = ["Stability", "synchronous_rate", "has_equilibrium", "equilibrium_phase", "synchronous_period",
            "flow", "monodromy", "jacobian", "stability", "stability_grid", "stability_summary", "KINDS", "Q", "NEUTRAL"]
@@ -60,7 +66,7 @@ class Stability(eqx.Module):
     rate: jax.Array  # largest transverse growth rate, 1/s: max Re(eig), or max log|mu| / T
     stable: jax.Array  # bool: phi = 0 attracts every nearby state
     coupling: jax.Array  # max |upper-right block| of Q M Q^T: 0 if the manifold is invariant (a check)
-    result: jax.Array  # diffrax RESULTS code of the period solve (0 = successful; 0 for an equilibrium)
+    result: jax.Array  # diffrax RESULTS code of the period solve (SUCCESSFUL for an equilibrium)
 
     @property
     def multipliers(self) -> jax.Array:
@@ -198,7 +204,7 @@ def _periodic(params: Params, T, **kw):
     return psi0, along.astype(jnp.complex128), mu, rate, stable, coupling, res
 
 
-def stability(params: Params, **kw) -> Stability:
+def stability(params: Params, **kw: Any) -> Stability:
     """Kind, period and linear stability of the phi = 0 solution at ``params`` (vmappable).
 
     Keywords go to :func:`flow` (rtol, atol, max_steps). Both branches are evaluated and selected with
@@ -213,8 +219,8 @@ def stability(params: Params, **kw) -> Stability:
     return Stability(
         kind=jnp.where(eq, 0, 1), period=jnp.where(eq, jnp.nan, T), phase=pick(e[0], o[0]),
         trivial=pick(e[1], o[1]), transverse=pick(e[2], o[2]), rate=pick(e[3], o[3]),
-        stable=pick(e[4], o[4]) & pick(True, o[6] == 0), coupling=pick(e[5], o[5]),
-        result=jnp.where(eq, 0, o[6]))
+        stable=pick(e[4], o[4]) & pick(True, o[6] == SUCCESSFUL), coupling=pick(e[5], o[5]),
+        result=jnp.where(eq, SUCCESSFUL, o[6]))
 
 
 @eqx.filter_jit
@@ -225,7 +231,8 @@ def _grid(params: Params, omega, sigma, batch_size, kw):
     return jax.lax.map(cell, jnp.stack([omega, sigma], axis=-1), batch_size=batch_size)
 
 
-def stability_grid(omega, sigma, params: Params | None = None, *, batch_size: int = 1, **kw) -> Stability:
+def stability_grid(omega: ArrayLike, sigma: ArrayLike, params: Params | None = None, *, batch_size: int = 1,
+                   **kw: Any) -> Stability:
     """:func:`stability` over the grid omega x sigma; leaves shaped (len(omega), len(sigma), ...).
 
     One compiled call: ``lax.map`` over the cells, ``batch_size`` of them vmapped together (1 on the
@@ -258,7 +265,7 @@ def stability_summary(params: Params) -> dict:
         "phase": float(r.phase),
         "meaning": ("Floquet multipliers: trivial (phase direction) first, then transverse" if periodic
                     else "Jacobian eigenvalues, 1/s: along the manifold first, then transverse"),
-        "solver_ok": int(r.result) == 0,
+        "solver_ok": int(r.result) == SUCCESSFUL,
         "omega": float(params.controller.omega), "sigma": float(params.controller.sigma),
         "A": float(params.controller.A), "tension_model": params.mpa.tension_model,
     }

@@ -19,6 +19,7 @@ import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import diffrax as dfx
 import jax
@@ -37,6 +38,12 @@ from ._settings import FIELDS, Settings
 from ._simulate import solve, traced
 from ._store import Progress, _Store
 
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+    from typing import Any, TextIO
+
+    from jax.typing import ArrayLike
+
 __all__ = ["sweep", "sweep_cells", "distributed_init", "grid_cells", "chunk_lanes", "default_vmap_width",
            "save_sweep", "METRIC_KEYS", "STORE_VERSION", "FIXED_LANES"]
 
@@ -49,7 +56,8 @@ METRIC_KEYS = ("phi_mean", "phi_mean_raw", "phi_bar", "phi_R", "amplitude", "n_p
 _INT_KEYS = {"divergence": np.int8, "result": np.int16, "num_steps": np.int64, "stopped": np.bool_}
 
 
-def grid_cells(omega, sigma, phi0, extra: dict | None = None) -> tuple[dict[str, np.ndarray], tuple[int, ...]]:
+def grid_cells(omega: ArrayLike, sigma: ArrayLike, phi0: ArrayLike,
+               extra: dict | None = None) -> tuple[dict[str, np.ndarray], tuple[int, ...]]:
     """Flatten the grid to cells in (phi0, omega, sigma) C order.
 
     ``extra`` maps other parameter leaves (``A``, ``gamma``, ``braid_angle``, ...) to scalars or arrays
@@ -123,8 +131,8 @@ def _fixed_batch_cells(cells, base, ts, settings: Settings):
 
 def default_vmap_width(devices, lanes: int) -> int:
     """Cells vectorised together per device: all lanes on an accelerator; 1 on the CPU, where a
-    vmapped adaptive solve measured 3x slower per cell (every lane steps until the slowest is done,
-    and branches become selects) and rounds differently from the single-run solve (docs/sweep.md)."""
+    vmapped adaptive solve is slower per cell (every lane steps until the slowest is done, and branches
+    become selects) and rounds differently from the single-run solve (docs/sweep.md, "CPU vs vmap")."""
     return 1 if devices[0].platform == "cpu" else lanes
 
 
@@ -203,8 +211,8 @@ _LANE_ALIGN = LANE_ALIGN  # 4 AVX-512 vectors of float64 (also covers AVX2 and i
 def sweep_key(cells: dict, base: Params, settings: Settings) -> str:
     """Hash of everything that determines the per-cell values (not the batching or devices)."""
     h = hashlib.sha256()
-    # A parameter set to None is "not set": leaving it out keeps stores written before an optional
-    # parameter existed (e.g. MPA.S_fit) valid, since None reproduces the earlier behaviour.
+    # A parameter set to None is "not set" (e.g. MPA.S_fit): it is left out, so that adding an optional
+    # parameter leaves the key of every run that does not set it, and the stores it names, as they are.
     params = {k: v for k, v in base.to_dict().items() if v is not None}
     h.update(json.dumps({"v": STORE_VERSION, "params": params, "settings": settings.to_dict()},
                         sort_keys=True).encode())
@@ -250,9 +258,11 @@ def _barrier(key: str) -> None:
     multihost_utils.sync_global_devices(f"mpajax-sweep-{key}-{_BARRIERS[0]}")
 
 
-def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings | None = None, lanes=None,
-                vmap_width=None, mem_budget=512e6, devices=None, store=None, progress=False, process_index=None,
-                process_count=None, jobs=None, max_seconds=None, **options) -> dict | None:
+def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings | None = None,
+                lanes: int | None = None, vmap_width: int | None = None, mem_budget: float = 512e6,
+                devices: Sequence[jax.Device] | None = None, store: str | Path | None = None,
+                progress: bool | TextIO = False, process_index: int | None = None, process_count: int | None = None,
+                jobs: int | None = None, max_seconds: float | None = None, **options: Any) -> dict | None:
     """Metrics of flat cells {leaf: (n,)} (any Params leaf names: omega, sigma, phi0, A, gamma, ...).
 
     ``settings`` (a :class:`~mpajax.Settings`; default ``Settings()``, the adaptive solve of ``simulate``) says
@@ -428,8 +438,9 @@ def _run_jobs(cells, params, store, jobs, settings: Settings, execution: dict, p
                        **execution)  # only gathers
 
 
-def sweep(omega, sigma, phi0, params: Params | None = None, *, settings: Settings | None = None,
-          extra: dict | None = None, out=None, **kw) -> SweepData | None:
+def sweep(omega: ArrayLike, sigma: ArrayLike, phi0: ArrayLike, params: Params | None = None, *,
+          settings: Settings | None = None, extra: dict | None = None, out: str | Path | None = None,
+          **kw: Any) -> SweepData | None:
     """Sweep the (omega, sigma, phi0) grid; arrays shaped (phi0, omega, sigma).
 
     ``settings`` and the keyword settings options as in :func:`sweep_cells`. ``out`` (FILE.npz, or FILE.nc

@@ -37,7 +37,7 @@ def tripwires(monkeypatch):
     import mpajax._simulate as sim
     import mpajax._stability as stab
     import mpajax._sweep as sw
-    import mpajax.identify as ident
+    import mpajax.identify.pipeline as ident  # where `mpajax identify` fits (identify_static)
     import mpajax.rig.bridge as bridge
     import mpajax.rig.replay as replay
     import mpajax.rig.virtual as virtual

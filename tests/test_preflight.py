@@ -168,12 +168,12 @@ def test_sweep_cells_out_of_steps_are_labelled_max_steps(tmp_path, capsys):
                  "--t-final", "20", "--max-steps", "200", "--quiet", "--json", "--out", str(out)]) == 3
     cap = capsys.readouterr()
     summary = json.loads(cap.out.strip().splitlines()[-1])
-    assert summary["modes"] == {"max_steps": 2} and summary["motion"] == {"max_steps": 2}
+    assert summary["modes"] == {"out-of-steps": 2} and summary["motion"] == {"out-of-steps": 2}
     assert summary["max_steps"] == 2 and "2 of 2 cells ran out of solver steps" in cap.err
     with np.load(out) as z:
         assert (z["result"] == 1).all() and (z["divergence"] == 0).all() and not z["diverged"].any()
         for key in ("mode", "motion", "region", "amp_region"):
-            assert {str(z[f"{key}_names"][c]) for c in z[key].ravel()} == {"max_steps"}, key
+            assert {str(z[f"{key}_names"][c]) for c in z[key].ravel()} == {"out-of-steps"}, key
 
 
 def test_labels_of_cells_out_of_steps():
@@ -193,5 +193,5 @@ def test_labels_of_cells_out_of_steps():
     for key, names in (("mode", MODE_NAMES), ("motion", MOTION_NAMES), ("region", REGION_NAMES),
                        ("amp_region", AMP_REGION_NAMES)):
         got = [names[c] for c in res[key].ravel()]
-        assert got[:2] == ["max_steps", "max_steps"] and got[2] != "max_steps", (key, got)
+        assert got[:2] == ["out-of-steps", "out-of-steps"] and got[2] != "out-of-steps", (key, got)
     assert not res["diverged"].any()

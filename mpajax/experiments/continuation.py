@@ -342,8 +342,10 @@ def plot(res, path=None, rows=(), dpi=None):
     ax.set_xlabel(sty.LABELS["sigma"])
     lo, hi = (float(x) for x in res["sigma_range"])
     ax.set_xlim(lo, hi)
-    fig.legend([Patch(color=sty.color_of(n)) for n in MODE_NAMES], [f"mode {n}" for n in MODE_NAMES],
-               ncol=len(MODE_NAMES), fontsize=8, loc="outside lower center")
+    shown = sorted({int(c) for _l, _s, mode, *_ in rows for c in np.ravel(mode)}
+                   | {int(c) for c in np.ravel(res["sweep_mode"][stab])})  # the labels that occur, in code order
+    fig.legend([Patch(color=sty.color_of(MODE_NAMES[c])) for c in shown], [f"mode {MODE_NAMES[c]}" for c in shown],
+               ncol=min(len(shown), 4), fontsize=8, loc="outside lower center")
     return sty.save(fig, path, dpi)
 
 

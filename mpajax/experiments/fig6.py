@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 
 from mpajax import _style as _sty
-from mpajax._style import LABELS as _LABELS
 from mpajax._style import MODE_COLORS as _MODE_COLORS
 from mpajax._style import MOTION_COLORS as MOTION_COLORS
 
@@ -32,8 +31,8 @@ def parse(argv, default_out: str):
     ap.add_argument("--out-dir", type=Path, default=Path(default_out))
     ap.add_argument("--t-final", type=float, default=80.0)
     ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default 1)")
-    ap.add_argument("--jobs", type=int, default=1, help="local processes sharing the chunk store (2 cores: "
-                    "--jobs 2 measured 1.41x; benchmarks/parallel.py)")
+    ap.add_argument("--jobs", type=int, default=1, help="local processes sharing the chunk store (the speed-up "
+                    "on a machine: benchmarks/parallel.py)")
     ap.add_argument("--method", choices=["rk4", "adaptive"], default="rk4",
                     help="rk4 (default): the fixed-step map path of mpajax sweep, step 0.025 s; adaptive: the "
                     "solve of simulate, Tsit5 rtol 1e-8 (the reference; docs/sweep.md)")
@@ -123,9 +122,13 @@ def summarize(res, k, rows=(0.2, 0.5, 1.0, 1.5)) -> str:
             i = int(np.argmin(np.abs(res["omega"] / np.pi - w)))
             lines.append(f"  regions, omega = {res['omega'][i] / np.pi:.2f} pi, sigma decreasing: "
                          + _runs(res, k, i, res["region"][k][i], rn))
-    near0 = (np.abs(np.angle(np.exp(1j * res["phi_bar"][k]))) < np.pi / 4) & ~res["diverged"][k]
+    from mpajax._metrics import NEAR
+    from mpajax._modes import MODE_OF_REGION
+
+    near0 = (np.abs(np.angle(np.exp(1j * res["phi_bar"][k]))) < NEAR) & ~res["diverged"][k]
+    in_phase = MODE_OF_REGION["I"]
     lines.append(f"  phi_bar within pi/4 of 0 (not diverged): {int(near0.sum())} cells "
-                 f"({100 * near0.mean():.1f} %); mode I {int((mode == names.index('I')).sum())}")
+                 f"({100 * near0.mean():.1f} %); mode {in_phase} {int((mode == names.index(in_phase)).sum())}")
     if "motion" in res:
         from mpajax._modes import motion_of_irregular
 
@@ -172,20 +175,6 @@ def _uniform_note(ax, values, what: str, meaning: dict | None = None, phase: boo
     _sty.note(ax, text + (f": {extra}" if extra else ""))
 
 
-def draw_phi_bar(ax, res, k, title):
-    """The circular mean of phi on the cyclic colormap (diverged cells grey and hatched, never the white of
-    twilight's 0 / 2 pi), the mode rule's labels written in."""
-    pb = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["phi_bar"][k]), res["phi_bar"][k])
-    ax.set_facecolor(_DIVERGED)
-    im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, pb, cmap=_sty.PHASE_CMAP, vmin=0,
-                       vmax=2 * np.pi, shading="nearest")
-    _hatch_diverged(ax, res, k)
-    _phase_colorbar(ax, im, _LABELS["phi_bar"])
-    _axes(ax, title)
-    label_regions(ax, res, k)
-    _uniform_note(ax, pb.filled(np.nan), "circular mean of φ", phase=True)
-
-
 def draw_phi_mean(ax, res, k, title, meaning: dict | None = None):
     """The paper's panel (a): phi_mean on 0..2 pi (cyclic: 0 and 2 pi, both region I, share a colour), the
     paper's regions written in. Diverged cells grey and hatched, never a colour of the phase scale."""
@@ -218,12 +207,14 @@ def outline_regions(ax, res, k, key="region", skip=("diverged",)):
 
 def draw_locking(ax, res, k, title):
     """phi_R, the circular resultant length of phi over the window: 1 locked, small where phi swings widely
-    or slips. The white contour is the mode rule's locking threshold 0.8."""
+    or slips. The white contour is the mode rule's locking threshold LOCKED_R."""
+    from mpajax._metrics import LOCKED_R
+
     R = np.ma.masked_where(res["diverged"][k] | ~np.isfinite(res["phi_R"][k]), res["phi_R"][k])
     ax.set_facecolor(_DIVERGED)
     im = ax.pcolormesh(res["sigma"], res["omega"] / np.pi, R, cmap="magma", vmin=0, vmax=1, shading="nearest")
-    if R.count() and R.min() < 0.8 < R.max():
-        ax.contour(res["sigma"], res["omega"] / np.pi, R.filled(1.0), levels=[0.8], colors="w", linewidths=0.6)
+    if R.count() and R.min() < LOCKED_R < R.max():
+        ax.contour(res["sigma"], res["omega"] / np.pi, R.filled(1.0), levels=[LOCKED_R], colors="w", linewidths=0.6)
     _hatch_diverged(ax, res, k)
     ax.figure.colorbar(im, ax=ax).set_label("locking R of φ (1: locked; white line: 0.8)")
     _axes(ax, title)

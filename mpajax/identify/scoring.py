@@ -21,13 +21,14 @@ Error measures on the held-out part (all in rad):
 theta' of a measured state is the least-squares slope over 5 samples centred on it (inside the held-out
 part). The regulator lag and command delay for (b) are estimated from the identification part
 (``estimate_lag``) and are the same for every parameter set, so the comparison is about the parameters alone.
-``virtual_log`` (re-exported from ``mpajax.rig.harness``) makes a deterministic virtual-rig log in-process
-(tests, experiments/sim2real.py).
+The logs of the tests and experiments/sim2real.py come from ``mpajax.rig.virtual_log`` (deterministic,
+in-process).
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import jax.numpy as jnp
 import numpy as np
@@ -35,7 +36,6 @@ import numpy as np
 from .._derivative import centred_slopes
 from .._params import Params
 from .._simulate import simulate
-from ..rig.harness import virtual_log  # noqa: F401 - re-exported (mpajax.identify.virtual_log)
 from .logdata import (
     CONTROLLER_KEYS,
     Sim2RealError,
@@ -48,7 +48,12 @@ from .logdata import (
 )
 from .replay import _explicit_S, _jump_times, _replay_exact_jit
 
-__all__ = ["check_split", "sim_to_real", "virtual_log", "MIN_RESTARTS"]
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from .logdata import LogLike
+
+__all__ = ["check_split", "sim_to_real", "MIN_RESTARTS"]
 
 MIN_RESTARTS = 2
 
@@ -71,7 +76,7 @@ def _plan(t, split, horizon):
             f"{MIN_RESTARTS * m * dt + 3 * dt:.3g} s; lower the split or the horizon, or record a longer log")
     return n_id, m, ks
 
-def check_split(t, split: float, horizon: float = 1.5) -> int:
+def check_split(t: ArrayLike, split: float, horizon: float = 1.5) -> int:
     """Index of the first held-out sample, after checking that the split is in (0, 1) and that the held-out
     part holds at least 2 predictions of ``horizon`` s (Sim2RealError otherwise): before any fitting."""
     return _plan(t, split, horizon)[0]
@@ -104,7 +109,7 @@ def _log_vents(log) -> dict:
     return log_vents(log)
 
 
-def sim_to_real(log, params_before: Params, params_after: Params, *, split: float = 0.5, horizon: float = 1.5,
+def sim_to_real(log: LogLike, params_before: Params, params_after: Params, *, split: float = 0.5, horizon: float = 1.5,
                 window: float | None = None, tau: float | tuple[float, float] | None = None,
                 log_controller: bool = True, extra: dict[str, Params] | None = None) -> dict:
     """Sim-to-real errors of ``params_before`` and ``params_after`` on the held-out part of a rig log.
@@ -193,7 +198,7 @@ def sim_to_real(log, params_before: Params, params_after: Params, *, split: floa
     summary, series = {}, {}
     for name, p in runs.items():
         cl = [simulate(p, float(g[-1]), ts=g, y0=[theta[k], thd[k], phi1[k], phi2[k]]) for k in starts]
-        # a loop, not vmap: the batched solve took 3x longer to compile than it saves
+        # a loop, not vmap: compiling the batched solve costs more than batching saves on these few restarts
         ol = np.stack([open_loop(p, k) for k in starts])
         th_cl = np.stack([np.asarray(cl[row[int(k)]].theta[: m + 1]) for k in ks])
         ph_cl = np.stack([np.asarray(cl[row[int(k)]].phi[: m + 1]) for k in ks])

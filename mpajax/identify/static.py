@@ -15,7 +15,7 @@ import dataclasses
 import math
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import equinox as eqx
 import jax
@@ -27,6 +27,11 @@ from .._params import MPA, Params
 from .._results import FitOutcome, fit_outcome_name
 from .._tension import conservation_tension
 from .logdata import IdentificationError, log_data, samples_from_log, split_index
+
+if TYPE_CHECKING:
+    from jax.typing import ArrayLike
+
+    from .logdata import LogLike
 
 __all__ = ["FitResult", "fit_linear", "fit_conservation", "fit_static", "identified_params", "identify_split"]
 
@@ -93,7 +98,8 @@ def _check_identifiable(J, names, n):
 
 # The residuals and transforms are module-level and the data travel in ``args`` as arrays, padded to a
 # power of two (``_padded``), so the jitted solve below is traced once per model and size class.
-_LINEAR_SCALE = np.array([1e-3, 1e-2, 1e4, 1e3, 1e2])  # typical S1..S4, gamma: LM works on O(1) unknowns
+GAMMA_SCALE = 100.0  # N s/m: every fit works on gamma / GAMMA_SCALE, an O(1) unknown like the others
+_LINEAR_SCALE = np.array([1e-3, 1e-2, 1e4, 1e3, GAMMA_SCALE])  # typical S1..S4, gamma: LM works on O(1) unknowns
 
 def _padded(P, L, v, f):
     """(P, L, v, f) as arrays padded with copies of the first sample, and the weights (1, then 0 on the
@@ -113,14 +119,14 @@ def _linear_transform(y):
 
 def _conservation_mpa(mpa, y):
     return eqx.tree_at(lambda m: (m.braid_angle, m.C1, m.C2, m.gamma), mpa,
-                       (y[0], jnp.exp(y[1]), jnp.exp(y[2]), 100.0 * y[3]))
+                       (y[0], jnp.exp(y[1]), jnp.exp(y[2]), GAMMA_SCALE * y[3]))
 
 def _conservation_residual(y, args):
     Pa, La, va, fa, w, mpa = args
     return w * ((conservation_tension(_conservation_mpa(mpa, y), Pa, La, va) - fa) / 10.0)
 
 def _conservation_transform(y):
-    return jnp.stack([y[0], jnp.exp(y[1]), jnp.exp(y[2]), 100.0 * y[3]])
+    return jnp.stack([y[0], jnp.exp(y[1]), jnp.exp(y[2]), GAMMA_SCALE * y[3]])
 
 @eqx.filter_jit
 def _jacobian(residual, y, args):
@@ -158,7 +164,8 @@ def _solve(residual, y0, args, names, n, transform, max_steps):
 def _outcome_notes(outcome, steps) -> list[str]:
     return [] if outcome == FitOutcome.converged else [f"stopped after {steps} step(s): {FitOutcome[outcome]}"]
 
-def fit_linear(P, L, v, f, *, L_tilde: float = 0.3, max_steps: int = 2000) -> FitResult:
+def fit_linear(P: ArrayLike, L: ArrayLike, v: ArrayLike, f: ArrayLike, *, L_tilde: float = 0.3,
+               max_steps: int = 2000) -> FitResult:
     """Fit S1..S4 and gamma of Eq. 18 to samples (Pa, m, m/s, N). ``L_tilde`` is recorded only.
     ``max_steps``: Levenberg-Marquardt steps at most (then ``outcome`` is ``FitOutcome.max_evaluations``)."""
     P, L, v, f = _clean(P, L, v, f)
@@ -172,14 +179,15 @@ def fit_linear(P, L, v, f, *, L_tilde: float = 0.3, max_steps: int = 2000) -> Fi
                      int(P.size), r * 10.0, fixed={"L_tilde": float(L_tilde)},
                      notes=_outcome_notes(outcome, max_steps), cov=cov, outcome=outcome)
 
-def fit_conservation(P, L, v, f, mpa: MPA | None = None, *, max_steps: int = 2000) -> FitResult:
+def fit_conservation(P: ArrayLike, L: ArrayLike, v: ArrayLike, f: ArrayLike, mpa: MPA | None = None, *,
+                     max_steps: int = 2000) -> FitResult:
     """Fit braid_angle, C1, C2, gamma of Eq. 14 (wall, hence V_r, held: only V_r C1, V_r C2 are identifiable).
     ``max_steps``: as in :func:`fit_linear`."""
     mpa = MPA(tension_model="conservation") if mpa is None else mpa
     P, L, v, f = _clean(P, L, v, f)
     names = ("braid_angle", "C1", "C2", "gamma")
     y0 = jnp.asarray([float(mpa.braid_angle), math.log(max(float(mpa.C1), 1.0)), math.log(max(float(mpa.C2), 1.0)),
-                      float(mpa.gamma) / 100.0])
+                      float(mpa.gamma) / GAMMA_SCALE])
     # Eq. 14 reads neither S_fit, tension_model nor slack: dropped, and the geometry as arrays, so that
     # MPAs differing in those or in their values share one compiled fit.
     geom = jax.tree.map(lambda a: jnp.asarray(a, dtype=float),
@@ -194,7 +202,8 @@ def fit_conservation(P, L, v, f, mpa: MPA | None = None, *, max_steps: int = 200
                      notes=["V_r enters Eq. 16 only as V_r C1 and V_r C2: wall held at its given value",
                             *_outcome_notes(outcome, max_steps)], cov=cov, outcome=outcome)
 
-def fit_static(P, L, v, f, base: Params, model: str = "linear") -> FitResult:
+def fit_static(P: ArrayLike, L: ArrayLike, v: ArrayLike, f: ArrayLike, base: Params,
+               model: str = "linear") -> FitResult:
     """The static fit of ``model``: :func:`fit_linear` (Eq. 18) or :func:`fit_conservation` (Eq. 14), from
     ``base``'s geometry."""
     if model == "linear":
@@ -212,7 +221,7 @@ def identified_params(base: Params, fit: FitResult) -> Params:
     return base.replace(braid_angle=v["braid_angle"], C1=max(v["C1"], 0.0), C2=max(v["C2"], 0.0),
                         gamma=min(v["gamma"], 0.0), tension_model="conservation")
 
-def identify_split(log, before: Params, *, model: str = "linear", split: float = 0.5, pressure: str = "meas"):
+def identify_split(log: LogLike, before: Params, *, model: str = "linear", split: float = 0.5, pressure: str = "meas"):
     """Static fit (``fit_linear`` or ``fit_conservation``) of the identification part only.
 
     Returns (params_after, fit, n_id): ``before`` with the fitted values in place, the FitResult, and the

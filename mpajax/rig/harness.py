@@ -1,7 +1,6 @@
 """An in-process virtual-rig run (no pty, no wall clock): deterministic logs for tests, identification and
 quick reports. The virtual rig's plant and firmware (``virtual``) under the bridge's own per-sample step
-(``sample.SampleStep``), written as a run log (``runlog``). Re-exported as ``mpajax.rig.virtual_log`` and, for
-the code that made logs before it lived here, ``mpajax.identify.virtual_log``.
+(``sample.SampleStep``), written as a run log (``runlog``). Re-exported as ``mpajax.rig.virtual_log``.
 """
 
 from __future__ import annotations
@@ -18,13 +17,16 @@ from .sample import SampleStep
 from .virtual import VirtualRig
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     from .._params import Params
+    from .config import RigConfig
 
 __all__ = ["virtual_log"]
 
 
-def virtual_log(params: Params, duration: float, *, seed: int = 0, latency: float = 0.002, config=None,
-                path=None, preset: str | None = None):
+def virtual_log(params: Params, duration: float, *, seed: int = 0, latency: float = 0.002,
+                config: RigConfig | None = None, path: str | Path | None = None, preset: str | None = None):
     """A run of the virtual rig's plant and firmware (``mpajax.rig.virtual``) under the bridge's loop,
     stepped in one process in rig time: the same physics, sensor quantisation and noise, controller,
     set-point rules and log columns as ``mpajax rig`` against ``mpajax virtual-rig``, but each command
