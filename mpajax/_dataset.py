@@ -246,6 +246,7 @@ def upgrade(res: dict, path: str | Path) -> dict:
     """``res`` (a sweep file's arrays) with what a file of an older version lacks."""
     from ._modes import (
         AMP_REGION_NAMES,
+        MODE_NAMES,
         MOTION_NAMES,
         REGION_NAMES,
         classify_amp_region,
@@ -256,6 +257,12 @@ def upgrade(res: dict, path: str | Path) -> dict:
 
     if "mode_names" in res:  # the mode rule's names of mpajax 0.1.0 (the paper's numerals) read as today's
         res["mode_names"] = np.array(mode_names_of(res["mode_names"]))
+    for key, names in (("mode_names", MODE_NAMES), ("motion_names", MOTION_NAMES), ("region_names", REGION_NAMES),
+                       ("amp_region_names", AMP_REGION_NAMES)):
+        # names are only ever appended: an older file's list is a prefix of today's, and its codes mean the same
+        old = tuple(str(n) for n in np.asarray(res.get(key, ())).ravel())
+        if key in res and len(old) < len(names) and old == names[:len(old)]:
+            res[key] = np.array(names)
     has_phi_mean = "phi_mean" in res
     if not has_phi_mean and "phi_bar" in res:
         # A file without phi_mean (the paper's plain mean) cannot give it: it needs the window's samples.
