@@ -179,7 +179,7 @@ def make_loss(cells: dict = CELLS, *, t_final=80.0, window=WINDOW, rtol=1e-7, at
         v = to_values(z)
         # The cells in sequence. A vmapped batch gives the same gradient (to 1e-6 on the 7 CELLS at the
         # defaults; tests/test_batched_grad.py): the sign disagreement once blamed on vmap came from the
-        # old loss (the peak mean jumps), docs/sweep.md "Gradients through a batch of solves"
+        # old loss (the peak mean jumps), docs/gradients.md
         f = jax.lax.map(lambda c: one(v, c[0], c[1]), (om, sg))
         return residuals_of(f, names)
 

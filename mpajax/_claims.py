@@ -5,7 +5,7 @@ C9 from the four rig cases simulated (``claim_c9``), and the report's table of b
 (``claims_table``). ``_reproduce`` only makes the runs and maps these read.
 
 Each claim is a set of inequalities on measured quantities; the thresholds come from
-mpajax/_metrics.py, where every one is written once, and are documented in docs/model.md. Calibration
+mpajax/_metrics.py, where every one is written once, and are documented in docs/calibration.md. Calibration
 and reports use these, never a looser copy.
 """
 
@@ -270,7 +270,7 @@ def _between_iii(label: np.ndarray, names: list[str], motion: np.ndarray | None,
 def sweep_claims(fig6: dict, fig10: dict, measure: str = "paper") -> dict:
     """C5-C8 measured on the sweep arrays: {claim: (holds, measured, why not)}.
 
-    ``measure`` "paper": through phi_mean and the paper's regions (``region``, docs/sweep.md "The paper's
+    ``measure`` "paper": through phi_mean and the paper's regions (``region``, docs/labels.md "The paper's
     regions"); "circular": through phi_bar / phi_R and the mode rule, as before the paper's measure was read."""
     if measure not in ("paper", "circular"):
         raise ValueError(f"measure {measure!r}: must be paper or circular")

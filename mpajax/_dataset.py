@@ -46,8 +46,8 @@ _DESCRIPTIONS = {
     "phi_R": "resultant length of phi over the window (1: locked)",
     "amplitude": "mean of the local maxima of theta over the window",
     "swing": "(max - min) / 2 of theta over the window",
-    "mode": "mode label (docs/sweep.md, mode rule)",
-    "motion": "motion label of phi (docs/sweep.md, motion label)",
+    "mode": "mode label (docs/labels.md, mode rule)",
+    "motion": "motion label of phi (docs/labels.md, motion label)",
     "region": "the paper's region label",
     "divergence": "divergence cause code (cause_names)",
 }

@@ -1,4 +1,4 @@
-"""The written mode rule of a sweep cell (docs/sweep.md, "Mode rule").
+"""The written mode rule of a sweep cell (docs/labels.md, "Mode rule").
 
 A pure NumPy function of the stored per-cell metrics, applied in this order; the first rule that
 matches labels the cell. Thresholds are fixed here, once, and were not tuned to the paper's maps.
@@ -38,7 +38,7 @@ MODE_RULE = (
 
 # A second, independent label of the same cells, added after the maps were seen: it splits the mode
 # rule's "irregular" (which stays as it was fixed) by what the phase difference does, so that no claim
-# check reads it. docs/sweep.md, "Motion label".
+# check reads it. docs/labels.md, "Motion label".
 MOTION_NAMES = ("diverged", "stopped", "locked", "drifting", "multi-peak", "bounded", "max_steps")
 
 
@@ -116,7 +116,7 @@ def motion_of_irregular(mode, motion) -> dict[str, int]:
 
 # The paper's own regions (Sec. 3.2-3.3, Fig. 6), read through its own measure, the plain mean phi_mean.
 # A third label beside the mode rule and the motion label (both stay as they are). Written down in
-# docs/sweep.md ("The paper's regions") before any map was drawn with it.
+# docs/labels.md ("The paper's regions") before any map was drawn with it.
 REGION_NAMES = ("diverged", "I", "II", "IIIa", "IIIb", "other", "max_steps")
 
 REGION_RULE = (

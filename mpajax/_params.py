@@ -98,7 +98,7 @@ class MPA(eqx.Module):
 
     L0: Any = 0.300  # natural length, m (Table 1)
     D0: Any = 0.015  # natural diameter, m (Table 1)
-    braid_angle: Any = math.radians(28.5)  # rest braid angle, rad (calibrated; docs/model.md)
+    braid_angle: Any = math.radians(28.5)  # rest braid angle, rad (calibrated; docs/calibration.md)
     wall: Any = 2.0e-3  # rubber tube wall thickness, m (calibrated)
     C1: Any = 0.30e6  # Mooney-Rivlin C10, Pa (calibrated)
     C2: Any = 0.045e6  # Mooney-Rivlin C01, Pa (calibrated)

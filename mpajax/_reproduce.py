@@ -515,7 +515,7 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
     from concurrent.futures import ThreadPoolExecutor
 
     # The work runs as separate processes wherever it can (measured: processes scale on the 2-vCPU CI
-    # machine, in-process threads and host devices do not; docs/sweep.md); threads here only wait on them.
+    # machine, in-process threads and host devices do not; docs/parallel.md); threads here only wait on them.
     # The virtual-rig runs (rig and bridge processes, rig-time paced) go on beside everything else; their
     # plots are drawn at the end in this thread (matplotlib is not thread-safe).
     rig_names = ("exp13", "exp14", "exp15", "exp16")
@@ -566,12 +566,12 @@ def reproduce(out: Path | None = None, *, quick: bool = False, force: bool = Fal
              f"Generated {time.strftime('%Y-%m-%d %H:%M')} by `mpajax reproduce{flags}`. "
              f"The Fig. 6 and Fig. 10 maps (claims C5-C8) are integrated by {' / '.join(sorted(maps))}; "
              "`--method adaptive` gives the reference solve of the single runs (docs/sweep.md). "
-             "Claim tests are defined in mpajax/_claims.py and mpajax/_reproduce.py; thresholds in docs/model.md "
-             "and docs/sweep.md. Each claim is judged under the paper's measure (its average phase difference "
-             "phi_mean, the plain mean of phi mod 2 pi, and its regions) and, beside it, under the circular one "
-             "(phi_bar, phi_R, the mode rule).", "", *claims_table(claims["paper"], claims["circular"])]
+             "Claim tests are defined in mpajax/_claims.py and mpajax/_reproduce.py; thresholds in "
+             "docs/calibration.md and docs/labels.md. Each claim is judged under the paper's measure (its average "
+             "phase difference phi_mean, the plain mean of phi mod 2 pi, and its regions) and, beside it, under the "
+             "circular one (phi_bar, phi_R, the mode rule).", "", *claims_table(claims["paper"], claims["circular"])]
     lines += ["", "Where a claim does not hold, the measured column says what the model does instead; "
-              "docs/model.md (C1-C4), docs/sweep.md (C5-C8) and docs/rig.md (C9) discuss why.", ""]
+              "docs/calibration.md (C1-C4), docs/maps.md (C5-C8) and docs/rig.md (C9) discuss why.", ""]
     lines += beyond_paper_lines(bnd, lya, fig6, cont)
     lines += rig_lines(rig_cases, rig_pty)
     lines += ["## Figures", ""]

@@ -3,7 +3,7 @@
 A batch of cells that take different numbers of steps (one of them stopped early by the divergence event)
 is solved in one vmap; the gradient of the summed loss, with respect to shared Params leaves and to a leaf
 that carries the batch axis, must be the sum (resp. the list) of the gradients of each cell solved alone,
-and the central difference of the same batched loss (docs/sweep.md, "Gradients through a batch of solves").
+and the central difference of the same batched loss (docs/gradients.md).
 """
 
 import math

@@ -28,7 +28,7 @@ def test_stopped_run_satisfies_c4_measurements():
 
 
 def test_calibrated_defaults_reproduce_documented_claims():
-    """docs/model.md: with the defaults (linear model) C1-C4 hold under the paper's measure (phi_mean); under
+    """docs/calibration.md: with the defaults (linear model) C1-C4 hold under the paper's measure (phi_mean); under
     the circular one C2 does not, because fig7's phase swings widely (phi_R ~ 0.2) while its plain mean is ~pi."""
     feats = {}
     for name in ("fig5", "fig7", "fig9"):

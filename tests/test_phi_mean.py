@@ -107,7 +107,7 @@ def test_old_file_without_phi_mean(tmp_path):
 
 
 def test_paper_regions_on_known_cells(cells):
-    """The paper's regions (docs/sweep.md): fig5 IIIa (steady speeds), fig7 IIIb (alternating), fig9 region I
+    """The paper's regions (docs/labels.md): fig5 IIIa (steady speeds), fig7 IIIb (alternating), fig9 region I
     with the pendulum at rest (ii); every sweep file carries them with their names."""
     names, amp_names = [str(x) for x in cells["region_names"]], [str(x) for x in cells["amp_region_names"]]
     region = {s: names[_cell(cells, s)["region"]] for s in SIGMA}

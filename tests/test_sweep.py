@@ -211,7 +211,7 @@ def test_motion_derived_for_files_written_before_it(full, tmp_path):
 
 def test_wide_phase_swing_is_bounded_not_drifting():
     """The C2 cell (omega 0.2 pi, sigma -0.170): phi_R ~ 0.2, so the mode rule says irregular, yet phi never
-    slips a turn over 160 s and theta is period-1 (docs/sweep.md, "Motion label"); the C1 cell is locked."""
+    slips a turn over 160 s and theta is period-1 (docs/labels.md, "Motion label"); the C1 cell is locked."""
     cells = {"omega": np.full(2, 0.2 * PI), "sigma": np.array([-0.170, -0.075]), "phi0": np.full(2, PI / 2)}
     m = sweep_cells(cells, t_final=230.0, window=(70.0, 230.0))
     assert MODE_NAMES[classify_mode(m)[0]] == "irregular" and m["phi_R"][0] < 0.5

@@ -38,8 +38,8 @@ def nb(title, intro, cells):
 
 TS = nb("Single runs: paper Figs. 4-5, 7, 8, 9",
         "Trajectories of the presets `fig5`, `fig7`, `fig9` (omega = 0.2 pi rad/s, phi0 = pi/2) with the calibrated "
-        "defaults (docs/model.md), computed by `mpajax.simulate` and cached by their parameters. Each figure below "
-        "says what the paper shows, what we measure, and where the two differ.", [
+        "defaults (docs/calibration.md), computed by `mpajax.simulate` and cached by their parameters. Each figure "
+        "below says what the paper shows, what we measure, and where the two differ.", [
     ("md", """## Figs. 4 and 5: σ = −0.075 rad/(s·N), 0-3 s and 67-70 s
 
 **Paper.** Fig. 4 (0-3 s): the pendulum moves irregularly because of the initial phase difference pi/2.
@@ -51,7 +51,7 @@ are printed below) and the swing is period-1. The paper does not plot phi; the t
 figure does (on [0, 2π): over a long run, the range φ covers in each second and its mean where that is narrow).
 
 **Differences.** The model's unknown parameters (A, gamma, braid angle, rubber) are calibrated, not the
-paper's, so amplitudes and wave shapes differ in detail (docs/model.md)."""),
+paper's, so amplitudes and wave shapes differ in detail (docs/calibration.md)."""),
     ("fig", '''def panels(name, windows, t_final=80.0):
     """The library's figure of a run (what `mpajax simulate --plot` draws): pressures (a) and angle (b) over
     each window, the phase difference over the whole run. It returns a matplotlib Figure, drawn without pyplot."""
@@ -69,9 +69,9 @@ print({k: round(float(v), 4) for k, v in m.items()})'''),
 **Paper.** In region IIIb the pressures are again a rough anti-phase wave and the pendulum swings periodically
 with a larger amplitude than in Fig. 5 (claim C2: anti-phase, larger swing).
 
-**Here.** The swing is larger than at sigma = -0.075, as in the paper, but phi does not lock near pi: it swings
-over most of the circle every cycle (phase panel below), so C2 does not hold with the calibrated defaults. No
-parameter set among the 1,920 searched gave C2 together with C1 or C3 (docs/model.md)."""),
+**Here.** The swing is larger than at sigma = -0.075, as in the paper, and phi swings over most of the circle
+every cycle (phase panel below): its plain mean over 70-80 s, the paper's measure, is near pi, so C2 holds; its
+circular mean says the phase is not locked (phi_R about 0.2), so under that measure C2 does not (docs/claims.md)."""),
     ("fig", '''d7 = panels("fig7", [(67, 70)])  # Fig. 7
 fig, ax = plt.subplots(figsize=(10, 2.8), constrained_layout=True)
 for name, d in (("fig5", d5), ("fig7", d7)):
@@ -109,7 +109,7 @@ constants (about 12 kPa here) and phi to 0. The constant pressures are drawn wit
 constant reads as a constant."""),
     ("fig", '''d9 = panels("fig9", [(0, 100)], t_final=100.0)  # Fig. 9, the paper's 0-100 s
 print(f"pressures at 100 s: {d9['p1'][-1] / 1e3:.3f} kPa, {d9['p2'][-1] / 1e3:.3f} kPa")'''),
-    ("md", "## Claims C1-C4 as measured (mpajax/_claims.py; thresholds in docs/model.md)"),
+    ("md", "## Claims C1-C4 as measured (mpajax/_claims.py; thresholds in docs/calibration.md)"),
     ("code", '''for cid, (holds, measured, why) in R.single_run_claims(OUT).items():
     print(f"{cid}: {'holds' if holds else 'does not hold'} | {measured}" + (f" | {why}" if why else ""))'''),
 ])
@@ -117,7 +117,7 @@ print(f"pressures at 100 s: {d9['p1'][-1] / 1e3:.3f} kPa, {d9['p2'][-1] / 1e3:.3
 MAPS = nb("Bifurcation maps: paper Figs. 6 and 10",
           "Arrays of `experiments/fig6.py` and `experiments/fig10.py` (201 x 201, or 21 x 21 in quick mode) over "
           "sigma in [-0.2, 0.2] (x) and omega in [-2 pi, 2 pi] rad/s (y), as in the paper, drawn with "
-          "`mpajax.plotting.draw_map`. Mode rule and motion label: docs/sweep.md.", [
+          "`mpajax.plotting.draw_map`. Mode rule and motion label: docs/labels.md.", [
     ("md", """## Fig. 6: φ₀ = π/2
 
 **Paper.** (a) the average phase difference over the plane, with sharply bounded regions: II (phi stays at

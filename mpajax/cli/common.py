@@ -171,7 +171,7 @@ def key_value(text: str) -> tuple[str, float]:
 _PARAM_FLAGS: dict[str, dict] = {
     "--params": dict(type=file_path, metavar="FILE",
                      help="JSON parameter file: SI keys of Params.to_dict (an .npz's params_json or `mpajax "
-                          "identify --out`); default: the built-in parameters (docs/model.md)"),
+                          "identify --out`); default: the built-in parameters (docs/calibration.md)"),
     "--set": dict(action="append", default=[], metavar="KEY=VALUE", type=key_value,
                   help="any other parameter field in SI units, repeatable, e.g. --set braid_angle=25*pi/180 "
                        "--set C1=200kPa; a pressure (A, C1, C2) takes its unit as --A does; default: none"),

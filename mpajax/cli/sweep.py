@@ -62,7 +62,7 @@ def add_commands(sub) -> None:
     p.add_argument("--devices", type=integer, help="number of local devices (count); default: 1 host device on the "
                    "CPU (more measured slower than one on 2 cores: use --jobs), all GPUs")
     g = p.add_argument_group("multi-process", "several processes share the cells through FILE.chunks/ "
-                             "(a file system they all see); docs/sweep.md, 'Multi-process and multi-host runs'")
+                             "(a file system they all see); docs/parallel.md, 'Several processes, one chunk store'")
     g.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed: address of process 0's "
                    "coordinator (needs --num-processes and --process-id); 'auto': let jax detect the cluster "
                    "(SLURM, Open MPI, ...); default: none")

@@ -4,7 +4,7 @@
 
 Writes fig6.npz (the `mpajax sweep` file contract) and fig6.png, drawn as the paper draws it: (a) the paper's
 average phase difference phi_mean on its 0..2 pi range (cyclic colormap) with the paper's regions I, II, IIIa,
-IIIb written in (`region`, docs/sweep.md), (b) the amplitude (mean of the theta peaks) with diverged cells
+IIIb written in (`region`, docs/labels.md), (b) the amplitude (mean of the theta peaks) with diverged cells
 hatched and the amplitude regions i-iv (`amp_region`), (c) the locking phi_R (the circular resultant length,
 which the paper's number cannot show), (d) the motion label (locked, bounded, multi-peak, drifting).
 Resumable: rerun the same command after an interruption.
@@ -92,7 +92,7 @@ def label_regions(ax, res, k, min_frac=0.02, key="mode", skip=()):
 
 
 def summarize(res, k, rows=(0.2, 0.5, 1.0, 1.5)) -> str:
-    """The numbers docs/sweep.md quotes: mode counts, the phi_bar ~ 0 area, and the mode sequence
+    """The numbers docs/maps.md quotes: mode counts, the phi_bar ~ 0 area, and the mode sequence
     along decreasing sigma on a few omega > 0 rows (claim C7)."""
     names = [str(x) for x in res["mode_names"]]
     mode = res["mode"][k]
