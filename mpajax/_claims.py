@@ -6,7 +6,7 @@ C9 from the four rig cases simulated (``claim_c9``), and the report's table of b
 
 Each claim is one table of named conditions on measured quantities: it holds when all of them do, and the
 names of those that do not are the reason it does not. The thresholds are mpajax/_metrics.py's, where each
-is written once (documented in docs/model.md); the window measures are its ``window_metrics``,
+is written once (documented in docs/calibration.md); the window measures are its ``window_metrics``,
 ``oscillator_metrics`` and ``alternation_sides``. Calibration and reports use these, never a looser copy.
 """
 
@@ -380,7 +380,7 @@ def _c8(fig6: dict, fig10: dict, measure: str, phase: str) -> tuple[bool, str, s
 def sweep_claims(fig6: dict, fig10: dict, measure: str = "paper") -> dict:
     """C5-C8 measured on the sweep arrays: {claim: (holds, measured, why not)}.
 
-    ``measure`` "paper": through phi_mean and the paper's regions (``region``, docs/sweep.md "The paper's
+    ``measure`` "paper": through phi_mean and the paper's regions (``region``, docs/labels.md "The paper's
     regions"); "circular": through phi_bar / phi_R and the mode rule's labels of those regions
     (``MODE_OF_REGION``)."""
     if measure not in MEASURES:

@@ -1,4 +1,4 @@
-"""The labels of a sweep cell, pure NumPy functions of its stored metrics (docs/sweep.md, "Labels").
+"""The labels of a sweep cell, pure NumPy functions of its stored metrics (docs/labels.md).
 
 Three labellings of the same cells, each with its own names so that none can be read as another:
 
@@ -59,7 +59,7 @@ MODE_RULE = (
 
 
 # A label beside the mode rule that no claim check reads: it splits the mode rule's "irregular" by what the
-# phase difference does (docs/sweep.md, "Motion label").
+# phase difference does (docs/labels.md, "Motion label").
 MOTION_NAMES = ("diverged", "stopped", "locked", "drifting", "multi-peak", "bounded", "out-of-steps")
 
 
@@ -143,7 +143,7 @@ def motion_of_irregular(mode, motion) -> dict[str, int]:
 
 
 # The paper's own regions (Sec. 3.2-3.3, Fig. 6a), read through its own measure, the plain mean phi_mean
-# (docs/sweep.md, "The paper's regions").
+# (docs/labels.md, "The paper's regions").
 REGION_NAMES = ("diverged", "I", "II", "IIIa", "IIIb", "other", "out-of-steps")
 
 REGION_RULE = (

@@ -63,7 +63,7 @@ def add_commands(sub) -> None:
                    "CPU (more share one process's cores and do not speed it up: use --jobs; benchmarks/README.md), "
                    "all GPUs")
     g = p.add_argument_group("multi-process", "several processes share the cells through FILE.chunks/ "
-                             "(a file system they all see); docs/sweep.md, 'Multi-process and multi-host runs'")
+                             "(a file system they all see); docs/parallel.md, 'Several processes, one chunk store'")
     g.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed: address of process 0's "
                    "coordinator (needs --num-processes and --process-id); 'auto': let jax detect the cluster "
                    "(SLURM, Open MPI, ...); default: none")
