@@ -57,7 +57,7 @@ def _plain(params: Params) -> Params:
 def attribute_snapshot(params: Params) -> SimpleNamespace:
     """A read-only stand-in for ``params`` with every field and property of its three modules as a plain
     attribute. The physics functions only read attributes, so they give bit-identical results on it
-    (a test checks), about 3x faster: equinox's attribute lookup dominated the plant's step."""
+    (a test checks), faster: equinox's attribute lookup would dominate the plant's step."""
     def flat(mod):
         d = {f: getattr(mod, f) for f in mod.__dataclass_fields__}
         for cls in type(mod).__mro__:
