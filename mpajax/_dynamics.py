@@ -14,7 +14,7 @@ from ._pendulum import angular_acceleration, contraction_velocities, mpa_lengths
 from ._tension import elastic_energy, tension
 from ._xp import Array, namespace
 
-__all__ = ["signals", "vector_field", "initial_state", "total_energy", "plant_vector_field"]
+__all__ = ["signals", "vector_field", "rates", "initial_state", "total_energy", "plant_vector_field"]
 
 
 def initial_state(params: Params, xp=None) -> Array:
@@ -30,14 +30,18 @@ def signals(y, params: Params, coeffs=None) -> dict[str, Array]:
     contraction velocities (Eq. 4) and tensions (Eq. 5 or 14)."""
     xp = namespace(y)
     theta, theta_dot, phi1, phi2 = (y[..., i] for i in range(4))
-    P1, P2 = pressure(_on_pair_axis(xp, params.controller), xp.stack([phi1, phi2]))  # one expression: see _pair
-    return _plant_signals(params, theta, theta_dot, P1, P2, coeffs) | {"p1": P1, "p2": P2}
+    return _signals(params, theta, theta_dot, phi1, phi2, coeffs, xp)
 
 
-def _plant_signals(params, theta, theta_dot, P1, P2, coeffs=None) -> dict[str, Array]:
-    xp = namespace(theta, theta_dot, P1, P2)
-    L1, L2 = mpa_lengths(params.pendulum, theta)
-    v1, v2 = contraction_velocities(params.pendulum, theta, theta_dot)
+def _signals(params, theta, theta_dot, phi1, phi2, coeffs, xp) -> dict[str, Array]:
+    P1, P2 = pressure(_on_pair_axis(xp, params.controller), xp.stack([phi1, phi2]), xp)  # one expression: see _pair
+    return _plant_signals(params, theta, theta_dot, P1, P2, coeffs, xp) | {"p1": P1, "p2": P2}
+
+
+def _plant_signals(params, theta, theta_dot, P1, P2, coeffs=None, xp=None) -> dict[str, Array]:
+    xp = xp or namespace(theta, theta_dot, P1, P2)
+    L1, L2 = mpa_lengths(params.pendulum, theta, xp)
+    v1, v2 = contraction_velocities(params.pendulum, theta, theta_dot, xp)
     f1, f2 = tension(_on_pair_axis(xp, params.mpa), *_pair(xp, (P1, P2), (L1, L2), (v1, v2)),
                      _on_pair_axis(xp, coeffs))
     return {"L1": L1, "L2": L2, "v1": v1, "v2": v2, "f1": f1, "f2": f2}
@@ -61,21 +65,28 @@ def _on_pair_axis(xp, tree):
         return tree
     import jax
 
-    return jax.tree.map(lambda a: a[None] if np.ndim(a) else a, tree)
+    return jax.tree.map(lambda a: xp.expand_dims(a, 0) if np.ndim(a) else a, tree)
 
 
 def vector_field(t, y, params: Params, coeffs=None) -> Array:
     """dy/dt for the closed loop. ``t`` is unused (autonomous); kept for diffrax's signature."""
     del t
     xp = namespace(y)
-    s = signals(y, params, coeffs)
-    theta, theta_dot = y[..., 0], y[..., 1]
-    return xp.stack([
+    return xp.stack(rates(*(y[..., i] for i in range(4)), params, coeffs, xp), axis=-1)
+
+
+def rates(theta, theta_dot, phi1, phi2, params: Params, coeffs=None, xp=None) -> tuple[Array, Array, Array, Array]:
+    """The vector field as four separate arrays (theta', theta'', phi1', phi2'): ``vector_field`` without the
+    stacking, for callers that carry the state as four vectors (the fixed-step map kernel). ``xp``: the array
+    namespace the physics computes in (default: the arguments'); the kernel passes ``_vecmath.namespace``."""
+    xp = xp or namespace(theta, theta_dot, phi1, phi2)
+    s = _signals(params, theta, theta_dot, phi1, phi2, coeffs, xp)
+    return (
         theta_dot,
-        angular_acceleration(params.pendulum, theta, s["f1"], s["f2"]),  # Eq. 1
+        angular_acceleration(params.pendulum, theta, s["f1"], s["f2"], xp),  # Eq. 1
         *phase_velocity(_on_pair_axis(xp, params.controller), xp.stack([s["f1"], s["f2"]]),  # Eq. 6, both
-                        _on_pair_axis(xp, theta)),  # at once
-    ], axis=-1)
+                        _on_pair_axis(xp, theta), xp),  # at once
+    )
 
 
 def plant_vector_field(theta, theta_dot, P1, P2, params: Params,

@@ -1,18 +1,29 @@
 """Fixed-step RK4 for sweep maps: many cells as the lanes of one compiled loop.
 
-Integrates the closed loop of Eqs. 1-8 (``_dynamics.vector_field``, the same function ``simulate``
-integrates). The adaptive Tsit5 solve of ``simulate`` is the reference; maps do not need its per-cell
-step control. Here every cell takes the same classic RK4 step h, the lanes of a batch run in lockstep
-in a ``fori_loop`` (no lane waits for a slower one, no controller, nothing saved before the window),
-and only the window's samples are kept (each the cubic Hermite interpolant of the step it falls in).
-They go through the same ``_metrics.window_metrics`` / ``oscillator_metrics`` as the adaptive path,
-so every metric (and every metric added there later) comes out of the same code.
+Integrates the closed loop of Eqs. 1-8 (``_dynamics.rates``: the layer-1 functions ``vector_field`` and so
+``simulate`` evaluate, here in the array namespace ``_vecmath.namespace``, whose float64 sin/cos the CPU
+vectorises). The adaptive Tsit5 solve of ``simulate`` is the reference; maps do not need its per-cell step
+control. Every cell takes the same classic RK4 step h (the largest step <= h dividing t_final); the lanes of a
+batch run in lockstep in a ``fori_loop``, nothing is saved before the metric window, and each window sample is
+the cubic Hermite interpolant of the step it falls in (the slope at a step's end is the next step's first
+stage, so it costs nothing).
 
-The divergence event of ``simulate`` (``_simulate._diverging``: over the top, an MPA at its braid
-length, a non-finite state) is checked at every step end, as diffrax checks a boolean event: a lane
-that meets it is frozen there and its later samples hold inf, as ``simulate`` returns them.
-The accuracy against the adaptive rtol 1e-8 path is pinned by tests/test_fixedstep.py; docs/sweep.md
-gives the measured differences and speed.
+The state is four (lanes,) vectors, never transposed. On the CPU each evaluation's sin/cos and its slope are
+computed once: XLA's CPU backend copies an elementwise producer into every fusion that reads it (a
+polynomial sin into each of its consumers; ``optimization_barrier`` does not stop it there), but the results
+of a ``lax.cond`` are buffers. So the slope of each stage is the result of a conditional (``_once``), and so
+are the sin/cos inside it (``_vecmath``); elsewhere (GPU) plain calls.
+
+The divergence event of ``simulate`` (``_simulate._diverging``: over the top, an MPA at its braid length, a
+non-finite state) is checked at every step end, as diffrax checks a boolean event: a lane that meets it is
+frozen there and its later samples hold inf, as ``simulate`` returns them.
+
+Three drivers share the step: ``fixed_batch`` (the window samples, as ``simulate`` would return them),
+``fixed_metrics`` (the per-cell metrics, the window reduced by running sums as it is made:
+``_metrics.window_sums_*``) and ``run_cells`` (the sweep's: cells stream through a pool of lanes; a cell that
+settled at an equilibrium or diverged before the window leaves it early and a waiting cell takes its lane;
+cells that reach the window start are run to t_final in full window batches). docs/sweep.md gives the
+accuracy against the adaptive path and the speed.
 """
 
 from __future__ import annotations
@@ -22,15 +33,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._dynamics import initial_state, vector_field
+from . import _vecmath
+from ._dynamics import initial_state, rates
+from ._metrics import window_sums_finish, window_sums_init, window_sums_update
 from ._results import SOLVER_RESULTS, divergence_code
-from ._simulate import _classify, _diverging
+from ._simulate import _classify, _diverging, traced
 from ._tension import linear_coefficients
 
-__all__ = ["METHODS", "step_plan", "fixed_batch"]
+__all__ = ["METHODS", "step_plan", "fixed_batch", "fixed_metrics", "run_cells", "SETTLE"]
 
 METHODS = ("rk4",)
 _EVENT = SOLVER_RESULTS.index("event_occurred")  # the stored result code (_results)
+# Lanes of every compiled batch are a multiple of this, so that every lane runs through the same vector code
+# (with a scalar remainder loop, a cell's last bits depended on its lane): 4 AVX-512 vectors of float64, which
+# also covers AVX2 and the loops' unrolling.
+LANE_ALIGN = 32
 
 
 def step_plan(ts: np.ndarray, t_final: float, h: float) -> tuple[float, int, np.ndarray, int]:
@@ -57,87 +74,419 @@ def _hermite(y0, f0, y1, f1, s, h):
             + (s3 - s2) * h * f1)
 
 
-def _lane_axes(p):
-    """vmap axes of a Params whose cell leaves carry the lane axis (0) and the rest are shared (None)."""
-    return jax.tree.map(lambda x: 0 if jnp.ndim(x) else None, p)
+def _once(fn, pred, *args):
+    """``fn(*args)`` with its results in buffers: on the CPU the true branch of a ``lax.cond`` on ``pred`` (zeros
+    where it is False, e.g. no lane left to step), so XLA computes them once instead of inside each consumer;
+    elsewhere the plain call."""
+
+    def cpu(*a):
+        def zeros(*b):
+            return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *b))
+
+        return jax.lax.cond(pred, fn, zeros, *a)
+
+    return jax.lax.platform_dependent(*args, cpu=cpu, default=fn)
+
+
+def _coefficients(p):
+    """S1..S4 of the linear tension once per lane (inside the loop they would not be hoisted), or None."""
+    if p.mpa.tension_model != "linear":
+        return None
+    axes = jax.tree.map(lambda x: 0 if jnp.ndim(x) else None, p.mpa)
+    if all(a is None for a in jax.tree.leaves(axes, is_leaf=lambda x: x is None)):
+        return linear_coefficients(p.mpa)
+    return jax.vmap(linear_coefficients, in_axes=(axes,))(p.mpa)
+
+
+class _Loop:
+    """The closed loop on lanes: ``p`` with the cells' leaves (lanes,) and the shared ones scalar. A plain holder
+    of the traced values the step closes over (built inside the compiled function, never stored)."""
+
+    def __init__(self, cells, base, h):
+        self.p = base.replace(**cells)
+        self.coeffs = _coefficients(self.p)
+        self.step_s = float(h)
+        self.h = jnp.asarray(self.step_s, dtype=float)
+
+    def rates(self, y, xp=None, p=None, coeffs=None):
+        p, coeffs = (self.p, self.coeffs) if p is None else (p, coeffs)
+        return rates(*y, p, coeffs, xp or _vecmath.Lanes(y[0], y[2], y[3]))
+
+    def slope_and_exit(self, pred, y):
+        """The slope at y and the divergence event of ``simulate`` there (one evaluation of the trig)."""
+        def f(y):
+            xp = _vecmath.Lanes(y[0], y[2], y[3])
+            return self.rates(y, xp), _diverging(0.0, y, self.p, xp)  # y[0] is theta itself: its sin is known
+
+        return _once(f, pred, tuple(y))
+
+    def sample_rates(self, pred, y):
+        """At window samples: the phase velocities (Eq. 6) and cos, sin of phi1 - phi2 (one trig evaluation)."""
+        def f(y):  # y: (slots, lanes), the lanes' parameters given the slots' axis
+            phi = y[2] - y[3]
+            xp = _vecmath.Lanes(y[0], y[2], y[3], extra=phi)
+            p, coeffs = jax.tree.map(lambda a: a[None] if jnp.ndim(a) else a, (self.p, self.coeffs))
+            return (*self.rates(y, xp, p, coeffs)[2:], xp.cos(phi), xp.sin(phi))
+
+        return _once(f, pred, tuple(y))
+
+    def step(self, y, k1, pred, fresh):
+        """One classic RK4 step from y: the new state, its slope (the next step's k1), the event flag there and
+        the slope at y used. ``k1``: the slope at y, except in ``fresh`` lanes (just started), where it is
+        computed first; ``pred``: some lane needs the step (False: the work is skipped).
+
+        The evaluations are the iterations of one loop (the fresh lanes' k1 at y; k2, k3, k4 at y + a k; the
+        slope at the new state y + h/6 (k1 + 2 k2 + 2 k3 + k4), summed in that order), so the vector field is
+        compiled once."""
+        h = self.h
+        a = jnp.stack([0.0 * h, 0.5 * h, 0.5 * h, h, h / 6.0])
+        w = jnp.asarray([1.0, 2.0, 2.0, 1.0, 0.0])
+        any_fresh = jnp.any(fresh)
+
+        def stage(m, c):
+            k, acc, x, _, k1 = c
+            v = _where(m == 4, acc, k)
+            x = _where(m == 0, y, tuple(yi + a[m] * vi for yi, vi in zip(y, v, strict=True)))
+            k, out = self.slope_and_exit(jnp.where(m == 0, any_fresh, pred), x)
+            k1 = _where((m == 0) & fresh, k, k1)
+            k = _where(m == 0, k1, k)
+            acc = _where(m == 0, k1, tuple(s + w[m] * ki for s, ki in zip(acc, k, strict=True)))
+            return k, acc, x, out, k1
+
+        none = jnp.zeros(y[0].shape, bool)
+        f_new, _, y_new, out, k1 = jax.lax.fori_loop(jnp.where(any_fresh, 0, 1), 5, stage, (k1, k1, y, none, k1))
+        return y_new, f_new, out, k1
+
+
+def _where(mask, a, b):
+    return tuple(jnp.where(mask, x, y) for x, y in zip(a, b, strict=True))
+
+
+def _plan(ts, t_final, h):
+    ts = np.asarray(ts, dtype=float)
+    step_s, n_steps, first, per_step = step_plan(ts, float(t_final), float(h))
+    holds = np.nonzero(np.diff(first) > 0)[0]
+    i_w = int(holds[0]) if holds.size else n_steps  # the first step that holds a sample
+    return ts, step_s, n_steps, first, per_step, i_w
+
+
+def _pre_window(loop, y, k1, fresh, alive, count, n_end, n, i_w):
+    """Up to ``n`` steps of every lane that is alive and short of step ``i_w`` (``count``: the steps each lane
+    has taken), nothing saved; a lane that meets the event is frozen there, one that reaches i_w waits."""
+
+    def body(_, c):
+        y, k1, fresh, alive, count, n_end = c
+        active = alive & (count < i_w)
+        y_new, f_new, out, k1 = loop.step(y, k1, jnp.any(active), fresh)
+        ok = ~out
+        n_end = jnp.where(active & ~ok, count + 1, n_end)
+        return (_where(active, y_new, y), _where(active, f_new, k1), fresh & ~active, jnp.where(active, ok, alive),
+                count + active.astype(count.dtype), n_end)
+
+    return jax.lax.fori_loop(0, n, body, (y, k1, fresh, alive, count, n_end))
+
+
+def _saving(loop, y, k1, fresh, alive, n_end, ts, first, per_step, i_w, n_steps, sink, acc):
+    """Steps i_w .. n_steps - 1 in lockstep; each step's window samples handed to ``sink(acc, j, sample, valid,
+    present)`` as one block (leading axis: the step's ``per_step`` slots in time order; j their indices in ts,
+    present False for a step's spare slots, which come last), then the samples at t_final itself. Returns
+    (y, k1, alive, n_end, acc)."""
+    first_j = jnp.asarray(first)
+    h = loop.h
+    # sample times in steps (sample j lies at fraction pos[j] - i of step i); an entry for the spare slot
+    pos = jnp.asarray(np.append(ts / loop.step_s, 0.0))
+    n_t = ts.size
+    slots = jnp.arange(per_step, dtype=first_j.dtype)
+
+    def body(i, c):
+        y, k1, fresh, alive, n_end, acc = c
+        y_new, f_new, out, k1 = loop.step(y, k1, jnp.any(alive), fresh)
+        ok = alive & ~out
+        j0 = first_j[i]
+        present = slots < first_j[i + 1] - j0
+        j = jnp.where(present, j0 + slots, n_t)
+        s = (pos[j] - i.astype(h.dtype))[:, None]
+        sample = tuple(_hermite(a[None], fa[None], b[None], fb[None], s, h)
+                       for a, fa, b, fb in zip(y, k1, y_new, f_new, strict=True))
+        acc = sink(acc, j, sample, ok[None] & present[:, None], present)
+        n_end = jnp.where(alive & ~ok, i + 1, n_end)
+        return _where(alive, y_new, y), _where(alive, f_new, k1), fresh & ~alive, ok, n_end, acc
+
+    y, k1, fresh, alive, n_end, acc = jax.lax.fori_loop(i_w, n_steps, body, (y, k1, fresh, alive, n_end, acc))
+    j_end = np.arange(int(first[-1]), n_t)  # samples at t_final (the end of the last step)
+    if j_end.size:
+        R = j_end.size
+        acc = sink(acc, jnp.asarray(j_end), tuple(jnp.broadcast_to(a, (R, *a.shape)) for a in y),
+                   jnp.broadcast_to(alive, (R, *alive.shape)), jnp.ones(R, bool))
+    return y, k1, alive, n_end, acc
+
+
+def _ends(loop, y, alive, n_end, t_final):
+    """t_end, divergence code, result code, num_steps per lane, as ``_simulate._solve`` reports them."""
+    h = loop.h
+    t_end = jnp.where(alive, jnp.asarray(float(t_final)), n_end.astype(h.dtype) * h)
+    result = jnp.where(alive, 0, _EVENT)
+    axes = jax.tree.map(lambda x: 0 if jnp.ndim(x) else None, loop.p)
+    # the cause from the frozen state, as simulate's _classify reads it after the event
+    div = jax.vmap(lambda y, q: divergence_code(_classify(y, dfx.RESULTS.successful, q)),
+                   in_axes=(1, axes))(jnp.stack(y), loop.p)
+    return t_end, div, result, n_end
+
+
+def _start(loop, lanes):
+    """The initial state of every lane (its slope is computed by the first step: fresh)."""
+    y0 = initial_state(loop.p, jnp)
+    y = tuple(jnp.broadcast_to(y0[..., c], (lanes,)) for c in range(4))
+    return y, tuple(jnp.zeros(lanes) for _ in range(4)), jnp.ones(lanes, bool)
+
+
+def _lanes_of(cells) -> int:
+    return {np.shape(v)[0] for v in cells.values()}.pop()
+
+
+def _lockstep(cells, base, ts, t_final, h):
+    """Every lane from t = 0 to the window start in lockstep: (loop, plan, y, k1, fresh, alive, n_end)."""
+    plan = _plan(ts, t_final, h)
+    ts, step_s, n_steps, first, per_step, i_w = plan
+    lanes = _lanes_of(cells)
+    loop = _Loop(cells, base, step_s)
+    y, k1, fresh = _start(loop, lanes)
+    alive, n_end = jnp.ones(lanes, bool), jnp.full(lanes, n_steps, jnp.int32)
+    y, k1, fresh, alive, _, n_end = _pre_window(loop, y, k1, fresh, alive, jnp.zeros(lanes, jnp.int32), n_end,
+                                                i_w, i_w)
+    return loop, plan, y, k1, fresh, alive, n_end
 
 
 def fixed_batch(cells: dict, base, ts: np.ndarray, t_final: float, h: float, method: str = "rk4"):
     """Window samples of a batch of cells {leaf: (lanes,)} by fixed-step RK4, all lanes in one loop.
 
     Returns (ys (lanes, T, 4), t_end, divergence, result, num_steps (lanes,)): per lane, the outputs
-    of ``_simulate._solve`` on the window grid ``ts``. The step is the largest <= h dividing t_final;
-    a sample inside a step is the cubic Hermite interpolant of the step's ends and slopes (the slope
-    at the end is the next step's first stage, so it costs nothing).
-    The state is carried as (4, lanes), each component a contiguous vector of the lanes (a (lanes, 4)
-    layout measured 2x slower per step)."""
+    of ``_simulate._solve`` on the window grid ``ts``. Traceable (call it inside jit)."""
     if method not in METHODS:
         raise ValueError(f"unknown fixed-step method {method!r}: allowed {', '.join(METHODS)}")
-    ts = np.asarray(ts, dtype=float)
-    step_s, n_steps, first, per_step = step_plan(ts, float(t_final), float(h))
-    n_t = ts.size
-    lanes = {np.shape(v)[0] for v in cells.values()}.pop()
-    p = base.replace(**cells)  # leaves of the cells: (lanes,); vector_field broadcasts over them
-    axes = _lane_axes(p)
-    # S1..S4 once per lane, not at every evaluation (inside the loop they are not hoisted)
-    coeffs = None
-    if p.mpa.tension_model == "linear":
-        coeffs = jax.vmap(lambda q: linear_coefficients(q.mpa), in_axes=(axes,))(p)
-        coeffs = tuple(jnp.broadcast_to(c, (lanes,)) for c in coeffs)
-    y0 = jax.vmap(lambda q: initial_state(q, jnp), in_axes=(axes,))(p)
-    yT0 = jnp.broadcast_to(y0, (lanes, 4)).T
-    hh = jnp.asarray(step_s, dtype=yT0.dtype)
-    diverging = jax.vmap(_diverging, in_axes=(None, 1, axes))
-    first_j = jnp.asarray(first)
-    # sample times in steps (sample j lies at fraction pos[j] - i of step i); an entry for the spare slot
-    pos = jnp.asarray(np.append(ts / step_s, 0.0))
+    loop, (ts, _, n_steps, first, per_step, i_w), y, k1, fresh, alive, n_end = _lockstep(cells, base, ts, t_final, h)
 
-    def f(yT):
-        return vector_field(0.0, yT.T, p, coeffs).T
+    def sink(buf, j, sample, valid, present):
+        for r in range(j.shape[0]):
+            val = jnp.where(valid[r][None], jnp.stack([a[r] for a in sample]), jnp.inf)
+            buf = jax.lax.dynamic_update_index_in_dim(buf, val, j[r], 0)
+        return buf
 
-    def advance(y, k1, alive):
-        k2 = f(y + (0.5 * hh) * k1)
-        k3 = f(y + (0.5 * hh) * k2)
-        k4 = f(y + hh * k3)
-        y_new = y + (hh / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        f_new = f(y_new)  # the next step's k1, and the slope at this step's end
-        return y_new, f_new, alive & ~diverging(0.0, y_new, p)
+    buf = jnp.zeros((ts.size + 1, 4, y[0].shape[0]), float)
+    y, k1, alive, n_end, buf = _saving(loop, y, k1, fresh, alive, n_end, ts, first, per_step, i_w, n_steps, sink, buf)
+    ys = jnp.moveaxis(buf[:ts.size], 2, 0)  # (lanes, T, 4)
+    return (ys, *_ends(loop, y, alive, n_end, t_final))
 
-    def freeze(i, y, k1, alive, n_end, y_new, f_new, ok):  # a lane that left the domain stays where it did
-        keep = alive[None]  # (1, lanes) against the (4, lanes) state
-        return jnp.where(keep, y_new, y), jnp.where(keep, f_new, k1), ok, jnp.where(alive & ~ok, i + 1, n_end)
 
-    def step(i, carry):  # before the window: nothing saved
-        y, k1, alive, n_end = carry
-        return freeze(i, *carry, *advance(y, k1, alive))
+def _sums_sink(loop, ts):
+    tj = jnp.asarray(np.append(ts, np.nan))
+    omega = loop.p.controller.omega
 
-    def step_saving(i, carry):
-        y, k1, alive, n_end, buf = carry
-        y_new, f_new, ok = advance(y, k1, alive)
-        j0 = first_j[i]
-        count = first_j[i + 1] - j0
-        for r in range(per_step):  # the step's samples (after the window: the spare slot)
-            j = jnp.where(r < count, j0 + r, n_t)
-            s = jax.lax.dynamic_index_in_dim(pos, j, keepdims=False) - i.astype(hh.dtype)
-            val = jnp.where(ok[None], _hermite(y, k1, y_new, f_new, s, hh), jnp.inf)
-            buf = jax.lax.dynamic_update_index_in_dim(buf, val, j, 0)
-        return (*freeze(i, y, k1, alive, n_end, y_new, f_new, ok), buf)
+    def sink(acc, j, sample, valid, present):
+        w1, w2, c, s = loop.sample_rates(jnp.any(valid), sample)
+        return window_sums_update(acc, tj[j], sample[0], sample[2], sample[3], w1, w2, valid, present, omega, c, s)
 
-    # Two loops (before the window, then to t_final saving the samples): the saving costs nothing in
-    # the first 7/8 of a Fig. 6 cell, for a second copy of the step to compile (~1 s).
-    holds = np.nonzero(np.diff(first) > 0)[0]
-    i_w = int(holds[0]) if holds.size else n_steps
-    carry = (yT0, f(yT0), jnp.ones(lanes, bool), jnp.full(lanes, n_steps, jnp.int32))
-    carry = jax.lax.fori_loop(0, i_w, step, carry)
-    buf = jnp.zeros((n_t + 1, 4, lanes), yT0.dtype)
-    yT_end, _, alive, num_steps, buf = jax.lax.fori_loop(i_w, n_steps, step_saving, (*carry, buf))
-    # samples at t_final itself (the end of the last step)
-    for j in range(int(first[-1]), n_t):
-        buf = buf.at[j].set(jnp.where(alive[None], yT_end, jnp.inf))
-    ys = jnp.moveaxis(buf[:n_t], 2, 0)  # (lanes, T, 4)
-    t_end = jnp.where(alive, jnp.asarray(float(t_final)), num_steps.astype(hh.dtype) * hh)
-    result = jnp.where(alive, 0, _EVENT)
-    # the cause from the frozen state, as simulate's _classify reads it after the event
-    div = jax.vmap(lambda y, q: divergence_code(_classify(y, dfx.RESULTS.successful, q)),
-                   in_axes=(0, axes))(yT_end.T, p)
-    return ys, t_end, div, result, num_steps
+    return sink
+
+
+def _window_sums(loop, plan, y, k1, fresh):
+    """From the window start to t_final with the running sums: (acc, y, alive, n_end) per lane."""
+    ts, _, n_steps, first, per_step, i_w = plan
+    lanes = y[0].shape[0]
+    alive, n_end = jnp.ones(lanes, bool), jnp.full(lanes, n_steps, jnp.int32)
+    y, _, alive, n_end, acc = _saving(loop, y, k1, fresh, alive, n_end, ts, first, per_step, i_w, n_steps,
+                                      _sums_sink(loop, ts), window_sums_init((lanes,)))
+    return acc, y, alive, n_end
+
+
+def fixed_metrics(cells: dict, base, ts: np.ndarray, t_final: float, h: float) -> dict:
+    """Every per-cell output of the sweep (``_sweep.METRIC_KEYS``) of a batch of cells {leaf: (lanes,)} in one
+    lockstep loop, the window reduced by running sums. Traceable; what ``fixed_batch`` + the window metrics
+    give, to rounding."""
+    loop, plan, y, k1, fresh, alive0, n_end0 = _lockstep(cells, base, ts, t_final, h)
+    acc, y_w, alive_w, n_end_w = _window_sums(loop, plan, y, k1, fresh)
+    out = window_sums_finish(acc)
+    # a lane that diverged before the window keeps its state, step count and cause from there
+    y = _where(alive0, y_w, y)
+    alive, n_end = alive0 & alive_w, jnp.where(alive0, n_end_w, n_end0)
+    t_end, div, result, n_end = _ends(loop, y, alive, n_end, t_final)
+    return out | {"t_end": t_end, "divergence": div, "result": result, "num_steps": n_end}
+
+
+# -- the sweep's driver: a pool of lanes with compaction ----------------------------------------------------------
+
+# A lane counts as settled at an equilibrium when, at the end of a call of the pool, every component of its slope
+# is below ``slope`` (rad/s, rad/s^2) and its state moved less than ``floor`` (rad, rad/s) over the call, or less
+# than ``move`` and at most half of what it moved over the call before (still contracting). It then leaves the
+# pool with the metrics of a window that holds its state (docs/sweep.md, "Compaction").
+SETTLE = {"slope": 1e-9, "move": 1e-11, "floor": 1e-13}
+STEPS_PER_CALL = 100  # steps of the pool between two looks at its lanes (the last call of a lane wastes half)
+
+_PROGRAMS: dict = {}
+
+
+def _programs(ts, t_final, h):
+    """The pool's and the window's compiled functions for one step plan (jit caches them per shape)."""
+    key = (np.asarray(ts, float).tobytes(), float(t_final), float(h))
+    if key not in _PROGRAMS:
+        if len(_PROGRAMS) > 8:
+            _PROGRAMS.clear()
+        plan = _plan(ts, t_final, h)
+        step_s, i_w = plan[1], plan[5]
+
+        def rows(a):
+            return tuple(a[c] for c in range(4))
+
+        def pool(st, cells, base, n):
+            loop = _Loop(cells, base, step_s)
+            y, k1, fresh, alive, count, n_end = _pre_window(loop, rows(st["y"]), rows(st["k1"]), st["fresh"],
+                                                            st["alive"], st["count"], st["n_end"], n, i_w)
+            y = jnp.stack(y)
+            return {"y": y, "k1": jnp.stack(k1), "fresh": fresh, "alive": alive, "count": count, "n_end": n_end,
+                    "moved": jnp.max(jnp.abs(y - st["y"]), axis=0)}
+
+        def window(y, k1, fresh, cells, base):
+            loop = _Loop(cells, base, step_s)
+            acc, y, alive, n_end = _window_sums(loop, plan, rows(y), rows(k1), fresh)
+            return acc, jnp.stack(y), alive, n_end
+
+        _PROGRAMS[key] = plan, jax.jit(pool), jax.jit(window)
+    return _PROGRAMS[key]
+
+
+def _host_outputs(base, cells, y, alive, n_end, metrics, t_final, step_s):
+    """Every per-cell output (as ``fixed_metrics``) from finished lanes' metrics and end states, in NumPy."""
+    from ._results import DIVERGENCE_CAUSES
+    from ._simulate import _exits
+
+    over, stretched, nonfinite = _exits(y, base.replace(**{k: np.asarray(v) for k, v in cells.items()}), np)
+    div = np.select([nonfinite, over, stretched], [DIVERGENCE_CAUSES.index(c) for c in
+                                                   ("non_finite", "over_the_top", "overstretched")], 0)
+    div = np.where(alive, 0, div)
+    return metrics | {"t_end": np.where(alive, float(t_final), n_end * step_s), "divergence": div,
+                      "result": np.where(alive, 0, _EVENT), "num_steps": n_end}
+
+
+def _constant_window(y, k1, omega, t0):
+    """The window metrics of lanes that rest at y (slope k1 there): a window whose every sample is y."""
+    acc = window_sums_init(y.shape[1:], np)
+    one = lambda a: a[None]  # noqa: E731 - a block of one sample
+    phi = y[2] - y[3]
+    acc = window_sums_update(acc, np.asarray([t0]), one(y[0]), one(y[2]), one(y[3]), one(k1[2]), one(k1[3]),
+                             np.ones((1, y.shape[1]), bool), np.ones(1, bool), omega, one(np.cos(phi)),
+                             one(np.sin(phi)), np)
+    return window_sums_finish(acc, np)
+
+
+def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes: int, compact: bool = True,
+              steps_per_call: int = STEPS_PER_CALL, stats: dict | None = None) -> None:
+    """Every per-cell output of ``fixed_metrics`` for the flat cells {leaf: (n,)} (NumPy), by a pool of ``lanes``
+    lanes (a multiple of LANE_ALIGN): each cell's outputs are handed to ``on_done(index, outputs)`` (arrays over
+    the cells finished together) as soon as they are known.
+
+    The pool steps its lanes ``steps_per_call`` steps per compiled call, each lane from its own start: a lane that
+    reaches the window start joins the window queue, a lane that diverged before it is finished there, and (with
+    ``compact``) so is a lane that settled at an equilibrium (``SETTLE``); its lane takes the next waiting cell.
+    The window queue runs in batches of ``lanes`` from the window start to t_final with the running sums. Every
+    lane runs the same compiled code whatever its position and start, so a cell's outputs do not depend on the
+    batching (tests/test_kernel.py). ``stats``: filled with counts (cells settled, diverged, calls, steps)."""
+    if lanes % LANE_ALIGN:
+        raise ValueError(f"lanes = {lanes} must be a multiple of {LANE_ALIGN}")
+    (ts, step_s, n_steps, first, per_step, i_w), pool, window = _programs(ts, t_final, h)
+    cells = {k: np.ascontiguousarray(v, dtype=float) for k, v in cells.items()}
+    n = _lanes_of(cells)
+    y0 = np.asarray(initial_state(base.replace(phi0=cells["phi0"]) if "phi0" in cells else base, np), float)
+    y0 = np.broadcast_to(y0, (n, 4)).T  # (4, n)
+    omega = np.broadcast_to(np.asarray(cells.get("omega", base.controller.omega), float), (n,))
+    bt = traced(base)
+    L = lanes
+    st = {"y": np.zeros((4, L)), "k1": np.zeros((4, L)), "fresh": np.zeros(L, bool), "alive": np.zeros(L, bool),
+          "count": np.full(L, i_w, np.int32), "n_end": np.full(L, n_steps, np.int32)}
+    moved_before = np.full(L, np.inf)
+    cell = np.full(L, -1)  # the cell in each lane (-1: none)
+    lane_cells = {k: np.broadcast_to(v[:1], (L,)).copy() for k, v in cells.items()}
+    queue = iter(range(n))
+    pending = True
+    wq: list[tuple[int, np.ndarray, np.ndarray, bool]] = []  # the window queue: (cell, y, k1, fresh)
+    info = {"settled": 0, "diverged_early": 0, "pool_calls": 0, "window_batches": 0, "pool_lane_steps": 0}
+
+    def refill():
+        nonlocal pending
+        for lane in np.nonzero(cell < 0)[0]:
+            c = next(queue, None) if pending else None
+            if c is None:
+                pending = False
+                return
+            cell[lane] = c
+            st["y"][:, lane], st["k1"][:, lane] = y0[:, c], 0.0
+            st["fresh"][lane], st["alive"][lane], st["count"][lane], st["n_end"][lane] = True, True, 0, n_steps
+            moved_before[lane] = np.inf
+            for k, v in cells.items():
+                lane_cells[k][lane] = v[c]
+
+    def finish(idx, y, k1, alive, n_end, metrics):
+        sub = {k: v[idx] for k, v in cells.items()}
+        on_done(idx, _host_outputs(base, sub, y, alive, n_end, metrics, t_final, step_s))
+
+    def run_window(batch):
+        idx = np.array([b[0] for b in batch])
+        pad = L - idx.size
+        ys = np.stack([b[1] for b in batch] + [batch[0][1]] * pad, axis=1)
+        ks = np.stack([b[2] for b in batch] + [batch[0][2]] * pad, axis=1)
+        fresh = np.array([b[3] for b in batch] + [batch[0][3]] * pad)
+        sub = {k: np.concatenate([v[idx], np.full(pad, v[idx[0]])]) for k, v in cells.items()}
+        acc, y, alive, n_end = jax.device_get(window(ys, ks, fresh, sub, bt))
+        m = idx.size
+        with np.errstate(all="ignore"):
+            metrics = window_sums_finish({k: np.asarray(v)[:m] for k, v in acc.items()}, np)
+            finish(idx, y[:, :m], None, alive[:m], n_end[:m], metrics)
+        info["window_batches"] += 1
+
+    refill()
+    while (cell >= 0).any():
+        count_before = st["count"].copy()
+        n_call = min(steps_per_call, i_w)
+        if n_call:
+            out = jax.device_get(pool(st, lane_cells, bt, np.int32(n_call)))
+            st = {k: np.array(out[k]) for k in st}
+            moved = np.asarray(out["moved"])
+        else:  # the window starts at t = 0
+            moved = np.full(L, np.inf)
+        info["pool_calls"] += 1
+        info["pool_lane_steps"] += int((st["count"] - count_before)[cell >= 0].sum())
+        info["pool_slot_steps"] = info.get("pool_slot_steps", 0) + L * n_call
+        used = cell >= 0
+        diverged = used & ~st["alive"]
+        at_window = used & st["alive"] & (st["count"] >= i_w)
+        settled = np.zeros(L, bool)
+        if compact:
+            slope = np.max(np.abs(st["k1"]), axis=0)
+            settled = used & st["alive"] & ~st["fresh"] & (slope < SETTLE["slope"]) & (
+                (moved < SETTLE["floor"]) | ((moved < SETTLE["move"]) & (moved <= 0.5 * moved_before)))
+        moved_before = np.where(used, moved, np.inf)
+        done = diverged | settled
+        if done.any():
+            lanes_done = np.nonzero(done)[0]
+            idx = cell[lanes_done]
+            y, k1 = st["y"][:, lanes_done], st["k1"][:, lanes_done]
+            alive = st["alive"][lanes_done]
+            with np.errstate(all="ignore"):
+                rest = _constant_window(y, k1, omega[idx], float(ts[0]))
+                empty = window_sums_finish(window_sums_init(idx.shape, np), np)
+                metrics = {k: np.where(alive, rest[k], empty[k]) for k in rest}
+                n_end = np.where(alive, n_steps, st["n_end"][lanes_done])
+                finish(idx, y, k1, alive, n_end, metrics)
+            info["settled"] += int(settled.sum())
+            info["diverged_early"] += int(diverged.sum())
+        for lane in np.nonzero(at_window & ~settled)[0]:
+            wq.append((int(cell[lane]), st["y"][:, lane].copy(), st["k1"][:, lane].copy(), bool(st["fresh"][lane])))
+        cell[done | at_window] = -1
+        st["alive"][cell < 0] = False
+        while len(wq) >= L:
+            run_window(wq[:L])
+            del wq[:L]
+        refill()
+    if wq:
+        run_window(wq)
+    if stats is not None:
+        stats.update(info)

@@ -10,8 +10,10 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-__all__ = ["window_metrics", "circular_mean", "plain_mean", "oscillator_metrics", "PIN_TOL"]
+__all__ = ["window_metrics", "circular_mean", "plain_mean", "oscillator_metrics", "PIN_TOL", "window_sums_init",
+           "window_sums_update", "window_sums_finish"]
 
 TWO_PI = 2.0 * jnp.pi
 # rad: a sample of phi within this of 0 (mod 2 pi) reads as exactly 0 in phi_mean. Far above the solver's
@@ -160,4 +162,141 @@ def oscillator_metrics(t, y, params, window=(70.0, 80.0)) -> dict[str, jax.Array
     out = {"alternation": alt, "speed_cv": speed_cv, "eq9_residual": eq9, "peak_spread": spread}
     out = {k: jnp.where(empty, jnp.nan, v) for k, v in out.items()}
     out["stopped"] = stopped & ~empty
+    return out
+
+
+# -- the same metrics as running sums ----------------------------------------------------------------------------
+#
+# The fixed-step kernel (mpajax/_fixedstep.py) reduces its window samples as it makes them, a few at a time,
+# instead of keeping them for window_metrics / oscillator_metrics: window_sums_init, then window_sums_update per
+# block of consecutive samples in time order, then window_sums_finish. The result is theirs on the same samples
+# (every key, the same thresholds, the same NaN and pin rules) to rounding: tests/test_window_sums.py. The sums
+# are plain sums (of values bounded by 2 pi, rad/s or rad: 1,001 of them lose ~1e-13 relative), except the
+# variances of speed_cv, which are taken about each oscillator's first sample so that their difference of
+# squares keeps its digits.
+
+_SUM_KEYS = ("n", "c", "s", "wsum", "wpin", "th", "npk", "pk_sum", "alt", "S11", "S12", "S21", "S22", "eq9",
+             "t0", "a0", "b0", "t1", "a1", "b1", "K1", "K2", "prev1", "prev2")
+
+
+def window_sums_init(shape, xp=jnp) -> dict[str, jax.Array]:
+    """Empty running sums (float64) for cells of ``shape`` (no sample seen). ``xp``: jax.numpy or numpy."""
+    big = np.finfo(np.float64).max
+    acc = {k: xp.zeros(shape, np.float64) for k in _SUM_KEYS}
+    acc |= {"tmax": xp.full(shape, -big), "pk_max": xp.full(shape, -big), "tmin": xp.full(shape, big),
+            "pk_min": xp.full(shape, big), "v1": xp.zeros(shape, bool), "v2": xp.zeros(shape, bool)}
+    return acc
+
+
+def window_sums_update(acc, t, theta, phi1, phi2, w1, w2, valid, present, omega, cos_phi=None,
+                       sin_phi=None, xp=jnp) -> dict[str, jax.Array]:
+    """Add a block of R consecutive window samples (leading axis R, in time order; the cells' axes after it).
+
+    ``t`` (R,): the sample times; theta, phi1, phi2 and the phase velocities w1, w2 (Eq. 6, signed) at them.
+    ``present`` (R,): the slot holds a sample (absent slots must come last; they leave the sums as they were);
+    ``valid``: the sample counts (window_metrics' mask: in the window, finite theta; a present, invalid sample
+    still ends a peak triple, as a masked sample does there). ``cos_phi``/``sin_phi``: cos and sin of
+    phi1 - phi2, when the caller has them (the kernel computes them with its vectorised sin/cos). ``xp``:
+    jax.numpy or numpy."""
+    present = xp.asarray(present, bool)
+    R = theta.shape[0]
+    pres = xp.broadcast_to(present.reshape((R,) + (1,) * (theta.ndim - 1)), theta.shape)
+    valid = valid & pres
+    big = xp.finfo(theta.dtype).max
+    zero = xp.zeros_like(theta)
+
+    def total(x):  # where, not a 0/1 weight: an invalid sample may hold inf or NaN
+        return xp.where(valid, x, zero).sum(0)
+
+    def first_of(x, mask):  # x at the first sample of the block where mask holds (x[0] if none)
+        out = x[R - 1]
+        for r in range(R - 2, -1, -1):
+            out = xp.where(mask[r], x[r], out)
+        return out
+
+    def last_of(x, mask):
+        out = x[0]
+        for r in range(1, R):
+            out = xp.where(mask[r], x[r], out)
+        return out
+
+    tt = xp.broadcast_to(xp.asarray(t, theta.dtype).reshape((R,) + (1,) * (theta.ndim - 1)), theta.shape)
+    phi = phi1 - phi2
+    cos_phi = xp.cos(phi) if cos_phi is None else cos_phi
+    sin_phi = xp.sin(phi) if sin_phi is None else sin_phi
+    wrapped = xp.mod(phi, TWO_PI)
+    pinned = (wrapped < PIN_TOL) | (wrapped > TWO_PI - PIN_TOL)
+    a1, a2 = xp.abs(w1), xp.abs(w2)
+    fast, slow = xp.maximum(a1, a2), xp.minimum(a1, a2)
+    speed = xp.abs(xp.asarray(omega))
+    speed = speed[None] if speed.ndim else speed  # |omega| per cell, against the block's (R, cells)
+    any_valid = xp.any(valid, 0)
+    first = any_valid & (acc["n"] == 0)  # the block holds the window's first sample
+    K1 = xp.where(first, first_of(w1, valid), acc["K1"])
+    K2 = xp.where(first, first_of(w2, valid), acc["K2"])
+    d1, d2 = w1 - K1[None], w2 - K2[None]
+    # peaks: the last two samples before the block, then the block; sample m is a peak when it and both
+    # neighbours count, theta[m] > theta[m - 1] and theta[m] >= theta[m + 1]
+    seq = xp.concatenate([acc["prev2"][None], acc["prev1"][None], theta])
+    ok = xp.concatenate([acc["v2"][None], acc["v1"][None], valid])
+    centre, left, right = seq[1:-1], seq[:-2], seq[2:]
+    peak = ok[1:-1] & ok[:-2] & ok[2:] & (centre > left) & (centre >= right)
+    count = xp.sum(present.astype(xp.int32))  # present slots are the first `count`
+    prev1, prev2, v1, v2 = acc["prev1"], acc["prev2"], acc["v1"], acc["v2"]
+    for c in range(1, R + 1):  # the last two present samples
+        prev1, v1 = xp.where(count == c, seq[c + 1], prev1), xp.where(count == c, ok[c + 1], v1)
+        prev2, v2 = xp.where(count == c, seq[c], prev2), xp.where(count == c, ok[c], v2)
+    return {
+        "n": acc["n"] + valid.sum(0).astype(theta.dtype), "c": acc["c"] + total(cos_phi),
+        "s": acc["s"] + total(sin_phi), "wsum": acc["wsum"] + total(wrapped),
+        "wpin": acc["wpin"] + total(xp.where(pinned, zero, wrapped)), "th": acc["th"] + total(theta),
+        "tmax": xp.maximum(acc["tmax"], xp.where(valid, theta, -big).max(0)),
+        "tmin": xp.minimum(acc["tmin"], xp.where(valid, theta, big).min(0)),
+        "npk": acc["npk"] + peak.sum(0).astype(theta.dtype),
+        "pk_sum": acc["pk_sum"] + xp.where(peak, centre, 0.0).sum(0),
+        "pk_max": xp.maximum(acc["pk_max"], xp.where(peak, centre, -big).max(0)),
+        "pk_min": xp.minimum(acc["pk_min"], xp.where(peak, centre, big).min(0)),
+        "alt": acc["alt"] + total(xp.where((slow < ALTERNATION_SLOW * fast) & (fast > ALTERNATION_FAST * speed), 1.0,
+                                           0.0)),
+        "S11": acc["S11"] + total(d1), "S12": acc["S12"] + total(d1 * d1),
+        "S21": acc["S21"] + total(d2), "S22": acc["S22"] + total(d2 * d2),
+        "eq9": xp.maximum(acc["eq9"], xp.where(valid, fast, 0.0).max(0)),
+        "K1": K1, "K2": K2,
+        "t0": xp.where(first, first_of(tt, valid), acc["t0"]), "a0": xp.where(first, first_of(phi1, valid), acc["a0"]),
+        "b0": xp.where(first, first_of(phi2, valid), acc["b0"]),
+        "t1": xp.where(any_valid, last_of(tt, valid), acc["t1"]),
+        "a1": xp.where(any_valid, last_of(phi1, valid), acc["a1"]),
+        "b1": xp.where(any_valid, last_of(phi2, valid), acc["b1"]),
+        "prev1": prev1, "prev2": prev2, "v1": v1, "v2": v2,
+    }
+
+
+def window_sums_finish(acc, xp=jnp) -> dict[str, jax.Array]:
+    """The metrics of window_metrics and oscillator_metrics (the same keys) from the running sums (jax.numpy or
+    numpy arrays, ``xp``)."""
+    count = acc["n"]
+    n = xp.maximum(count, 1.0)
+    c, s = acc["c"] / n, acc["s"] / n
+    swing = 0.5 * (acc["tmax"] - acc["tmin"])
+    npk = acc["npk"]
+    dur = xp.maximum(acc["t1"] - acc["t0"], 1e-300)
+
+    def cv(K, S1, S2):
+        m1 = S1 / n
+        sd = xp.sqrt(xp.maximum(S2 / n - m1 * m1, 0.0))
+        return sd / xp.maximum(xp.abs(K + m1), 1e-12)
+
+    out = {"phi_mean": acc["wpin"] / n, "phi_mean_raw": acc["wsum"] / n,
+           "phi_bar": xp.mod(xp.arctan2(s, c), TWO_PI), "phi_R": xp.hypot(c, s),
+           "amplitude": xp.where(npk > 0, acc["pk_sum"] / xp.maximum(npk, 1.0), acc["tmax"]),
+           "swing": swing, "posture": acc["th"] / n,
+           "speed1": (acc["a1"] - acc["a0"]) / dur, "speed2": (acc["b1"] - acc["b0"]) / dur,
+           "alternation": acc["alt"] / n,
+           "speed_cv": xp.maximum(cv(acc["K1"], acc["S11"], acc["S12"]), cv(acc["K2"], acc["S21"], acc["S22"])),
+           "eq9_residual": acc["eq9"],
+           "peak_spread": xp.where(npk > 0, (acc["pk_max"] - acc["pk_min"]) / xp.maximum(2.0 * swing, 1e-300), 0.0)}
+    empty = count == 0  # window never reached (diverged earlier): every metric is NaN
+    out = {k: xp.where(empty, xp.nan, v) for k, v in out.items()}
+    out["n_peaks"] = npk
+    out["stopped"] = (acc["eq9"] < STOP_SPEED) & (swing < REST_SWING) & ~empty
     return out

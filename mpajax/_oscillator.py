@@ -12,15 +12,16 @@ from ._xp import Array, namespace
 __all__ = ["phase_velocity", "pressure", "phase_difference", "controller_step"]
 
 
-def phase_velocity(ctrl: Controller, f, theta) -> Array:
-    """Eq. 6: phi_i' = omega - sigma f_mi cos(theta), rad/s."""
-    xp = namespace(f, theta)
+def phase_velocity(ctrl: Controller, f, theta, xp=None) -> Array:
+    """Eq. 6: phi_i' = omega - sigma f_mi cos(theta), rad/s. ``xp``: an array namespace to use instead of the
+    arguments' (as in _pendulum)."""
+    xp = xp or namespace(f, theta)
     return ctrl.omega - ctrl.sigma * f * xp.cos(theta)
 
 
-def pressure(ctrl: Controller, phi) -> Array:
+def pressure(ctrl: Controller, phi, xp=None) -> Array:
     """Eq. 7: P_i = A (1 - sin(phi_i)), Pa, in [0, 2A]."""
-    xp = namespace(phi)
+    xp = xp or namespace(phi)
     return ctrl.A * (1.0 - xp.sin(phi))
 
 

@@ -64,26 +64,33 @@ class Solution(eqx.Module):
         return signals(self.y, self.params)
 
 
-def _diverging(t, y, args, **kw):
-    """Event: leave the model's domain. Over the top (|theta| > pi), an MPA stretched to its braid
-    length (L >= b, where Eq. 16 is singular), or a non-finite state."""
-    params = args
-    L1, L2 = mpa_lengths(params.pendulum, y[0])
-    return ((jnp.abs(y[0]) > jnp.pi) | (jnp.maximum(L1, L2) >= params.mpa.b)
-            | ~jnp.all(jnp.isfinite(y)))
+def _exits(y, params: Params, xp=None):
+    """The ways out of the model's domain at state(s) ``y`` (the state on the first axis): over the top
+    (|theta| > pi), an MPA stretched to its braid length (L >= b, where Eq. 16 is singular), a non-finite
+    state. ``xp``: the array namespace (default jax.numpy; the fixed-step kernel passes its own, the sweep's
+    bookkeeping NumPy)."""
+    xp = xp or jnp
+    L1, L2 = mpa_lengths(params.pendulum, y[0], xp)
+    return xp.abs(y[0]) > xp.pi, xp.maximum(L1, L2) >= params.mpa.b, ~xp.all(xp.isfinite(xp.asarray(y)), axis=0)
+
+
+def _diverging(t, y, args, xp=None, **kw):
+    """Event: leave the model's domain (any of ``_exits``)."""
+    over, stretched, nonfinite = _exits(y, args, xp)
+    return over | stretched | nonfinite
 
 
 def _classify(y_end, result, params: Params) -> Divergence:
-    """The cause read from the state where the solve stopped (the checks of ``_diverging``, first match wins);
-    a solver failure with the state still inside the domain is ``solver_failure``."""
-    L1, L2 = mpa_lengths(params.pendulum, y_end[0])
+    """The cause read from the state where the solve stopped (the checks of ``_exits``, first match wins: non-finite,
+    over the top, overstretched); a solver failure with the state still inside the domain is ``solver_failure``."""
+    over, stretched, nonfinite = _exits(y_end, params)
     event = result == dfx.RESULTS.event_occurred
     failed = (result != dfx.RESULTS.successful) & ~event
     D = Divergence
     cause = D.where(failed, D.solver_failure, D.none)
-    cause = D.where(jnp.maximum(L1, L2) >= params.mpa.b, D.overstretched, cause)
-    cause = D.where(jnp.abs(y_end[0]) > jnp.pi, D.over_the_top, cause)
-    return D.where(~jnp.all(jnp.isfinite(y_end)), D.non_finite, cause)
+    cause = D.where(stretched, D.overstretched, cause)
+    cause = D.where(over, D.over_the_top, cause)
+    return D.where(nonfinite, D.non_finite, cause)
 
 
 def traced(params: Params) -> Params:
