@@ -74,20 +74,6 @@ def _hermite(y0, f0, y1, f1, s, h):
             + (s3 - s2) * h * f1)
 
 
-def _once(fn, pred, *args):
-    """``fn(*args)`` with its results in buffers: on the CPU the true branch of a ``lax.cond`` on ``pred`` (zeros
-    where it is False, e.g. no lane left to step), so XLA computes them once instead of inside each consumer;
-    elsewhere the plain call."""
-
-    def cpu(*a):
-        def zeros(*b):
-            return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *b))
-
-        return jax.lax.cond(pred, fn, zeros, *a)
-
-    return jax.lax.platform_dependent(*args, cpu=cpu, default=fn)
-
-
 def _coefficients(p):
     """S1..S4 of the linear tension once per lane (inside the loop they would not be hoisted), or None."""
     if p.mpa.tension_model != "linear":
@@ -109,57 +95,85 @@ class _Loop:
         self.h = jnp.asarray(self.step_s, dtype=float)
 
     def rates(self, y, xp=None, p=None, coeffs=None):
+        """The slope (theta', theta'', (phi1', phi2')) at y = (theta, theta', (phi1, phi2))."""
         p, coeffs = (self.p, self.coeffs) if p is None else (p, coeffs)
-        return rates(*y, p, coeffs, xp or _vecmath.Lanes(y[0], y[2], y[3]))
+        theta, theta_dot, phi = y
+        r = rates(theta, theta_dot, phi[0], phi[1], p, coeffs, xp or _vecmath.Lanes(theta, phi[0], phi[1]))
+        return r[0], r[1], jnp.stack([r[2], r[3]])
 
     def slope_and_exit(self, pred, y):
         """The slope at y and the divergence event of ``simulate`` there (one evaluation of the trig)."""
         def f(y):
-            xp = _vecmath.Lanes(y[0], y[2], y[3])
-            return self.rates(y, xp), _diverging(0.0, y, self.p, xp)  # y[0] is theta itself: its sin is known
+            xp = _vecmath.Lanes(y[0], y[2][0], y[2][1])
+            return self.rates(y, xp), _diverging(0.0, _rows(y), self.p, xp)  # its theta is y[0]: its sin is known
 
-        return _once(f, pred, tuple(y))
+        return _vecmath.once(f, pred, tuple(y))
 
-    def sample_rates(self, pred, y):
-        """At window samples: the phase velocities (Eq. 6) and cos, sin of phi1 - phi2 (one trig evaluation)."""
-        def f(y):  # y: (slots, lanes), the lanes' parameters given the slots' axis
-            phi = y[2] - y[3]
-            xp = _vecmath.Lanes(y[0], y[2], y[3], extra=phi)
-            p, coeffs = jax.tree.map(lambda a: a[None] if jnp.ndim(a) else a, (self.p, self.coeffs))
-            return (*self.rates(y, xp, p, coeffs)[2:], xp.cos(phi), xp.sin(phi))
+    def step(self, y, k1, pred, fresh, sampling=None):
+        """One classic RK4 step from y: the new state, its slope (the next step's k1), the event flag there, the
+        slope at y used, and the sink's state. ``k1``: the slope at y, except in ``fresh`` lanes (just started),
+        where it is computed first; ``pred``: some lane needs the step (False: the work is skipped).
 
-        return _once(f, pred, tuple(y))
-
-    def step(self, y, k1, pred, fresh):
-        """One classic RK4 step from y: the new state, its slope (the next step's k1), the event flag there and
-        the slope at y used. ``k1``: the slope at y, except in ``fresh`` lanes (just started), where it is
-        computed first; ``pred``: some lane needs the step (False: the work is skipped).
-
-        The evaluations are the iterations of one loop (the fresh lanes' k1 at y; k2, k3, k4 at y + a k; the
-        slope at the new state y + h/6 (k1 + 2 k2 + 2 k3 + k4), summed in that order), so the vector field is
-        compiled once."""
+        The evaluations are the iterations of one loop, so that the vector field is compiled once: the fresh
+        lanes' k1 at y; k2, k3, k4 at y + a k; the slope at the new state y + h/6 (k1 + 2 k2 + 2 k3 + k4) (summed
+        in that order); then, with ``sampling`` = (s, present, alive, sink, acc), the step's window samples: slot
+        r the Hermite interpolant at fraction s[r] of the step, its slope handed to ``sink(acc, r, sample, slope,
+        valid, present_r)`` (a spare slot, present False, is skipped)."""
         h = self.h
         a = jnp.stack([0.0 * h, 0.5 * h, 0.5 * h, h, h / 6.0])
-        w = jnp.asarray([1.0, 2.0, 2.0, 1.0, 0.0])
+        weight = jnp.asarray([1.0, 2.0, 2.0, 1.0, 0.0])
         any_fresh = jnp.any(fresh)
+        s, present, alive, sink, acc = sampling if sampling is not None else (None, None, None, None, ())
+        R = 0 if s is None else s.shape[0]
 
-        def stage(m, c):
-            k, acc, x, _, k1 = c
-            v = _where(m == 4, acc, k)
-            x = _where(m == 0, y, tuple(yi + a[m] * vi for yi, vi in zip(y, v, strict=True)))
-            k, out = self.slope_and_exit(jnp.where(m == 0, any_fresh, pred), x)
-            k1 = _where((m == 0) & fresh, k, k1)
-            k = _where(m == 0, k1, k)
-            acc = _where(m == 0, k1, tuple(s + w[m] * ki for s, ki in zip(acc, k, strict=True)))
-            return k, acc, x, out, k1
+        def iteration(m, c):
+            k, total, k1, y_new, f_new, out, acc = c
+            stage = m < 5
+            ms = jnp.minimum(m, 4)
+            v = _where(ms == 4, total, k)
+            x = _where(m == 0, y, tuple(yi + a[ms] * vi for yi, vi in zip(y, v, strict=True)))
+            want = jnp.where(m == 0, any_fresh, pred)
+            if R:  # a window sample: the interpolant of this step (y_new, f_new are known by now)
+                r = jnp.clip(m - 5, 0, R - 1)
+                x = _where(stage, x, tuple(_hermite(*q, s[r], h) for q in zip(y, k1, y_new, f_new, strict=True)))
+                ok = alive & ~out
+                here = present[r] & ~stage
+                want = jnp.where(stage, want, here & jnp.any(ok))
+            kk, out_m = self.slope_and_exit(want, x)
+            if R:
+                acc = sink(acc, r, x, kk, ok & here, here)
+            k1 = _where((m == 0) & fresh, kk, k1)
+            total = _where(stage, _where(m == 0, k1, tuple(t + weight[ms] * ki for t, ki in zip(total, kk,
+                                                                                              strict=True))), total)
+            k = _where(stage, _where(m == 0, k1, kk), k)
+            last = m == 4
+            return k, total, k1, _where(last, x, y_new), _where(last, kk, f_new), jnp.where(last, out_m, out), acc
 
         none = jnp.zeros(y[0].shape, bool)
-        f_new, _, y_new, out, k1 = jax.lax.fori_loop(jnp.where(any_fresh, 0, 1), 5, stage, (k1, k1, y, none, k1))
-        return y_new, f_new, out, k1
+        _, _, k1, y_new, f_new, out, acc = jax.lax.fori_loop(jnp.where(any_fresh, 0, 1), 5 + R, iteration,
+                                                             (k1, k1, k1, y, k1, none, acc))
+        return y_new, f_new, out, k1, acc
 
 
 def _where(mask, a, b):
-    return tuple(jnp.where(mask, x, y) for x, y in zip(a, b, strict=True))
+    """Per component of states or slopes (theta, theta', (phi1, phi2)): the pair gets the mask on each side."""
+    return tuple(jnp.where(jnp.broadcast_to(mask, jnp.shape(x)), x, y) for x, y in zip(a, b, strict=True))
+
+
+def _rows(y):
+    """A state (theta, theta', (phi1, phi2)) as its four rows."""
+    return y[0], y[1], y[2][0], y[2][1]
+
+
+def _state(rows):
+    """Four rows (a (4, ...) array or sequence) as a state: the phases as one pair, so that every operation on
+    them is one expression for both sides (written per side, a compiler may round the two differently, and the
+    mirror-symmetric phi = 0 solution of claim C5 must stay bitwise symmetric)."""
+    return rows[0], rows[1], jnp.stack([rows[2], rows[3]])
+
+
+def _join(y):
+    return jnp.stack(_rows(y))
 
 
 def _plan(ts, t_final, h):
@@ -177,7 +191,7 @@ def _pre_window(loop, y, k1, fresh, alive, count, n_end, n, i_w):
     def body(_, c):
         y, k1, fresh, alive, count, n_end = c
         active = alive & (count < i_w)
-        y_new, f_new, out, k1 = loop.step(y, k1, jnp.any(active), fresh)
+        y_new, f_new, out, k1, _ = loop.step(y, k1, jnp.any(active), fresh)
         ok = ~out
         n_end = jnp.where(active & ~ok, count + 1, n_end)
         return (_where(active, y_new, y), _where(active, f_new, k1), fresh & ~active, jnp.where(active, ok, alive),
@@ -187,10 +201,9 @@ def _pre_window(loop, y, k1, fresh, alive, count, n_end, n, i_w):
 
 
 def _saving(loop, y, k1, fresh, alive, n_end, ts, first, per_step, i_w, n_steps, sink, acc):
-    """Steps i_w .. n_steps - 1 in lockstep; each step's window samples handed to ``sink(acc, j, sample, valid,
-    present)`` as one block (leading axis: the step's ``per_step`` slots in time order; j their indices in ts,
-    present False for a step's spare slots, which come last), then the samples at t_final itself. Returns
-    (y, k1, alive, n_end, acc)."""
+    """Steps i_w .. n_steps - 1 in lockstep; each window sample handed to ``sink(acc, j, sample, slope, valid,
+    present)`` in time order (j: its index in ts; present False for a step's spare slot), then the samples at
+    t_final itself. Returns (y, k1, alive, n_end, acc)."""
     first_j = jnp.asarray(first)
     h = loop.h
     # sample times in steps (sample j lies at fraction pos[j] - i of step i); an entry for the spare slot
@@ -200,24 +213,22 @@ def _saving(loop, y, k1, fresh, alive, n_end, ts, first, per_step, i_w, n_steps,
 
     def body(i, c):
         y, k1, fresh, alive, n_end, acc = c
-        y_new, f_new, out, k1 = loop.step(y, k1, jnp.any(alive), fresh)
-        ok = alive & ~out
         j0 = first_j[i]
         present = slots < first_j[i + 1] - j0
         j = jnp.where(present, j0 + slots, n_t)
-        s = (pos[j] - i.astype(h.dtype))[:, None]
-        sample = tuple(_hermite(a[None], fa[None], b[None], fb[None], s, h)
-                       for a, fa, b, fb in zip(y, k1, y_new, f_new, strict=True))
-        acc = sink(acc, j, sample, ok[None] & present[:, None], present)
+        s = pos[j] - i.astype(h.dtype)
+
+        def slot_sink(acc, r, sample, slope, valid, here):
+            return sink(acc, j[r], sample, slope, valid, here)
+
+        y_new, f_new, out, k1, acc = loop.step(y, k1, jnp.any(alive), fresh, (s, present, alive, slot_sink, acc))
+        ok = alive & ~out
         n_end = jnp.where(alive & ~ok, i + 1, n_end)
         return _where(alive, y_new, y), _where(alive, f_new, k1), fresh & ~alive, ok, n_end, acc
 
     y, k1, fresh, alive, n_end, acc = jax.lax.fori_loop(i_w, n_steps, body, (y, k1, fresh, alive, n_end, acc))
-    j_end = np.arange(int(first[-1]), n_t)  # samples at t_final (the end of the last step)
-    if j_end.size:
-        R = j_end.size
-        acc = sink(acc, jnp.asarray(j_end), tuple(jnp.broadcast_to(a, (R, *a.shape)) for a in y),
-                   jnp.broadcast_to(alive, (R, *alive.shape)), jnp.ones(R, bool))
+    for j in range(int(first[-1]), n_t):  # samples at t_final (the end of the last step), its slope k1
+        acc = sink(acc, jnp.asarray(j), y, k1, alive, jnp.asarray(True))
     return y, k1, alive, n_end, acc
 
 
@@ -229,15 +240,15 @@ def _ends(loop, y, alive, n_end, t_final):
     axes = jax.tree.map(lambda x: 0 if jnp.ndim(x) else None, loop.p)
     # the cause from the frozen state, as simulate's _classify reads it after the event
     div = jax.vmap(lambda y, q: divergence_code(_classify(y, dfx.RESULTS.successful, q)),
-                   in_axes=(1, axes))(jnp.stack(y), loop.p)
+                   in_axes=(1, axes))(_join(y), loop.p)
     return t_end, div, result, n_end
 
 
 def _start(loop, lanes):
     """The initial state of every lane (its slope is computed by the first step: fresh)."""
     y0 = initial_state(loop.p, jnp)
-    y = tuple(jnp.broadcast_to(y0[..., c], (lanes,)) for c in range(4))
-    return y, tuple(jnp.zeros(lanes) for _ in range(4)), jnp.ones(lanes, bool)
+    y = _state([jnp.broadcast_to(y0[..., c], (lanes,)) for c in range(4)])
+    return y, tuple(jnp.zeros_like(a) for a in y), jnp.ones(lanes, bool)
 
 
 def _lanes_of(cells) -> int:
@@ -266,11 +277,9 @@ def fixed_batch(cells: dict, base, ts: np.ndarray, t_final: float, h: float, met
         raise ValueError(f"unknown fixed-step method {method!r}: allowed {', '.join(METHODS)}")
     loop, (ts, _, n_steps, first, per_step, i_w), y, k1, fresh, alive, n_end = _lockstep(cells, base, ts, t_final, h)
 
-    def sink(buf, j, sample, valid, present):
-        for r in range(j.shape[0]):
-            val = jnp.where(valid[r][None], jnp.stack([a[r] for a in sample]), jnp.inf)
-            buf = jax.lax.dynamic_update_index_in_dim(buf, val, j[r], 0)
-        return buf
+    def sink(buf, j, sample, slope, valid, present):
+        val = jnp.where(valid[None], _join(sample), jnp.inf)
+        return jax.lax.dynamic_update_index_in_dim(buf, val, jnp.where(present, j, ts.size), 0)
 
     buf = jnp.zeros((ts.size + 1, 4, y[0].shape[0]), float)
     y, k1, alive, n_end, buf = _saving(loop, y, k1, fresh, alive, n_end, ts, first, per_step, i_w, n_steps, sink, buf)
@@ -279,12 +288,17 @@ def fixed_batch(cells: dict, base, ts: np.ndarray, t_final: float, h: float, met
 
 
 def _sums_sink(loop, ts):
+    """Add one window sample to the running sums (``_metrics.window_sums_update``, a block of one)."""
     tj = jnp.asarray(np.append(ts, np.nan))
     omega = loop.p.controller.omega
 
-    def sink(acc, j, sample, valid, present):
-        w1, w2, c, s = loop.sample_rates(jnp.any(valid), sample)
-        return window_sums_update(acc, tj[j], sample[0], sample[2], sample[3], w1, w2, valid, present, omega, c, s)
+    def sink(acc, j, sample, slope, valid, present):
+        th, _, ph = sample
+        phi = ph[0] - ph[1]
+        s, c = _vecmath.once(_vecmath.sincos, present & jnp.any(valid), phi)  # for the circular mean
+        w = slope[2]
+        return window_sums_update(acc, tj[j][None], th[None], ph[0][None], ph[1][None], w[0][None], w[1][None],
+                                  valid[None], present[None], omega, c[None], s[None])
 
     return sink
 
@@ -334,21 +348,18 @@ def _programs(ts, t_final, h):
         plan = _plan(ts, t_final, h)
         step_s, i_w = plan[1], plan[5]
 
-        def rows(a):
-            return tuple(a[c] for c in range(4))
-
         def pool(st, cells, base, n):
             loop = _Loop(cells, base, step_s)
-            y, k1, fresh, alive, count, n_end = _pre_window(loop, rows(st["y"]), rows(st["k1"]), st["fresh"],
+            y, k1, fresh, alive, count, n_end = _pre_window(loop, _state(st["y"]), _state(st["k1"]), st["fresh"],
                                                             st["alive"], st["count"], st["n_end"], n, i_w)
-            y = jnp.stack(y)
-            return {"y": y, "k1": jnp.stack(k1), "fresh": fresh, "alive": alive, "count": count, "n_end": n_end,
+            y = _join(y)
+            return {"y": y, "k1": _join(k1), "fresh": fresh, "alive": alive, "count": count, "n_end": n_end,
                     "moved": jnp.max(jnp.abs(y - st["y"]), axis=0)}
 
         def window(y, k1, fresh, cells, base):
             loop = _Loop(cells, base, step_s)
-            acc, y, alive, n_end = _window_sums(loop, plan, rows(y), rows(k1), fresh)
-            return acc, jnp.stack(y), alive, n_end
+            acc, y, alive, n_end = _window_sums(loop, plan, _state(y), _state(k1), fresh)
+            return acc, _join(y), alive, n_end
 
         _PROGRAMS[key] = plan, jax.jit(pool), jax.jit(window)
     return _PROGRAMS[key]
@@ -438,7 +449,7 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
         acc, y, alive, n_end = jax.device_get(window(ys, ks, fresh, sub, bt))
         m = idx.size
         with np.errstate(all="ignore"):
-            metrics = window_sums_finish({k: np.asarray(v)[:m] for k, v in acc.items()}, np)
+            metrics = window_sums_finish({k: np.asarray(v)[..., :m] for k, v in acc.items()}, np)
             finish(idx, y[:, :m], None, alive[:m], n_end[:m], metrics)
         info["window_batches"] += 1
 

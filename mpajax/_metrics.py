@@ -175,17 +175,20 @@ def oscillator_metrics(t, y, params, window=(70.0, 80.0)) -> dict[str, jax.Array
 # variances of speed_cv, which are taken about each oscillator's first sample so that their difference of
 # squares keeps its digits.
 
-_SUM_KEYS = ("n", "c", "s", "wsum", "wpin", "th", "npk", "pk_sum", "alt", "S11", "S12", "S21", "S22", "eq9",
-             "t0", "a0", "b0", "t1", "a1", "b1", "K1", "K2", "prev1", "prev2")
+# The sums are carried packed, a few arrays of rows (so that a step of the kernel updates them in a few fusions):
+_SUMS = ("n", "c", "s", "wsum", "wpin", "th", "alt", "S11", "S12", "S21", "S22", "npk", "pk_sum")
+_MAXS = ("tmax", "-tmin", "eq9", "pk_max", "-pk_min")  # maxima (a minimum as the maximum of the negated values)
+_FIRST = ("t0", "a0", "b0", "K1", "K2")  # at the window's first sample: t, phi1, phi2, and the speeds' shifts
+_LAST = ("t1", "a1", "b1")  # at its last sample so far
+_BIG = float(np.finfo(np.float64).max)
 
 
 def window_sums_init(shape, xp=jnp) -> dict[str, jax.Array]:
     """Empty running sums (float64) for cells of ``shape`` (no sample seen). ``xp``: jax.numpy or numpy."""
-    big = np.finfo(np.float64).max
-    acc = {k: xp.zeros(shape, np.float64) for k in _SUM_KEYS}
-    acc |= {"tmax": xp.full(shape, -big), "pk_max": xp.full(shape, -big), "tmin": xp.full(shape, big),
-            "pk_min": xp.full(shape, big), "v1": xp.zeros(shape, bool), "v2": xp.zeros(shape, bool)}
-    return acc
+    shape = tuple(shape)
+    return {"sums": xp.zeros((len(_SUMS), *shape)), "maxs": xp.full((len(_MAXS), *shape), -_BIG),
+            "first": xp.zeros((len(_FIRST), *shape)), "last": xp.zeros((len(_LAST), *shape)),
+            "prev": xp.zeros((2, *shape)), "vprev": xp.zeros((2, *shape), bool)}
 
 
 def window_sums_update(acc, t, theta, phi1, phi2, w1, w2, valid, present, omega, cos_phi=None,
@@ -200,27 +203,23 @@ def window_sums_update(acc, t, theta, phi1, phi2, w1, w2, valid, present, omega,
     jax.numpy or numpy."""
     present = xp.asarray(present, bool)
     R = theta.shape[0]
-    pres = xp.broadcast_to(present.reshape((R,) + (1,) * (theta.ndim - 1)), theta.shape)
-    valid = valid & pres
-    big = xp.finfo(theta.dtype).max
+    cells = (1,) * (theta.ndim - 1)
+    valid = valid & xp.broadcast_to(present.reshape((R, *cells)), theta.shape)
     zero = xp.zeros_like(theta)
 
-    def total(x):  # where, not a 0/1 weight: an invalid sample may hold inf or NaN
-        return xp.where(valid, x, zero).sum(0)
-
-    def first_of(x, mask):  # x at the first sample of the block where mask holds (x[0] if none)
-        out = x[R - 1]
+    def first_of(x, mask):  # x (k, R, ...) at the first sample of the block where mask (R, ...) holds
+        out = x[:, R - 1]
         for r in range(R - 2, -1, -1):
-            out = xp.where(mask[r], x[r], out)
+            out = xp.where(mask[r], x[:, r], out)
         return out
 
     def last_of(x, mask):
-        out = x[0]
+        out = x[:, 0]
         for r in range(1, R):
-            out = xp.where(mask[r], x[r], out)
+            out = xp.where(mask[r], x[:, r], out)
         return out
 
-    tt = xp.broadcast_to(xp.asarray(t, theta.dtype).reshape((R,) + (1,) * (theta.ndim - 1)), theta.shape)
+    tt = xp.broadcast_to(xp.asarray(t, theta.dtype).reshape((R, *cells)), theta.shape)
     phi = phi1 - phi2
     cos_phi = xp.cos(phi) if cos_phi is None else cos_phi
     sin_phi = xp.sin(phi) if sin_phi is None else sin_phi
@@ -231,72 +230,65 @@ def window_sums_update(acc, t, theta, phi1, phi2, w1, w2, valid, present, omega,
     speed = xp.abs(xp.asarray(omega))
     speed = speed[None] if speed.ndim else speed  # |omega| per cell, against the block's (R, cells)
     any_valid = xp.any(valid, 0)
-    first = any_valid & (acc["n"] == 0)  # the block holds the window's first sample
-    K1 = xp.where(first, first_of(w1, valid), acc["K1"])
-    K2 = xp.where(first, first_of(w2, valid), acc["K2"])
-    d1, d2 = w1 - K1[None], w2 - K2[None]
+    first = any_valid & (acc["sums"][0] == 0)  # the block holds the window's first sample
+    firsts = xp.where(first, first_of(xp.stack([tt, phi1, phi2, w1, w2]), valid), acc["first"])
+    d1, d2 = w1 - firsts[3][None], w2 - firsts[4][None]
     # peaks: the last two samples before the block, then the block; sample m is a peak when it and both
     # neighbours count, theta[m] > theta[m - 1] and theta[m] >= theta[m + 1]
-    seq = xp.concatenate([acc["prev2"][None], acc["prev1"][None], theta])
-    ok = xp.concatenate([acc["v2"][None], acc["v1"][None], valid])
+    seq = xp.concatenate([acc["prev"][::-1], theta])
+    ok = xp.concatenate([acc["vprev"][::-1], valid])
     centre, left, right = seq[1:-1], seq[:-2], seq[2:]
     peak = ok[1:-1] & ok[:-2] & ok[2:] & (centre > left) & (centre >= right)
+    # sums and maxima over the block's R slots written out slot by slot (elementwise: one fusion in XLA)
+    per_sample = xp.stack([xp.ones_like(theta), cos_phi, sin_phi, wrapped, xp.where(pinned, zero, wrapped), theta,
+                           xp.where((slow < ALTERNATION_SLOW * fast) & (fast > ALTERNATION_FAST * speed), 1.0, 0.0),
+                           d1, d1 * d1, d2, d2 * d2])
+    peaks = xp.stack([xp.ones_like(centre), centre])
+    highs = xp.stack([xp.where(valid, theta, -_BIG), xp.where(valid, -theta, -_BIG), xp.where(valid, fast, 0.0),
+                      xp.where(peak, centre, -_BIG), xp.where(peak, -centre, -_BIG)])
+    sums, maxs = acc["sums"], acc["maxs"]
+    for r in range(R):  # where, not a 0/1 weight: an invalid sample may hold inf or NaN
+        sums = sums + xp.concatenate([xp.where(valid[r], per_sample[:, r], 0.0), xp.where(peak[r], peaks[:, r], 0.0)])
+        maxs = xp.maximum(maxs, highs[:, r])
     count = xp.sum(present.astype(xp.int32))  # present slots are the first `count`
-    prev1, prev2, v1, v2 = acc["prev1"], acc["prev2"], acc["v1"], acc["v2"]
-    for c in range(1, R + 1):  # the last two present samples
-        prev1, v1 = xp.where(count == c, seq[c + 1], prev1), xp.where(count == c, ok[c + 1], v1)
-        prev2, v2 = xp.where(count == c, seq[c], prev2), xp.where(count == c, ok[c], v2)
-    return {
-        "n": acc["n"] + valid.sum(0).astype(theta.dtype), "c": acc["c"] + total(cos_phi),
-        "s": acc["s"] + total(sin_phi), "wsum": acc["wsum"] + total(wrapped),
-        "wpin": acc["wpin"] + total(xp.where(pinned, zero, wrapped)), "th": acc["th"] + total(theta),
-        "tmax": xp.maximum(acc["tmax"], xp.where(valid, theta, -big).max(0)),
-        "tmin": xp.minimum(acc["tmin"], xp.where(valid, theta, big).min(0)),
-        "npk": acc["npk"] + peak.sum(0).astype(theta.dtype),
-        "pk_sum": acc["pk_sum"] + xp.where(peak, centre, 0.0).sum(0),
-        "pk_max": xp.maximum(acc["pk_max"], xp.where(peak, centre, -big).max(0)),
-        "pk_min": xp.minimum(acc["pk_min"], xp.where(peak, centre, big).min(0)),
-        "alt": acc["alt"] + total(xp.where((slow < ALTERNATION_SLOW * fast) & (fast > ALTERNATION_FAST * speed), 1.0,
-                                           0.0)),
-        "S11": acc["S11"] + total(d1), "S12": acc["S12"] + total(d1 * d1),
-        "S21": acc["S21"] + total(d2), "S22": acc["S22"] + total(d2 * d2),
-        "eq9": xp.maximum(acc["eq9"], xp.where(valid, fast, 0.0).max(0)),
-        "K1": K1, "K2": K2,
-        "t0": xp.where(first, first_of(tt, valid), acc["t0"]), "a0": xp.where(first, first_of(phi1, valid), acc["a0"]),
-        "b0": xp.where(first, first_of(phi2, valid), acc["b0"]),
-        "t1": xp.where(any_valid, last_of(tt, valid), acc["t1"]),
-        "a1": xp.where(any_valid, last_of(phi1, valid), acc["a1"]),
-        "b1": xp.where(any_valid, last_of(phi2, valid), acc["b1"]),
-        "prev1": prev1, "prev2": prev2, "v1": v1, "v2": v2,
-    }
+    prev, vprev = acc["prev"], acc["vprev"]
+    for c in range(1, R + 1):  # the last two present samples (prev[0] the latest)
+        prev = xp.where(count == c, xp.stack([seq[c + 1], seq[c]]), prev)
+        vprev = xp.where(count == c, xp.stack([ok[c + 1], ok[c]]), vprev)
+    return {"sums": sums, "maxs": maxs, "first": firsts,
+            "last": xp.where(any_valid, last_of(xp.stack([tt, phi1, phi2]), valid), acc["last"]),
+            "prev": prev, "vprev": vprev}
 
 
 def window_sums_finish(acc, xp=jnp) -> dict[str, jax.Array]:
     """The metrics of window_metrics and oscillator_metrics (the same keys) from the running sums (jax.numpy or
     numpy arrays, ``xp``)."""
-    count = acc["n"]
+    a = {k: acc["sums"][i] for i, k in enumerate(_SUMS)} | {k: acc["first"][i] for i, k in enumerate(_FIRST)}
+    a |= {k: acc["last"][i] for i, k in enumerate(_LAST)}
+    a |= {k.lstrip("-"): (-1.0 if k[0] == "-" else 1.0) * acc["maxs"][i] for i, k in enumerate(_MAXS)}
+    count = a["n"]
     n = xp.maximum(count, 1.0)
-    c, s = acc["c"] / n, acc["s"] / n
-    swing = 0.5 * (acc["tmax"] - acc["tmin"])
-    npk = acc["npk"]
-    dur = xp.maximum(acc["t1"] - acc["t0"], 1e-300)
+    c, s = a["c"] / n, a["s"] / n
+    swing = 0.5 * (a["tmax"] - a["tmin"])
+    npk = a["npk"]
+    dur = xp.maximum(a["t1"] - a["t0"], 1e-300)
 
     def cv(K, S1, S2):
         m1 = S1 / n
         sd = xp.sqrt(xp.maximum(S2 / n - m1 * m1, 0.0))
         return sd / xp.maximum(xp.abs(K + m1), 1e-12)
 
-    out = {"phi_mean": acc["wpin"] / n, "phi_mean_raw": acc["wsum"] / n,
+    out = {"phi_mean": a["wpin"] / n, "phi_mean_raw": a["wsum"] / n,
            "phi_bar": xp.mod(xp.arctan2(s, c), TWO_PI), "phi_R": xp.hypot(c, s),
-           "amplitude": xp.where(npk > 0, acc["pk_sum"] / xp.maximum(npk, 1.0), acc["tmax"]),
-           "swing": swing, "posture": acc["th"] / n,
-           "speed1": (acc["a1"] - acc["a0"]) / dur, "speed2": (acc["b1"] - acc["b0"]) / dur,
-           "alternation": acc["alt"] / n,
-           "speed_cv": xp.maximum(cv(acc["K1"], acc["S11"], acc["S12"]), cv(acc["K2"], acc["S21"], acc["S22"])),
-           "eq9_residual": acc["eq9"],
-           "peak_spread": xp.where(npk > 0, (acc["pk_max"] - acc["pk_min"]) / xp.maximum(2.0 * swing, 1e-300), 0.0)}
+           "amplitude": xp.where(npk > 0, a["pk_sum"] / xp.maximum(npk, 1.0), a["tmax"]),
+           "swing": swing, "posture": a["th"] / n,
+           "speed1": (a["a1"] - a["a0"]) / dur, "speed2": (a["b1"] - a["b0"]) / dur,
+           "alternation": a["alt"] / n,
+           "speed_cv": xp.maximum(cv(a["K1"], a["S11"], a["S12"]), cv(a["K2"], a["S21"], a["S22"])),
+           "eq9_residual": a["eq9"],
+           "peak_spread": xp.where(npk > 0, (a["pk_max"] - a["pk_min"]) / xp.maximum(2.0 * swing, 1e-300), 0.0)}
     empty = count == 0  # window never reached (diverged earlier): every metric is NaN
     out = {k: xp.where(empty, xp.nan, v) for k, v in out.items()}
     out["n_peaks"] = npk
-    out["stopped"] = (acc["eq9"] < STOP_SPEED) & (swing < REST_SWING) & ~empty
+    out["stopped"] = (a["eq9"] < STOP_SPEED) & (swing < REST_SWING) & ~empty
     return out

@@ -22,7 +22,7 @@ import types
 import jax
 import jax.numpy as jnp
 
-__all__ = ["sin_cos", "sincos", "sin", "cos", "REDUCTION_LIMIT", "namespace", "Lanes"]
+__all__ = ["sin_cos", "sincos", "sin", "cos", "REDUCTION_LIMIT", "namespace", "Lanes", "once"]
 
 # fdlibm e_rem_pio2.c: pi/2 in three 33-bit parts and their tails
 _INVPIO2 = 6.36619772367581382433e-01
@@ -34,6 +34,7 @@ _PIO2_3 = 2.02226624871116645580e-21
 _PIO2_3T = 8.47842766036889956997e-32
 # |x| below this: n has at most 20 bits, every n * _PIO2_k above is exact
 REDUCTION_LIMIT = 2.0**20 * 1.57079632679489661923
+SQRT_ONCE = True
 
 # fdlibm k_sin.c / k_cos.c (FreeBSD msun): minimax on [-pi/4, pi/4], error < 2^-58
 _S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
@@ -102,6 +103,10 @@ def _sin_cos_cpu(a, b):
     return s.reshape(a.shape), c.reshape(b.shape)
 
 
+def _sqrt_once(go, x):
+    return jax.lax.platform_dependent(x, cpu=lambda v: jax.lax.cond(go, jnp.sqrt, jnp.sqrt, v), default=jnp.sqrt)
+
+
 def _sin_cos_native(a, b):
     return jnp.sin(a), jnp.cos(b)
 
@@ -126,6 +131,20 @@ def sin(x) -> jax.Array:
 def cos(x) -> jax.Array:
     """cos x (see :func:`sin_cos`)."""
     return sin_cos(jnp.zeros(()), x)[1]
+
+
+def once(fn, pred, *args):
+    """``fn(*args)`` with its results in buffers: on the CPU the true branch of a ``lax.cond`` on ``pred`` (zeros
+    where it is False: nothing to compute), so XLA computes them once instead of copying the computation into
+    each fusion that reads them; elsewhere the plain call."""
+
+    def cpu(*a):
+        def zeros(*b):
+            return jax.tree.map(lambda v: jnp.zeros(v.shape, v.dtype), jax.eval_shape(fn, *b))
+
+        return jax.lax.cond(pred, fn, zeros, *a)
+
+    return jax.lax.platform_dependent(*args, cpu=cpu, default=fn)
 
 
 class _Namespace(types.SimpleNamespace):
@@ -155,6 +174,13 @@ class Lanes(_Namespace):
         if extra is not None:  # ``extra``: one more array whose sin and cos are wanted (same shape as theta)
             self._remember(extra, s[3], c[1])
         self._pairs = {(id(phi1), id(phi2)): (s[1:3], None)}
+        flat = c.reshape(-1)
+        self._go = flat[0] == flat[0]  # True but for a NaN: a predicate XLA cannot fold
+
+    def sqrt(self, x):
+        """sqrt, its result a buffer (``once``, both branches the square root): XLA would otherwise rewrite each
+        a / sqrt(b) into a * rsqrt(b) and copy that into every fusion that divides by it."""
+        return _sqrt_once(self._go, x) if SQRT_ONCE else jnp.sqrt(x)
 
     def _remember(self, x, s, c):
         self._known[id(x)] = (x, s, c)  # x kept: an id is only unique while its object lives
