@@ -57,20 +57,14 @@ def band_grid(omega, sigma, phi0=math.pi / 2, params=None, eps=EPS):
     import jax
     import jax.numpy as jnp
 
-    from mpajax._dynamics import initial_state
-    from mpajax._metrics import circular_mean, plain_mean
-    from mpajax._params import Params
-    from mpajax._results import Divergence
-    from mpajax._simulate import _solve, make_solver
-    from mpajax._sweep import window_times
+    from mpajax import Divergence, Params, Settings, circular_mean, initial_state, plain_mean, solve
 
     base = Params() if params is None else params
-    ts = jnp.asarray(window_times(81.0, (69.0, 81.0)))
-    solver = make_solver("tsit5")
+    settings = Settings(t_final=81.0, window=(69.0, 81.0))
+    ts = jnp.asarray(settings.window_times())
 
     def run(p, y0):
-        _, ys, _, div, res, _ = _solve(p, y0, ts, jnp.asarray(0.0), jnp.asarray(81.0), solver, 1e-8, 1e-9,
-                                       jnp.asarray(1e-3), 2**20)
+        _, ys, _, div, res, _ = solve(p, y0, ts, jnp.asarray(0.0), jnp.asarray(settings.t_final), settings)
         return ys, (div != Divergence.none) | (res != dfx.RESULTS.successful)
 
     def cell(os):
@@ -115,7 +109,7 @@ def band_grid(omega, sigma, phi0=math.pi / 2, params=None, eps=EPS):
 
 def compute(n: int = 41, *, chunks: int = 8, store: Path | None = None, stream=sys.stderr) -> dict:
     import mpajax
-    from mpajax._store import map_rows
+    from mpajax import map_rows
 
     omega = np.linspace(-2 * np.pi, 2 * np.pi, n)
     sigma = np.linspace(-0.2, 0.2, n)
@@ -170,46 +164,53 @@ def summarise(res, lle=None) -> list[str]:
     return lines
 
 
-def plot(res, path, lle=None):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def plot(res, path=None, lle=None, dpi=None):
+    """phi_mean, its change under a 1 s window shift and under a 1e-9 rad change of the initial state, and with
+    ``lle`` the Lyapunov exponent beside them. A panel where no cell moves says so (that is the finding).
+    Returns the Figure (drawn without pyplot)."""
     from matplotlib.colors import LogNorm
 
+    from mpajax.plotting import style as sty
+
     panels = 4 if lle is not None else 3
-    fig, axs = plt.subplots(1, panels, figsize=(5.2 * panels, 4.4), constrained_layout=True)
+    fig = sty.figure((5.3 * panels, 4.8))
+    axs = fig.subplots(1, panels)
     S, O = res["sigma"], res["omega"] / np.pi
     div = res["diverged"]
+    floor = 1e-6  # rad: the bottom of the log scale of (b) and (c)
 
     def axes(ax, title):
-        ax.set_xlabel("σ (rad s⁻¹ N⁻¹)")
-        ax.set_ylabel("ω (π rad/s)")
-        ax.set_title(title, fontsize=9)
-        ax.set_facecolor("0.6")
+        sty.sigma_axis(ax)
+        sty.omega_axis(ax)
+        ax.set_title(title, fontsize=10)
+        ax.set_facecolor(sty.MODE_COLORS["diverged"])
         if div.any():
             ax.contourf(S, O, div.astype(float), levels=[0.5, 1.5], colors="none", hatches=["////"])
 
     pm = np.ma.masked_where(div, res["phi_mean"])
-    im = axs[0].pcolormesh(S, O, pm, cmap="twilight", vmin=0, vmax=2 * np.pi, shading="nearest")
+    im = axs[0].pcolormesh(S, O, pm, cmap=sty.PHASE_CMAP, vmin=0, vmax=2 * np.pi, shading="nearest")
     cb = fig.colorbar(im, ax=axs[0], ticks=[0, np.pi / 2, np.pi, 3 * np.pi / 2, 2 * np.pi])
     cb.ax.set_yticklabels(["0", "π/2", "π", "3π/2", "2π"])
-    cb.set_label("φ_mean, 70-80 s (rad)")
-    axes(axs[0], "(a) average phase difference φ_mean, φ0 = π/2")
-    norm = LogNorm(1e-6, 2 * np.pi)
-    for ax, key, title in ((axs[1], "d_window", "(b) change of φ_mean when the window moves by 1 s"),
-                           (axs[2], "d_init", f"(c) change of φ_mean when φ1(0) moves by {EPS:g} rad")):
-        d = np.ma.masked_where(div, np.clip(res[key], 1e-6, None))
+    cb.set_label("φ̄ over 70-80 s (rad)")
+    axes(axs[0], "(a) average phase difference φ̄, φ₀ = π/2")
+    norm = LogNorm(floor, 2 * np.pi)
+    for ax, key, title, what in (
+            (axs[1], "d_window", "(b) change of φ̄ when the window\nmoves by 1 s", "the window moves"),
+            (axs[2], "d_init", f"(c) change of φ̄ when φ₁(0)\nmoves by {EPS:g} rad", "the initial state moves")):
+        d = np.ma.masked_where(div, np.clip(res[key], floor, None))
         im = ax.pcolormesh(S, O, d, cmap="inferno", norm=norm, shading="nearest")
-        fig.colorbar(im, ax=ax).set_label("abs change of φ_mean (rad, log)")
+        fig.colorbar(im, ax=ax).set_label("|change of φ̄| (rad, log scale)")
         axes(ax, title)
+        moved = np.asarray(res[key])[~div]
+        if moved.size and np.nanmax(moved) <= floor:  # all black: that is the result, not a failure
+            sty.note(ax, f"no cell's φ̄ changes by more than {floor:g} rad when {what}: no sensitivity to it")
     if lle is not None:
         v = np.nanmax(np.abs(lle)) if np.isfinite(lle).any() else 0.1
         im = axs[3].pcolormesh(S, O, np.ma.masked_invalid(lle), cmap="coolwarm", vmin=-v, vmax=v, shading="nearest")
         fig.colorbar(im, ax=axs[3]).set_label("largest Lyapunov exponent (1/s)")
-        axes(axs[3], "(d) largest Lyapunov exponent (experiments/lyapunov.py)")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+        axes(axs[3], "(d) largest Lyapunov exponent")
+    fig.suptitle("What makes the paper's \"chaotic band\" speckle? (dark grey, hatched: diverged)", fontsize=11)
+    return sty.save(fig, path, dpi)
 
 
 def main(argv=None) -> int:

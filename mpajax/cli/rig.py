@@ -7,6 +7,7 @@ import math
 import signal
 import sys
 import time
+import warnings
 from pathlib import Path
 
 from .common import UsageError, add_output_flags, add_param_flags, add_run_flags, check_out, number, print_json
@@ -52,9 +53,14 @@ def add_commands(sub) -> None:
     v.set_defaults(run=_run_virtual)
 
     r = sub.add_parser("rig", help="run the serial bridge to the pendulum rig (or the virtual rig)")
-    r.add_argument("--port", required=True, help="serial port, e.g. /dev/ttyACM0 or the path virtual-rig printed "
-                   "(required)")
+    r.add_argument("--port", help="serial port, e.g. /dev/ttyACM0 or the path virtual-rig printed (required, "
+                   "except with --write-config)")
     r.add_argument("--config", type=Path, help=_CONFIG_HELP)
+    r.add_argument("--write-config", type=Path, metavar="FILE.toml", help="write the built-in config (the "
+                   "template to calibrate, docs/rig.md) to FILE and exit; an existing FILE is kept unless --force; "
+                   "default: not written")
+    r.add_argument("--force", action="store_true", help="--write-config: overwrite an existing FILE; default: "
+                   "refuse to")
     add_run_flags(r, preset_help="controller parameters (default exp16 when neither --omega/--sigma/--phi0 nor a "
                                      "--params file holding them is given)")
     add_param_flags(r)
@@ -77,9 +83,9 @@ def add_commands(sub) -> None:
 def _config(path):
     from ..rig.config import ConfigError, load_config
 
-    if path is not None and Path(path).is_dir():
-        raise UsageError(f"--config {path}: is a folder, give a TOML file")
     try:
+        if path is not None and Path(path).is_dir():
+            raise UsageError(f"--config {path}: is a folder, give a TOML file")
         return load_config(path)
     except ConfigError as e:
         raise UsageError(str(e)) from None
@@ -87,6 +93,36 @@ def _config(path):
         raise UsageError(f"--config {path}: not a text (TOML) file") from None
     except OSError as e:
         raise UsageError(f"--config {path}: cannot be read ({e.strerror})") from None
+
+
+def _write_config(path: Path, force: bool) -> int:
+    """``rig --write-config FILE``: the built-in config's template, written atomically; an existing file is
+    refused unless ``force``."""
+    from .._io import OutputError, atomic_path
+    from ..rig.config import template_text
+
+    check_out(path, None, "--write-config")
+    if (path.exists() or path.is_symlink()) and not force:
+        raise UsageError(f"--write-config {path}: exists; give --force to overwrite it, or another file name")
+    try:
+        with atomic_path(path) as tmp:
+            Path(tmp).write_text(template_text())
+    except OutputError as e:
+        raise UsageError(f"--write-config {e}") from None
+    _say(sys.stderr, f"rig: wrote the built-in config to {path}: calibrate it (hardware/WIRING.md) and run with "
+                     f"--config {path}")
+    return 0
+
+
+def _say(stream, text: str) -> None:
+    """Print a line that must not end the command if it cannot be shown: a closed pipe or a hung-up terminal
+    on ``stream`` after the run only loses the line (the exit code and the log say how the run ended)."""
+    try:
+        print(text, file=stream, flush=True)
+    except (OSError, ValueError):
+        from .._io import release_stream
+
+        release_stream(stream)
 
 
 def _rate(name: str, x: float) -> float:
@@ -159,8 +195,14 @@ def _run_rig(args) -> int:
     from .._limits import check_duration
     from .._paramfile import CONTROLLER_KEYS
     from ..rig.bridge import StopRequest
+    from ..rig.runlog import sidecar_path
     from .common import params_file, resolve_params
 
+    if args.write_config is not None:
+        return _write_config(args.write_config, args.force)
+    if args.port is None:
+        raise UsageError("--port is required (the Uno's port, e.g. /dev/ttyACM0, or the path virtual-rig "
+                         "printed); or --write-config FILE to get the config template")
     cfg = _config(args.config)
     if args.preset is None and args.omega is None and args.sigma is None and args.phi0 is None and \
             not (args.params and set(CONTROLLER_KEYS) <= params_file(args.params)[1]):
@@ -170,12 +212,14 @@ def _run_rig(args) -> int:
     check_duration("--duration", duration)
     log_path = args.log or Path(time.strftime("rig-%Y%m%d-%H%M%S.csv"))
     check_out(log_path, None, "--log")
+    check_out(sidecar_path(log_path), None, "--log")  # its metadata file beside it
     peak = 2 * float(params.controller.A)
     if peak > cfg.p_max_pa:
         print(f"mpajax: warning: 2A = {peak / 1e6:g} MPa exceeds safety.p_max = {cfg.p_max_pa / 1e6:g} MPa; "
               "set-points will be clamped", file=sys.stderr)
-    # SIGINT, SIGTERM and SIGHUP (Ctrl-C, kill, timeout, a service manager, a closed terminal) all stop the
-    # run the same way: zero pressure first, then a logged stop event (bridge.StopRequest).
+    # Every catchable signal that would end the process (Ctrl-C, kill, timeout, a service manager, a closed
+    # terminal or pipe, SIGQUIT, SIGUSR1, ...) stops the run the same way: zero pressure first, then a logged
+    # stop event (bridge.StopRequest).
     stop = StopRequest()
     restore = stop.install()
     try:
@@ -185,11 +229,14 @@ def _run_rig(args) -> int:
 
 
 def _rig_session(args, cfg, params, duration, log_path, stop) -> int:
+    import dataclasses
+
     import serial
 
+    from .._io import dumps
     from ..rig.bridge import BridgeError, command_zero, open_port, run_bridge, wait_for_hello
     from ..rig.protocol import Decoder
-    from ..rig.runlog import RunLog
+    from ..rig.runlog import LogError, RunLog
 
     try:
         ser = open_port(args.port, cfg)
@@ -206,25 +253,33 @@ def _rig_session(args, cfg, params, duration, log_path, stop) -> int:
             hello = wait_for_hello(ser, cfg, stop=stop)
         except (BridgeError, OSError) as e:  # serial.SerialException is an OSError
             command_zero(ser, Decoder(), 0, confirm_s=0.0)  # nothing was commanded yet; zero all the same
-            print(f"mpajax: error: {e}", file=sys.stderr)
+            _say(sys.stderr, f"mpajax: error: {e}")
             code = 1 if stop.signum is None else 128 + stop.signum
             if args.json:
-                print_json(closing_summary(None, None, error=str(e), sig=stop.name, exit_code=code))
+                _say(sys.stdout, dumps(closing_summary(None, None, error=str(e), sig=stop.name, exit_code=code)))
             return code
-        log = RunLog(log_path, {**meta, "hello": vars(hello), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+        try:
+            log = RunLog(log_path, {**meta, "hello": vars(hello), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+        except LogError as e:  # nothing was commanded yet (the finally below sends zero all the same)
+            raise UsageError(f"--log {log_path}: cannot write the run log ({e.strerror})") from None
         try:
             res = run_bridge(ser, cfg, params, duration, log, hello=hello, status=None if args.quiet else sys.stderr,
                              stop=stop)
         finally:
-            log.close({"reason": res.reason, "fault": res.fault, "signal": res.signal, **res.counters}
-                      if res else {"reason": "error"})
+            err = log.close({"reason": res.reason, "fault": res.fault, "signal": res.signal, **res.counters}
+                            if res else {"reason": "error"})
+        if err is not None and res.reason == "completed":  # its last lines could not be written: not complete
+            res = dataclasses.replace(res, reason="fault", fault=str(err), signal=None, signum=None)
     finally:
         if res is None:  # an exception outside the loop (the loop commands zero itself)
             command_zero(ser, Decoder(), 0, confirm_s=0.0)
-        ser.close()
-    print(closing_line(res, log_path), file=sys.stderr)
+        try:
+            ser.close()
+        except OSError:  # a port that failed during the run: zero was sent (or tried) before
+            pass
+    _say(sys.stderr, closing_line(res, log_path))
     if args.json:
-        print_json(closing_summary(res, log_path))
+        _say(sys.stdout, dumps(closing_summary(res, log_path)))
     return res.exit_code
 
 
@@ -264,12 +319,19 @@ def _run_replay(args) -> int:
         raise UsageError(f"{args.file}: no such log file")
     plot = args.plot or args.file.with_suffix(".png")
     check_out(plot, None, "--plot", plot=True)
-    try:
-        summary = replay(args.file, plot)
-    except UnicodeDecodeError:  # a ValueError too: caught first
-        raise UsageError(f"{args.file}: not a text file (a run log is CSV)") from None
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    # Warnings (NumPy's on odd data) are folded into the one error line, or shown as one line each after a
+    # replay that worked: never a warning's two-line report before an error.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            summary = replay(args.file, plot)
+        except UnicodeDecodeError:  # a ValueError too: caught first
+            raise UsageError(f"{args.file}: not a text file (a run log is CSV)") from None
+        except ValueError as e:
+            seen = sorted({str(w.message) for w in caught})
+            raise UsageError(str(e) + (f" (warnings: {'; '.join(seen)})" if seen else "")) from None
+    for m in sorted({str(w.message) for w in caught}):
+        print(f"mpajax: warning: {m}", file=sys.stderr)
     summary["plot"] = str(plot)
     if args.json:
         print_json(summary)
