@@ -43,12 +43,7 @@ def moment_arms(pend: Pendulum, theta, xp=None) -> tuple[Array, Array]:
     xp = xp or namespace(theta)
     d1, d2 = attachment_distances(pend, theta, xp)
     c = xp.cos(theta)
-    # both sides as one expression on stacked pairs: written as two, a compiler may round them differently
-    # (a divide in one, a reciprocal square root in the other), and at theta = 0 (d1 = d2) Eq. 1's drive must be
-    # exactly 0 for the mirror-symmetric solution (claim C5; the same reason as _dynamics._pair)
-    l1, l2, l3, d1, d2, c = xp.broadcast_arrays(*(xp.asarray(a) for a in (pend.l1, pend.l2, pend.l3, d1, d2, c)))
-    r = xp.expand_dims(l3, 0) * xp.stack([l1, l2]) * xp.expand_dims(c, 0) / xp.stack([d1, d2])
-    return r[0], r[1]
+    return pend.l3 * pend.l1 * c / d1, pend.l3 * pend.l2 * c / d2
 
 
 def angular_acceleration(pend: Pendulum, theta, f1, f2, xp=None) -> Array:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import sys
 import time
@@ -27,7 +28,7 @@ import numpy as np
 
 from ._dataset import SweepData
 from ._dynamics import initial_state
-from ._fixedstep import fixed_batch
+from ._fixedstep import LANE_ALIGN, fixed_metrics, run_cells
 from ._io import atomic_path
 from ._metrics import oscillator_metrics, window_metrics
 from ._modes import MODE_NAMES, MOTION_NAMES, label_sweep
@@ -109,18 +110,15 @@ def _window_outputs(ts, ys, p, window):
 
 
 def _fixed_batch_cells(cells, base, ts, settings: Settings):
-    """A batch of cells by the fixed-step path: one loop over all lanes, then the same metrics per cell."""
-    tsj = jnp.asarray(ts)
-    window = settings.window
+    """A batch of cells by the fixed-step kernel in one lockstep loop (the multi-device path; one device runs
+    ``_fixed_sweep``): the window metrics as running sums, the same functions of the samples."""
     n = {v.shape[0] for v in cells.values()}.pop()
     # Lanes padded to a multiple of _LANE_ALIGN: the compiled loops then run every lane through the same
-    # vector code (with a scalar remainder, a cell's last bits depended on its lane: tests/test_fixedstep.py)
+    # vector code (with a scalar remainder, a cell's last bits depended on its lane: tests/test_kernel.py)
     pad = -n % _LANE_ALIGN
     if pad:
         cells = {k: jnp.concatenate([v, jnp.broadcast_to(v[:1], (pad,))]) for k, v in cells.items()}
-    ys, t_end, div, res, nsteps = fixed_batch(cells, base, ts, settings.t_final, settings.step, settings.method)
-    out = jax.vmap(lambda y, c: _window_outputs(tsj, y, base.replace(**c), window))(ys, cells)
-    out.update(t_end=t_end, divergence=div, result=res, num_steps=nsteps)
+    out = fixed_metrics(cells, base, ts, settings.t_final, settings.step)
     return {k: v[:n] for k, v in out.items()}
 
 
@@ -205,8 +203,8 @@ def chunk_lanes(n_window: int, mem_budget: float = 512e6, cap: int = 256) -> int
     return int(max(1, min(cap, mem_budget // per_cell)))
 
 
-FIXED_LANES = 128  # cells per batch of the fixed-step kernel on the CPU (benchmarks/README.md)
-_LANE_ALIGN = 32  # 4 AVX-512 vectors of float64 (also covers AVX2 and its unrolling)
+FIXED_LANES = 1024  # lanes of the fixed-step kernel's pool on the CPU (benchmarks/README.md)
+_LANE_ALIGN = LANE_ALIGN  # lanes of a fixed-step batch are a multiple of this (mpajax/_fixedstep.py)
 
 
 def sweep_key(cells: dict, base: Params, settings: Settings) -> str:
@@ -332,10 +330,15 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
     # every cell exactly once.
     own = np.arange(process_index, n, process_count)
     todo = own[~done[own]]
-    fn, sharding = _cached_batch_fn(ts, settings, devices, vmap_width) if todo.size else (None, None)
     results = {}
     t0, computed, stream = time.perf_counter(), 0, sys.stderr
     tag = f"[process {process_index}/{process_count}] " if process_count > 1 else ""
+    if settings.fixed and len(devices) == 1 and todo.size:  # the kernel's pool of lanes
+        _fixed_sweep(cells, base, settings, todo, lanes, devices[0], st, results,
+                     (lambda k: _progress(own.size - todo.size + k, own.size, k / (time.perf_counter() - t0), stream,
+                                          tag)) if progress else None)
+        todo = todo[:0]
+    fn, sharding = _cached_batch_fn(ts, settings, devices, vmap_width) if todo.size else (None, None)
     for first in range(0, todo.size, batch):
         need = todo[first:first + batch]
         idx = np.concatenate([need, np.full(batch - need.size, need[0])])  # pad: one compiled shape
@@ -363,6 +366,46 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
             raise RuntimeError(f"sweep store {st.path}: {int((~done).sum())} cells missing")  # pragma: no cover
         return None
     return st.gather()
+
+
+def _fixed_sweep(cells, base, settings: Settings, todo, lanes, device, st, results, progress) -> None:
+    """The cells ``todo`` by the fixed-step kernel on one device (``_fixedstep.run_cells``: a pool of lanes, cells
+    leaving it as they settle or diverge, the window in full batches). Finished cells go to the store ``st`` (or
+    into ``results``) in chunks of ``lanes`` cells as soon as that many are done, the rest at the end;
+    ``progress(n_done)`` after each chunk."""
+    chunk, n_all = max(1, int(lanes)), next(iter(cells.values())).size
+    pending: list = []  # (cell indices, outputs) finished and not written yet
+    written = [0]
+
+    def flush(everything):
+        while pending and (everything or sum(p[0].size for p in pending) >= chunk):
+            idx = np.concatenate([p[0] for p in pending])
+            out = {k: np.concatenate([np.asarray(p[1][k]) for p in pending]) for k in METRIC_KEYS}
+            order = np.argsort(idx)
+            now, later = order[:chunk], order[chunk:]
+            pending[:] = [(idx[later], {k: v[later] for k, v in out.items()})] if later.size else []
+            part = {k: v[now].astype(_INT_KEYS.get(k, np.float64)) for k, v in out.items()}
+            if st:
+                st.write(idx[now], part)
+            else:
+                for k, v in part.items():
+                    results.setdefault(k, np.zeros(n_all, _INT_KEYS.get(k, np.float64)))[idx[now]] = v
+            written[0] += now.size
+            if progress:
+                progress(written[0])
+
+    def on_done(i, out):
+        pending.append((todo[i], out))
+        flush(False)
+
+    # the pool: a multiple of _LANE_ALIGN lanes; for few cells a power of two of them, so that small sweeps share
+    # their compiled programs
+    pool = -(-chunk // _LANE_ALIGN) * _LANE_ALIGN
+    small = _LANE_ALIGN * 2 ** max(0, math.ceil(math.log2(todo.size / _LANE_ALIGN)))
+    with jax.default_device(device):
+        run_cells({k: v[todo] for k, v in cells.items()}, base, settings.window_times(), settings.t_final,
+                  settings.step, on_done, lanes=max(_LANE_ALIGN, min(pool, small)))
+    flush(True)
 
 
 class SweepJobError(RuntimeError):

@@ -15,7 +15,8 @@ import mpajax
 from mpajax._fixedstep import fixed_batch
 from mpajax._metrics import oscillator_metrics, window_metrics, window_sums_finish, window_sums_init, window_sums_update
 from mpajax._modes import MODE_NAMES
-from mpajax._sweep import METRIC_KEYS, window_times
+from mpajax._settings import Settings
+from mpajax._sweep import METRIC_KEYS
 
 PI = np.pi
 # (omega / pi, sigma, phi0): cells of the Fig. 6 grid (every 8th omega and sigma of 201) and one of Fig. 10's
@@ -31,7 +32,7 @@ NOISE_AT_REST = {"n_peaks", "peak_spread", "speed_cv"}
 
 @pytest.fixture(scope="module")
 def windows():
-    ts = window_times(T_FINAL, WINDOW)
+    ts = Settings(t_final=T_FINAL, window=WINDOW).window_times()
     c = np.array(list(CELLS.values()))
     cells = {"omega": jnp.asarray(c[:, 0] * PI), "sigma": jnp.asarray(c[:, 1]), "phi0": jnp.asarray(c[:, 2])}
     ys = np.asarray(jax.jit(lambda q: fixed_batch(q, mpajax.Params(), ts, T_FINAL, 0.025)[0])(cells))
