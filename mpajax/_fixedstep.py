@@ -48,6 +48,7 @@ _EVENT = SOLVER_RESULTS.index("event_occurred")  # the stored result code (_resu
 # (with a scalar remainder loop, a cell's last bits depended on its lane): 4 AVX-512 vectors of float64, which
 # also covers AVX2 and the loops' unrolling.
 LANE_ALIGN = 32
+UNROLLED = True
 
 
 def step_plan(ts: np.ndarray, t_final: float, h: float) -> tuple[float, int, np.ndarray, int]:
@@ -94,18 +95,21 @@ class _Loop:
         self.step_s = float(h)
         self.h = jnp.asarray(self.step_s, dtype=float)
 
-    def rates(self, y, xp=None, p=None, coeffs=None):
-        """The slope (theta', theta'', (phi1', phi2')) at y = (theta, theta', (phi1, phi2))."""
+    def rates(self, y, extra=None, p=None, coeffs=None):
+        """The slope (theta', theta'', (phi1', phi2')) at y = (theta, theta', (phi1, phi2)), and the namespace
+        whose trig it used (``extra``: one more array whose sin and cos it computes with them)."""
         p, coeffs = (self.p, self.coeffs) if p is None else (p, coeffs)
         theta, theta_dot, phi = y
-        r = rates(theta, theta_dot, phi[0], phi[1], p, coeffs, xp or _vecmath.Lanes(theta, phi[0], phi[1]))
-        return r[0], r[1], jnp.stack([r[2], r[3]])
+        phi1, phi2 = phi[0], phi[1]  # the very arrays Lanes knows (an index makes a new one each time)
+        xp = _vecmath.Lanes(theta, phi1, phi2, extra=extra)
+        r = rates(theta, theta_dot, phi1, phi2, p, coeffs, xp)
+        return (r[0], r[1], jnp.stack([r[2], r[3]])), xp
 
     def slope_and_exit(self, pred, y):
         """The slope at y and the divergence event of ``simulate`` there (one evaluation of the trig)."""
         def f(y):
-            xp = _vecmath.Lanes(y[0], y[2][0], y[2][1])
-            return self.rates(y, xp), _diverging(0.0, _rows(y), self.p, xp)  # its theta is y[0]: its sin is known
+            k, xp = self.rates(y)
+            return k, _diverging(0.0, (y[0], y[1], y[2][0], y[2][1]), self.p, xp)  # y[0]: its sin is known
 
         return _vecmath.once(f, pred, tuple(y))
 
@@ -120,9 +124,21 @@ class _Loop:
         r the Hermite interpolant at fraction s[r] of the step, its slope handed to ``sink(acc, r, sample, slope,
         valid, present_r)`` (a spare slot, present False, is skipped)."""
         h = self.h
+        any_fresh = jnp.any(fresh)
+        if sampling is None and UNROLLED:
+            def axpy(c, x):
+                return tuple(yi + c * xi for xi, yi in zip(x, y, strict=True))
+
+            k1 = _where(fresh, self.slope_and_exit(any_fresh, y)[0], k1)
+            k2 = self.slope_and_exit(pred, axpy(0.5 * h, k1))[0]
+            k3 = self.slope_and_exit(pred, axpy(0.5 * h, k2))[0]
+            k4 = self.slope_and_exit(pred, axpy(h, k3))[0]
+            y_new = tuple(yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d) for yi, a, b, c, d in zip(y, k1, k2, k3, k4,
+                                                                                                strict=True))
+            f_new, out = self.slope_and_exit(pred, y_new)
+            return y_new, f_new, out, k1, ()
         a = jnp.stack([0.0 * h, 0.5 * h, 0.5 * h, h, h / 6.0])
         weight = jnp.asarray([1.0, 2.0, 2.0, 1.0, 0.0])
-        any_fresh = jnp.any(fresh)
         s, present, alive, sink, acc = sampling if sampling is not None else (None, None, None, None, ())
         R = 0 if s is None else s.shape[0]
 

@@ -92,13 +92,13 @@ def _beyond(*xs):
     return jnp.any(jnp.stack([jnp.any((jnp.abs(x) >= REDUCTION_LIMIT) & (jnp.abs(x) < jnp.inf)) for x in xs]))
 
 
-def _sin_cos_cpu(a, b):
+def _sin_cos_cpu(a, b, b_in_a=False):
     # flat, so that calls on one array in different shapes (theta and theta[None]) are one computation after
     # XLA's simplifier and CSE
     fa, fb = a.reshape(-1), b.reshape(-1)
     # a conditional's results are buffers: XLA then computes sin and cos once, where it would copy the
     # polynomial into every fusion that reads it (optimization_barrier does not stop that on the CPU)
-    s, c = jax.lax.cond(_beyond(fa, fb), lambda u, v: (jnp.sin(u), jnp.cos(v)),
+    s, c = jax.lax.cond(_beyond(fa) if b_in_a else _beyond(fa, fb), lambda u, v: (jnp.sin(u), jnp.cos(v)),
                         lambda u, v: (_sincos_poly(u)[0], _sincos_poly(v)[1]), fa, fb)
     return s.reshape(a.shape), c.reshape(b.shape)
 
@@ -111,11 +111,11 @@ def _sin_cos_native(a, b):
     return jnp.sin(a), jnp.cos(b)
 
 
-def sin_cos(a, b) -> tuple[jax.Array, jax.Array]:
+def sin_cos(a, b, b_in_a=False) -> tuple[jax.Array, jax.Array]:
     """(sin a, cos b) of float64 arrays in one computation: the polynomial form on the CPU, ``jnp.sin``/``jnp.cos``
-    elsewhere (chosen when lowered)."""
+    elsewhere (chosen when lowered). ``b_in_a``: b's values are among a's (its range needs no check of its own)."""
     a, b = jnp.asarray(a, dtype=float), jnp.asarray(b, dtype=float)
-    return jax.lax.platform_dependent(a, b, cpu=_sin_cos_cpu, default=_sin_cos_native)
+    return jax.lax.platform_dependent(a, b, cpu=lambda u, v: _sin_cos_cpu(u, v, b_in_a), default=_sin_cos_native)
 
 
 def sincos(x) -> tuple[jax.Array, jax.Array]:
@@ -166,7 +166,7 @@ class Lanes(_Namespace):
     def __init__(self, theta, phi1, phi2, extra=None):
         super().__init__(__name__="mpajax._vecmath.Lanes")
         rows = [theta, phi1, phi2] + ([] if extra is None else [extra])
-        s, c = sin_cos(jnp.stack(rows), theta if extra is None else jnp.stack([theta, extra]))
+        s, c = sin_cos(jnp.stack(rows), theta if extra is None else jnp.stack([theta, extra]), b_in_a=True)
         self._known = {}
         self._remember(theta, s[0], c if extra is None else c[0])
         self._remember(phi1, s[1], None)

@@ -70,7 +70,7 @@ def test_kernel_vector_field_is_the_model(model, slack):
              "A": rng.uniform(0.05e6, 0.4e6, lanes)}
     y = np.stack([rng.uniform(-PI, PI, lanes), rng.uniform(-8, 8, lanes), rng.uniform(-600, 600, lanes),
                   rng.uniform(-600, 600, lanes)])
-    k = np.asarray(jax.jit(lambda c, y: fs._join(fs._Loop(c, base, 0.025).rates(fs._state(y))))(
+    k = np.asarray(jax.jit(lambda c, y: fs._join(fs._Loop(c, base, 0.025).rates(fs._state(y))[0]))(
         {n: jnp.asarray(v) for n, v in cells.items()}, y))
     coeffs = tuple(float(c) for c in linear_coefficients(base.mpa)) if model == "linear" else None
     worst = 0.0
