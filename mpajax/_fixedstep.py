@@ -89,7 +89,8 @@ class _Loop:
     """The closed loop on lanes: ``p`` with the cells' leaves (lanes,) and the shared ones scalar. A plain holder
     of the traced values the step closes over (built inside the compiled function, never stored)."""
 
-    def __init__(self, cells, base, h):
+    def __init__(self, cells, base, h, cpu=None):
+        self.cpu = jax.default_backend() == "cpu" if cpu is None else bool(cpu)  # on the CPU: the trig polynomials
         self.p = base.replace(**cells)
         self.coeffs = _coefficients(self.p)
         self.step_s = float(h)
@@ -101,7 +102,7 @@ class _Loop:
         p, coeffs = (self.p, self.coeffs) if p is None else (p, coeffs)
         theta, theta_dot, phi = y
         phi1, phi2 = phi[0], phi[1]  # the very arrays Lanes knows (an index makes a new one each time)
-        xp = _vecmath.Lanes(theta, phi1, phi2, extra=extra)
+        xp = _vecmath.Lanes(theta, phi1, phi2, extra=extra, cpu=self.cpu)
         r = rates(theta, theta_dot, phi1, phi2, p, coeffs, xp)
         return (r[0], r[1], jnp.stack([r[2], r[3]])), xp
 
@@ -111,7 +112,10 @@ class _Loop:
             k, xp = self.rates(y)
             return k, _diverging(0.0, (y[0], y[1], y[2][0], y[2][1]), self.p, xp)  # y[0]: its sin is known
 
-        return _vecmath.once(f, pred, tuple(y))
+        def zeros(y):
+            return tuple(jnp.zeros_like(a) for a in y), jnp.zeros(y[0].shape, bool)
+
+        return _vecmath.once(f, pred, tuple(y), zeros=zeros, cpu=self.cpu)
 
     def step(self, y, k1, pred, fresh, sampling=None):
         """One classic RK4 step from y: the new state, its slope (the next step's k1), the event flag there, the
@@ -311,7 +315,8 @@ def _sums_sink(loop, ts):
     def sink(acc, j, sample, slope, valid, present):
         th, _, ph = sample
         phi = ph[0] - ph[1]
-        s, c = _vecmath.once(_vecmath.sincos, present & jnp.any(valid), phi)  # for the circular mean
+        s, c = _vecmath.once(lambda x: _vecmath.sin_cos(x, x, cpu=loop.cpu), present & jnp.any(valid), phi,
+                             zeros=lambda x: (jnp.zeros_like(x), jnp.zeros_like(x)), cpu=loop.cpu)  # circular mean
         w = slope[2]
         return window_sums_update(acc, tj[j][None], th[None], ph[0][None], ph[1][None], w[0][None], w[1][None],
                                   valid[None], present[None], omega, c[None], s[None])
@@ -355,9 +360,10 @@ STEPS_PER_CALL = 100  # steps of the pool between two looks at its lanes (the la
 _PROGRAMS: dict = {}
 
 
-def _programs(ts, t_final, h):
-    """The pool's and the window's compiled functions for one step plan (jit caches them per shape)."""
-    key = (np.asarray(ts, float).tobytes(), float(t_final), float(h))
+def _programs(ts, t_final, h, cpu):
+    """The pool's and the window's compiled functions for one step plan (jit caches them per shape); ``cpu``: they
+    run on the CPU (the trig polynomials, the slopes as conditional results) or not (native sin/cos)."""
+    key = (np.asarray(ts, float).tobytes(), float(t_final), float(h), bool(cpu))
     if key not in _PROGRAMS:
         if len(_PROGRAMS) > 8:
             _PROGRAMS.clear()
@@ -365,7 +371,7 @@ def _programs(ts, t_final, h):
         step_s, i_w = plan[1], plan[5]
 
         def pool(st, cells, base, n):
-            loop = _Loop(cells, base, step_s)
+            loop = _Loop(cells, base, step_s, cpu)
             y, k1, fresh, alive, count, n_end = _pre_window(loop, _state(st["y"]), _state(st["k1"]), st["fresh"],
                                                             st["alive"], st["count"], st["n_end"], n, i_w)
             y = _join(y)
@@ -373,7 +379,7 @@ def _programs(ts, t_final, h):
                     "moved": jnp.max(jnp.abs(y - st["y"]), axis=0)}
 
         def window(y, k1, fresh, cells, base):
-            loop = _Loop(cells, base, step_s)
+            loop = _Loop(cells, base, step_s, cpu)
             acc, y, alive, n_end = _window_sums(loop, plan, _state(y), _state(k1), fresh)
             return acc, _join(y), alive, n_end
 
@@ -405,115 +411,161 @@ def _constant_window(y, k1, omega, t0):
     return window_sums_finish(acc, np)
 
 
-def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes: int, compact: bool = True,
-              steps_per_call: int = STEPS_PER_CALL, stats: dict | None = None) -> None:
-    """Every per-cell output of ``fixed_metrics`` for the flat cells {leaf: (n,)} (NumPy), by a pool of ``lanes``
-    lanes (a multiple of LANE_ALIGN): each cell's outputs are handed to ``on_done(index, outputs)`` (arrays over
-    the cells finished together) as soon as they are known.
+class _Pool:
+    """The lanes of one device: their state (NumPy, between calls), which cell each holds (-1: none) and its
+    parameters; the host refills, reads and finishes them between the compiled calls."""
 
-    The pool steps its lanes ``steps_per_call`` steps per compiled call, each lane from its own start: a lane that
-    reaches the window start joins the window queue, a lane that diverged before it is finished there, and (with
-    ``compact``) so is a lane that settled at an equilibrium (``SETTLE``); its lane takes the next waiting cell.
-    The window queue runs in batches of ``lanes`` from the window start to t_final with the running sums. Every
-    lane runs the same compiled code whatever its position and start, so a cell's outputs do not depend on the
-    batching (tests/test_kernel.py). ``stats``: filled with counts (cells settled, diverged, calls, steps)."""
+    def __init__(self, lanes, n_steps, i_w, leaves, device):
+        L = lanes
+        self.st = {"y": np.zeros((4, L)), "k1": np.zeros((4, L)), "fresh": np.zeros(L, bool),
+                   "alive": np.zeros(L, bool), "count": np.full(L, i_w, np.int32),
+                   "n_end": np.full(L, n_steps, np.int32)}
+        self.moved_before = np.full(L, np.inf)
+        self.cell = np.full(L, -1)
+        self.params = {k: np.full(L, v) for k, v in leaves.items()}
+        self.device = device
+
+
+def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes: int, devices=None,
+              compact: bool = True, steps_per_call: int = STEPS_PER_CALL, stats: dict | None = None) -> None:
+    """Every per-cell output of ``fixed_metrics`` for the flat cells {leaf: (n,)} (NumPy), by a pool of ``lanes``
+    lanes (a multiple of LANE_ALIGN) on each of ``devices`` (default: the default device): each cell's outputs
+    are handed to ``on_done(index, outputs)`` (arrays over the cells finished together) as soon as they are known.
+
+    Each pool steps its lanes ``steps_per_call`` steps per compiled call, each lane from its own start: a lane
+    that reaches the window start joins the window queue, a lane that diverged before it is finished there, and
+    (with ``compact``) so is a lane that settled at an equilibrium (``SETTLE``); its lane takes the next waiting
+    cell. The window queue runs in batches of ``lanes`` from the window start to t_final with the running sums.
+    The devices' calls are dispatched together (they run at once) and their programs compiled in parallel
+    threads. Every lane runs the same compiled code whatever its device, position and start, so a cell's outputs
+    do not depend on the batching (tests/test_kernel.py). ``stats``: filled with counts (cells settled, diverged,
+    calls, steps)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     if lanes % LANE_ALIGN:
         raise ValueError(f"lanes = {lanes} must be a multiple of {LANE_ALIGN}")
-    (ts, step_s, n_steps, first, per_step, i_w), pool, window = _programs(ts, t_final, h)
+    devices = list(devices) if devices else [None]
+    cpu = (devices[0].platform if devices[0] is not None else jax.default_backend()) == "cpu"
+    (ts, step_s, n_steps, first, per_step, i_w), pool, window = _programs(ts, t_final, h, cpu)
     cells = {k: np.ascontiguousarray(v, dtype=float) for k, v in cells.items()}
     n = _lanes_of(cells)
     y0 = np.asarray(initial_state(base.replace(phi0=cells["phi0"]) if "phi0" in cells else base, np), float)
     y0 = np.broadcast_to(y0, (n, 4)).T  # (4, n)
     omega = np.broadcast_to(np.asarray(cells.get("omega", base.controller.omega), float), (n,))
-    bt = traced(base)
     L = lanes
-    st = {"y": np.zeros((4, L)), "k1": np.zeros((4, L)), "fresh": np.zeros(L, bool), "alive": np.zeros(L, bool),
-          "count": np.full(L, i_w, np.int32), "n_end": np.full(L, n_steps, np.int32)}
-    moved_before = np.full(L, np.inf)
-    cell = np.full(L, -1)  # the cell in each lane (-1: none)
-    lane_cells = {k: np.broadcast_to(v[:1], (L,)).copy() for k, v in cells.items()}
+    pools = [_Pool(L, n_steps, i_w, {k: v[0] for k, v in cells.items()}, d) for d in devices]
+    bts = [traced(base) if d is None else jax.device_put(traced(base), d) for d in devices]
     queue = iter(range(n))
-    pending = True
     wq: list[tuple[int, np.ndarray, np.ndarray, bool]] = []  # the window queue: (cell, y, k1, fresh)
-    info = {"settled": 0, "diverged_early": 0, "pool_calls": 0, "window_batches": 0, "pool_lane_steps": 0}
+    info = {"settled": 0, "diverged_early": 0, "pool_calls": 0, "window_batches": 0, "pool_lane_steps": 0,
+            "pool_slot_steps": 0}
+    n_call = min(steps_per_call, i_w)
 
-    def refill():
-        nonlocal pending
-        for lane in np.nonzero(cell < 0)[0]:
-            c = next(queue, None) if pending else None
-            if c is None:
-                pending = False
-                return
-            cell[lane] = c
-            st["y"][:, lane], st["k1"][:, lane] = y0[:, c], 0.0
-            st["fresh"][lane], st["alive"][lane], st["count"][lane], st["n_end"][lane] = True, True, 0, n_steps
-            moved_before[lane] = np.inf
-            for k, v in cells.items():
-                lane_cells[k][lane] = v[c]
+    def put(x, d):
+        return x if d is None else jax.device_put(x, d)
 
-    def finish(idx, y, k1, alive, n_end, metrics):
-        sub = {k: v[idx] for k, v in cells.items()}
-        on_done(idx, _host_outputs(base, sub, y, alive, n_end, metrics, t_final, step_s))
-
-    def run_window(batch):
+    def window_inputs(batch):
         idx = np.array([b[0] for b in batch])
         pad = L - idx.size
         ys = np.stack([b[1] for b in batch] + [batch[0][1]] * pad, axis=1)
         ks = np.stack([b[2] for b in batch] + [batch[0][2]] * pad, axis=1)
         fresh = np.array([b[3] for b in batch] + [batch[0][3]] * pad)
         sub = {k: np.concatenate([v[idx], np.full(pad, v[idx[0]])]) for k, v in cells.items()}
-        acc, y, alive, n_end = jax.device_get(window(ys, ks, fresh, sub, bt))
+        return idx, (ys, ks, fresh, sub)
+
+    # compile every program before the first call needs it, in parallel threads (XLA compiles without the GIL):
+    # the pools' first, the windows' while the pools run
+    compiling = ThreadPoolExecutor(max_workers=max(2, len(devices)))
+    idle = pools[0].st | {}
+    ready_pool = [compiling.submit(lambda i=i: jax.block_until_ready(pool(
+        put(idle, devices[i]), put(pools[i].params, devices[i]), bts[i], np.int32(0)))) for i in range(len(devices))]
+    dummy = window_inputs([(0, y0[:, 0], np.zeros(4), True)])[1]
+    ready_window = [compiling.submit(lambda i=i: jax.block_until_ready(window(*put(dummy, devices[i]), bts[i])))
+                    for i in range(len(devices))]
+    compiling.shutdown(wait=False)
+
+    def refill(P):
+        for lane in np.nonzero(P.cell < 0)[0]:
+            c = next(queue, None)
+            if c is None:
+                return
+            P.cell[lane] = c
+            P.st["y"][:, lane], P.st["k1"][:, lane] = y0[:, c], 0.0
+            P.st["fresh"][lane], P.st["alive"][lane], P.st["count"][lane], P.st["n_end"][lane] = True, True, 0, n_steps
+            P.moved_before[lane] = np.inf
+            for k, v in cells.items():
+                P.params[k][lane] = v[c]
+
+    def finish(idx, y, alive, n_end, metrics):
+        sub = {k: v[idx] for k, v in cells.items()}
+        on_done(idx, _host_outputs(base, sub, y, alive, n_end, metrics, t_final, step_s))
+
+    def finish_window(idx, result):
+        acc, y, alive, n_end = jax.device_get(result)
         m = idx.size
         with np.errstate(all="ignore"):
             metrics = window_sums_finish({k: np.asarray(v)[..., :m] for k, v in acc.items()}, np)
-            finish(idx, y[:, :m], None, alive[:m], n_end[:m], metrics)
+            finish(idx, np.asarray(y)[:, :m], np.asarray(alive)[:m], np.asarray(n_end)[:m], metrics)
         info["window_batches"] += 1
 
-    refill()
-    while (cell >= 0).any():
-        count_before = st["count"].copy()
-        n_call = min(steps_per_call, i_w)
-        if n_call:
-            out = jax.device_get(pool(st, lane_cells, bt, np.int32(n_call)))
-            st = {k: np.array(out[k]) for k in st}
+    def after_call(P, out):
+        count_before = P.st["count"].copy()
+        if out is not None:
+            P.st = {k: np.array(out[k]) for k in P.st}
             moved = np.asarray(out["moved"])
         else:  # the window starts at t = 0
             moved = np.full(L, np.inf)
-        info["pool_calls"] += 1
-        info["pool_lane_steps"] += int((st["count"] - count_before)[cell >= 0].sum())
-        info["pool_slot_steps"] = info.get("pool_slot_steps", 0) + L * n_call
+        st, cell = P.st, P.cell
         used = cell >= 0
+        info["pool_calls"] += 1
+        info["pool_lane_steps"] += int((st["count"] - count_before)[used].sum())
+        info["pool_slot_steps"] += L * n_call
         diverged = used & ~st["alive"]
         at_window = used & st["alive"] & (st["count"] >= i_w)
         settled = np.zeros(L, bool)
         if compact:
             slope = np.max(np.abs(st["k1"]), axis=0)
             settled = used & st["alive"] & ~st["fresh"] & (slope < SETTLE["slope"]) & (
-                (moved < SETTLE["floor"]) | ((moved < SETTLE["move"]) & (moved <= 0.5 * moved_before)))
-        moved_before = np.where(used, moved, np.inf)
+                (moved < SETTLE["floor"]) | ((moved < SETTLE["move"]) & (moved <= 0.5 * P.moved_before)))
+        P.moved_before = np.where(used, moved, np.inf)
         done = diverged | settled
         if done.any():
             lanes_done = np.nonzero(done)[0]
             idx = cell[lanes_done]
-            y, k1 = st["y"][:, lanes_done], st["k1"][:, lanes_done]
-            alive = st["alive"][lanes_done]
+            y, k1, alive = st["y"][:, lanes_done], st["k1"][:, lanes_done], st["alive"][lanes_done]
             with np.errstate(all="ignore"):
                 rest = _constant_window(y, k1, omega[idx], float(ts[0]))
                 empty = window_sums_finish(window_sums_init(idx.shape, np), np)
                 metrics = {k: np.where(alive, rest[k], empty[k]) for k in rest}
-                n_end = np.where(alive, n_steps, st["n_end"][lanes_done])
-                finish(idx, y, k1, alive, n_end, metrics)
+                finish(idx, y, alive, np.where(alive, n_steps, st["n_end"][lanes_done]), metrics)
             info["settled"] += int(settled.sum())
             info["diverged_early"] += int(diverged.sum())
         for lane in np.nonzero(at_window & ~settled)[0]:
             wq.append((int(cell[lane]), st["y"][:, lane].copy(), st["k1"][:, lane].copy(), bool(st["fresh"][lane])))
         cell[done | at_window] = -1
         st["alive"][cell < 0] = False
-        while len(wq) >= L:
-            run_window(wq[:L])
-            del wq[:L]
-        refill()
-    if wq:
-        run_window(wq)
+        refill(P)
+
+    for P in pools:
+        refill(P)
+    for f in ready_pool:
+        f.result()
+    turn = 0  # the device the next window batch goes to
+    while any((P.cell >= 0).any() for P in pools) or wq:
+        busy = [P for P in pools if (P.cell >= 0).any()]
+        outs = [pool(put(P.st, P.device), put(P.params, P.device), bts[pools.index(P)], np.int32(n_call))
+                if n_call else None for P in busy]  # dispatched together: the devices run at once
+        windows = []
+        while len(wq) >= L or (wq and not busy and not any((P.cell >= 0).any() for P in pools)):
+            batch, wq[:] = wq[:L], wq[L:]
+            idx, args = window_inputs(batch)
+            d = turn % len(pools)
+            turn += 1
+            ready_window[d].result()
+            windows.append((idx, window(*put(args, devices[d]), bts[d])))
+        for P, out in zip(busy, outs, strict=True):
+            after_call(P, None if out is None else jax.device_get(out))
+        for idx, result in windows:
+            finish_window(idx, result)
     if stats is not None:
         stats.update(info)

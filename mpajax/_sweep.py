@@ -333,8 +333,8 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
     results = {}
     t0, computed, stream = time.perf_counter(), 0, sys.stderr
     tag = f"[process {process_index}/{process_count}] " if process_count > 1 else ""
-    if settings.fixed and len(devices) == 1 and todo.size:  # the kernel's pool of lanes
-        _fixed_sweep(cells, base, settings, todo, lanes, devices[0], st, results,
+    if settings.fixed and todo.size:  # the kernel's pools of lanes, one per device
+        _fixed_sweep(cells, base, settings, todo, lanes, devices, st, results,
                      (lambda k: _progress(own.size - todo.size + k, own.size, k / (time.perf_counter() - t0), stream,
                                           tag)) if progress else None)
         todo = todo[:0]
@@ -368,11 +368,11 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
     return st.gather()
 
 
-def _fixed_sweep(cells, base, settings: Settings, todo, lanes, device, st, results, progress) -> None:
-    """The cells ``todo`` by the fixed-step kernel on one device (``_fixedstep.run_cells``: a pool of lanes, cells
-    leaving it as they settle or diverge, the window in full batches). Finished cells go to the store ``st`` (or
-    into ``results``) in chunks of ``lanes`` cells as soon as that many are done, the rest at the end;
-    ``progress(n_done)`` after each chunk."""
+def _fixed_sweep(cells, base, settings: Settings, todo, lanes, devices, st, results, progress) -> None:
+    """The cells ``todo`` by the fixed-step kernel (``_fixedstep.run_cells``: a pool of ``lanes`` lanes on each
+    device, cells leaving it as they settle or diverge, the window in full batches; the devices run at once).
+    Finished cells go to the store ``st`` (or into ``results``) in chunks of ``lanes`` cells as soon as that many
+    are done, the rest at the end; ``progress(n_done)`` after each chunk."""
     chunk, n_all = max(1, int(lanes)), next(iter(cells.values())).size
     pending: list = []  # (cell indices, outputs) finished and not written yet
     written = [0]
@@ -401,10 +401,9 @@ def _fixed_sweep(cells, base, settings: Settings, todo, lanes, device, st, resul
     # the pool: a multiple of _LANE_ALIGN lanes; for few cells a power of two of them, so that small sweeps share
     # their compiled programs
     pool = -(-chunk // _LANE_ALIGN) * _LANE_ALIGN
-    small = _LANE_ALIGN * 2 ** max(0, math.ceil(math.log2(todo.size / _LANE_ALIGN)))
-    with jax.default_device(device):
-        run_cells({k: v[todo] for k, v in cells.items()}, base, settings.window_times(), settings.t_final,
-                  settings.step, on_done, lanes=max(_LANE_ALIGN, min(pool, small)))
+    small = _LANE_ALIGN * 2 ** max(0, math.ceil(math.log2(todo.size / len(devices) / _LANE_ALIGN)))
+    run_cells({k: v[todo] for k, v in cells.items()}, base, settings.window_times(), settings.t_final, settings.step,
+              on_done, lanes=max(_LANE_ALIGN, min(pool, small)), devices=devices)
     flush(True)
 
 

@@ -34,7 +34,6 @@ _PIO2_3 = 2.02226624871116645580e-21
 _PIO2_3T = 8.47842766036889956997e-32
 # |x| below this: n has at most 20 bits, every n * _PIO2_k above is exact
 REDUCTION_LIMIT = 2.0**20 * 1.57079632679489661923
-SQRT_ONCE = True
 
 # fdlibm k_sin.c / k_cos.c (FreeBSD msun): minimax on [-pi/4, pi/4], error < 2^-58
 _S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
@@ -103,18 +102,26 @@ def _sin_cos_cpu(a, b, b_in_a=False):
     return s.reshape(a.shape), c.reshape(b.shape)
 
 
-def _sqrt_once(go, x):
-    return jax.lax.platform_dependent(x, cpu=lambda v: jax.lax.cond(go, jnp.sqrt, jnp.sqrt, v), default=jnp.sqrt)
+def _sqrt_once(go, x, cpu=None):
+    def on_cpu(v):
+        return jax.lax.cond(go, jnp.sqrt, jnp.sqrt, v)
+
+    if cpu is not None:
+        return on_cpu(x) if cpu else jnp.sqrt(x)
+    return jax.lax.platform_dependent(x, cpu=on_cpu, default=jnp.sqrt)
 
 
 def _sin_cos_native(a, b):
     return jnp.sin(a), jnp.cos(b)
 
 
-def sin_cos(a, b, b_in_a=False) -> tuple[jax.Array, jax.Array]:
+def sin_cos(a, b, b_in_a=False, cpu=None) -> tuple[jax.Array, jax.Array]:
     """(sin a, cos b) of float64 arrays in one computation: the polynomial form on the CPU, ``jnp.sin``/``jnp.cos``
-    elsewhere (chosen when lowered). ``b_in_a``: b's values are among a's (its range needs no check of its own)."""
+    elsewhere (chosen when lowered, or by ``cpu``). ``b_in_a``: b's values are among a's (no range check of its
+    own)."""
     a, b = jnp.asarray(a, dtype=float), jnp.asarray(b, dtype=float)
+    if cpu is not None:
+        return _sin_cos_cpu(a, b, b_in_a) if cpu else _sin_cos_native(a, b)
     return jax.lax.platform_dependent(a, b, cpu=lambda u, v: _sin_cos_cpu(u, v, b_in_a), default=_sin_cos_native)
 
 
@@ -133,18 +140,20 @@ def cos(x) -> jax.Array:
     return sin_cos(jnp.zeros(()), x)[1]
 
 
-def once(fn, pred, *args):
+def once(fn, pred, *args, zeros=None, cpu=None):
     """``fn(*args)`` with its results in buffers: on the CPU the true branch of a ``lax.cond`` on ``pred`` (zeros
     where it is False: nothing to compute), so XLA computes them once instead of copying the computation into
-    each fusion that reads them; elsewhere the plain call."""
+    each fusion that reads them; elsewhere the plain call. ``zeros``: a function of ``args`` giving zeros shaped
+    as fn's results (default: from fn's shapes, which traces it once more); ``cpu``: whether the program runs on
+    the CPU (default: decided when it is lowered, which traces both forms)."""
 
-    def cpu(*a):
-        def zeros(*b):
-            return jax.tree.map(lambda v: jnp.zeros(v.shape, v.dtype), jax.eval_shape(fn, *b))
+    def on_cpu(*a):
+        z = zeros or (lambda *b: jax.tree.map(lambda v: jnp.zeros(v.shape, v.dtype), jax.eval_shape(fn, *b)))
+        return jax.lax.cond(pred, fn, z, *a)
 
-        return jax.lax.cond(pred, fn, zeros, *a)
-
-    return jax.lax.platform_dependent(*args, cpu=cpu, default=fn)
+    if cpu is None:
+        return jax.lax.platform_dependent(*args, cpu=on_cpu, default=fn)
+    return on_cpu(*args) if cpu else fn(*args)
 
 
 class _Namespace(types.SimpleNamespace):
@@ -163,10 +172,11 @@ class Lanes(_Namespace):
     arrays, of ``stack([phi1, phi2])`` and of ``expand_dims(theta, 0)`` made through it, return them. Any other
     argument is computed as ``namespace`` does."""
 
-    def __init__(self, theta, phi1, phi2, extra=None):
+    def __init__(self, theta, phi1, phi2, extra=None, cpu=None):
         super().__init__(__name__="mpajax._vecmath.Lanes")
+        self._cpu = cpu  # the program runs on the CPU (None: decided when lowered)
         rows = [theta, phi1, phi2] + ([] if extra is None else [extra])
-        s, c = sin_cos(jnp.stack(rows), theta if extra is None else jnp.stack([theta, extra]), b_in_a=True)
+        s, c = sin_cos(jnp.stack(rows), theta if extra is None else jnp.stack([theta, extra]), b_in_a=True, cpu=cpu)
         self._known = {}
         self._remember(theta, s[0], c if extra is None else c[0])
         self._remember(phi1, s[1], None)
@@ -180,7 +190,7 @@ class Lanes(_Namespace):
     def sqrt(self, x):
         """sqrt, its result a buffer (``once``, both branches the square root): XLA would otherwise rewrite each
         a / sqrt(b) into a * rsqrt(b) and copy that into every fusion that divides by it."""
-        return _sqrt_once(self._go, x) if SQRT_ONCE else jnp.sqrt(x)
+        return _sqrt_once(self._go, x, self._cpu)
 
     def _remember(self, x, s, c):
         self._known[id(x)] = (x, s, c)  # x kept: an id is only unique while its object lives
