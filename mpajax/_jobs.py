@@ -59,11 +59,12 @@ def jobs_for(n_cells: int, lanes: int, cores: int, idle: float) -> int:
     return free if n_cells >= MIN_CHUNKS_PER_JOB * lanes * free else 1
 
 
-def auto_jobs(n_cells: int, lanes: int, stream=None, *, idle=None) -> int:
+def auto_jobs(n_cells: int, lanes: int, stream=None, *, idle=None, unit: str = "process") -> int:
     """Local processes for a CPU sweep, from a measurement at start-up: the idle CPU time over 0.2 s
     (``idle_cores``: /proc/stat on Linux; elsewhere the one-minute load average, which lags: it reads
     0.5 just after a run), then ``jobs_for``. ``idle``: a reading (idle CPUs, source) to use instead
-    (tests). Prints the decision and its reason on ``stream`` when given."""
+    (tests). Prints the decision and its reason on ``stream`` when given; ``unit``: what is counted ("process", or
+    "host device" for devices in one process)."""
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
@@ -76,6 +77,7 @@ def auto_jobs(n_cells: int, lanes: int, stream=None, *, idle=None) -> int:
         reading = (cores - load + 0.25, f"load average {load:.1f}")
     jobs = jobs_for(n_cells, lanes, cores, reading[0])
     if stream is not None:
-        print(f"sweep: {jobs} process{'es' if jobs > 1 else ''} ({cores} cores, {reading[1]} at start, "
-              f"{n_cells} cells)", file=stream, flush=True)
+        what = {"process": "processes"}.get(unit, unit + "s") if jobs > 1 else unit
+        print(f"sweep: {jobs} {what} ({cores} cores, {reading[1]} at start, {n_cells} cells)", file=stream,
+              flush=True)
     return jobs

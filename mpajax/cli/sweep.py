@@ -49,8 +49,9 @@ def add_commands(sub) -> None:
                    "cells (docs/sweep.md); default: off")
     p.add_argument("--mem-budget", type=number, default=512.0, help="device memory per device for a chunk, MB; "
                    "default: 512 MB")
-    p.add_argument("--devices", type=int, help="number of local devices (count); default: 1 host device on the "
-                   "CPU (more measured slower than one on 2 cores: use --jobs), all GPUs")
+    p.add_argument("--devices", type=int, help="number of local devices (count); default: with --method rk4 on "
+                   "the CPU one host device per core idle at start when the grid has at least 8 chunks per device "
+                   "(their pools run at once, the same map as one device), else 1; all GPUs")
     g = p.add_argument_group("multi-process", "several processes share the cells through FILE.chunks/ "
                              "(a file system they all see); docs/sweep.md, 'Multi-process and multi-host runs'")
     g.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed: address of process 0's "
@@ -61,8 +62,8 @@ def add_commands(sub) -> None:
                    "independent job that computes its share; rerun without these flags to assemble); default: none")
     g.add_argument("--jobs", type=int, help="CPU hosts: run as N local processes of one device each sharing "
                    "FILE.chunks/; this one shows its share's progress and writes FILE.npz (2 cores: 1.41x for "
-                   "2,304 cells; benchmarks/parallel.py measures a machine); default: with --method rk4 one per core "
-                   "idle at start (load average) when the grid has at least 8 chunks per job, else one process")
+                   "2,304 cells; benchmarks/parallel.py measures a machine); default: one process (with --method "
+                   "rk4 it takes host devices instead: --devices)")
     p.add_argument("--clean", action="store_true", help="remove FILE.chunks/ after the file is written; "
                    "default: kept")
     add_limit_flags(p, hours=True)
@@ -175,9 +176,18 @@ def _run_sweep(args) -> int:
     _check(args, window)
     settings = settings_from_args(args, t_final=args.t_final, window=window)
     _preflight(args, grid, settings)
-    # Host devices must be requested before the backend starts. One by default: on the 2-core machine two
-    # host devices in one process measured 0.80-0.90x of one, --jobs 2 processes 1.41x (benchmarks/parallel.py).
-    _sweep._local_cpu_devices(args.devices or 1)
+    # Host devices must be requested before the backend starts. The rk4 kernel on the CPU takes one per core idle at
+    # start (when the grid is big enough) in this one process: its pools run at once and the map is bit for bit
+    # that of one device (one interpreter and import fewer than --jobs, docs/sweep.md). Otherwise one.
+    n_devices = args.devices or 1
+    n_cells = grid["omega"][2] * grid["sigma"][2] * len(grid["phi0"])
+    if (args.devices is None and args.jobs is None and settings.fixed and args.coordinator is None
+            and args.num_processes is None and _cpu_only()):
+        from .._jobs import auto_jobs
+
+        n_devices = auto_jobs(n_cells, args.chunk or _sweep.FIXED_LANES, stream=None if args.quiet else sys.stderr,
+                              unit="host device")
+    _sweep._local_cpu_devices(n_devices)
     split = {}
     if args.coordinator is not None:  # before any device is used
         auto = args.coordinator == "auto"
@@ -193,13 +203,9 @@ def _run_sweep(args) -> int:
         devices = devices[: args.devices]
     params = params_from_args(args, run_flags=False)
     axes = {k: np.linspace(*grid[k]) for k in ("omega", "sigma")}
+    if args.devices is None:
+        devices = devices[:n_devices]
     jobs = args.jobs
-    if (jobs is None and settings.fixed and not split and args.coordinator is None
-            and args.devices in (None, 1) and jax.default_backend() == "cpu"):
-        from .._jobs import auto_jobs
-
-        n_cells = grid["omega"][2] * grid["sigma"][2] * len(grid["phi0"])
-        jobs = auto_jobs(n_cells, args.chunk or _sweep.FIXED_LANES, stream=None if args.quiet else sys.stderr)
     try:
         res = _sweep.sweep(axes["omega"], axes["sigma"], np.asarray(grid["phi0"]), params, settings=settings,
                            out=args.out, lanes=args.chunk, vmap_width=args.vmap_width,
