@@ -161,7 +161,8 @@ class _Loop:
                 want = jnp.where(stage, want, here & jnp.any(ok))
             kk, out_m = self.slope_and_exit(want, x)
             if R:
-                acc = sink(acc, r, x, kk, ok & here, here)
+                # only a sample iteration adds to the sink (a stage's would add nothing, at the cost of one)
+                acc = jax.lax.cond(here, lambda a: sink(a, r, x, kk, ok & here, here), lambda a: a, acc)
             k1 = _where((m == 0) & fresh, kk, k1)
             total = _where(stage, _where(m == 0, k1, tuple(t + weight[ms] * ki for t, ki in zip(total, kk,
                                                                                               strict=True))), total)
