@@ -28,6 +28,8 @@ accuracy against the adaptive path and the speed.
 
 from __future__ import annotations
 
+import time
+
 import diffrax as dfx
 import jax
 import jax.numpy as jnp
@@ -35,20 +37,19 @@ import numpy as np
 
 from . import _vecmath
 from ._dynamics import initial_state, rates
+from ._limits import LANE_ALIGN
 from ._metrics import window_sums_finish, window_sums_init, window_sums_update
 from ._results import SOLVER_RESULTS, divergence_code
 from ._simulate import _classify, _diverging, traced
 from ._tension import linear_coefficients
 
-__all__ = ["METHODS", "step_plan", "fixed_batch", "fixed_metrics", "run_cells", "SETTLE"]
+__all__ = ["METHODS", "step_plan", "fixed_batch", "fixed_metrics", "run_cells", "pool_rate", "SETTLE"]
 
 METHODS = ("rk4",)
 _EVENT = SOLVER_RESULTS.index("event_occurred")  # the stored result code (_results)
-# Lanes of every compiled batch are a multiple of this, so that every lane runs through the same vector code
-# (with a scalar remainder loop, a cell's last bits depended on its lane): 4 AVX-512 vectors of float64, which
-# also covers AVX2 and the loops' unrolling.
-LANE_ALIGN = 32
-UNROLLED = True
+# Lanes of every compiled batch are a multiple of _limits.LANE_ALIGN, so that every lane runs through the same
+# vector code (with a scalar remainder loop, a cell's last bits depended on its lane).
+UNROLLED = True  # the pool's step: its four stages written out (11 % faster than as a loop; the window loops)
 
 
 def step_plan(ts: np.ndarray, t_final: float, h: float) -> tuple[float, int, np.ndarray, int]:
@@ -570,3 +571,28 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
             finish_window(idx, result)
     if stats is not None:
         stats.update(info)
+
+
+def pool_rate(cells: dict, base, ts, t_final: float, h: float, lanes: int, n_steps: int, device=None):
+    """How fast the pool program of a sweep runs here: (lane-steps per second of its second call, the first call's
+    extra time, s) on ``lanes`` lanes (the sweep's pool) holding ``cells`` ({leaf: (k,)}, NumPy; repeated to fill
+    the lanes) over ``n_steps`` steps. It is the program the sweep then runs (compiled once for both)."""
+    cpu = (device.platform if device is not None else jax.default_backend()) == "cpu"
+    (ts, _, n_all, _, _, i_w), pool, _ = _programs(ts, t_final, h, cpu)
+    k = _lanes_of(cells)
+    pick = np.arange(lanes) % k
+    lane_cells = {key: np.ascontiguousarray(np.asarray(v, dtype=float)[pick]) for key, v in cells.items()}
+    y0 = np.asarray(initial_state(base.replace(phi0=lane_cells["phi0"]) if "phi0" in lane_cells else base, np))
+    st = {"y": np.ascontiguousarray(np.broadcast_to(y0, (lanes, 4)).T), "k1": np.zeros((4, lanes)),
+          "fresh": np.ones(lanes, bool), "alive": np.ones(lanes, bool), "count": np.zeros(lanes, np.int32),
+          "n_end": np.full(lanes, n_all, np.int32)}
+    args = (st, lane_cells, traced(base))
+    if device is not None:
+        args = jax.device_put(args, device)
+    n = np.int32(min(int(n_steps), max(i_w, 1)))
+    t0 = time.perf_counter()
+    jax.block_until_ready(pool(*args, n))
+    t1 = time.perf_counter()
+    jax.block_until_ready(pool(*args, n))
+    run_s = max(time.perf_counter() - t1, 1e-6)
+    return lanes * int(n) / run_s, max(0.0, (t1 - t0) - run_s)
