@@ -226,7 +226,7 @@ def main(argv=None) -> int:
         env["MPAJAX_COMPILE_CACHE"] = str(tmp / "jax-cache")  # empty: the first run compiles, the second loads
         out = tmp / "map.npz"
         cmd = [sys.executable, "-m", "mpajax.cli", "sweep", f"--omega=-2pi:2pi:{n}", f"--sigma=-0.2:0.2:{n}",
-               "--phi0", "pi/2", "--out", str(out), "--clean", "--quiet", *a.sweep_args]
+               "--phi0", "pi/2", "--out", str(out), "--quiet", *a.sweep_args]
         for label in ("cold", "warm"):
             if out.exists():
                 out.unlink()
