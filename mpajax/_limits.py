@@ -33,7 +33,7 @@ __all__ = ["LimitError", "available_memory", "SweepPlan", "sweep_plan", "batch_l
            "check_sweep_memory", "check_sweep_bound", "check_sweep_time", "needs_calibration", "check_trajectory",
            "needs_step_probe", "probe_seconds", "check_steps", "check_duration", "hours", "SWEEP_BYTES_PER_CELL",
            "TRAJECTORY_BYTES_PER_SAMPLE", "BYTES_PER_WINDOW_SAMPLE", "STEP_PLAN_BYTES_PER_STEP", "FIXED_LANES",
-           "LANE_ALIGN", "MAX_FIXED_STEPS", "DEFAULT_MAX_HOURS", "STEPS_PER_S_BOUND"]
+           "LANE_ALIGN", "pool_lanes", "MAX_FIXED_STEPS", "DEFAULT_MAX_HOURS", "STEPS_PER_S_BOUND"]
 
 SWEEP_BYTES_PER_CELL = 400  # the 19 metrics gathered from the store, the reshaped and derived arrays, the labels
 TRAJECTORY_BYTES_PER_SAMPLE = 8 * 40  # saved states, the signals, the copies written out
@@ -43,7 +43,7 @@ BYTES_PER_WINDOW_SAMPLE = 4 * 8 * 12
 # The fixed-step plan (_fixedstep.step_plan) per step: the step times, their shifted copy, the int64 sample
 # index and its int32 copy, its differences, and that copy again on the device and in the compiled program.
 STEP_PLAN_BYTES_PER_STEP = 40
-FIXED_LANES = 128  # cells per batch of the fixed-step kernel on the CPU (benchmarks/README.md)
+FIXED_LANES = 1024  # lanes of the fixed-step kernel's pool per device on the CPU (docs/sweep.md, Compaction)
 LANE_ALIGN = 32  # the fixed-step kernel pads a batch to this many lanes: 4 AVX-512 vectors of float64
 MAX_FIXED_STEPS = 2**31 - 1  # the fixed-step loop counts its steps in int32, as diffrax its max_steps
 DEFAULT_MAX_HOURS = 4.0
@@ -117,18 +117,27 @@ def batch_lanes(n_window: int, fixed: bool, cpu: bool, mem_budget: float = 512e6
     if lanes:
         return int(lanes)
     if fixed:
-        return min(FIXED_LANES, chunk_lanes(n_window, mem_budget)) if cpu else chunk_lanes(n_window, mem_budget,
-                                                                                            cap=1 << 16)
+        return chunk_lanes(n_window, mem_budget, cap=FIXED_LANES) if cpu else chunk_lanes(n_window, mem_budget,
+                                                                                           cap=1 << 16)
     return chunk_lanes(n_window, mem_budget)
+
+
+def pool_lanes(n_cells_per_device: int, lanes: int) -> int:
+    """Lanes of the fixed-step kernel's pool on each device (``mpajax._sweep._fixed_sweep``): ``lanes`` rounded up
+    to a multiple of LANE_ALIGN, and for few cells the smallest power of two times LANE_ALIGN that holds them (so
+    that small sweeps share their compiled programs)."""
+    pool = -(-int(lanes) // LANE_ALIGN) * LANE_ALIGN
+    small = LANE_ALIGN * 2 ** max(0, math.ceil(math.log2(max(n_cells_per_device, 1) / LANE_ALIGN)))
+    return max(LANE_ALIGN, min(pool, small))
 
 
 @dataclasses.dataclass(frozen=True)
 class SweepPlan:
     """What a sweep of ``n_cells`` cells costs: how it batches (per device) and what it holds.
 
-    ``computed_lanes`` is what one call computes per device (the fixed-step kernel pads to LANE_ALIGN; a
-    short last batch is padded to the full one), ``batches`` the calls of the largest process share,
-    ``n_steps`` a fixed-step cell's steps (None: adaptive)."""
+    ``computed_lanes`` is what one call computes per device (the adaptive solve: a short last batch is padded to
+    the full one; the fixed-step kernel: its pool, ``pool_lanes``), ``batches`` the calls (fixed-step: the pools'
+    worth of cells) of the largest process share, ``n_steps`` a fixed-step cell's steps (None: adaptive)."""
 
     n_cells: int
     t_final: float
@@ -180,10 +189,14 @@ def sweep_plan(n_cells: int, settings, *, lanes: int | None = None, mem_budget: 
     of ``processes`` processes (``--jobs``), batched as ``mpajax._sweep.sweep_cells`` batches."""
     n_window = settings.n_window_samples()
     lanes = batch_lanes(n_window, settings.fixed, cpu, mem_budget, lanes)
-    computed = -(-lanes // LANE_ALIGN) * LANE_ALIGN if settings.fixed else lanes
     devices, processes = max(1, int(devices)), max(1, int(processes))
     share = -(-int(n_cells) // processes)
-    batches = -(-share // (lanes * devices))
+    if settings.fixed:  # a pool per device that cells stream through (cells leaving it early not counted)
+        computed = pool_lanes(-(-share // devices), lanes)
+        batches = -(-share // (computed * devices))
+    else:
+        computed = lanes
+        batches = -(-share // (lanes * devices))
     return SweepPlan(int(n_cells), settings.t_final, settings.method, lanes, computed, devices, processes, n_window,
                      settings.n_steps() if settings.fixed else None, batches, settings.rtol)
 

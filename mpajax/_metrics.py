@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._settings import DEFAULT_WINDOW
 
@@ -19,7 +20,8 @@ if TYPE_CHECKING:
 
     from ._params import Params
 
-__all__ = ["window_metrics", "circular_mean", "plain_mean", "oscillator_metrics", "alternation_sides", "PIN_TOL"]
+__all__ = ["window_metrics", "circular_mean", "plain_mean", "oscillator_metrics", "alternation_sides", "PIN_TOL",
+           "window_sums_init", "window_sums_update", "window_sums_finish"]
 
 TWO_PI = 2.0 * jnp.pi
 # rad: a sample of phi within this of 0 (mod 2 pi) reads as exactly 0 in phi_mean. Far above the solver's
@@ -196,4 +198,133 @@ def oscillator_metrics(t: ArrayLike, y: ArrayLike, params: Params,
     out = {"alternation": alt, "speed_cv": speed_cv, "eq9_residual": eq9, "peak_spread": spread}
     out = {k: jnp.where(empty, jnp.nan, v) for k, v in out.items()}
     out["stopped"] = stopped & ~empty
+    return out
+
+
+# -- the same metrics as running sums ----------------------------------------------------------------------------
+#
+# The fixed-step kernel (mpajax/_fixedstep.py) reduces its window samples as it makes them, a few at a time,
+# instead of keeping them for window_metrics / oscillator_metrics: window_sums_init, then window_sums_update per
+# block of consecutive samples in time order, then window_sums_finish. The result is theirs on the same samples
+# (every key, the same thresholds, the same NaN and pin rules) to rounding: tests/test_window_sums.py. The sums
+# are plain sums (of values bounded by 2 pi, rad/s or rad: 1,001 of them lose ~1e-13 relative), except the
+# variances of speed_cv, which are taken about each oscillator's first sample so that their difference of
+# squares keeps its digits.
+
+# The sums are carried packed, a few arrays of rows (so that a step of the kernel updates them in a few fusions):
+_SUMS = ("n", "c", "s", "wsum", "wpin", "th", "alt", "S11", "S12", "S21", "S22", "npk", "pk_sum")
+_MAXS = ("tmax", "-tmin", "eq9", "pk_max", "-pk_min")  # maxima (a minimum as the maximum of the negated values)
+_FIRST = ("t0", "a0", "b0", "K1", "K2")  # at the window's first sample: t, phi1, phi2, and the speeds' shifts
+_LAST = ("t1", "a1", "b1")  # at its last sample so far
+_BIG = float(np.finfo(np.float64).max)
+
+
+def window_sums_init(shape, xp=jnp) -> dict[str, jax.Array]:
+    """Empty running sums (float64) for cells of ``shape`` (no sample seen). ``xp``: jax.numpy or numpy."""
+    shape = tuple(shape)
+    return {"sums": xp.zeros((len(_SUMS), *shape)), "maxs": xp.full((len(_MAXS), *shape), -_BIG),
+            "first": xp.zeros((len(_FIRST), *shape)), "last": xp.zeros((len(_LAST), *shape)),
+            "prev": xp.zeros((2, *shape)), "vprev": xp.zeros((2, *shape), bool)}
+
+
+def window_sums_update(acc, t, theta, phi1, phi2, w1, w2, valid, present, omega, cos_phi=None,
+                       sin_phi=None, xp=jnp) -> dict[str, jax.Array]:
+    """Add a block of R consecutive window samples (leading axis R, in time order; the cells' axes after it).
+
+    ``t`` (R,): the sample times; theta, phi1, phi2 and the phase velocities w1, w2 (Eq. 6, signed) at them.
+    ``present`` (R,): the slot holds a sample (absent slots must come last; they leave the sums as they were);
+    ``valid``: the sample counts (window_metrics' mask: in the window, finite theta; a present, invalid sample
+    still ends a peak triple, as a masked sample does there). ``cos_phi``/``sin_phi``: cos and sin of
+    phi1 - phi2, when the caller has them (the kernel computes them with its vectorised sin/cos). ``xp``:
+    jax.numpy or numpy."""
+    present = xp.asarray(present, bool)
+    R = theta.shape[0]
+    cells = (1,) * (theta.ndim - 1)
+    valid = valid & xp.broadcast_to(present.reshape((R, *cells)), theta.shape)
+    zero = xp.zeros_like(theta)
+
+    def first_of(x, mask):  # x (k, R, ...) at the first sample of the block where mask (R, ...) holds
+        out = x[:, R - 1]
+        for r in range(R - 2, -1, -1):
+            out = xp.where(mask[r], x[:, r], out)
+        return out
+
+    def last_of(x, mask):
+        out = x[:, 0]
+        for r in range(1, R):
+            out = xp.where(mask[r], x[:, r], out)
+        return out
+
+    tt = xp.broadcast_to(xp.asarray(t, theta.dtype).reshape((R, *cells)), theta.shape)
+    phi = phi1 - phi2
+    cos_phi = xp.cos(phi) if cos_phi is None else cos_phi
+    sin_phi = xp.sin(phi) if sin_phi is None else sin_phi
+    wrapped = xp.mod(phi, TWO_PI)
+    pinned = (wrapped < PIN_TOL) | (wrapped > TWO_PI - PIN_TOL)
+    a1, a2 = xp.abs(w1), xp.abs(w2)
+    fast, slow = xp.maximum(a1, a2), xp.minimum(a1, a2)
+    speed = xp.abs(xp.asarray(omega))
+    speed = speed[None] if speed.ndim else speed  # |omega| per cell, against the block's (R, cells)
+    any_valid = xp.any(valid, 0)
+    first = any_valid & (acc["sums"][0] == 0)  # the block holds the window's first sample
+    firsts = xp.where(first, first_of(xp.stack([tt, phi1, phi2, w1, w2]), valid), acc["first"])
+    d1, d2 = w1 - firsts[3][None], w2 - firsts[4][None]
+    # peaks: the last two samples before the block, then the block; sample m is a peak when it and both
+    # neighbours count, theta[m] > theta[m - 1] and theta[m] >= theta[m + 1]
+    seq = xp.concatenate([acc["prev"][::-1], theta])
+    ok = xp.concatenate([acc["vprev"][::-1], valid])
+    centre, left, right = seq[1:-1], seq[:-2], seq[2:]
+    peak = ok[1:-1] & ok[:-2] & ok[2:] & (centre > left) & (centre >= right)
+    # sums and maxima over the block's R slots written out slot by slot (elementwise: one fusion in XLA)
+    per_sample = xp.stack([xp.ones_like(theta), cos_phi, sin_phi, wrapped, xp.where(pinned, zero, wrapped), theta,
+                           xp.where((slow < ALTERNATION_SLOW * fast) & (fast > ALTERNATION_FAST * speed), 1.0, 0.0),
+                           d1, d1 * d1, d2, d2 * d2])
+    peaks = xp.stack([xp.ones_like(centre), centre])
+    highs = xp.stack([xp.where(valid, theta, -_BIG), xp.where(valid, -theta, -_BIG), xp.where(valid, fast, 0.0),
+                      xp.where(peak, centre, -_BIG), xp.where(peak, -centre, -_BIG)])
+    sums, maxs = acc["sums"], acc["maxs"]
+    for r in range(R):  # where, not a 0/1 weight: an invalid sample may hold inf or NaN
+        sums = sums + xp.concatenate([xp.where(valid[r], per_sample[:, r], 0.0), xp.where(peak[r], peaks[:, r], 0.0)])
+        maxs = xp.maximum(maxs, highs[:, r])
+    count = xp.sum(present.astype(xp.int32))  # present slots are the first `count`
+    prev, vprev = acc["prev"], acc["vprev"]
+    for c in range(1, R + 1):  # the last two present samples (prev[0] the latest)
+        prev = xp.where(count == c, xp.stack([seq[c + 1], seq[c]]), prev)
+        vprev = xp.where(count == c, xp.stack([ok[c + 1], ok[c]]), vprev)
+    return {"sums": sums, "maxs": maxs, "first": firsts,
+            "last": xp.where(any_valid, last_of(xp.stack([tt, phi1, phi2]), valid), acc["last"]),
+            "prev": prev, "vprev": vprev}
+
+
+def window_sums_finish(acc, xp=jnp) -> dict[str, jax.Array]:
+    """The metrics of window_metrics and oscillator_metrics (the same keys) from the running sums (jax.numpy or
+    numpy arrays, ``xp``)."""
+    a = {k: acc["sums"][i] for i, k in enumerate(_SUMS)} | {k: acc["first"][i] for i, k in enumerate(_FIRST)}
+    a |= {k: acc["last"][i] for i, k in enumerate(_LAST)}
+    a |= {k.lstrip("-"): (-1.0 if k[0] == "-" else 1.0) * acc["maxs"][i] for i, k in enumerate(_MAXS)}
+    count = a["n"]
+    n = xp.maximum(count, 1.0)
+    c, s = a["c"] / n, a["s"] / n
+    swing = 0.5 * (a["tmax"] - a["tmin"])
+    npk = a["npk"]
+    dur = xp.maximum(a["t1"] - a["t0"], 1e-300)
+
+    def cv(K, S1, S2):
+        m1 = S1 / n
+        sd = xp.sqrt(xp.maximum(S2 / n - m1 * m1, 0.0))
+        return sd / xp.maximum(xp.abs(K + m1), 1e-12)
+
+    out = {"phi_mean": a["wpin"] / n, "phi_mean_raw": a["wsum"] / n,
+           "phi_bar": xp.mod(xp.arctan2(s, c), TWO_PI), "phi_R": xp.hypot(c, s),
+           "amplitude": xp.where(npk > 0, a["pk_sum"] / xp.maximum(npk, 1.0), a["tmax"]),
+           "swing": swing, "posture": a["th"] / n,
+           "speed1": (a["a1"] - a["a0"]) / dur, "speed2": (a["b1"] - a["b0"]) / dur,
+           "alternation": a["alt"] / n,
+           "speed_cv": xp.maximum(cv(a["K1"], a["S11"], a["S12"]), cv(a["K2"], a["S21"], a["S22"])),
+           "eq9_residual": a["eq9"],
+           "peak_spread": xp.where(npk > 0, (a["pk_max"] - a["pk_min"]) / xp.maximum(2.0 * swing, 1e-300), 0.0)}
+    empty = count == 0  # window never reached (diverged earlier): every metric is NaN
+    out = {k: xp.where(empty, xp.nan, v) for k, v in out.items()}
+    out["n_peaks"] = npk
+    out["stopped"] = (a["eq9"] < STOP_SPEED) & (swing < REST_SWING) & ~empty
     return out

@@ -6,21 +6,27 @@ rig in float64 NumPy, so the two cannot drift apart.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from ._params import Controller
 from ._xp import Array, namespace
+
+if TYPE_CHECKING:
+    from types import ModuleType
 
 __all__ = ["phase_velocity", "pressure", "phase_difference", "controller_step"]
 
 
-def phase_velocity(ctrl: Controller, f: Array, theta: Array) -> Array:
-    """Eq. 6: phi_i' = omega - sigma f_mi cos(theta), rad/s."""
-    xp = namespace(f, theta)
+def phase_velocity(ctrl: Controller, f: Array, theta: Array, xp: ModuleType | None = None) -> Array:
+    """Eq. 6: phi_i' = omega - sigma f_mi cos(theta), rad/s. ``xp``: an array namespace to use instead of the
+    arguments' (as in _pendulum)."""
+    xp = xp or namespace(f, theta)
     return ctrl.omega - ctrl.sigma * f * xp.cos(theta)
 
 
-def pressure(ctrl: Controller, phi: Array) -> Array:
+def pressure(ctrl: Controller, phi: Array, xp: ModuleType | None = None) -> Array:
     """Eq. 7: P_i = A (1 - sin(phi_i)), Pa, in [0, 2A]."""
-    xp = namespace(phi)
+    xp = xp or namespace(phi)
     return ctrl.A * (1.0 - xp.sin(phi))
 
 

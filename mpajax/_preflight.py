@@ -74,8 +74,18 @@ def sweep_rate(cells: dict, base: Params, settings: Settings, plan: SweepPlan, *
     from ._sweep import _batch_fn
 
     device = device or jax.local_devices()[0]
-    cal, n_cal, lanes = _calibration(plan, settings, vmap_width)
     n = {np.size(v) for v in cells.values()}.pop()
+    if settings.fixed:  # the sweep's own pool program, at its t_final (so the run compiles it no second time)
+        from ._fixedstep import pool_rate
+
+        lanes = plan.computed_lanes
+        k = int(np.clip(CAL_LANE_STEPS / lanes, CAL_MIN_STEPS, max(plan.n_steps, CAL_MIN_STEPS)))
+        pick = np.linspace(0, n - 1, min(n, lanes)).round().astype(int)
+        rate, compile_s = pool_rate({key: np.asarray(v, dtype=float).ravel()[pick] for key, v in cells.items()}, base,
+                                    settings.window_times(), settings.t_final, settings.step, lanes, k, device)
+        t_cal = k * settings.step
+        return Rate(rate * settings.step, compile_s, None, pick.size, lanes, t_cal, lanes * k / rate)
+    cal, n_cal, lanes = _calibration(plan, settings, vmap_width)
     pick = np.linspace(0, n - 1, n_cal).round().astype(int)  # spread over the grid: its cells cost unalike
     x = {k: jnp.asarray(np.asarray(v, dtype=float).ravel()[pick]) for k, v in cells.items()}
     fn, _ = _batch_fn(cal.window_times(), cal, [device], min(vmap_width, n_cal))

@@ -28,8 +28,8 @@ import numpy as np
 
 from ._dataset import SweepData, chunk_dir, write_sweep
 from ._dynamics import initial_state
-from ._fixedstep import fixed_batch
-from ._limits import FIXED_LANES, LANE_ALIGN, batch_lanes, chunk_lanes
+from ._fixedstep import fixed_metrics, run_cells
+from ._limits import FIXED_LANES, LANE_ALIGN, batch_lanes, chunk_lanes, pool_lanes
 from ._metrics import oscillator_metrics, window_metrics
 from ._modes import MODE_NAMES, MOTION_NAMES, label_sweep
 from ._params import Params
@@ -114,18 +114,15 @@ def _window_outputs(ts, ys, p, window):
 
 
 def _fixed_batch_cells(cells, base, ts, settings: Settings):
-    """A batch of cells by the fixed-step path: one loop over all lanes, then the same metrics per cell."""
-    tsj = jnp.asarray(ts)
-    window = settings.window
+    """A batch of cells by the fixed-step kernel in one lockstep loop (the multi-device path; one device runs
+    ``_fixed_sweep``): the window metrics as running sums, the same functions of the samples."""
     n = {v.shape[0] for v in cells.values()}.pop()
     # Lanes padded to a multiple of _LANE_ALIGN: the compiled loops then run every lane through the same
-    # vector code (with a scalar remainder, a cell's last bits depended on its lane: tests/test_fixedstep.py)
+    # vector code (with a scalar remainder, a cell's last bits depended on its lane: tests/test_kernel.py)
     pad = -n % _LANE_ALIGN
     if pad:
         cells = {k: jnp.concatenate([v, jnp.broadcast_to(v[:1], (pad,))]) for k, v in cells.items()}
-    ys, t_end, div, res, nsteps = fixed_batch(cells, base, ts, settings.t_final, settings.step, settings.method)
-    out = jax.vmap(lambda y, c: _window_outputs(tsj, y, base.replace(**c), window))(ys, cells)
-    out.update(t_end=t_end, divergence=div, result=res, num_steps=nsteps)
+    out = fixed_metrics(cells, base, ts, settings.t_final, settings.step)
     return {k: v[:n] for k, v in out.items()}
 
 
@@ -332,12 +329,15 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
     # every cell exactly once.
     own = np.arange(process_index, n, process_count)
     todo = own[~done[own]]
-    fn, sharding = _cached_batch_fn(ts, settings, devices, vmap_width) if todo.size else (None, None)
     results = {}
     tag = f"[process {process_index}/{process_count}] " if process_count > 1 else ""
     stream = progress if hasattr(progress, "write") else sys.stderr if progress else None  # True, or a stream
     tracker = Progress(own.size, own.size - todo.size, stream=stream, tag=tag, budget_s=max_seconds,
                        store=st.path if st else None)
+    if settings.fixed and todo.size:  # the kernel's pools of lanes, one per device
+        _fixed_sweep(cells, base, settings, todo, lanes, devices, st, results, tracker.update)
+        todo = todo[:0]
+    fn, sharding = _cached_batch_fn(ts, settings, devices, vmap_width) if todo.size else (None, None)
     for first in range(0, todo.size, batch):
         need = todo[first:first + batch]
         idx = np.concatenate([need, np.full(batch - need.size, need[0])])  # pad: one compiled shape
@@ -363,6 +363,38 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
             raise RuntimeError(f"sweep store {st.path}: {int((~done).sum())} cells missing")  # pragma: no cover
         return None
     return st.gather()
+
+
+def _fixed_sweep(cells, base, settings: Settings, todo, lanes, devices, st, results, progress) -> None:
+    """The cells ``todo`` by the fixed-step kernel (``_fixedstep.run_cells``: a pool of ``lanes`` lanes on each
+    device, cells leaving it as they settle or diverge, the window in full batches; the devices run at once).
+    Finished cells go to the store ``st`` (or into ``results``) in chunks of ``lanes`` cells as soon as that many
+    are done, the rest at the end; ``progress(n)`` after each chunk of n cells."""
+    chunk, n_all = max(1, int(lanes)), next(iter(cells.values())).size
+    pending: list = []  # (cell indices, outputs) finished and not written yet
+
+    def flush(everything):
+        while pending and (everything or sum(p[0].size for p in pending) >= chunk):
+            idx = np.concatenate([p[0] for p in pending])
+            out = {k: np.concatenate([np.asarray(p[1][k]) for p in pending]) for k in METRIC_KEYS}
+            order = np.argsort(idx)
+            now, later = order[:chunk], order[chunk:]
+            pending[:] = [(idx[later], {k: v[later] for k, v in out.items()})] if later.size else []
+            part = {k: v[now].astype(_INT_KEYS.get(k, np.float64)) for k, v in out.items()}
+            if st:
+                st.write(idx[now], part)
+            else:
+                for k, v in part.items():
+                    results.setdefault(k, np.zeros(n_all, _INT_KEYS.get(k, np.float64)))[idx[now]] = v
+            progress(now.size)
+
+    def on_done(i, out):
+        pending.append((todo[i], out))
+        flush(False)
+
+    run_cells({k: v[todo] for k, v in cells.items()}, base, settings.window_times(), settings.t_final, settings.step,
+              on_done, lanes=pool_lanes(-(-todo.size // len(devices)), chunk), devices=devices)
+    flush(True)
 
 
 class SweepJobError(RuntimeError):

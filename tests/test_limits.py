@@ -49,17 +49,20 @@ def test_fixed_step_runs_are_bounded_by_their_step_plan():
 
 def test_the_plan_batches_as_the_sweep_does():
     """Lanes per call, the lanes a call computes and the batches of the largest share: a short last batch
-    and a small grid cost a whole batch (the fixed-step kernel pads to 32 lanes, the batch to its size)."""
+    and a small grid cost a whole batch (the fixed-step kernel: a pool per device that the cells stream
+    through, a multiple of 32 lanes, for few cells the smallest power of two of 32 that holds them)."""
     rk4, adaptive = Settings(method="rk4", t_final=20.0), Settings(t_final=20.0)
     p = sweep_plan(24, rk4, lanes=2)  # tests/test_sweep_cli.py's RUN: 12 chunks of 2 cells
-    assert (p.lanes, p.computed_lanes, p.batches) == (2, 32, 12)
-    assert sweep_plan(24, rk4, lanes=2, processes=2).batches == 6
-    p = sweep_plan(4, rk4.replace(t_final=8000.0))  # 4 cells of 8000 s: a whole 128-lane batch
-    assert (p.lanes, p.computed_lanes, p.batches, p.n_steps) == (FIXED_LANES, 128, 1, 320_000)
-    assert p.lane_seconds == 128 * 8000.0
+    assert (p.lanes, p.computed_lanes, p.batches) == (2, 32, 1)  # one pool of 32 lanes streams the 24 cells
+    assert sweep_plan(24, rk4, lanes=2, processes=2).batches == 1
+    assert sweep_plan(100, rk4, lanes=32).batches == 4
+    p = sweep_plan(4, rk4.replace(t_final=8000.0))  # 4 cells of 8000 s: a whole 32-lane pool
+    assert (p.lanes, p.computed_lanes, p.batches, p.n_steps) == (FIXED_LANES, 32, 1, 320_000)
+    assert p.lane_seconds == 32 * 8000.0
     assert sweep_plan(4, adaptive).computed_lanes == 256  # chunk_lanes' cap: the adaptive batch
     assert sweep_plan(4, rk4, cpu=False).lanes == chunk_lanes(rk4.n_window_samples(), cap=1 << 16)
-    assert sweep_plan(1000, rk4, lanes=100, devices=2).batches == 5
+    p = sweep_plan(1000, rk4, lanes=100, devices=2)  # pools of 128 lanes (100 rounded up) on both devices
+    assert (p.computed_lanes, p.batches) == (128, 4)
 
 
 def test_sweep_time_from_a_measured_rate():
@@ -72,8 +75,8 @@ def test_sweep_time_from_a_measured_rate():
         check_sweep_time(sweep_plan(2001 * 2001, rk4), 2e4, source="measured")
     assert check_sweep_time(sweep_plan(201 * 201, rk4), 2e4) < 600
     check_sweep_time(sweep_plan(2001 * 2001, rk4, processes=2), 2e4, max_hours=10.0)  # allowed
-    # a small grid of a long run: its padded batch, not its cells, is the work
-    assert check_sweep_time(sweep_plan(4, rk4.replace(t_final=8000.0)), 2e4, compile_s=5.0) == 5.0 + 128 * 8000 / 2e4
+    # a small grid of a long run: its padded pool, not its cells, is the work
+    assert check_sweep_time(sweep_plan(4, rk4.replace(t_final=8000.0)), 2e4, compile_s=5.0) == 5.0 + 32 * 8000 / 2e4
 
 
 def test_a_sweep_no_machine_finishes_in_time_is_refused_unmeasured():
@@ -88,12 +91,12 @@ def test_a_sweep_no_machine_finishes_in_time_is_refused_unmeasured():
 
 def test_which_sweeps_are_calibrated():
     """A sweep that even the slow prior rates put under a minute starts at once; one that may be long is timed
-    first: 4 cells of 8000 s are, 24 cells of 20 s are not."""
+    first: 4 cells of 20,000 s are, 24 cells of 20 s are not."""
     rk4 = Settings(method="rk4")
     assert not needs_calibration(sweep_plan(24, rk4.replace(t_final=20.0), lanes=2))
-    assert needs_calibration(sweep_plan(4, rk4.replace(t_final=8000.0)))
+    assert needs_calibration(sweep_plan(4, rk4.replace(t_final=20000.0)))
     assert needs_calibration(sweep_plan(2001 * 2001, rk4))
-    assert needs_calibration(sweep_plan(24, rk4.replace(t_final=20.0), lanes=2), max_hours=1e-4)  # a tight budget
+    assert needs_calibration(sweep_plan(24, rk4.replace(t_final=20.0), lanes=2), max_hours=1e-5)  # a tight budget
 
 
 def test_solver_steps_are_checked_before_a_long_solve():

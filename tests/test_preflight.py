@@ -49,14 +49,14 @@ def test_refusals_that_need_no_physics_come_before_jax(tmp_path):
 
 
 def test_sweep_timed_by_a_calibration_run_is_refused_before_any_file(tmp_path, capsys):
-    """4 cells of 8000 s (a whole 128-lane batch of 320,000 steps) is timed by a calibration run of its own
+    """4 cells of 8000 s (a whole 32-lane pool of 320,000 steps) is timed by a calibration run of its own
     program and refused over --max-hours with the measured estimate; no chunk store is made. ~5 s (the
     calibration's compile)."""
     out = tmp_path / "long.npz"
     assert main(["sweep", *GRID, "--t-final", "8000", "--max-hours", "0.001", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("mpajax: error: a sweep of 4 cells of 8000 s would take about "), err
-    assert "(measured on 128 lanes over" in err and "more than --max-hours 0.001" in err, err
+    assert "(measured on 32 lanes over" in err and "more than --max-hours 0.001" in err, err
     assert list(tmp_path.iterdir()) == []
 
 

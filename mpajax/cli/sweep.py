@@ -59,9 +59,9 @@ def add_commands(sub) -> None:
     p.add_argument("--mem-budget", type=memory("--mem-budget", "MB", bare="MB"), default=512.0, metavar="SIZE",
                    help="device memory per device for a chunk, with its unit (e.g. 512MB, 2GiB; a bare number is "
                    "still MB, with a warning, for one release); default: 512MB")
-    p.add_argument("--devices", type=integer, help="number of local devices (count); default: 1 host device on the "
-                   "CPU (more share one process's cores and do not speed it up: use --jobs; benchmarks/README.md), "
-                   "all GPUs")
+    p.add_argument("--devices", type=integer, help="number of local devices (count); default: with --method rk4 on "
+                   "the CPU one host device per core idle at start when the grid has at least 8 chunks per device "
+                   "(their pools run at once, the same map as one device), else 1; all GPUs")
     g = p.add_argument_group("multi-process", "several processes share the cells through FILE.chunks/ "
                              "(a file system they all see); docs/parallel.md, 'Several processes, one chunk store'")
     g.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed: address of process 0's "
@@ -72,8 +72,8 @@ def add_commands(sub) -> None:
                    "independent job that computes its share; rerun without these flags to assemble); default: none")
     g.add_argument("--jobs", type=integer, help="CPU hosts: run as N local processes of one device each sharing "
                    "FILE.chunks/; this one shows its share's progress and writes FILE.npz (the speed-up on a "
-                   "machine: benchmarks/parallel.py); default: with --method rk4 one per core idle at start when "
-                   "the grid has at least 8 chunks per job, else one process")
+                   "machine: benchmarks/parallel.py); default: one process (with --method rk4 it takes host devices "
+                   "instead: --devices)")
     p.add_argument("--keep-chunks", action="store_true", help="keep FILE.chunks/ after FILE is written (to "
                    "extend or audit the run); default: removed")
     p.add_argument("--clean", action="store_true", help="no effect, kept for old scripts: FILE.chunks/ is removed "
@@ -259,9 +259,16 @@ def _run_sweep(args) -> int:
     from .._limits import DEFAULT_MAX_HOURS
 
     params = _check_ranges(args, grid)
-    # Host devices must be requested before the backend starts. One by default: host devices in one process do
-    # not scale on the CPU where processes do (benchmarks/README.md, "parallel.py").
-    _sweep._local_cpu_devices(args.devices or 1)
+    # Host devices must be requested before the backend starts. The rk4 kernel on the CPU takes one per core idle at
+    # start (when the grid is big enough) in this one process: its pools run at once and the map is bit for bit
+    # that of one device (one interpreter and import fewer than --jobs, docs/sweep.md). Otherwise one.
+    n_devices, decision = args.devices or 1, io.StringIO()  # said once the run is allowed: a refusal stays one line
+    if (args.devices is None and args.jobs is None and settings.fixed and args.coordinator is None
+            and args.num_processes is None and _cpu_only()):
+        from .._jobs import auto_jobs
+
+        n_devices = auto_jobs(plan.n_cells, args.chunk or _sweep.FIXED_LANES, stream=decision, unit="host device")
+    _sweep._local_cpu_devices(n_devices)
     split = {}
     if args.coordinator is not None:  # before any device is used
         auto = args.coordinator == "auto"
@@ -276,14 +283,9 @@ def _run_sweep(args) -> int:
             raise UsageError(f"--devices {args.devices}: only {len(devices)} local devices")
         devices = devices[: args.devices]
     axes = {k: np.linspace(*grid[k]) for k in ("omega", "sigma")}
-    jobs, decision = args.jobs, io.StringIO()  # said once the run is allowed: a refusal stays one line
-    if (jobs is None and settings.fixed and not split and args.coordinator is None
-            and args.devices in (None, 1) and jax.default_backend() == "cpu"):
-        from .._jobs import auto_jobs
-
-        jobs = auto_jobs(plan.n_cells, args.chunk or _sweep.FIXED_LANES, stream=decision)
-        if jobs > 1:
-            plan = _plan(args, grid, settings, jobs)
+    if args.devices is None:
+        devices = devices[:n_devices]
+    jobs = args.jobs
     cells, _ = _sweep.grid_cells(axes["omega"], axes["sigma"], np.asarray(grid["phi0"]))
     vmap_width = args.vmap_width or _sweep.default_vmap_width(devices, plan.lanes)
     try:
