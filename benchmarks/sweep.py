@@ -51,7 +51,8 @@ def numba_kernels():
     @numba.njit(cache=False, fastmath=False)
     def vf(y, k, out):
         # Eqs. 1-4, 6, 7 and the linear tension Eq. 18: the expressions of mpajax/_dynamics.py
-        l0, m, g, l1, l2, l3, lw1, lw2, inertia, S1, S2, S3, S4, gamma, A, omega, sigma = k[:17]
+        l0, m, g, l1, l2, l3, lw1, lw2, inertia = k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8]
+        S1, S2, S3, S4, gamma, A, omega, sigma = k[9], k[10], k[11], k[12], k[13], k[14], k[15], k[16]
         th, td = y[0], y[1]
         s, c = math.sin(th), math.cos(th)
         d1 = math.sqrt(l1 * l1 + l3 * l3 - 2.0 * l1 * l3 * s)
@@ -98,7 +99,9 @@ def numba_kernels():
             s1 = math.sin(yn[0])
             big = max(math.sqrt(l1 * l1 + l3 * l3 - 2.0 * l1 * l3 * s1) - lw1,
                       math.sqrt(l2 * l2 + l3 * l3 + 2.0 * l2 * l3 * s1) - lw2)
-            if abs(yn[0]) > math.pi or big >= b or not np.all(np.isfinite(yn)):
+            finite = (math.isfinite(yn[0]) and math.isfinite(yn[1]) and math.isfinite(yn[2])
+                      and math.isfinite(yn[3]))  # scalar checks: no array made per step
+            if abs(yn[0]) > math.pi or big >= b or not finite:
                 return np.nan, np.nan, np.nan, 1.0
             t0, t1 = i * h, (i + 1) * h
             while j < n_samples and w0 + j * dt <= t1 + 1e-9 * h:
@@ -106,12 +109,12 @@ def numba_kernels():
                 s2, s3 = s * s, s * s * s
                 th = ((2 * s3 - 3 * s2 + 1) * y[0] + (s3 - 2 * s2 + s) * h * k1[0] + (3 * s2 - 2 * s3) * yn[0]
                       + (s3 - s2) * h * k2[0])
-                p = [0.0, 0.0]
-                for q in (2, 3):
-                    p[q - 2] = ((2 * s3 - 3 * s2 + 1) * y[q] + (s3 - 2 * s2 + s) * h * k1[q]
-                                + (3 * s2 - 2 * s3) * yn[q] + (s3 - s2) * h * k2[q])
-                cs += math.cos(p[0] - p[1])
-                sn += math.sin(p[0] - p[1])
+                p1 = ((2 * s3 - 3 * s2 + 1) * y[2] + (s3 - 2 * s2 + s) * h * k1[2] + (3 * s2 - 2 * s3) * yn[2]
+                      + (s3 - s2) * h * k2[2])
+                p2 = ((2 * s3 - 3 * s2 + 1) * y[3] + (s3 - 2 * s2 + s) * h * k1[3] + (3 * s2 - 2 * s3) * yn[3]
+                      + (s3 - s2) * h * k2[3])
+                cs += math.cos(p1 - p2)
+                sn += math.sin(p1 - p2)
                 if n >= 2 and prev1 > prev2 and prev1 >= th:
                     npk += 1
                     pk += prev1

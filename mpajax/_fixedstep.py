@@ -393,12 +393,13 @@ def _programs(ts, t_final, h, cpu):
     return _PROGRAMS[key]
 
 
-def _host_outputs(base, cells, y, alive, n_end, metrics, t_final, step_s):
-    """Every per-cell output (as ``fixed_metrics``) from finished lanes' metrics and end states, in NumPy."""
+def _host_outputs(params, y, alive, n_end, metrics, t_final, step_s):
+    """Every per-cell output (as ``fixed_metrics``) from finished lanes' metrics and end states, in NumPy;
+    ``params``: the lanes' parameters (leaves of shape (lanes,) or scalars)."""
     from ._results import DIVERGENCE_CAUSES
     from ._simulate import _exits
 
-    over, stretched, nonfinite = _exits(y, base.replace(**{k: np.asarray(v) for k, v in cells.items()}), np)
+    over, stretched, nonfinite = _exits(y, params, np)
     div = np.select([nonfinite, over, stretched], [DIVERGENCE_CAUSES.index(c) for c in
                                                    ("non_finite", "over_the_top", "overstretched")], 0)
     div = np.where(alive, 0, div)
@@ -433,7 +434,8 @@ class _Pool:
 
 
 def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes: int, devices=None,
-              compact: bool = True, steps_per_call: int = STEPS_PER_CALL, stats: dict | None = None) -> None:
+              compact: bool = True, steps_per_call: int = STEPS_PER_CALL, stats: dict | None = None,
+              order=None) -> None:
     """Every per-cell output of ``fixed_metrics`` for the flat cells {leaf: (n,)} (NumPy), by a pool of ``lanes``
     lanes (a multiple of LANE_ALIGN) on each of ``devices`` (default: the default device): each cell's outputs
     are handed to ``on_done(index, outputs)`` (arrays over the cells finished together) as soon as they are known.
@@ -445,7 +447,8 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
     The devices' calls are dispatched together (they run at once) and their programs compiled in parallel
     threads. Every lane runs the same compiled code whatever its device, position and start, so a cell's outputs
     do not depend on the batching (tests/test_kernel.py). ``stats``: filled with counts (cells settled, diverged,
-    calls, steps)."""
+    calls, steps). ``order``: the indices of the cells to run, in the order they take a lane (default: all, in
+    order); an iterator read as lanes free up, so processes that share one grid can draw from one counter."""
     from concurrent.futures import ThreadPoolExecutor
 
     if lanes % LANE_ALIGN:
@@ -461,7 +464,7 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
     L = lanes
     pools = [_Pool(L, n_steps, i_w, {k: v[0] for k, v in cells.items()}, d) for d in devices]
     bts = [traced(base) if d is None else jax.device_put(traced(base), d) for d in devices]
-    queue = iter(range(n))
+    queue = iter(range(n)) if order is None else iter(order)
     wq: list[tuple[int, np.ndarray, np.ndarray, bool]] = []  # the window queue: (cell, y, k1, fresh)
     info = {"settled": 0, "diverged_early": 0, "pool_calls": 0, "window_batches": 0, "pool_lane_steps": 0,
             "pool_slot_steps": 0}
@@ -502,9 +505,12 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
             for k, v in cells.items():
                 P.params[k][lane] = v[c]
 
+    # the cells' parameters validated once; a finished batch's are sliced from them (no check per batch)
+    all_params = base.replace(**cells) if cells else base
+
     def finish(idx, y, alive, n_end, metrics):
-        sub = {k: v[idx] for k, v in cells.items()}
-        on_done(idx, _host_outputs(base, sub, y, alive, n_end, metrics, t_final, step_s))
+        sub = jax.tree.map(lambda a: a[idx] if np.ndim(a) else a, all_params)
+        on_done(idx, _host_outputs(sub, y, alive, n_end, metrics, t_final, step_s))
 
     def finish_window(idx, result):
         acc, y, alive, n_end = jax.device_get(result)

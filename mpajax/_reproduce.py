@@ -204,10 +204,11 @@ def boundaries_result(out: Path | None = None, *, n: int | None = None, quick: b
 
 
 def lyapunov_map(out: Path | None = None, *, n: int | None = None, quick: bool | None = None) -> dict:
-    """mpajax.experiments.lyapunov at n x n, phi0 = pi/2 (quick: 11, else 51), outlined with this OUT's Fig. 6."""
+    """mpajax.experiments.lyapunov at n x n, phi0 = pi/2 (quick: 6, every 4th point of the
+    quick 21 x 21 maps; else 51), outlined with this OUT's Fig. 6."""
     out = default_out() if out is None else Path(out)
     quick = quick_mode() if quick is None else quick
-    n = (11 if quick else 51) if n is None else n
+    n = (6 if quick else 51) if n is None else n
     d = out / f"lyapunov_n{n}"
     if not _fresh(d / "lyapunov.npz", _sweep_paths(out, quick)[:1]):
         _script("lyapunov", d, ["--n", str(n), "--sweep", _sweep_paths(out, quick)[0]], inprocess=quick)

@@ -259,7 +259,8 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
                 lanes: int | None = None, vmap_width: int | None = None, mem_budget: float = 512e6,
                 devices: Sequence[jax.Device] | None = None, store: str | Path | None = None,
                 progress: bool | TextIO = False, process_index: int | None = None, process_count: int | None = None,
-                jobs: int | None = None, max_seconds: float | None = None, **options: Any) -> dict | None:
+                jobs: int | None = None, max_seconds: float | None = None, _share: _Share | None = None,
+                **options: Any) -> dict | None:
     """Metrics of flat cells {leaf: (n,)} (any Params leaf names: omega, sigma, phi0, A, gamma, ...).
 
     ``settings`` (a :class:`~mpajax.Settings`; default ``Settings()``, the adaptive solve of ``simulate``) says
@@ -282,8 +283,10 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
     then only gathers the store.
 
     ``jobs`` (CPU hosts, needs ``store``): this process and ``jobs - 1`` spawned worker processes of one
-    device each take the shares of a ``jobs``-process run, then this one gathers the store
-    (benchmarks/parallel.py measures what it gains).
+    device each, each on its own core where there are enough, share the cells (the fixed-step kernel on a grid
+    of more than one pool of lanes per process: each draws blocks of cells from one shared counter as its lanes
+    free up; otherwise every ``jobs``-th cell),
+    then this one gathers the store (benchmarks/parallel.py measures what it gains).
 
     ``max_seconds``: a time budget checked once, at the first rate measured without the compile (the second
     batch): a run it puts over the budget stops there with a ``LimitError`` giving the estimate
@@ -327,15 +330,22 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
     # This process's share, strided over the cells (neighbouring cells cost alike, so the shares do
     # too); independent of the batch size, so processes with different device counts still cover
     # every cell exactly once.
-    own = np.arange(process_index, n, process_count)
+    shared = _share is not None and settings.fixed  # the processes of one jobs run draw cells from one counter
+    own = np.arange(n) if shared else np.arange(process_index, n, process_count)
     todo = own[~done[own]]
     results = {}
     tag = f"[process {process_index}/{process_count}] " if process_count > 1 else ""
     stream = progress if hasattr(progress, "write") else sys.stderr if progress else None  # True, or a stream
+    if shared:
+        tag = ""
     tracker = Progress(own.size, own.size - todo.size, stream=stream, tag=tag, budget_s=max_seconds,
                        store=st.path if st else None)
     if settings.fixed and todo.size:  # the kernel's pools of lanes, one per device
-        _fixed_sweep(cells, base, settings, todo, lanes, devices, st, results, tracker.update)
+        order, update = None, tracker.update
+        if shared:  # cells in blocks from the shared counter (skipping those done before this run started)
+            order = (int(i) for i in _share.draw(n) if not done[i])
+            update = _share.progress(tracker.update)
+        _fixed_sweep(cells, base, settings, todo, lanes, devices, st, results, update, order)
         todo = todo[:0]
     fn, sharding = _cached_batch_fn(ts, settings, devices, vmap_width) if todo.size else (None, None)
     for first in range(0, todo.size, batch):
@@ -365,11 +375,12 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
     return st.gather()
 
 
-def _fixed_sweep(cells, base, settings: Settings, todo, lanes, devices, st, results, progress) -> None:
+def _fixed_sweep(cells, base, settings: Settings, todo, lanes, devices, st, results, progress, order=None) -> None:
     """The cells ``todo`` by the fixed-step kernel (``_fixedstep.run_cells``: a pool of ``lanes`` lanes on each
     device, cells leaving it as they settle or diverge, the window in full batches; the devices run at once).
     Finished cells go to the store ``st`` (or into ``results``) in chunks of ``lanes`` cells as soon as that many
-    are done, the rest at the end; ``progress(n)`` after each chunk of n cells."""
+    are done, the rest at the end; ``progress(n)`` after each chunk of n cells. ``order``: positions in ``todo``
+    in the order they are run (``run_cells``; default all, in order)."""
     chunk, n_all = max(1, int(lanes)), next(iter(cells.values())).size
     pending: list = []  # (cell indices, outputs) finished and not written yet
 
@@ -393,8 +404,45 @@ def _fixed_sweep(cells, base, settings: Settings, todo, lanes, devices, st, resu
         flush(False)
 
     run_cells({k: v[todo] for k, v in cells.items()}, base, settings.window_times(), settings.t_final, settings.step,
-              on_done, lanes=pool_lanes(-(-todo.size // len(devices)), chunk), devices=devices)
+              on_done, lanes=pool_lanes(-(-todo.size // len(devices)), chunk), devices=devices, order=order)
     flush(True)
+
+
+class _Share:
+    """How the processes of one ``jobs`` run of the fixed-step kernel split the grid: each draws the next block of
+    cell indices from one counter in shared memory when its pool has free lanes, so a process that starts late
+    (a spawned interpreter imports JAX first) or runs slower takes fewer cells and none waits for another at the
+    end; and one count of the cells done, which the parent's progress reports."""
+
+    BLOCK = 32  # cells per draw: small against a pool of lanes, so the processes end within a call of each other
+
+    def __init__(self, ctx):
+        self.next = ctx.Value("q", 0)
+        self.done = ctx.Value("q", 0)
+
+    def draw(self, n: int):
+        """Indices 0..n-1, each handed to exactly one of the processes that draw."""
+        while True:
+            with self.next.get_lock():
+                first = self.next.value
+                self.next.value = first + self.BLOCK
+            if first >= n:
+                return
+            yield from range(first, min(first + self.BLOCK, n))
+
+    def progress(self, update):
+        """A progress callback that adds a process's finished cells to the shared count and hands ``update`` the
+        cells every process finished since its last call."""
+        seen = [0]
+
+        def add(k: int) -> None:
+            with self.done.get_lock():
+                self.done.value += int(k)
+                total = self.done.value
+            update(total - seen[0])
+            seen[0] = total
+
+        return add
 
 
 class SweepJobError(RuntimeError):
@@ -402,13 +450,16 @@ class SweepJobError(RuntimeError):
 
 
 def _job(cells: dict, params: dict, store: str, index: int, jobs: int, settings: dict, execution: dict,
-         parent: int | None = None) -> None:
-    """A spawned worker of ``jobs`` (a fresh interpreter): one host device, its share into the store. It ends
-    when ``parent`` (the process that started it) dies."""
+         parent: int | None = None, core: int | None = None, share: _Share | None = None) -> None:
+    """A spawned worker of ``jobs`` (a fresh interpreter): one host device, its share into the store (the cells it
+    draws from ``share``, or every ``jobs``-th), on its own ``core`` when given. It ends when ``parent`` (the
+    process that started it) dies."""
     _end_with_parent(parent)
+    if core is not None:
+        _pin({core})
     _local_cpu_devices(1)
     sweep_cells(cells, Params.from_dict(params), settings=Settings.from_dict(settings), store=store,
-                process_index=index, process_count=jobs, **execution)
+                process_index=index, process_count=jobs, _share=share, **execution)
 
 
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -441,20 +492,50 @@ def _end_with_parent(parent: int | None, interval: float = 0.5) -> None:
     threading.Thread(target=watch, name="mpajax-parent-watch", daemon=True).start()
 
 
+def _affinity() -> list[int] | None:
+    """The cores this process may run on (Linux), or None where that cannot be read or set."""
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return None
+
+
+def _pin(cores: set[int]) -> None:
+    """Run every thread of this process (and those it starts) on ``cores``. Threads of a JAX CPU backend share
+    one pool: unpinned, the processes of one run migrate over each other's core and lose about a third of the
+    CPU to it (benchmarks/README.md)."""
+    tasks = os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else ["0"]
+    for tid in tasks:
+        try:
+            os.sched_setaffinity(int(tid), cores)
+        except OSError:  # a thread that ended meanwhile
+            pass
+
+
 def _run_jobs(cells, params, store, jobs, settings: Settings, execution: dict, progress, max_seconds=None):
     import multiprocessing as mp
 
     base = Params() if params is None else params
     cells = {k: np.asarray(v, dtype=float).ravel() for k, v in cells.items()}
     ctx = mp.get_context("spawn")  # fresh interpreters: jax and its device count start clean
+    allowed = _affinity()
+    cores = allowed[:jobs] if allowed is not None and len(allowed) >= jobs else None  # one core each, if enough
+    share = None
+    if settings.fixed:  # cells drawn as lanes free up, where the grid fills more than one pool per process
+        pool = pool_lanes(1 << 30, batch_lanes(settings.window_times().size, True, True, execution["mem_budget"],
+                                               execution["lanes"]))
+        share = _Share(ctx) if next(iter(cells.values())).size > jobs * pool else None
     procs = [ctx.Process(target=_job, args=(cells, base.to_dict(), str(store), i, jobs, settings.to_dict(),
-                                            execution, os.getpid()), daemon=True)
+                                            execution, os.getpid(), None if cores is None else cores[i], share),
+                         daemon=True)
              for i in range(1, jobs)]
     for p in procs:
         p.start()
+    if cores is not None:
+        _pin({cores[0]})
     try:
         sweep_cells(cells, base, settings=settings, store=store, process_index=0, process_count=jobs,
-                    progress=progress, max_seconds=max_seconds, **execution)
+                    progress=progress, max_seconds=max_seconds, _share=share, **execution)
         for p in procs:
             p.join()
         failed = [f"{i} (exit code {p.exitcode})" for i, p in enumerate(procs, 1) if p.exitcode != 0]
@@ -466,6 +547,8 @@ def _run_jobs(cells, params, store, jobs, settings: Settings, execution: dict, p
             if p.is_alive():
                 p.terminate()
                 p.join()
+        if cores is not None:
+            _pin(set(allowed))
     return sweep_cells(cells, base, settings=settings, store=store, process_index=0, process_count=1,
                        **execution)  # only gathers
 

@@ -110,7 +110,7 @@ def _shared_fixtures(item):
 # -- tests that must hold as users compile ----------------------------------------------------------------------
 #
 # A test marked `production_codegen` (an invariance the cheaper code generator could hide: phi = 0 kept exactly,
-# the fixed-step path's labels, Lyapunov, periodic orbits, identification) leaves this run when the suite
+# the fixed-step path's labels, Lyapunov, periodic orbits) leaves this run when the suite
 # compiles with TEST_XLA_FLAGS and tests/test_codegen.py's DEFAULT_CODEGEN_RUNNER is collected too: that one
 # test runs them all in one subprocess under XLA's default flags, as users get them (a test runs once, not
 # twice). Run on their own (no runner collected), or with MPAJAX_TEST_DEFAULT_CODEGEN=1, they run here.

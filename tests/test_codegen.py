@@ -7,8 +7,8 @@ which vectorise and contract multiply-adds into FMAs where the test flags do not
   compared with the same computations in this process: the labels equal, the numbers within ten times the
   differences measured, and the phi = 0 invariance held exactly under both;
 - the tests marked `production_codegen` (the invariances and key results: phi = 0 kept exactly by simulate and
-  the adaptive sweep, C5, the fixed-step path's labels against the adaptive ones, Lyapunov, periodic orbits,
-  identification) run in one subprocess under the default code generator instead of here (tests/conftest.py).
+  the adaptive sweep, C5, the fixed-step path's labels against the adaptive ones, Lyapunov, periodic orbits)
+  run in one subprocess under the default code generator instead of here (tests/conftest.py).
 """
 
 import json

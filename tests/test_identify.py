@@ -27,7 +27,6 @@ def within(fit, truth, k=3.0):
         assert abs(fit.values[name] - val) < k * fit.stderr[name], (name, fit.values[name], val, fit.stderr[name])
 
 
-@pytest.mark.production_codegen
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_linear_fit_recovers_within_standard_errors(seed):
     fit = fit_linear(*synthetic(seed, "linear"))
@@ -35,7 +34,6 @@ def test_linear_fit_recovers_within_standard_errors(seed):
     assert fit.rms == pytest.approx(2.0, rel=0.1)  # the noise level we put in
 
 
-@pytest.mark.production_codegen
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_conservation_fit_recovers_within_standard_errors(seed):
     start = mp.MPA(tension_model="conservation", braid_angle=0.45, C1=2e5, C2=2e4, gamma=-50.0)
@@ -118,7 +116,6 @@ def test_static_fits_compile_once_per_size_class():
         jax.monitoring.unregister_event_duration_listener(listener)
 
 
-@pytest.mark.production_codegen
 @pytest.mark.parametrize("model", ["linear", "conservation"])
 def test_static_fit_repeats_exactly(model):
     """A second call with the same data (the cached compiled fit) gives the first call's result."""
@@ -235,7 +232,6 @@ def test_identify_cli_errors(tmp_path, capsys):
         assert len(err.splitlines()) == 1 and needle in err
 
 
-@pytest.mark.production_codegen
 def test_dynamic_fit_recovers_lag_damping_and_offset():
     """A log made by the replay model itself (commands held per 10 ms sample, sensor noise): exact recovery."""
     import jax.numpy as jnp

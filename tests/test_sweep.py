@@ -238,7 +238,7 @@ def test_wide_phase_swing_is_bounded_not_drifting():
     """The C2 cell (omega 0.2 pi, sigma -0.170): phi_R ~ 0.2, so the mode rule says irregular, yet phi never
     slips a turn over 160 s and theta is period-1 (docs/labels.md, "Motion label"); the C1 cell is locked."""
     cells = {"omega": np.full(2, 0.2 * PI), "sigma": np.array([-0.170, -0.075]), "phi0": np.full(2, PI / 2)}
-    m = sweep_cells(cells, t_final=230.0, window=(70.0, 230.0))
+    m = sweep_cells(cells, t_final=230.0, window=(70.0, 230.0), method="rk4")  # the maps' integrator
     assert MODE_NAMES[classify_mode(m)[0]] == "irregular" and m["phi_R"][0] < 0.5
     assert abs(m["speed1"][0] - m["speed2"][0]) * 160.0 < PI  # not even half a turn in 160 s
     assert m["alternation"][0] > 0.2

@@ -221,6 +221,49 @@ def test_file_faults_mid_run_and_at_the_end(tmp_path, ref, cli_run, monkeypatch)
     _same_file(ref, out)
 
 
+def test_jobs_share_draws_each_cell_once():
+    """The processes of a --jobs run of the kernel draw blocks from one counter: however their draws interleave,
+    every cell goes to exactly one of them; the shared progress count adds up what each reports."""
+    import multiprocessing as mp
+
+    from mpajax._sweep import _Share
+
+    share = _Share(mp.get_context("spawn"))
+    a, b = share.draw(100), share.draw(100)
+    got = {"a": [], "b": []}
+    rng = np.random.default_rng(0)
+    live = {"a": a, "b": b}
+    while live:
+        name = rng.choice(sorted(live))
+        try:
+            got[name].append(next(live[name]))
+        except StopIteration:
+            del live[name]
+    assert sorted(got["a"] + got["b"]) == list(range(100)) and got["a"] and got["b"]
+    seen = []
+    add_a, add_b = share.progress(seen.append), share.progress(lambda k: None)
+    add_a(10)
+    add_b(5)
+    add_a(3)
+    assert seen == [10, 8]  # the parent's count includes the other process's 5
+
+
+def test_local_jobs_draw_cells_as_lanes_free_up(tmp_path, cli_run):
+    """A grid of more than one pool of lanes per process: the processes of --jobs 2 draw cells from one counter
+    (a late or slow one takes fewer) and the file is bit for bit one process's; progress counts the whole run."""
+    grid = ["--omega=-2pi:2pi:8", "--sigma=-0.2:0.2:12", "--phi0", "pi/2", "--t-final", "20", "--chunk", "32"]
+    one = tmp_path / "one.npz"
+    assert cli_run(["sweep", *grid, "--devices", "1", "--out", one]).returncode == 0
+    out = tmp_path / "jobs.npz"
+    r = subprocess.run(_cli(*grid, "--out", str(out), "--jobs", "2", "--keep-chunks"), capture_output=True,
+                       text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    assert "96/96 cells" in r.stderr and "[process" not in r.stderr, r.stderr
+    chunks = [np.load(f)["index"] for f in sorted((tmp_path / "jobs.chunks").glob("c*.npz"))]
+    assert sorted(np.concatenate(chunks)) == list(range(96))
+    _same_file(one, out)
+
+
 def test_local_jobs(tmp_path, ref):
     """--jobs 2: a spawned worker and the command itself share the store; the file equals one process's."""
     out = tmp_path / "jobs.npz"

@@ -70,10 +70,10 @@ def add_commands(sub) -> None:
     g.add_argument("--num-processes", type=integer, help="processes in the run (count); default: one process")
     g.add_argument("--process-id", type=integer, help="this process, 0 .. N-1 (without --coordinator: an "
                    "independent job that computes its share; rerun without these flags to assemble); default: none")
-    g.add_argument("--jobs", type=integer, help="CPU hosts: run as N local processes of one device each sharing "
-                   "FILE.chunks/; this one shows its share's progress and writes FILE.npz (the speed-up on a "
-                   "machine: benchmarks/parallel.py); default: one process (with --method rk4 it takes host devices "
-                   "instead: --devices)")
+    g.add_argument("--jobs", type=integer, help="CPU hosts: run as N local processes of one device each, each on "
+                   "its own core, sharing FILE.chunks/ (with --method rk4 on a large grid they draw cells as their "
+                   "lanes free up); this one shows the progress and writes FILE.npz (benchmarks/parallel.py); "
+                   "default: one process (with --method rk4 it takes host devices instead: --devices)")
     p.add_argument("--keep-chunks", action="store_true", help="keep FILE.chunks/ after FILE is written (to "
                    "extend or audit the run); default: removed")
     p.add_argument("--clean", action="store_true", help="no effect, kept for old scripts: FILE.chunks/ is removed "
