@@ -178,6 +178,54 @@ def quick_reproduce(tmp_path_factory):
     return out
 
 
+# -- bad input stops before real work ----------------------------------------------------------------------------
+
+class HeavyWorkReached(AssertionError):
+    pass
+
+
+@pytest.fixture
+def tripwires(monkeypatch):
+    """Every entry point of real work raises HeavyWorkReached: a case that gets that far was not refused first.
+    Returns the tripwire maker, trip(name), for a module that guards more."""
+    import mpajax._plot as plot
+    import mpajax._plotcmd as plotcmd
+    import mpajax._reproduce as rep
+    import mpajax._simulate as sim
+    import mpajax._stability as stab
+    import mpajax._sweep as sw
+    import mpajax.identify.pipeline as ident  # where `mpajax identify` fits (identify_static)
+    import mpajax.rig.bridge as bridge
+    import mpajax.rig.virtual as virtual
+
+    def trip(name):
+        def f(*a, **k):
+            raise HeavyWorkReached(f"{name} was reached: the bad input was not refused first")
+        return f
+
+    for mod, name in ((sim, "simulate"), (sw, "sweep"), (sw, "sweep_cells"), (stab, "stability_summary"),
+                      (ident, "fit_static"), (rep, "reproduce"), (bridge, "open_port"), (plot, "plot_timeseries"),
+                      (plotcmd, "plot_sweep"), (virtual, "open_pty")):
+        monkeypatch.setattr(mod, name, trip(f"{mod.__name__}.{name}"))
+    return trip
+
+
+@pytest.fixture
+def file_size_limit():
+    """limit(n): from now until the test ends, no file of this process may grow past n bytes (RLIMIT_FSIZE,
+    what `ulimit -f` sets; Python ignores SIGXFSZ, so a write past it fails with a real EFBIG "File too large",
+    as one on a full disk fails with ENOSPC)."""
+    resource = pytest.importorskip("resource")
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+
+    def limit(n):
+        """n bytes; None: the limit as it was"""
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft if n is None else n, hard))
+
+    yield limit
+    resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+
+
 # -- in-process CLI calls --------------------------------------------------------------------------------------
 
 def _cli_run(argv):

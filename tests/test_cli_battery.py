@@ -24,33 +24,15 @@ from mpajax.cli import main
 LONG = "x" * 300  # over every common file system's 255-byte name limit
 
 
-class HeavyWorkReached(AssertionError):
-    pass
-
 
 @pytest.fixture
-def tripwires(monkeypatch):
-    """Every entry point of real work raises HeavyWorkReached."""
-    import mpajax._plot as plot
-    import mpajax._plotcmd as plotcmd
-    import mpajax._reproduce as rep
-    import mpajax._simulate as sim
-    import mpajax._stability as stab
-    import mpajax._sweep as sw
-    import mpajax.identify.pipeline as ident  # where `mpajax identify` fits (identify_static)
-    import mpajax.rig.bridge as bridge
+def tripwires(tripwires, monkeypatch):
+    """The shared tripwires (tests/conftest.py), and the replay of a log too: every log this battery gives
+    `replay` is refused before it."""
     import mpajax.rig.replay as replay
-    import mpajax.rig.virtual as virtual
 
-    def trip(name):
-        def f(*a, **k):
-            raise HeavyWorkReached(name)
-        return f
-
-    for mod, name in ((sim, "simulate"), (sw, "sweep"), (stab, "stability_summary"), (ident, "fit_static"),
-                      (rep, "reproduce"), (bridge, "open_port"), (plot, "plot_timeseries"), (plotcmd, "plot_sweep"),
-                      (virtual, "open_pty"), (replay, "simulate_log")):
-        monkeypatch.setattr(mod, name, trip(f"{mod.__name__}.{name}"))
+    monkeypatch.setattr(replay, "simulate_log", tripwires("mpajax.rig.replay.simulate_log"))
+    return tripwires
 
 
 @pytest.fixture(scope="module")

@@ -18,36 +18,6 @@ import pytest
 from mpajax.cli import main
 
 
-class HeavyWorkReached(AssertionError):
-    pass
-
-
-@pytest.fixture
-def tripwires(monkeypatch):
-    """Fail loudly if a case gets as far as real work."""
-    import mpajax._plot as plot
-    import mpajax._plotcmd as plotcmd
-    import mpajax._reproduce as rep
-    import mpajax._simulate as sim
-    import mpajax._stability as stab
-    import mpajax._sweep as sw
-    import mpajax.identify as ident
-    import mpajax.rig.bridge as bridge
-    import mpajax.rig.virtual as virtual
-
-    def trip(name):
-        def f(*a, **k):
-            raise HeavyWorkReached(f"{name} was reached: the bad input was not refused first")
-        return f
-
-    for mod, name in ((sim, "simulate"), (sw, "sweep"), (sw, "sweep_cells"), (stab, "stability_summary"),
-                      (ident, "fit_static"), (rep, "reproduce"), (bridge, "open_port"),
-                      (plot, "plot_timeseries"), (plotcmd, "plot_sweep"),
-                      (virtual, "open_pty")):
-        if hasattr(mod, name):
-            monkeypatch.setattr(mod, name, trip(f"{mod.__name__}.{name}"))
-
-
 @pytest.fixture
 def files(tmp_path, monkeypatch):
     """A folder of inputs (good and bad parameter files, rig logs); the cwd of every case."""

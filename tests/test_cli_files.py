@@ -27,20 +27,6 @@ def _run(argv, capsys):
     return rc, [ln for ln in err.splitlines() if ln.strip()], out
 
 
-@pytest.fixture
-def file_size_limit():
-    """limit(n): no file of this process may grow past n bytes until the test ends (RLIMIT_FSIZE, what `ulimit
-    -f` sets; Python ignores SIGXFSZ, so a write past it fails with EFBIG, as one on a full disk does with
-    ENOSPC)."""
-    resource = pytest.importorskip("resource")
-    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
-
-    def limit(n):
-        resource.setrlimit(resource.RLIMIT_FSIZE, (soft if n is None else n, hard))
-
-    yield limit
-    resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
-
 
 @pytest.fixture
 def no_solve(monkeypatch):

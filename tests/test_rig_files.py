@@ -81,20 +81,6 @@ def test_nan_sensor_rows_give_one_error_line_and_no_warning(runlog, tmp_path, ca
     assert not caught, [str(w.message) for w in caught]
 
 
-@pytest.fixture
-def file_size_limit():
-    """limit(n): from now until the test ends, no file of this process may grow past n bytes (RLIMIT_FSIZE,
-    what `ulimit -f` sets): a real EFBIG "File too large" at the write, as a full disk's ENOSPC would be."""
-    resource = pytest.importorskip("resource")
-    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
-
-    def limit(n):
-        """n bytes; None: the limit as it was"""
-        resource.setrlimit(resource.RLIMIT_FSIZE, (soft if n is None else n, hard))
-
-    yield limit
-    resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
-
 
 def _no_sim(log, dt=0.01):
     """A stand-in for the replay's simulation (these tests are about the figure file, not the physics)."""
