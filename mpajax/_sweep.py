@@ -334,10 +334,8 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
     own = np.arange(n) if shared else np.arange(process_index, n, process_count)
     todo = own[~done[own]]
     results = {}
-    tag = f"[process {process_index}/{process_count}] " if process_count > 1 else ""
+    tag = f"[process {process_index}/{process_count}] " if process_count > 1 and not shared else ""
     stream = progress if hasattr(progress, "write") else sys.stderr if progress else None  # True, or a stream
-    if shared:
-        tag = ""
     tracker = Progress(own.size, own.size - todo.size, stream=stream, tag=tag, budget_s=max_seconds,
                        store=st.path if st else None)
     if settings.fixed and todo.size:  # the kernel's pools of lanes, one per device

@@ -138,6 +138,18 @@ def deprecated_flag(old: str, new: str, where: str) -> None:
     log.warning(f"{where} {old} is deprecated and goes in the next release: use {new}")
 
 
+def renamed_out(args, dest: str, flag: str, metavar: str, what: str, where: str) -> str:
+    """Resolve ``--out`` kept for one release as the old spelling of ``flag`` (stored in ``args.<dest>``): refused
+    beside ``flag``, else moved into ``dest`` with the deprecation warning. Returns the spelling the user gave."""
+    if args.out_old is None:
+        return flag
+    if getattr(args, dest) is not None:
+        raise UsageError(f"{where}: give {what} once, with {flag} (--out is its deprecated spelling)")
+    deprecated_flag(f"--out {metavar}", f"{flag} {metavar}", where)
+    setattr(args, dest, args.out_old)
+    return "--out"
+
+
 def warn_if_degrees(flag: str, value: float) -> None:
     """An angle in radians that reads like degrees (a whole number beyond a turn: ``--phi0 90``) gets a
     warning; it still runs as given."""

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from .common import UsageError, deprecated_flag, file_path, number
+from .common import UsageError, file_path, number, renamed_out
 
 __all__ = ["add_commands"]
 
@@ -30,12 +30,7 @@ def add_commands(sub) -> None:
 def _run(args) -> int:
     from .._plotcmd import PlotError, plot_file
 
-    flag = "--plot"
-    if args.out_old is not None:
-        if args.plot is not None:
-            raise UsageError("plot: give the figure once, with --plot (--out is its deprecated spelling)")
-        deprecated_flag("--out FIG", "--plot FIG", "plot")
-        args.plot, flag = args.out_old, "--out"
+    flag = renamed_out(args, "plot", "--plot", "FIG", "the figure", "plot")
     if args.plot is None:
         raise UsageError("plot: the following arguments are required: --plot FIG")
     try:

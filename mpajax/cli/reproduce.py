@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .common import LogStream, UsageError, add_output_flags, check_out_dir, deprecated_flag
+from .common import LogStream, add_output_flags, check_out_dir, renamed_out
 
 __all__ = ["add_commands"]
 
@@ -33,12 +33,7 @@ def add_commands(sub) -> None:
 def _run(args) -> int:
     from .._reproduce import reproduce
 
-    flag = "--out-dir"
-    if args.out_old is not None:
-        if args.out_dir is not None:
-            raise UsageError("reproduce: give the folder once, with --out-dir (--out is its deprecated spelling)")
-        deprecated_flag("--out DIR", "--out-dir DIR", "reproduce")
-        args.out_dir, flag = args.out_old, "--out"
+    flag = renamed_out(args, "out_dir", "--out-dir", "DIR", "the folder", "reproduce")
     check_out_dir(args.out_dir, flag)
     check_out_dir(args.gallery, "--gallery")
     progress = LogStream()
