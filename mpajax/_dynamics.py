@@ -14,7 +14,7 @@ from ._oscillator import phase_velocity, pressure
 from ._params import Params
 from ._pendulum import angular_acceleration, contraction_velocities, mpa_lengths, pendulum_energy
 from ._tension import elastic_energy, tension
-from ._xp import Array, namespace
+from ._xp import SCALAR, Array, namespace, scalar_namespace
 
 if TYPE_CHECKING:
     from types import ModuleType
@@ -47,8 +47,11 @@ def _plant_signals(params, theta, theta_dot, P1, P2, coeffs=None, xp=None) -> di
     xp = xp or namespace(theta, theta_dot, P1, P2)
     L1, L2 = mpa_lengths(params.pendulum, theta, xp)
     v1, v2 = contraction_velocities(params.pendulum, theta, theta_dot, xp)
-    f1, f2 = tension(_on_pair_axis(xp, params.mpa), *_pair(xp, (P1, P2), (L1, L2), (v1, v2)),
-                     _on_pair_axis(xp, coeffs))
+    if xp is SCALAR:  # Python floats round each operation as written: the two sides need no stacking
+        f1, f2 = (tension(params.mpa, P, L, v, coeffs) for P, L, v in ((P1, L1, v1), (P2, L2, v2)))
+    else:
+        f1, f2 = tension(_on_pair_axis(xp, params.mpa), *_pair(xp, (P1, P2), (L1, L2), (v1, v2)),
+                         _on_pair_axis(xp, coeffs))
     return {"L1": L1, "L2": L2, "v1": v1, "v2": v2, "f1": f1, "f2": f2}
 
 
@@ -99,10 +102,12 @@ def plant_vector_field(theta: Array, theta_dot: Array, P1: Array, P2: Array, par
     """Mechanics alone with the MPA pressures as inputs: (theta', theta'', f1, f2).
 
     The virtual rig integrates this with the regulator dynamics in between; the controller
-    runs on the other side of the serial line.
+    runs on the other side of the serial line. On Python floats (the rig's per-sample call) it computes
+    in ``_xp.SCALAR``: the same float64 operations, Python floats out.
     """
-    s = _plant_signals(params, theta, theta_dot, P1, P2, coeffs)
-    return theta_dot, angular_acceleration(params.pendulum, theta, s["f1"], s["f2"]), s["f1"], s["f2"]
+    xp = scalar_namespace(theta, theta_dot, P1, P2) or namespace(theta, theta_dot, P1, P2)
+    s = _plant_signals(params, theta, theta_dot, P1, P2, coeffs, xp)
+    return theta_dot, angular_acceleration(params.pendulum, theta, s["f1"], s["f2"], xp), s["f1"], s["f2"]
 
 
 def total_energy(y: Array, params: Params, coeffs: tuple | None = None) -> Array:

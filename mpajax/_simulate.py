@@ -177,5 +177,19 @@ def simulate(params: Params, t_final: float | None = None, *, settings: Settings
     if y0 is None:
         y0 = initial_state(params, jnp)
     y0 = jnp.asarray(y0, dtype=float)
-    t, y, t_end, div, res, nsteps = solve(traced(params), y0, ts, jnp.asarray(0.0), jnp.asarray(s.t_final), s)
-    return Solution(params, t, y, t_end, div, res, nsteps)
+    n = ts.shape[0]
+    t, y, t_end, div, res, nsteps = solve(traced(params), y0, padded_grid(ts), jnp.asarray(0.0),
+                                          jnp.asarray(s.t_final), s)
+    return Solution(params, t[:n], y[:n], t_end, div, res, nsteps)
+
+
+def padded_grid(ts: jax.Array) -> jax.Array:
+    """``ts`` with its last time repeated up to the next power of two (at least 16) of its length.
+
+    The save grid's length is part of the compiled program, its values are not: padded, runs of different
+    lengths or sampling steps share one compile per octave of length (an 80 s and a 70 s run at 0.01 s both
+    save 8192 samples). Saving is interpolation in the steps the solver takes anyway, so the first samples
+    are the same numbers, and the repeats land in the last step."""
+    n = ts.shape[0]
+    size = max(16, 1 << (n - 1).bit_length())
+    return ts if size == n else jnp.concatenate([ts, jnp.full(size - n, ts[-1], dtype=ts.dtype)])

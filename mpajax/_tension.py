@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 import jax
 import jax.numpy as jnp
 
-from ._xp import Array, namespace
+from ._xp import Array, namespace, scalar_namespace
 
 if TYPE_CHECKING:  # annotations only: _params imports this module for S1..S4
     from ._params import MPA
@@ -97,7 +97,7 @@ def tension(mpa: MPA, P: Array, L: Array, v: Array, coeffs: tuple | None = None)
     else:
         f = conservation_tension(mpa, P, L, v)
     if mpa.slack:
-        f = namespace(f).maximum(f, 0.0)
+        f = (scalar_namespace(f) or namespace(f)).maximum(f, 0.0)
     return f
 
 

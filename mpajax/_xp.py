@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
@@ -15,6 +16,26 @@ if TYPE_CHECKING:
     Array: TypeAlias = jax.Array | np.ndarray | float
 else:
     Array = Any
+
+
+class _Scalar:
+    """The functions the plant's physics calls, on Python floats: the rig's per-sample path, without NumPy's
+    per-call dispatch (about 1 us a call; the plant's step is 8x faster). The same float64 operations as on
+    NumPy arrays but for powers: Python takes ``x**2`` by C pow, within an ulp of NumPy's multiply."""
+
+    sin, cos, sqrt = staticmethod(math.sin), staticmethod(math.cos), staticmethod(math.sqrt)
+
+    @staticmethod
+    def maximum(a: float, b: float) -> float:
+        return a if a != a or a >= b else b  # NaN propagates, as np.maximum
+
+
+SCALAR = _Scalar()
+
+
+def scalar_namespace(*xs):
+    """``SCALAR`` if every argument is a Python float, else None (then ``namespace`` decides)."""
+    return SCALAR if all(type(x) is float for x in xs) else None
 
 
 def namespace(*xs):  # -> the jax.numpy or numpy module

@@ -43,6 +43,30 @@ def test_numpy_and_jax_vector_fields_agree(model):
     np.testing.assert_allclose(F_np, np.asarray(F_j), rtol=1e-12, atol=1e-9)
 
 
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("slack", [False, True])
+def test_plant_on_python_floats_agrees_with_numpy_arrays(model, slack):
+    """The rig's per-sample call (Python floats: _xp.SCALAR, one side at a time) gives Python floats, and the
+    values of the stacked NumPy path: bit for bit with the linear tension; within a few ulp with the
+    conservation one, whose squares and cubes Python takes by C pow (NumPy squares by a multiply), and exactly
+    mirror-symmetric (theta -> -theta, P1 <-> P2) on both."""
+    from mpajax.rig.virtual import _plain, attribute_snapshot
+
+    p = attribute_snapshot(_plain(params(model, slack=slack)))
+    coeffs = tuple(float(c) for c in mp.linear_coefficients(params(model).mpa))
+    rng = np.random.default_rng(4)
+    for th, td, P1, P2 in rng.uniform([-1.2, -6, -1e5, -1e5], [1.2, 6, 6e5, 6e5], size=(400, 4)).tolist():
+        a = mp.plant_vector_field(th, td, P1, P2, p, coeffs)
+        assert all(type(x) is float for x in a), [type(x) for x in a]
+        b = [float(x) for x in mp.plant_vector_field(*map(np.asarray, (th, td, P1, P2)), p, coeffs)]
+        if model == "linear":
+            assert list(a) == b
+        else:
+            np.testing.assert_allclose(a, b, rtol=4e-15, atol=1e-12)
+        m = mp.plant_vector_field(-th, -td, P2, P1, p, coeffs)
+        assert (m[0], m[1], m[2], m[3]) == (-a[0], -a[1], a[3], a[2])
+
+
 @pytest.mark.production_codegen
 @pytest.mark.parametrize("model", MODELS)
 def test_phi0_zero_stays_synchronous(model):
@@ -105,3 +129,33 @@ def test_sample_grid_reaches_t_final_exactly():
     t_final = 10.009999999999831
     sol = mp.simulate(params(), t_final, dt=0.01)
     assert float(sol.t[-1]) <= t_final and float(sol.t[-1]) == pytest.approx(t_final, abs=1e-12)
+
+
+@pytest.mark.parametrize("t_final", [6.0, 20.0])  # (2 pi, -0.056) swings over the top at ~4 s: stopped by the event
+def test_padded_save_grid_gives_the_unpadded_solution(t_final):
+    """simulate pads its save grid to an octave of length (one compile per octave); the samples, the end time
+    and the cause are those of the solve on the grid as asked, bit for bit."""
+    from mpajax._settings import Settings
+    from mpajax._simulate import initial_state, padded_grid, solve, traced
+
+    p = mp.Params().replace(omega=2 * np.pi, sigma=-0.056)
+    s = Settings(t_final=t_final, dt=0.05)
+    ts = jnp.asarray(s.sample_times())
+    assert padded_grid(ts).shape[0] > ts.shape[0]  # the case pads
+    sol = mp.simulate(p, settings=s)
+    t, y, t_end, div, res, n = solve(traced(p), initial_state(p, jnp), ts, jnp.asarray(0.0), jnp.asarray(t_final), s)
+    np.testing.assert_array_equal(sol.t, t)
+    np.testing.assert_array_equal(sol.y, y)
+    assert float(sol.t_end) == float(t_end) and bool(sol.divergence == div) and int(sol.num_steps) == int(n)
+    assert bool(sol.diverged) == (t_final > 5.0)
+
+
+def test_runs_in_one_octave_of_samples_share_one_compile(caplog):
+    """A run of another length or step compiles no new solve while its save grid stays in the same octave."""
+    p = params()
+    mp.simulate(p, 3.0, dt=0.01)  # 301 samples -> 512
+    with jax.log_compiles(True), caplog.at_level("WARNING"):
+        for tf, dt in ((4.0, 0.01), (4.5, 0.01), (2.6, 0.008)):  # 401, 451, 326 samples: all 512
+            mp.simulate(p, tf, dt=dt)
+    traced = [r.getMessage() for r in caplog.records if "tracing _solve " in r.getMessage()]
+    assert not traced, traced

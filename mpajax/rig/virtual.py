@@ -62,7 +62,9 @@ def attribute_snapshot(params: Params) -> SimpleNamespace:
         d = {f: getattr(mod, f) for f in mod.__dataclass_fields__}
         for cls in type(mod).__mro__:
             d.update({k: getattr(mod, k) for k, v in vars(cls).items() if isinstance(v, property) and k not in d})
-        return SimpleNamespace(**d)
+        # NumPy scalars (a property computed in NumPy) as Python floats: the same values, and the plant's
+        # float arithmetic stays in Python floats (_xp.SCALAR)
+        return SimpleNamespace(**{k: float(v) if isinstance(v, np.floating) else v for k, v in d.items()})
 
     return SimpleNamespace(pendulum=flat(params.pendulum), mpa=flat(params.mpa), controller=flat(params.controller))
 
