@@ -148,10 +148,11 @@ def _solve(params: Params, y0, ts, t0, t1, solver, rtol, atol, dt0, max_steps):
 
 def solve(params: Params, y0: ArrayLike, ts: ArrayLike, t0: float, t1: float, settings: Settings):
     """The adaptive solve of Eqs. 1-8 from ``y0`` at ``t0`` to ``t1``, saving at ``ts``, with the solver options
-    of ``settings`` (solver, rtol, atol, dt0, max_steps; static, so a new tolerance compiles a new program).
+    of ``settings`` (solver, rtol, atol, dt0, max_steps). The tolerances and dt0 are traced (a new tolerance
+    runs the same compiled program); the solver and max_steps are static.
     Returns (ts, ys, t_end, divergence, result, num_steps); usable inside jit and vmap."""
-    return _solve(params, y0, ts, t0, t1, make_solver(settings.solver), settings.rtol, settings.atol,
-                  jnp.asarray(settings.dt0), settings.max_steps)
+    return _solve(params, y0, ts, t0, t1, make_solver(settings.solver), jnp.asarray(settings.rtol),
+                  jnp.asarray(settings.atol), jnp.asarray(settings.dt0), settings.max_steps)
 
 
 def simulate(params: Params, t_final: float | None = None, *, settings: Settings | None = None,

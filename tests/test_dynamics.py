@@ -159,3 +159,16 @@ def test_runs_in_one_octave_of_samples_share_one_compile(caplog):
             mp.simulate(p, tf, dt=dt)
     traced = [r.getMessage() for r in caplog.records if "tracing _solve " in r.getMessage()]
     assert not traced, traced
+
+
+def test_another_tolerance_runs_the_same_compiled_solve(caplog):
+    """rtol, atol and dt0 are arguments of the compiled solve, not constants in it: a tolerance study compiles once
+    (and the steps taken still follow the tolerance)."""
+    p = params()
+    steps = [int(mp.simulate(p, 3.0, rtol=1e-8, atol=1e-9).num_steps)]
+    with jax.log_compiles(True), caplog.at_level("WARNING"):
+        for rtol in (1e-6, 1e-10):
+            steps.append(int(mp.simulate(p, 3.0, rtol=rtol, atol=rtol / 10, dt0=2e-3).num_steps))
+    traced = [r.getMessage() for r in caplog.records if "tracing _solve " in r.getMessage()]
+    assert not traced, traced
+    assert steps[1] < steps[0] < steps[2], steps

@@ -1,7 +1,7 @@
 """Boundaries of the phi = 0 solution on a 1-D slice, located by gradient (docs/stability.md).
 
     python experiments/boundaries.py [--omega-pi 0.2] [--n 201] [--out-dir results/boundaries]
-                                     [--sweep results/fig6/fig6.npz ...] [--quick]
+                                     [--sweep results/fig6/fig6.npz ...] [--quick] [--method rk4|adaptive]
 
 Along sigma in [-0.2, 0.2] at fixed omega: the stability grid of phi = 0 (mpajax._stability) brackets
 each boundary between neighbouring cells; mpajax._boundaries.locate finds it by safeguarded Newton on
@@ -10,7 +10,8 @@ boundary the script also records the autodiff slope against a central finite dif
 shift of the root when the solver tolerances tighten (rtol = atol 1e-10 -> 1e-12).
 
 For comparison it runs a direct 80 s sweep along the same slice from phi0 = 0.05 (the perturbation
-the stability prediction is about) and plots its mode labels, with the rows of any --sweep files at
+the stability prediction is about; --method: the maps' fixed-step RK4 by default, or the adaptive
+reference) and plots its mode labels, with the rows of any --sweep files at
 the nearest omega. Writes boundaries.npz, boundaries.json and boundaries.png.
 """
 
@@ -40,6 +41,8 @@ def parse(argv):
                                                               Path("results/fig10/fig10.npz")],
                     help="sweep files whose row at this omega is plotted (skipped when missing)")
     ap.add_argument("--quick", action="store_true", help="coarse grid (also MPAJAX_QUICK=1)")
+    ap.add_argument("--method", choices=["rk4", "adaptive"], default="rk4",
+                    help="integrator of the probe sweep along the slice (default rk4, the maps' method)")
     args = ap.parse_args(argv)
     args.quick = args.quick or os.environ.get("MPAJAX_QUICK", "0") not in ("", "0")
     if args.n is None:
@@ -49,7 +52,7 @@ def parse(argv):
     return args
 
 
-def compute(omega: float, n: int, *, phi0_probe: float = 0.05, quick: bool = False) -> dict:
+def compute(omega: float, n: int, *, phi0_probe: float = 0.05, quick: bool = False, method: str = "rk4") -> dict:
     from mpajax._boundaries import indicator_fn, locate, slice_boundaries, transverse_growth
     from mpajax._params import Params
     from mpajax._sweep import sweep
@@ -72,10 +75,11 @@ def compute(omega: float, n: int, *, phi0_probe: float = 0.05, quick: bool = Fal
             row["direct"] = [transverse_growth(base.replace(sigma=b.value + d), t_final=150.0 if quick else 300.0)
                              | {"sigma": b.value + d, "rate": loose(b.value + d)[0]} for d in (-SIDE, SIDE)]
         rows.append(row)
-    probe = sweep([omega], sigma, [phi0_probe], base)
+    probe = sweep([omega], sigma, [phi0_probe], base, method=method)
     res = {"omega": omega, "sigma": sigma, "kind": grid["kind"], "stable": grid["stable"], "rate": grid["rate"],
            "roots": np.array([r["value"] for r in rows]), "root_kinds": np.array([r["kind"] for r in rows]),
            "probe_phi0": phi0_probe, "probe_mode": probe["mode"][0, 0], "mode_names": probe["mode_names"],
+           "probe_method": method,
            "boundaries": rows, "seconds": time.time() - t0}
     return res
 
@@ -157,7 +161,8 @@ def plot(res, rows: dict, path: Path | None = None, dpi=None):
         ax.legend(fontsize=7)
         sty.style_axes(ax)
     ax = fig.add_subplot(gs[2, :])
-    strips = {f"direct 80 s sweep from φ₀ = {res['probe_phi0']:g} rad": (S, res["probe_mode"])} | rows
+    how = {"rk4": ", RK4", "adaptive": ", adaptive"}.get(str(res.get("probe_method", "")), "")
+    strips = {f"direct 80 s sweep{how} from φ₀ = {res['probe_phi0']:g} rad": (S, res["probe_mode"])} | rows
     cmap, norm = sty.category_cmap(names)
     for k, (sg, mode) in enumerate(strips.values()):
         edges = np.concatenate([[1.5 * sg[0] - 0.5 * sg[1]], 0.5 * (sg[1:] + sg[:-1]), [1.5 * sg[-1] - 0.5 * sg[-2]]])
@@ -175,7 +180,7 @@ def main(argv=None) -> int:
     args = parse(argv)
     import mpajax  # noqa: F401  (float64)
 
-    res = compute(args.omega_pi * np.pi, args.n, quick=args.quick)
+    res = compute(args.omega_pi * np.pi, args.n, quick=args.quick, method=args.method)
     args.out_dir.mkdir(parents=True, exist_ok=True)
     arrays = {k: v for k, v in res.items() if k not in ("boundaries", "seconds")}
     np.savez(args.out_dir / "boundaries.npz", **arrays)
