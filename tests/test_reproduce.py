@@ -65,6 +65,16 @@ def test_report_lists_every_claim_with_a_measurement(quick_out):
         with np.load(quick_out / f"{name}_n21" / f"{name}.npz") as z:
             settings = json.loads(str(z["sweep_json"]))["settings"]
         assert settings["method"] == "rk4" and settings["step"] == 0.025, settings
+    with np.load(quick_out / "boundaries_n41" / "boundaries.npz") as z:  # its probe sweep: the maps' method too
+        assert str(z["probe_method"]) == "rk4" and z["probe_mode"].shape == z["sigma"].shape
+
+
+def test_boundaries_probe_method_flag():
+    from mpajax.experiments import boundaries
+
+    assert boundaries.parse([]).method == "rk4" and boundaries.parse(["--method", "adaptive"]).method == "adaptive"
+    with pytest.raises(SystemExit):
+        boundaries.parse(["--method", "euler"])
 
 
 def test_rerun_reuses_arrays(quick_out):
