@@ -14,7 +14,7 @@ polynomial sin into each of its consumers; ``optimization_barrier`` does not sto
 of a ``lax.cond`` are buffers. So the slope of each stage is the result of a conditional (``_once``), and so
 are the sin/cos inside it (``_vecmath``); elsewhere (GPU) plain calls.
 
-The divergence event of ``simulate`` (``_simulate._diverging``: over the top, an MPA at its braid length, a
+The divergence event of ``simulate`` (``_domain.diverging``: over the top, an MPA at its braid length, a
 non-finite state) is checked at every step end, as diffrax checks a boolean event: a lane that meets it is
 frozen there and its later samples hold inf, as ``simulate`` returns them.
 
@@ -31,17 +31,17 @@ from __future__ import annotations
 import time
 from typing import TYPE_CHECKING
 
-import diffrax as dfx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import _vecmath
+from ._domain import diverging as _diverging
+from ._domain import exit_cause, exits, traced
 from ._dynamics import initial_state, rates
 from ._limits import LANE_ALIGN
 from ._metrics import window_sums_finish, window_sums_init, window_sums_update
 from ._results import SOLVER_RESULTS, divergence_code
-from ._simulate import _classify, _diverging, traced
 from ._tension import linear_coefficients
 
 if TYPE_CHECKING:
@@ -264,8 +264,8 @@ def _ends(loop, y, alive, n_end, t_final):
     t_end = jnp.where(alive, jnp.asarray(float(t_final)), n_end.astype(h.dtype) * h)
     result = jnp.where(alive, 0, _EVENT)
     axes = jax.tree.map(lambda x: 0 if jnp.ndim(x) else None, loop.p)
-    # the cause from the frozen state, as simulate's _classify reads it after the event
-    div = jax.vmap(lambda y, q: divergence_code(_classify(y, dfx.RESULTS.successful, q)),
+    # the cause from the frozen state, as simulate reads it after the event
+    div = jax.vmap(lambda y, q: divergence_code(exit_cause(y, q)),
                    in_axes=(1, axes))(_join(y), loop.p)
     return t_end, div, result, n_end
 
@@ -397,9 +397,8 @@ def _host_outputs(params, y, alive, n_end, metrics, t_final, step_s):
     """Every per-cell output (as ``fixed_metrics``) from finished lanes' metrics and end states, in NumPy;
     ``params``: the lanes' parameters (leaves of shape (lanes,) or scalars)."""
     from ._results import DIVERGENCE_CAUSES
-    from ._simulate import _exits
 
-    over, stretched, nonfinite = _exits(y, params, np)
+    over, stretched, nonfinite = exits(y, params, np)
     div = np.select([nonfinite, over, stretched], [DIVERGENCE_CAUSES.index(c) for c in
                                                    ("non_finite", "over_the_top", "overstretched")], 0)
     div = np.where(alive, 0, div)

@@ -37,11 +37,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._domain import diverging as _diverging
 from ._dynamics import initial_state, vector_field
 from ._params import Params
 from ._results import NO_DIVERGENCE, NON_FINITE, SUCCESSFUL, divergence_code, result_code
 from ._settings import Settings
-from ._simulate import _classify, _diverging, make_solver
+from ._simulate import _classify, make_solver
 from ._variational import variational_rhs
 
 if TYPE_CHECKING:

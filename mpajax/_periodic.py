@@ -60,11 +60,11 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
+from ._domain import traced as _traced
 from ._dynamics import vector_field
 from ._params import Params
 from ._results import SUCCESSFUL, result_code
 from ._simulate import make_solver
-from ._simulate import traced as _traced
 from ._stability import NEUTRAL
 from ._variational import variational_rhs
 

@@ -19,12 +19,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._domain import traced
 from ._dynamics import initial_state
 from ._limits import LANE_ALIGN, SweepPlan, probe_seconds
 from ._params import Params
 from ._results import Divergence
 from ._settings import Settings
-from ._simulate import solve, traced
 
 __all__ = ["Rate", "sweep_rate", "probe_steps", "CAL_LANE_STEPS", "CAL_ADAPTIVE_CELLS", "CAL_ADAPTIVE_S"]
 
@@ -103,8 +103,10 @@ def probe_steps(params: Params, settings: Settings) -> tuple[int, float, bool]:
     """(steps, seconds reached, diverged) of the adaptive solve of ``params`` over its first
     ``_limits.probe_seconds(settings)`` s. The probe saves on a grid of the run's own length, so it runs the
     program ``simulate`` compiles for the run (the steps do not depend on where the samples lie)."""
+    from ._simulate import padded_grid, solve
+
     t_p = probe_seconds(settings)
-    ts = jnp.linspace(0.0, t_p, settings.n_samples())
+    ts = padded_grid(jnp.linspace(0.0, t_p, settings.n_samples()))
     y0 = jnp.asarray(initial_state(params, jnp), dtype=float)
     _, _, t_end, div, _, nsteps = solve(traced(params), y0, ts, jnp.asarray(0.0), jnp.asarray(t_p), settings)
     return int(nsteps), float(t_end), bool(div != Divergence.none)

@@ -26,10 +26,8 @@ that every stored integer maps back to its name.
 
 from __future__ import annotations
 
-import diffrax as dfx
 import equinox as eqx
 import jax.numpy as jnp
-import optimistix as optx
 
 __all__ = ["Divergence", "DIVERGENCE_CAUSES", "SOLVER_RESULTS", "NO_DIVERGENCE", "NON_FINITE", "SUCCESSFUL",
            "MAX_STEPS_RESULT", "OUTCOMES", "divergence_code", "result_code", "cause_name", "FitOutcome",
@@ -97,6 +95,9 @@ def result_code(item) -> jnp.ndarray:
     """The stored integer of a diffrax ``RESULTS`` item (index into ``SOLVER_RESULTS``; -1 for a name a newer
     diffrax added and this tuple lacks). An optimistix ``RESULTS`` item (a root find, a least-squares fit) is
     promoted to diffrax's, which extends it, so both share one code table."""
+    import diffrax as dfx  # here, not at import: the fixed-step map path loads no solver library
+    import optimistix as optx
+
     if isinstance(item, optx.RESULTS):
         item = dfx.RESULTS.promote(item)
     return _code(item, dfx.RESULTS, SOLVER_RESULTS)

@@ -9,9 +9,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ._domain import diverging, exit_cause, traced
 from ._dynamics import initial_state, signals, vector_field
 from ._params import Params
-from ._pendulum import mpa_lengths
 from ._results import DIVERGENCE_CAUSES, Divergence, cause_name
 from ._settings import SOLVERS, Settings, SettingsError
 
@@ -82,41 +82,13 @@ class Solution(eqx.Module):
         return signals(self.y, self.params)
 
 
-def _exits(y, params: Params, xp=None):
-    """The ways out of the model's domain at state(s) ``y`` (the state on the first axis): over the top
-    (|theta| > pi), an MPA stretched to its braid length (L >= b, where Eq. 16 is singular), a non-finite
-    state. ``xp``: the array namespace (default jax.numpy; the fixed-step kernel passes its own, the sweep's
-    bookkeeping NumPy)."""
-    xp = xp or jnp
-    L1, L2 = mpa_lengths(params.pendulum, y[0], xp)
-    return xp.abs(y[0]) > xp.pi, xp.maximum(L1, L2) >= params.mpa.b, ~xp.all(xp.isfinite(xp.asarray(y)), axis=0)
-
-
-def _diverging(t, y, args, xp=None, **kw):
-    """Event: leave the model's domain (any of ``_exits``)."""
-    over, stretched, nonfinite = _exits(y, args, xp)
-    return over | stretched | nonfinite
-
-
 def _classify(y_end, result, params: Params) -> Divergence:
-    """The cause read from the state where the solve stopped (the checks of ``_exits``, first match wins: non-finite,
-    over the top, overstretched); a solver failure with the state still inside the domain is ``solver_failure``.
-    Running out of ``max_steps`` is not a divergence: ``none`` (the solve's ``result`` says it)."""
-    over, stretched, nonfinite = _exits(y_end, params)
+    """The cause read from the state where the solve stopped (``_domain.exit_cause``); a solver failure with the
+    state still inside the domain is ``solver_failure``. Running out of ``max_steps`` is not a divergence:
+    ``none`` (the solve's ``result`` says it)."""
     event = result == dfx.RESULTS.event_occurred
     failed = (result != dfx.RESULTS.successful) & ~event & (result != dfx.RESULTS.max_steps_reached)
-    D = Divergence
-    cause = D.where(failed, D.solver_failure, D.none)
-    cause = D.where(stretched, D.overstretched, cause)
-    cause = D.where(over, D.over_the_top, cause)
-    return D.where(nonfinite, D.non_finite, cause)
-
-
-def traced(params: Params) -> Params:
-    """Params with every numeric leaf a float64 array. ``eqx.filter_jit`` traces arrays but treats Python
-    floats as static, so without this each new parameter value compiles a new program (~4 s of CPU for a
-    simulate); the static fields (tension_model, slack) stay static."""
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), params)
+    return exit_cause(y_end, params, failed)
 
 
 def make_solver(name: str = "tsit5"):
@@ -135,7 +107,7 @@ def _solve(params: Params, y0, ts, t0, t1, solver, rtol, atol, dt0, max_steps):
         term, solver, t0=t0, t1=t1, dt0=dt0, y0=y0, args=params,
         saveat=dfx.SaveAt(ts=ts, t1=True),
         stepsize_controller=dfx.PIDController(rtol=rtol, atol=atol),
-        event=dfx.Event(_diverging), max_steps=max_steps, throw=False,
+        event=dfx.Event(diverging), max_steps=max_steps, throw=False,
     )
     # diffrax compacts the output: after a terminating event the final state sits in the slot after
     # the last grid time reached, and every later slot is inf.

@@ -21,12 +21,12 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import diffrax as dfx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._dataset import SweepData, chunk_dir, write_sweep
+from ._domain import traced
 from ._dynamics import initial_state
 from ._fixedstep import fixed_metrics, run_cells
 from ._limits import FIXED_LANES, LANE_ALIGN, batch_lanes, chunk_lanes, pool_lanes
@@ -35,7 +35,6 @@ from ._modes import MODE_NAMES, MOTION_NAMES, label_sweep
 from ._params import Params
 from ._results import DIVERGENCE_CAUSES, Divergence, divergence_code, result_code
 from ._settings import FIELDS, Settings
-from ._simulate import solve, traced
 from ._store import Progress, _Store
 
 if TYPE_CHECKING:
@@ -90,6 +89,10 @@ def _cell(cell: dict, base: Params, ts, settings: Settings):
     that carries them, so this is faster per cell (benchmarks/two_phase.py), but the restart at the window start
     (a step clipped to land on it, a fresh initial step) makes it differ from ``simulate`` by about the solver
     tolerance on regular cells, and by anything on chaotic ones. Opt-in; its error bound is tested."""
+    import diffrax as dfx  # the adaptive path's solver (the fixed-step path loads no diffrax)
+
+    from ._simulate import solve
+
     p = base.replace(**cell)
     y0 = initial_state(p, jnp)
     t_end_all = jnp.asarray(settings.t_final)
@@ -138,7 +141,7 @@ def _batch_fn(ts, settings: Settings, devices, vmap_width):
 
     ``lax.map`` with ``batch_size`` runs ``vmap_width`` cells at a time vectorised, the groups in a
     loop; width 1 is the scalar solve of ``simulate`` itself. The base parameters are an argument with
-    every numeric leaf traced (``_simulate.traced``), as ``simulate`` passes them: so a cell runs the same
+    every numeric leaf traced (``_domain.traced``), as ``simulate`` passes them: so a cell runs the same
     program as ``simulate`` on its parameters, and sweeps that differ only in their base values (a
     calibration's parameter sets) share one compile."""
     def one(c, base):
