@@ -361,7 +361,9 @@ def fixed_metrics(cells: dict, base, ts: np.ndarray, t_final: float, h: float) -
 # than ``move`` and at most half of what it moved over the call before (still contracting). It then leaves the
 # pool with the metrics of a window that holds its state (docs/sweep.md, "Compaction").
 SETTLE = {"slope": 1e-9, "move": 1e-11, "floor": 1e-13}
-STEPS_PER_CALL = 100  # steps of the pool between two looks at its lanes (the last call of a lane wastes half)
+# Steps of the pool between two looks at its lanes: fewer calls mean less host work that the devices wait for,
+# longer ones more of a finishing lane's last call wasted (half of it on average; docs/sweep.md, "Compaction").
+STEPS_PER_CALL = 400
 
 _PROGRAMS: dict = {}
 
@@ -561,21 +563,28 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
         refill(P)
     for f in ready_pool:
         f.result()
+    def call(i):  # dispatched, not awaited: the devices run at once, and while the host works
+        P = pools[i]
+        return pool(put(P.st, P.device), put(P.params, P.device), bts[i], np.int32(n_call)) if n_call else None
+
+    # a pool's next call goes out as soon as its last one is handled, so that it computes while the host
+    # handles the other pools and the window batches (the order of refills, and so every result, is unchanged)
+    running = {i: call(i) for i, P in enumerate(pools) if (P.cell >= 0).any()}
     turn = 0  # the device the next window batch goes to
-    while any((P.cell >= 0).any() for P in pools) or wq:
-        busy = [P for P in pools if (P.cell >= 0).any()]
-        outs = [pool(put(P.st, P.device), put(P.params, P.device), bts[pools.index(P)], np.int32(n_call))
-                if n_call else None for P in busy]  # dispatched together: the devices run at once
+    while running or wq:
         windows = []
-        while len(wq) >= L or (wq and not busy and not any((P.cell >= 0).any() for P in pools)):
+        while len(wq) >= L or (wq and not running):
             batch, wq[:] = wq[:L], wq[L:]
             idx, args = window_inputs(batch)
             d = turn % len(pools)
             turn += 1
             ready_window[d].result()
             windows.append((idx, window(*put(args, devices[d]), bts[d])))
-        for P, out in zip(busy, outs, strict=True):
-            after_call(P, None if out is None else jax.device_get(out))
+        for i in sorted(running):
+            out = running.pop(i)
+            after_call(pools[i], None if out is None else jax.device_get(out))
+            if (pools[i].cell >= 0).any():
+                running[i] = call(i)
         for idx, result in windows:
             finish_window(idx, result)
     if stats is not None:
