@@ -373,15 +373,15 @@ def test_fixed_step_sweep_loads_no_solver_library(tmp_path):
     nor lineax (their import is ~0.5 s of every process's start); the adaptive solve, loaded after, does."""
     code = ("import json, sys\nfrom mpajax.cli import main\n"
             "def solvers():\n    return sorted(m for m in sys.modules if m in ('diffrax', 'optimistix', 'lineax'))\n"
-            "rc = main(['sweep', '--omega=0:1:2', '--sigma=0:0.1:2', '--phi0', '1.57', '--t-final', '2', '--window',"
-            " '1:2', '--out', sys.argv[1]])\n"
+            "rc = main(['sweep', *json.loads(sys.argv[2]), '--out', sys.argv[1]])\n"
             "after_sweep = solvers()\nimport mpajax._simulate\n"
             "print(json.dumps([rc, after_sweep, solvers()]))")
-    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "map.npz")], capture_output=True, text=True,
-                       timeout=300)
+    # RUN: the programs of the module's reference run, so the child loads them from the suite's compilation cache
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "map.npz"), json.dumps(RUN)], capture_output=True,
+                       text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     rc, after_sweep, after_simulate = json.loads(r.stdout.strip().splitlines()[-1])
     assert rc == 0, r.stderr[-3000:]
     assert after_sweep == [] and "diffrax" in after_simulate, (after_sweep, after_simulate)
     with np.load(tmp_path / "map.npz") as z:
-        assert z["mode"].shape == (1, 2, 2)
+        assert z["mode"].shape == (2, 4, 3)
