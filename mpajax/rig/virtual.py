@@ -1,6 +1,6 @@
 """The virtual rig: the Arduino firmware and the physical plant behind a pseudo-terminal.
 
-Plant: the mechanics of ``plant_vector_field`` (Eqs. 1-5, float64 NumPy, the simulator's own code)
+Plant: the mechanics of ``plant_vector_field`` (Eqs. 1-5, the simulator's own code, in float64 Python floats)
 with each MPA's pressure following its regulator set-point through a first-order lag,
 P_i' = (P_set,i - P_i) / tau (tau = virtual.regulator_tau, 50 ms by default: the ITV1050 settles in
 about 0.1 s), all four states integrated by fixed-step RK4 at virtual.plant_rate (1 kHz).
