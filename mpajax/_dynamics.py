@@ -103,9 +103,19 @@ def plant_vector_field(theta: Array, theta_dot: Array, P1: Array, P2: Array, par
 
     The virtual rig integrates this with the regulator dynamics in between; the controller
     runs on the other side of the serial line. On Python floats (the rig's per-sample call) it computes
-    in ``_xp.SCALAR``: the same float64 operations, Python floats out.
+    in ``_xp.SCALAR``: the same float64 operations, Python floats out. Where Python's float arithmetic raises
+    instead of giving IEEE inf/nan (sin of inf, a division by 0, an overflowing power) it computes in NumPy,
+    whose values (and warnings) those are.
     """
-    xp = scalar_namespace(theta, theta_dot, P1, P2) or namespace(theta, theta_dot, P1, P2)
+    if scalar_namespace(theta, theta_dot, P1, P2) is SCALAR:
+        try:
+            return _plant(params, theta, theta_dot, P1, P2, coeffs, SCALAR)
+        except (ValueError, ZeroDivisionError, OverflowError):
+            pass
+    return _plant(params, theta, theta_dot, P1, P2, coeffs, namespace(theta, theta_dot, P1, P2))
+
+
+def _plant(params, theta, theta_dot, P1, P2, coeffs, xp):
     s = _plant_signals(params, theta, theta_dot, P1, P2, coeffs, xp)
     return theta_dot, angular_acceleration(params.pendulum, theta, s["f1"], s["f2"], xp), s["f1"], s["f2"]
 

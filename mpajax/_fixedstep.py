@@ -563,6 +563,7 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
         refill(P)
     for f in ready_pool:
         f.result()
+
     def call(i):  # dispatched, not awaited: the devices run at once, and while the host works
         P = pools[i]
         return pool(put(P.st, P.device), put(P.params, P.device), bts[i], np.int32(n_call)) if n_call else None

@@ -503,8 +503,8 @@ def _affinity() -> list[int] | None:
 
 def _pin(cores: set[int]) -> None:
     """Run every thread of this process (and those it starts) on ``cores``. Threads of a JAX CPU backend share
-    one pool: unpinned, the processes of one run migrate over each other's core and lose about a third of the
-    CPU to it (benchmarks/README.md)."""
+    one pool: unpinned, the threads of the processes of one run migrate over each other's cores
+    (docs/parallel.md)."""
     tasks = os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else ["0"]
     for tid in tasks:
         try:

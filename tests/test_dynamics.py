@@ -1,5 +1,7 @@
 """Invariants of the closed loop (Eqs. 1-8)."""
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -65,6 +67,13 @@ def test_plant_on_python_floats_agrees_with_numpy_arrays(model, slack):
             np.testing.assert_allclose(a, b, rtol=4e-15, atol=1e-12)
         m = mp.plant_vector_field(-th, -td, P2, P1, p, coeffs)
         assert (m[0], m[1], m[2], m[3]) == (-a[0], -a[1], a[3], a[2])
+    # where Python floats raise (sin of inf) or stay finite differently, the NumPy path's inf/nan, not an exception
+    for bad in ((math.inf, 0.0, 1e5, 1e5), (math.nan, 0.0, 1e5, 1e5), (0.3, math.inf, 1e5, -math.inf)):
+        with np.errstate(all="ignore"):
+            a = [float(x) for x in mp.plant_vector_field(*bad, p, coeffs)]
+            b = [float(x) for x in mp.plant_vector_field(*map(np.asarray, bad), p, coeffs)]
+        np.testing.assert_array_equal(a, b)
+        assert not all(math.isfinite(x) for x in a)
 
 
 @pytest.mark.production_codegen
