@@ -98,8 +98,13 @@ class _Loop:
         self.cpu = jax.default_backend() == "cpu" if cpu is None else bool(cpu)  # on the CPU: the trig polynomials
         self.p = base.replace(**cells)
         self.coeffs = _coefficients(self.p)
-        self.step_s = float(h)
-        self.h = jnp.asarray(self.step_s, dtype=float)
+        if isinstance(h, jax.Array):  # the pool's: (h, h / 2, h / 6), arguments of its program (see step_fractions)
+            self.step_s = None
+            self.h, self.half_h, self.sixth_h = h[0], h[1], h[2]
+        else:  # the window's: constants of its program
+            self.step_s = float(h)
+            self.h = jnp.asarray(self.step_s, dtype=float)
+            self.half_h, self.sixth_h = 0.5 * self.h, self.h / 6.0
 
     def rates(self, y, extra=None, p=None, coeffs=None):
         """The slope (theta', theta'', (phi1', phi2')) at y = (theta, theta', (phi1, phi2)), and the namespace
@@ -139,11 +144,11 @@ class _Loop:
                 return tuple(yi + c * xi for xi, yi in zip(x, y, strict=True))
 
             k1 = _where(fresh, self.slope_and_exit(any_fresh, y)[0], k1)
-            k2 = self.slope_and_exit(pred, axpy(0.5 * h, k1))[0]
-            k3 = self.slope_and_exit(pred, axpy(0.5 * h, k2))[0]
+            k2 = self.slope_and_exit(pred, axpy(self.half_h, k1))[0]
+            k3 = self.slope_and_exit(pred, axpy(self.half_h, k2))[0]
             k4 = self.slope_and_exit(pred, axpy(h, k3))[0]
-            y_new = tuple(yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d) for yi, a, b, c, d in zip(y, k1, k2, k3, k4,
-                                                                                                strict=True))
+            y_new = tuple(yi + self.sixth_h * (a + 2.0 * b + 2.0 * c + d) for yi, a, b, c, d in zip(y, k1, k2, k3, k4,
+                                                                                                   strict=True))
             f_new, out = self.slope_and_exit(pred, y_new)
             return y_new, f_new, out, k1, ()
         a = jnp.stack([0.0 * h, 0.5 * h, 0.5 * h, h, h / 6.0])
@@ -366,6 +371,30 @@ SETTLE = {"slope": 1e-9, "move": 1e-11, "floor": 1e-13}
 STEPS_PER_CALL = 400
 
 _PROGRAMS: dict = {}
+_POOLS: dict = {}
+
+
+def step_fractions(h: float) -> np.ndarray:
+    """(h, h / 2, h / 6) of RK4's stages, rounded on the host: the values a compiler folds from a constant h (at
+    run time it may divide by 6 as a multiply by 1/6, which rounds differently)."""
+    return np.array([h, 0.5 * h, h / 6.0])
+
+
+def _pool_program(cpu):
+    """The pool's compiled function: ``n`` steps of h s each (``h``: ``step_fractions``), a lane stopping at step
+    ``i_w`` (the window start). The step and i_w are its arguments, so maps of any duration, window and step share one compile per lane
+    count and parameter structure."""
+    if cpu not in _POOLS:
+        def pool(st, cells, base, n, h, i_w):
+            loop = _Loop(cells, base, h, cpu)
+            y, k1, fresh, alive, count, n_end = _pre_window(loop, _state(st["y"]), _state(st["k1"]), st["fresh"],
+                                                            st["alive"], st["count"], st["n_end"], n, i_w)
+            y = _join(y)
+            return {"y": y, "k1": _join(k1), "fresh": fresh, "alive": alive, "count": count, "n_end": n_end,
+                    "moved": jnp.max(jnp.abs(y - st["y"]), axis=0)}
+
+        _POOLS[cpu] = jax.jit(pool)
+    return _POOLS[cpu]
 
 
 def _programs(ts, t_final, h, cpu):
@@ -377,21 +406,17 @@ def _programs(ts, t_final, h, cpu):
             _PROGRAMS.clear()
         plan = _plan(ts, t_final, h)
         step_s, i_w = plan[1], plan[5]
+        shared, h_arg, i_w_arg = _pool_program(bool(cpu)), step_fractions(step_s), np.int32(i_w)
 
         def pool(st, cells, base, n):
-            loop = _Loop(cells, base, step_s, cpu)
-            y, k1, fresh, alive, count, n_end = _pre_window(loop, _state(st["y"]), _state(st["k1"]), st["fresh"],
-                                                            st["alive"], st["count"], st["n_end"], n, i_w)
-            y = _join(y)
-            return {"y": y, "k1": _join(k1), "fresh": fresh, "alive": alive, "count": count, "n_end": n_end,
-                    "moved": jnp.max(jnp.abs(y - st["y"]), axis=0)}
+            return shared(st, cells, base, n, h_arg, i_w_arg)
 
         def window(y, k1, fresh, cells, base):
             loop = _Loop(cells, base, step_s, cpu)
             acc, y, alive, n_end = _window_sums(loop, plan, _state(y), _state(k1), fresh)
             return acc, _join(y), alive, n_end
 
-        _PROGRAMS[key] = plan, jax.jit(pool), jax.jit(window)
+        _PROGRAMS[key] = plan, pool, jax.jit(window)
     return _PROGRAMS[key]
 
 

@@ -121,6 +121,32 @@ def test_compaction_changes_only_rounding_noise():
         np.testing.assert_array_equal(la[k], lb[k], err_msg=k)
 
 
+def test_maps_of_another_duration_and_step_share_the_pool_program(monkeypatch):
+    """The pool's step and window start are arguments of its compiled program: a map of another duration, window
+    and step (same lanes) traces and compiles no new pool; its cells are those of fixed_metrics, the lockstep
+    loop with the step a constant (to rounding)."""
+    o, s = (np.array(v) for v in zip(*MIXED[:8], strict=True))
+    cells = {"omega": GRID_O[o], "sigma": GRID_S[s], "phi0": np.full(o.size, PI / 2)}
+    base = mpajax.Params()
+    fs.run_cells(cells, base, np.linspace(10.0, 12.0, 201), 12.0, 0.025, lambda i, o: None, lanes=32)
+    ts, out = np.linspace(5.0, 7.0, 101), {}
+
+    def done(i, res):
+        for key in ("amplitude", "phi_R", "posture", "num_steps"):
+            out.setdefault(key, np.zeros(o.size, np.asarray(res[key]).dtype))[i] = res[key]
+
+    traced = []  # the pool's loop is traced into a new program (its compile threads, so counted here)
+    pre_window = fs._pre_window
+    monkeypatch.setattr(fs, "_pre_window", lambda *a: traced.append(1) or pre_window(*a))
+    fs.run_cells(cells, base, ts, 7.0, 0.02, done, lanes=32)
+    monkeypatch.undo()
+    assert not traced
+    ref = jax.jit(lambda c: fs.fixed_metrics(c, base, ts, 7.0, 0.02))(cells)
+    np.testing.assert_array_equal(out["num_steps"], np.asarray(ref["num_steps"]))
+    for key in ("amplitude", "phi_R", "posture"):
+        np.testing.assert_allclose(out[key], np.asarray(ref[key]), rtol=1e-9, atol=1e-9, err_msg=key)  # SETTLE
+
+
 CASE = textwrap.dedent("""
     import json, sys
     import numpy as np
