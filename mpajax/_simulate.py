@@ -156,13 +156,18 @@ def simulate(params: Params, t_final: float | None = None, *, settings: Settings
     return Solution(params, t[:n], y[:n], t_end, div, res, nsteps)
 
 
+# The shortest padded save grid: every run of up to this many samples shares one compiled solve. Saving is
+# interpolation, so the padding costs little (a 3 s run at 0.1 s: 6.0 ms with 32 saved samples, 6.4 ms with 1024).
+MIN_SAVED = 1024
+
+
 def padded_grid(ts: jax.Array) -> jax.Array:
-    """``ts`` with its last time repeated up to the next power of two (at least 16) of its length.
+    """``ts`` with its last time repeated up to the next power of two of its length, at least ``MIN_SAVED``.
 
     The save grid's length is part of the compiled program, its values are not: padded, runs of different
     lengths or sampling steps share one compile per octave of length (an 80 s and a 70 s run at 0.01 s both
-    save 8192 samples). Saving is interpolation in the steps the solver takes anyway, so the first samples
-    are the same numbers, and the repeats land in the last step."""
+    save 8192 samples; every run of up to 1024 samples saves 1024). Saving is interpolation in the steps the
+    solver takes anyway, so the first samples are the same numbers, and the repeats land in the last step."""
     n = ts.shape[0]
-    size = max(16, 1 << (n - 1).bit_length())
+    size = max(MIN_SAVED, 1 << (n - 1).bit_length())
     return ts if size == n else jnp.concatenate([ts, jnp.full(size - n, ts[-1], dtype=ts.dtype)])

@@ -162,9 +162,9 @@ def test_padded_save_grid_gives_the_unpadded_solution(t_final):
 def test_runs_in_one_octave_of_samples_share_one_compile(caplog):
     """A run of another length or step compiles no new solve while its save grid stays in the same octave."""
     p = params()
-    mp.simulate(p, 3.0, dt=0.01)  # 301 samples -> 512
+    mp.simulate(p, 3.0, dt=0.01)  # 301 samples -> 1024 (MIN_SAVED)
     with jax.log_compiles(True), caplog.at_level("WARNING"):
-        for tf, dt in ((4.0, 0.01), (4.5, 0.01), (2.6, 0.008)):  # 401, 451, 326 samples: all 512
+        for tf, dt in ((4.0, 0.01), (4.5, 0.01), (2.6, 0.008), (1.0, 0.1), (9.0, 0.01)):  # 401 ... 11, 901: 1024
             mp.simulate(p, tf, dt=dt)
     traced = [r.getMessage() for r in caplog.records if "tracing _solve " in r.getMessage()]
     assert not traced, traced
