@@ -382,8 +382,8 @@ def step_fractions(h: float) -> np.ndarray:
 
 def _pool_program(cpu):
     """The pool's compiled function: ``n`` steps of h s each (``h``: ``step_fractions``), a lane stopping at step
-    ``i_w`` (the window start). The step and i_w are its arguments, so maps of any duration, window and step share one compile per lane
-    count and parameter structure."""
+    ``i_w`` (the window start). The step and i_w are its arguments, so maps of any duration, window and step
+    share one compile per lane count and parameter structure."""
     if cpu not in _POOLS:
         def pool(st, cells, base, n, h, i_w):
             loop = _Loop(cells, base, h, cpu)
@@ -395,6 +395,50 @@ def _pool_program(cpu):
 
         _POOLS[cpu] = jax.jit(pool)
     return _POOLS[cpu]
+
+
+_SPREAD: dict = {}
+
+
+def _lanes_split(a, d: int):
+    """(..., d L) -> (d, ..., L): a flat pool's arrays as the per-device blocks of ``pmap`` (lanes last)."""
+    a = np.asarray(a)
+    return np.moveaxis(a.reshape(*a.shape[:-1], d, -1), -2, 0)
+
+
+def _lanes_join(a):
+    """(d, ..., L) -> (..., d L), the inverse of ``_lanes_split``."""
+    a = np.asarray(a)
+    return np.moveaxis(a, 0, -2).reshape(*a.shape[1:-1], -1)
+
+
+def _spread(ts, t_final, h, cpu, devices):
+    """The pool's and the window's programs of ``_programs`` on every one of ``devices`` at once: each is compiled
+    once for them all (``pmap``: the single-device program, replicated, so every lane computes what it computes
+    on one device) instead of once per device. They take and return flat (..., lanes) host arrays."""
+    plan, _, _ = _programs(ts, t_final, h, cpu)
+    key = (np.asarray(ts, float).tobytes(), float(t_final), float(h), bool(cpu), tuple(d.id for d in devices))
+    if key not in _SPREAD:
+        if len(_SPREAD) > 8:
+            _SPREAD.clear()
+        step_s, i_w = plan[1], plan[5]
+        raw_pool = _pool_program(bool(cpu)).__wrapped__
+        pool = jax.pmap(raw_pool, in_axes=(0, 0, None, None, None, None), devices=devices)
+        window = jax.pmap(_window_program(plan, step_s, cpu), in_axes=(0, 0, 0, 0, None), devices=devices)
+        _SPREAD[key] = (pool, window, step_fractions(step_s), np.int32(i_w))
+    pool, window, h_arg, i_w_arg = _SPREAD[key]
+    nd = len(devices)
+
+    def split(tree):
+        return jax.tree.map(lambda a: _lanes_split(a, nd), tree)
+
+    def pool_call(st, cells, base, n):
+        return pool(split(st), split(cells), base, n, h_arg, i_w_arg)
+
+    def window_call(y, k1, fresh, cells, base):
+        return window(*split((y, k1, fresh, cells)), base)
+
+    return plan, pool_call, window_call
 
 
 def _programs(ts, t_final, h, cpu):
@@ -411,13 +455,18 @@ def _programs(ts, t_final, h, cpu):
         def pool(st, cells, base, n):
             return shared(st, cells, base, n, h_arg, i_w_arg)
 
-        def window(y, k1, fresh, cells, base):
-            loop = _Loop(cells, base, step_s, cpu)
-            acc, y, alive, n_end = _window_sums(loop, plan, _state(y), _state(k1), fresh)
-            return acc, _join(y), alive, n_end
-
-        _PROGRAMS[key] = plan, pool, jax.jit(window)
+        _PROGRAMS[key] = plan, pool, jax.jit(_window_program(plan, step_s, cpu))
     return _PROGRAMS[key]
+
+
+def _window_program(plan, step_s, cpu):
+    """The window's function (to compile): full batches from the window start to t_final with the running sums."""
+    def window(y, k1, fresh, cells, base):
+        loop = _Loop(cells, base, step_s, cpu)
+        acc, y, alive, n_end = _window_sums(loop, plan, _state(y), _state(k1), fresh)
+        return acc, _join(y), alive, n_end
+
+    return window
 
 
 def _host_outputs(params, y, alive, n_end, metrics, t_final, step_s):
@@ -445,10 +494,10 @@ def _constant_window(y, k1, omega, t0):
 
 
 class _Pool:
-    """The lanes of one device: their state (NumPy, between calls), which cell each holds (-1: none) and its
-    parameters; the host refills, reads and finishes them between the compiled calls."""
+    """The lanes of the pool (over all devices): their state (NumPy, between calls), which cell each holds (-1:
+    none) and its parameters; the host refills, reads and finishes them between the compiled calls."""
 
-    def __init__(self, lanes, n_steps, i_w, leaves, device):
+    def __init__(self, lanes, n_steps, i_w, leaves):
         L = lanes
         self.st = {"y": np.zeros((4, L)), "k1": np.zeros((4, L)), "fresh": np.zeros(L, bool),
                    "alive": np.zeros(L, bool), "count": np.full(L, i_w, np.int32),
@@ -456,7 +505,6 @@ class _Pool:
         self.moved_before = np.full(L, np.inf)
         self.cell = np.full(L, -1)
         self.params = {k: np.full(L, v) for k, v in leaves.items()}
-        self.device = device
 
 
 def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes: int, devices=None,
@@ -466,38 +514,48 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
     lanes (a multiple of LANE_ALIGN) on each of ``devices`` (default: the default device): each cell's outputs
     are handed to ``on_done(index, outputs)`` (arrays over the cells finished together) as soon as they are known.
 
-    Each pool steps its lanes ``steps_per_call`` steps per compiled call, each lane from its own start: a lane
+    Each compiled call steps the pool's lanes ``steps_per_call`` steps, each lane from its own start: a lane
     that reaches the window start joins the window queue, a lane that diverged before it is finished there, and
     (with ``compact``) so is a lane that settled at an equilibrium (``SETTLE``); its lane takes the next waiting
-    cell. The window queue runs in batches of ``lanes`` from the window start to t_final with the running sums.
-    The devices' calls are dispatched together (they run at once) and their programs compiled in parallel
-    threads. Every lane runs the same compiled code whatever its device, position and start, so a cell's outputs
-    do not depend on the batching (tests/test_kernel.py). ``stats``: filled with counts (cells settled, diverged,
-    calls, steps). ``order``: the indices of the cells to run, in the order they take a lane (default: all, in
-    order); an iterator read as lanes free up, so processes that share one grid can draw from one counter."""
+    cell. The window queue runs in batches of ``lanes`` per device from the window start to t_final with the
+    running sums. On several devices the pool's and the window's programs are compiled once for all of them
+    (``_spread``) and each call runs on every device at once, ``lanes`` lanes each; the two programs compile in
+    parallel threads. Every lane runs the same compiled code whatever its device, position and start, so a
+    cell's outputs do not depend on the batching (tests/test_kernel.py). ``stats``: filled with counts (cells
+    settled, diverged, calls, steps). ``order``: the indices of the cells to run, in the order they take a lane
+    (default: all, in order); an iterator read as lanes free up, so processes that share one grid can draw from
+    one counter."""
     from concurrent.futures import ThreadPoolExecutor
 
     if lanes % LANE_ALIGN:
         raise ValueError(f"lanes = {lanes} must be a multiple of {LANE_ALIGN}")
     devices = list(devices) if devices else [None]
     cpu = (devices[0].platform if devices[0] is not None else jax.default_backend()) == "cpu"
-    (ts, step_s, n_steps, first, per_step, i_w), pool, window = _programs(ts, t_final, h, cpu)
+    if len(devices) > 1:
+        (ts, step_s, n_steps, first, per_step, i_w), pool, window = _spread(ts, t_final, h, cpu, devices)
+        bt, get = traced(base), lambda out: jax.tree.map(_lanes_join, jax.device_get(out))
+    else:
+        (ts, step_s, n_steps, first, per_step, i_w), pool, window = _programs(ts, t_final, h, cpu)
+        d = devices[0]
+        bt, get = traced(base) if d is None else jax.device_put(traced(base), d), jax.device_get
+        if d is not None:
+            pool_on, window_on = pool, window
+            pool = lambda *a: pool_on(*jax.device_put(a[:-1], d), a[-1])  # noqa: E731 - the arrays to the device
+            window = lambda *a: window_on(*jax.device_put(a[:-1], d), a[-1])  # noqa: E731
     cells = {k: np.ascontiguousarray(v, dtype=float) for k, v in cells.items()}
     n = _lanes_of(cells)
     y0 = np.asarray(initial_state(base.replace(phi0=cells["phi0"]) if "phi0" in cells else base, np), float)
     y0 = np.broadcast_to(y0, (n, 4)).T  # (4, n)
     omega = np.broadcast_to(np.asarray(cells.get("omega", base.controller.omega), float), (n,))
-    L = lanes
-    pools = [_Pool(L, n_steps, i_w, {k: v[0] for k, v in cells.items()}, d) for d in devices]
-    bts = [traced(base) if d is None else jax.device_put(traced(base), d) for d in devices]
+    L = lanes * len(devices)  # a pool's lanes, and a window batch's, over all devices
+    # On several devices two pools take turns: each call runs on every device, and while the host handles one
+    # pool's call the devices run the other's (one pool would leave the devices idle then).
+    pools = [_Pool(L, n_steps, i_w, {k: v[0] for k, v in cells.items()}) for _ in range(1 + (len(devices) > 1))]
     queue = iter(range(n)) if order is None else iter(order)
     wq: list[tuple[int, np.ndarray, np.ndarray, bool]] = []  # the window queue: (cell, y, k1, fresh)
     info = {"settled": 0, "diverged_early": 0, "pool_calls": 0, "window_batches": 0, "pool_lane_steps": 0,
             "pool_slot_steps": 0}
     n_call = min(steps_per_call, i_w)
-
-    def put(x, d):
-        return x if d is None else jax.device_put(x, d)
 
     def window_inputs(batch):
         idx = np.array([b[0] for b in batch])
@@ -508,15 +566,13 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
         sub = {k: np.concatenate([v[idx], np.full(pad, v[idx[0]])]) for k, v in cells.items()}
         return idx, (ys, ks, fresh, sub)
 
-    # compile every program before the first call needs it, in parallel threads (XLA compiles without the GIL):
-    # the pools' first, the windows' while the pools run
-    compiling = ThreadPoolExecutor(max_workers=max(2, len(devices)))
-    idle = pools[0].st | {}
-    ready_pool = [compiling.submit(lambda i=i: jax.block_until_ready(pool(
-        put(idle, devices[i]), put(pools[i].params, devices[i]), bts[i], np.int32(0)))) for i in range(len(devices))]
+    # compile both programs before the first call needs them, in parallel threads (XLA compiles without the GIL):
+    # the window's while the pool runs
+    compiling = ThreadPoolExecutor(max_workers=2)
+    idle, idle_params = pools[0].st | {}, pools[0].params | {}
+    ready_pool = compiling.submit(lambda: jax.block_until_ready(pool(idle, idle_params, bt, np.int32(0))))
     dummy = window_inputs([(0, y0[:, 0], np.zeros(4), True)])[1]
-    ready_window = [compiling.submit(lambda i=i: jax.block_until_ready(window(*put(dummy, devices[i]), bts[i])))
-                    for i in range(len(devices))]
+    ready_window = compiling.submit(lambda: jax.block_until_ready(window(*dummy, bt)))
     compiling.shutdown(wait=False)
 
     def refill(P):
@@ -539,7 +595,7 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
         on_done(idx, _host_outputs(sub, y, alive, n_end, metrics, t_final, step_s))
 
     def finish_window(idx, result):
-        acc, y, alive, n_end = jax.device_get(result)
+        acc, y, alive, n_end = get(result)
         m = idx.size
         with np.errstate(all="ignore"):
             metrics = window_sums_finish({k: np.asarray(v)[..., :m] for k, v in acc.items()}, np)
@@ -586,52 +642,56 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
 
     for P in pools:
         refill(P)
-    for f in ready_pool:
-        f.result()
+    ready_pool.result()
 
-    def call(i):  # dispatched, not awaited: the devices run at once, and while the host works
-        P = pools[i]
-        return pool(put(P.st, P.device), put(P.params, P.device), bts[i], np.int32(n_call)) if n_call else None
+    def call(P):  # dispatched, not awaited: the devices run while the host works
+        return pool(P.st, P.params, bt, np.int32(n_call)) if n_call else None
 
-    # a pool's next call goes out as soon as its last one is handled, so that it computes while the host
-    # handles the other pools and the window batches (the order of refills, and so every result, is unchanged)
-    running = {i: call(i) for i, P in enumerate(pools) if (P.cell >= 0).any()}
-    turn = 0  # the device the next window batch goes to
+    # a pool's next call goes out as soon as its last one is handled (the order of refills, and so every result,
+    # does not depend on the timing)
+    running = {i: call(P) for i, P in enumerate(pools) if (P.cell >= 0).any()}
     while running or wq:
         windows = []
         while len(wq) >= L or (wq and not running):
             batch, wq[:] = wq[:L], wq[L:]
             idx, args = window_inputs(batch)
-            d = turn % len(pools)
-            turn += 1
-            ready_window[d].result()
-            windows.append((idx, window(*put(args, devices[d]), bts[d])))
+            ready_window.result()
+            windows.append((idx, window(*args, bt)))
         for i in sorted(running):
             out = running.pop(i)
-            after_call(pools[i], None if out is None else jax.device_get(out))
+            after_call(pools[i], None if out is None else get(out))
             if (pools[i].cell >= 0).any():
-                running[i] = call(i)
+                running[i] = call(pools[i])
         for idx, result in windows:
             finish_window(idx, result)
     if stats is not None:
         stats.update(info)
 
 
-def pool_rate(cells: dict, base, ts, t_final: float, h: float, lanes: int, n_steps: int, device=None):
-    """How fast the pool program of a sweep runs here: (lane-steps per second of its second call, the first call's
-    extra time, s) on ``lanes`` lanes (the sweep's pool) holding ``cells`` ({leaf: (k,)}, NumPy; repeated to fill
-    the lanes) over ``n_steps`` steps. It is the program the sweep then runs (compiled once for both)."""
+def pool_rate(cells: dict, base, ts, t_final: float, h: float, lanes: int, n_steps: int, device=None,
+              devices=None):
+    """How fast the pool program of a sweep runs here: (lane-steps per second and device of its second call, the
+    first call's extra time, s) on ``lanes`` lanes per device (the sweep's pool) holding ``cells`` ({leaf: (k,)},
+    NumPy; repeated to fill the lanes) over ``n_steps`` steps, on ``device`` or, all at once, on ``devices``. It is
+    the program the sweep then runs (compiled once for both)."""
+    devices = list(devices) if devices and len(devices) > 1 else None
+    device = devices[0] if devices else device
     cpu = (device.platform if device is not None else jax.default_backend()) == "cpu"
-    (ts, _, n_all, _, _, i_w), pool, _ = _programs(ts, t_final, h, cpu)
+    if devices:
+        (ts, _, n_all, _, _, i_w), pool, _ = _spread(ts, t_final, h, cpu, devices)
+    else:
+        (ts, _, n_all, _, _, i_w), pool, _ = _programs(ts, t_final, h, cpu)
+    nd = len(devices) if devices else 1
+    L = lanes * nd
     k = _lanes_of(cells)
-    pick = np.arange(lanes) % k
+    pick = np.arange(L) % k
     lane_cells = {key: np.ascontiguousarray(np.asarray(v, dtype=float)[pick]) for key, v in cells.items()}
     y0 = np.asarray(initial_state(base.replace(phi0=lane_cells["phi0"]) if "phi0" in lane_cells else base, np))
-    st = {"y": np.ascontiguousarray(np.broadcast_to(y0, (lanes, 4)).T), "k1": np.zeros((4, lanes)),
-          "fresh": np.ones(lanes, bool), "alive": np.ones(lanes, bool), "count": np.zeros(lanes, np.int32),
-          "n_end": np.full(lanes, n_all, np.int32)}
+    st = {"y": np.ascontiguousarray(np.broadcast_to(y0, (L, 4)).T), "k1": np.zeros((4, L)),
+          "fresh": np.ones(L, bool), "alive": np.ones(L, bool), "count": np.zeros(L, np.int32),
+          "n_end": np.full(L, n_all, np.int32)}
     args = (st, lane_cells, traced(base))
-    if device is not None:
+    if device is not None and not devices:
         args = jax.device_put(args, device)
     n = np.int32(min(int(n_steps), max(i_w, 1)))
     t0 = time.perf_counter()

@@ -68,9 +68,11 @@ def _calibration(plan: SweepPlan, settings: Settings, vmap_width: int) -> tuple[
 
 
 def sweep_rate(cells: dict, base: Params, settings: Settings, plan: SweepPlan, *, device=None,
-               vmap_width: int = 1) -> Rate:
+               vmap_width: int = 1, devices=None) -> Rate:
     """Measure how fast ``device`` (default the first local one) runs the sweep of ``cells`` ({leaf: (n,)})
-    that ``plan`` describes: a calibration run of its batch program, timed on its second call."""
+    that ``plan`` describes: a calibration run of its batch program, timed on its second call. ``devices``: all
+    the devices the sweep runs on; a fixed-step sweep is timed on them at once (its own program there), and
+    the rate is per device."""
     from ._sweep import _batch_fn
 
     device = device or jax.local_devices()[0]
@@ -82,7 +84,8 @@ def sweep_rate(cells: dict, base: Params, settings: Settings, plan: SweepPlan, *
         k = int(np.clip(CAL_LANE_STEPS / lanes, CAL_MIN_STEPS, max(plan.n_steps, CAL_MIN_STEPS)))
         pick = np.linspace(0, n - 1, min(n, lanes)).round().astype(int)
         rate, compile_s = pool_rate({key: np.asarray(v, dtype=float).ravel()[pick] for key, v in cells.items()}, base,
-                                    settings.window_times(), settings.t_final, settings.step, lanes, k, device)
+                                    settings.window_times(), settings.t_final, settings.step, lanes, k, device,
+                                    devices)
         t_cal = k * settings.step
         return Rate(rate * settings.step, compile_s, None, pick.size, lanes, t_cal, lanes * k / rate)
     cal, n_cal, lanes = _calibration(plan, settings, vmap_width)

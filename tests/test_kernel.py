@@ -147,6 +147,40 @@ def test_maps_of_another_duration_and_step_share_the_pool_program(monkeypatch):
         np.testing.assert_allclose(out[key], np.asarray(ref[key]), rtol=1e-9, atol=1e-9, err_msg=key)  # SETTLE
 
 
+def test_two_host_devices_give_one_devices_map(tmp_path):
+    """The fixed-step map on two host devices (one program for both, two pools taking turns; set before jax
+    starts, so in a subprocess) is bit for bit the one-device map, over several calls, refills and window
+    batches; the time calibration runs that program on both devices."""
+    grid = (np.linspace(-2 * PI, 2 * PI, 8), np.linspace(-0.2, 0.2, 12), [PI / 2])
+    kw = {"t_final": 20.0, "window": (10.0, 20.0), "method": "rk4", "lanes": 32}
+    code = textwrap.dedent(f"""
+        import numpy as np, jax
+        import mpajax
+        from mpajax import _fixedstep as fs
+        from mpajax._sweep import sweep
+        from mpajax._settings import Settings
+        devices = jax.local_devices()
+        assert len(devices) == 2
+        r = sweep(*{[list(g) for g in grid]!r}, devices=devices, **{kw!r})
+        s = Settings(t_final=20.0, window=(10.0, 20.0), method="rk4")
+        cells = {{"omega": np.linspace(-6, 6, 8), "sigma": np.full(8, -0.05), "phi0": np.full(8, np.pi / 2)}}
+        rate, extra = fs.pool_rate(cells, mpajax.Params(), s.window_times(), 20.0, 0.025, 32, 100, devices=devices)
+        assert np.isfinite(rate) and rate > 0 and extra >= 0, (rate, extra)
+        np.savez({str(tmp_path / "two.npz")!r}, **{{k: v for k, v in r.items() if isinstance(v, np.ndarray)}})
+    """)
+    flags = " ".join([os.environ.get("XLA_FLAGS", ""), "--xla_force_host_platform_device_count=2"]).strip()
+    r = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu"),
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    from mpajax._sweep import sweep
+
+    one = sweep(*grid, **kw)
+    with np.load(tmp_path / "two.npz") as two:
+        assert {"mode", "phi_bar", "amplitude"} <= set(two.files)
+        for k in two.files:
+            np.testing.assert_array_equal(np.asarray(one[k]), two[k], err_msg=k)
+
+
 CASE = textwrap.dedent("""
     import json, sys
     import numpy as np

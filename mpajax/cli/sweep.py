@@ -223,7 +223,7 @@ def _check_time(args, plan, settings, cells, params, devices, vmap_width) -> Non
         return
     from .._preflight import sweep_rate
 
-    rate = sweep_rate(cells, params, settings, plan, device=devices[0], vmap_width=vmap_width)
+    rate = sweep_rate(cells, params, settings, plan, device=devices[0], vmap_width=vmap_width, devices=devices)
     seconds = check_sweep_time(plan, rate.lane_seconds_per_s, compile_s=rate.compile_s, max_hours=args.max_hours,
                                source=rate.describe())
     if rate.steps_per_s is not None:
