@@ -33,7 +33,8 @@ __all__ = ["LimitError", "available_memory", "SweepPlan", "sweep_plan", "batch_l
            "check_sweep_memory", "check_sweep_bound", "check_sweep_time", "needs_calibration", "check_trajectory",
            "needs_step_probe", "probe_seconds", "check_steps", "check_duration", "hours", "SWEEP_BYTES_PER_CELL",
            "TRAJECTORY_BYTES_PER_SAMPLE", "BYTES_PER_WINDOW_SAMPLE", "STEP_PLAN_BYTES_PER_STEP", "FIXED_LANES",
-           "LANE_ALIGN", "pool_lanes", "MAX_FIXED_STEPS", "DEFAULT_MAX_HOURS", "STEPS_PER_S_BOUND"]
+           "LANE_ALIGN", "pool_lanes", "padded_count", "padded_cells", "MAX_FIXED_STEPS", "DEFAULT_MAX_HOURS",
+           "STEPS_PER_S_BOUND"]
 
 SWEEP_BYTES_PER_CELL = 400  # the 19 metrics gathered from the store, the reshaped and derived arrays, the labels
 TRAJECTORY_BYTES_PER_SAMPLE = 8 * 40  # saved states, the signals, the copies written out
@@ -129,6 +130,26 @@ def pool_lanes(n_cells_per_device: int, lanes: int) -> int:
     pool = -(-int(lanes) // LANE_ALIGN) * LANE_ALIGN
     small = LANE_ALIGN * 2 ** max(0, math.ceil(math.log2(max(n_cells_per_device, 1) / LANE_ALIGN)))
     return max(LANE_ALIGN, min(pool, small))
+
+
+def padded_count(n: int, floor: int = 8, block: int = 64) -> int:
+    """The cells a grid's compiled map (``stability_grid``, ``lyapunov_grid``) runs for ``n`` cells: the next power
+    of two, at least ``floor``, up to ``block``, above it the next multiple of ``block``. The cell count is part of
+    the program; padded, grids of nearby sizes share one compile, for at most ``block - 1`` spare cells."""
+    n = max(int(n), 1)
+    if n <= block:
+        return max(int(floor), 1 << (n - 1).bit_length())
+    return -(-n // block) * block
+
+
+def padded_cells(*flat):
+    """(the 1-D arrays ``flat``, each padded to ``padded_count`` of their length by repeating its last value, their
+    length): a grid's cells for its compiled map, whose outputs are cut back to the length."""
+    import numpy as np
+
+    n = len(flat[0])
+    size = padded_count(n)
+    return tuple(np.concatenate([a, np.full(size - n, a[-1])]) if size > n else np.asarray(a) for a in flat), n
 
 
 @dataclasses.dataclass(frozen=True)

@@ -39,6 +39,7 @@ import numpy as np
 
 from ._domain import diverging as _diverging
 from ._dynamics import initial_state, vector_field
+from ._limits import padded_cells
 from ._params import Params
 from ._results import NO_DIVERGENCE, NON_FINITE, SUCCESSFUL, divergence_code, result_code
 from ._settings import Settings
@@ -236,12 +237,13 @@ def lyapunov_grid(omega: ArrayLike, sigma: ArrayLike, phi0: float, params: Param
     ``batch_size`` of them vmapped together (1 on the CPU: a vmapped adaptive solve steps every lane
     until the slowest is done). Keywords go to :func:`lyapunov` (static: t_transient, t_total, renorm,
     rtol, atol, solver, max_steps).
+    The cells are padded (``_limits.padded_cells``) so that grids of nearby sizes share one compiled map.
     """
     params = Params() if params is None else params
     if "y0" in kw:
         raise ValueError("lyapunov_grid starts every cell from the model's initial state for phi0; no y0")
     _intervals(kw.get("t_transient", T_TRANSIENT), kw.get("t_total", T_TOTAL), kw.get("renorm", RENORM))
     O, S = np.meshgrid(np.asarray(omega, float), np.asarray(sigma, float), indexing="ij")
-    out = _grid(params, jnp.asarray(O.ravel()), jnp.asarray(S.ravel()), jnp.asarray(float(phi0)),
-                batch_size, kw)
-    return jax.tree_util.tree_map(lambda a: a.reshape(O.shape + a.shape[1:]), out)
+    (o, s), n = padded_cells(O.ravel(), S.ravel())
+    out = _grid(params, jnp.asarray(o), jnp.asarray(s), jnp.asarray(float(phi0)), batch_size, kw)
+    return jax.tree_util.tree_map(lambda a: a[:n].reshape(O.shape + a.shape[1:]), out)

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._dynamics import vector_field
+from ._limits import padded_cells
 from ._params import Params
 from ._results import SUCCESSFUL, result_code
 from ._simulate import make_solver
@@ -237,11 +238,13 @@ def stability_grid(omega: ArrayLike, sigma: ArrayLike, params: Params | None = N
 
     One compiled call: ``lax.map`` over the cells, ``batch_size`` of them vmapped together (1 on the
     CPU is fastest: a vmapped adaptive solve steps every lane until the slowest is done).
+    The cells are padded (``_limits.padded_cells``) so that grids of nearby sizes share one compiled map.
     """
     params = Params() if params is None else params
     O, S = np.meshgrid(np.asarray(omega, float), np.asarray(sigma, float), indexing="ij")
-    out = _grid(params, jnp.asarray(O.ravel()), jnp.asarray(S.ravel()), batch_size, kw)
-    return jax.tree_util.tree_map(lambda a: a.reshape(O.shape + a.shape[1:]), out)
+    (o, s), n = padded_cells(O.ravel(), S.ravel())
+    out = _grid(params, jnp.asarray(o), jnp.asarray(s), batch_size, kw)
+    return jax.tree_util.tree_map(lambda a: a[:n].reshape(O.shape + a.shape[1:]), out)
 
 
 def _pair(z) -> list[float]:

@@ -141,6 +141,23 @@ def test_vmappable_grid_matches_cells():
             np.testing.assert_allclose(float(g.rate[i, j]), float(c.rate), rtol=1e-6, atol=1e-12)
 
 
+def test_grids_of_nearby_sizes_share_one_compiled_map(monkeypatch):
+    """A grid's cells are padded (``_limits.padded_count``: 3 and 7 cells both run as 8) so that grids of nearby
+    sizes trace and compile one map; the padding is cut off and the cells are those of the smaller grid."""
+    from mpajax._limits import padded_count
+
+    assert [padded_count(n) for n in (1, 3, 8, 9, 63, 64, 65, 603)] == [8, 8, 8, 16, 64, 64, 128, 640]
+    om = np.array([0.2 * PI])
+    a = st.stability_grid(om, np.array([-0.17, 0.05, 0.1]))
+    traced = []
+    stability = st.stability
+    monkeypatch.setattr(st, "stability", lambda *x, **k: traced.append(1) or stability(*x, **k))
+    b = st.stability_grid(om, np.array([-0.17, 0.05, 0.1, -0.12, -0.05, 0.0, 0.15]))
+    assert not traced and b.rate.shape == (1, 7) and a.rate.shape == (1, 3)
+    np.testing.assert_array_equal(np.asarray(a.rate), np.asarray(b.rate)[:, :3])
+    np.testing.assert_array_equal(np.asarray(a.kind), np.asarray(b.kind)[:, :3])
+
+
 def test_gradients_are_finite_and_match_fd():
     """d T / d sigma (quadrature) and d psi* / d sigma (implicit Newton step) against finite differences."""
     def T(s):
