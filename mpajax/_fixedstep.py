@@ -151,7 +151,7 @@ class _Loop:
                                                                                                    strict=True))
             f_new, out = self.slope_and_exit(pred, y_new)
             return y_new, f_new, out, k1, ()
-        a = jnp.stack([0.0 * h, 0.5 * h, 0.5 * h, h, h / 6.0])
+        a = jnp.stack([0.0 * h, self.half_h, self.half_h, h, self.sixth_h])
         weight = jnp.asarray([1.0, 2.0, 2.0, 1.0, 0.0])
         s, present, alive, sink, acc = sampling if sampling is not None else (None, None, None, None, ())
         R = 0 if s is None else s.shape[0]
@@ -231,15 +231,28 @@ def _pre_window(loop, y, k1, fresh, alive, count, n_end, n, i_w):
     return jax.lax.fori_loop(0, n, body, (y, k1, fresh, alive, count, n_end))
 
 
-def _saving(loop, y, k1, fresh, alive, n_end, ts, first, per_step, i_w, n_steps, sink, acc):
-    """Steps i_w .. n_steps - 1 in lockstep; each window sample handed to ``sink(acc, j, sample, slope, valid,
-    present)`` in time order (j: its index in ts; present False for a step's spare slot), then the samples at
-    t_final itself. Returns (y, k1, alive, n_end, acc)."""
-    first_j = jnp.asarray(first)
-    h = loop.h
-    # sample times in steps (sample j lies at fraction pos[j] - i of step i); an entry for the spare slot
-    pos = jnp.asarray(np.append(ts / loop.step_s, 0.0))
+def window_plan(ts, first, n_steps: int, i_w: int, step_s: float, pad: bool = False) -> dict:
+    """The window loop's plan as arrays: ``first`` (step i holds samples first[i] .. first[i + 1] - 1), ``pos``
+    (sample j at fraction pos[j] - i of step i; entry n_t, a step's spare slot, 0), ``tj`` (the sample times; entry
+    n_t NaN), the loop bounds ``i_w`` and ``n_steps``, ``n_t`` and ``h`` (``step_fractions``). With ``pad`` the
+    arrays are padded to powers of two, so that the window program of plans of nearby sizes is one program."""
+    ts = np.asarray(ts, float)
     n_t = ts.size
+    size = (lambda k: 1 << (k - 1).bit_length()) if pad else (lambda k: k)
+    f = np.full(size(n_steps + 1), first[-1], np.int32)
+    f[:n_steps + 1] = first
+    pos, tj = np.zeros(size(n_t + 1)), np.full(size(n_t + 1), np.nan)
+    pos[:n_t], tj[:n_t] = ts / step_s, ts
+    return {"first": f, "pos": pos, "tj": tj, "i_w": np.int32(i_w), "n_steps": np.int32(n_steps),
+            "n_t": np.int32(n_t), "h": step_fractions(step_s)}
+
+
+def _saving(loop, y, k1, fresh, alive, n_end, wp, per_step, n_last, sink, acc):
+    """Steps wp["i_w"] .. wp["n_steps"] - 1 (``window_plan``) in lockstep; each window sample handed to ``sink(acc,
+    j, sample, slope, valid, present)`` in time order (j: its index in ts; present False for a step's spare slot),
+    then the ``n_last`` samples at t_final itself. Returns (y, k1, alive, n_end, acc)."""
+    first_j, pos, n_t = jnp.asarray(wp["first"]), jnp.asarray(wp["pos"]), jnp.asarray(wp["n_t"])
+    h = loop.h
     slots = jnp.arange(per_step, dtype=first_j.dtype)
 
     def body(i, c):
@@ -257,9 +270,11 @@ def _saving(loop, y, k1, fresh, alive, n_end, ts, first, per_step, i_w, n_steps,
         n_end = jnp.where(alive & ~ok, i + 1, n_end)
         return _where(alive, y_new, y), _where(alive, f_new, k1), fresh & ~alive, ok, n_end, acc
 
-    y, k1, fresh, alive, n_end, acc = jax.lax.fori_loop(i_w, n_steps, body, (y, k1, fresh, alive, n_end, acc))
-    for j in range(int(first[-1]), n_t):  # samples at t_final (the end of the last step), its slope k1
-        acc = sink(acc, jnp.asarray(j), y, k1, alive, jnp.asarray(True))
+    y, k1, fresh, alive, n_end, acc = jax.lax.fori_loop(jnp.asarray(wp["i_w"]), jnp.asarray(wp["n_steps"]), body,
+                                                        (y, k1, fresh, alive, n_end, acc))
+    last = first_j[jnp.asarray(wp["n_steps"])]
+    for r in range(n_last):  # samples at t_final (the end of the last step), its slope k1
+        acc = sink(acc, last + r, y, k1, alive, jnp.asarray(True))
     return y, k1, alive, n_end, acc
 
 
@@ -313,14 +328,17 @@ def fixed_batch(cells: dict, base: Params, ts: np.ndarray, t_final: float, h: fl
         return jax.lax.dynamic_update_index_in_dim(buf, val, jnp.where(present, j, ts.size), 0)
 
     buf = jnp.zeros((ts.size + 1, 4, y[0].shape[0]), float)
-    y, k1, alive, n_end, buf = _saving(loop, y, k1, fresh, alive, n_end, ts, first, per_step, i_w, n_steps, sink, buf)
+    wp = window_plan(ts, first, n_steps, i_w, loop.step_s)
+    y, k1, alive, n_end, buf = _saving(loop, y, k1, fresh, alive, n_end, wp, per_step, ts.size - int(first[-1]), sink,
+                                       buf)
     ys = jnp.moveaxis(buf[:ts.size], 2, 0)  # (lanes, T, 4)
     return (ys, *_ends(loop, y, alive, n_end, t_final))
 
 
-def _sums_sink(loop, ts):
-    """Add one window sample to the running sums (``_metrics.window_sums_update``, a block of one)."""
-    tj = jnp.asarray(np.append(ts, np.nan))
+def _sums_sink(loop, tj):
+    """Add one window sample to the running sums (``_metrics.window_sums_update``, a block of one); ``tj``: the
+    sample times (``window_plan``)."""
+    tj = jnp.asarray(tj)
     omega = loop.p.controller.omega
 
     def sink(acc, j, sample, slope, valid, present):
@@ -335,14 +353,20 @@ def _sums_sink(loop, ts):
     return sink
 
 
-def _window_sums(loop, plan, y, k1, fresh):
-    """From the window start to t_final with the running sums: (acc, y, alive, n_end) per lane."""
-    ts, _, n_steps, first, per_step, i_w = plan
+def _window_sums(loop, wp, per_step, n_last, y, k1, fresh):
+    """From the window start to t_final (``window_plan`` ``wp``) with the running sums: (acc, y, alive, n_end) per
+    lane."""
     lanes = y[0].shape[0]
-    alive, n_end = jnp.ones(lanes, bool), jnp.full(lanes, n_steps, jnp.int32)
-    y, _, alive, n_end, acc = _saving(loop, y, k1, fresh, alive, n_end, ts, first, per_step, i_w, n_steps,
-                                      _sums_sink(loop, ts), window_sums_init((lanes,)))
+    alive, n_end = jnp.ones(lanes, bool), jnp.full(lanes, wp["n_steps"], jnp.int32)
+    y, _, alive, n_end, acc = _saving(loop, y, k1, fresh, alive, n_end, wp, per_step, n_last,
+                                      _sums_sink(loop, wp["tj"]), window_sums_init((lanes,)))
     return acc, y, alive, n_end
+
+
+def _last_samples(plan) -> int:
+    """How many window samples lie at t_final itself (after the last step's start)."""
+    ts, _, _, first, _, _ = plan
+    return int(np.asarray(ts).size - int(first[-1]))
 
 
 def fixed_metrics(cells: dict, base, ts: np.ndarray, t_final: float, h: float) -> dict:
@@ -350,7 +374,9 @@ def fixed_metrics(cells: dict, base, ts: np.ndarray, t_final: float, h: float) -
     lockstep loop, the window reduced by running sums. Traceable; what ``fixed_batch`` + the window metrics
     give, to rounding."""
     loop, plan, y, k1, fresh, alive0, n_end0 = _lockstep(cells, base, ts, t_final, h)
-    acc, y_w, alive_w, n_end_w = _window_sums(loop, plan, y, k1, fresh)
+    ts, step_s, n_steps, first, per_step, i_w = plan
+    wp = window_plan(ts, first, n_steps, i_w, step_s)
+    acc, y_w, alive_w, n_end_w = _window_sums(loop, wp, per_step, _last_samples(plan), y, k1, fresh)
     out = window_sums_finish(acc)
     # a lane that diverged before the window keeps its state, step count and cause from there
     y = _where(alive0, y_w, y)
@@ -424,9 +450,10 @@ def _spread(ts, t_final, h, cpu, devices):
         step_s, i_w = plan[1], plan[5]
         raw_pool = _pool_program(bool(cpu)).__wrapped__
         pool = jax.pmap(raw_pool, in_axes=(0, 0, None, None, None, None), devices=devices)
-        window = jax.pmap(_window_program(plan, step_s, cpu), in_axes=(0, 0, 0, 0, None), devices=devices)
-        _SPREAD[key] = (pool, window, step_fractions(step_s), np.int32(i_w))
-    pool, window, h_arg, i_w_arg = _SPREAD[key]
+        raw_window = _window_program(plan[4], _last_samples(plan), bool(cpu)).__wrapped__
+        window = jax.pmap(raw_window, in_axes=(0, 0, 0, 0, None, None), devices=devices)
+        _SPREAD[key] = (pool, window, step_fractions(step_s), np.int32(i_w), _padded_window_plan(plan))
+    pool, window, h_arg, i_w_arg, wp = _SPREAD[key]
     nd = len(devices)
 
     def split(tree):
@@ -436,7 +463,7 @@ def _spread(ts, t_final, h, cpu, devices):
         return pool(split(st), split(cells), base, n, h_arg, i_w_arg)
 
     def window_call(y, k1, fresh, cells, base):
-        return window(*split((y, k1, fresh, cells)), base)
+        return window(*split((y, k1, fresh, cells)), base, wp)
 
     return plan, pool_call, window_call
 
@@ -452,21 +479,38 @@ def _programs(ts, t_final, h, cpu):
         step_s, i_w = plan[1], plan[5]
         shared, h_arg, i_w_arg = _pool_program(bool(cpu)), step_fractions(step_s), np.int32(i_w)
 
+        shared_window, wp = _window_program(plan[4], _last_samples(plan), bool(cpu)), _padded_window_plan(plan)
+
         def pool(st, cells, base, n):
             return shared(st, cells, base, n, h_arg, i_w_arg)
 
-        _PROGRAMS[key] = plan, pool, jax.jit(_window_program(plan, step_s, cpu))
+        def window(y, k1, fresh, cells, base):
+            return shared_window(y, k1, fresh, cells, base, wp)
+
+        _PROGRAMS[key] = plan, pool, window
     return _PROGRAMS[key]
 
 
-def _window_program(plan, step_s, cpu):
-    """The window's function (to compile): full batches from the window start to t_final with the running sums."""
-    def window(y, k1, fresh, cells, base):
-        loop = _Loop(cells, base, step_s, cpu)
-        acc, y, alive, n_end = _window_sums(loop, plan, _state(y), _state(k1), fresh)
-        return acc, _join(y), alive, n_end
+def _padded_window_plan(plan) -> dict:
+    ts, step_s, n_steps, first, _, i_w = plan
+    return window_plan(ts, first, n_steps, i_w, step_s, pad=True)
 
-    return window
+
+_WINDOWS: dict = {}
+
+
+def _window_program(per_step: int, n_last: int, cpu: bool):
+    """The window's compiled function: full batches from the window start to t_final with the running sums. The
+    plan (``window_plan``, padded) is its argument: plans of nearby sizes with the same samples per step share it."""
+    key = (int(per_step), int(n_last), bool(cpu))
+    if key not in _WINDOWS:
+        def window(y, k1, fresh, cells, base, wp):
+            loop = _Loop(cells, base, wp["h"], cpu)
+            acc, y, alive, n_end = _window_sums(loop, wp, per_step, n_last, _state(y), _state(k1), fresh)
+            return acc, _join(y), alive, n_end
+
+        _WINDOWS[key] = jax.jit(window)
+    return _WINDOWS[key]
 
 
 def _host_outputs(params, y, alive, n_end, metrics, t_final, step_s):

@@ -121,10 +121,11 @@ def test_compaction_changes_only_rounding_noise():
         np.testing.assert_array_equal(la[k], lb[k], err_msg=k)
 
 
-def test_maps_of_another_duration_and_step_share_the_pool_program(monkeypatch):
+def test_maps_of_another_duration_and_step_share_the_compiled_programs(monkeypatch):
     """The pool's step and window start are arguments of its compiled program: a map of another duration, window
-    and step (same lanes) traces and compiles no new pool; its cells are those of fixed_metrics, the lockstep
-    loop with the step a constant (to rounding)."""
+    and step (same lanes) traces and compiles no new pool, and one whose window has the same samples per step
+    and padded sizes (``window_plan``) no new window; its cells are those of fixed_metrics, the lockstep loop
+    with the plan as constants (to rounding)."""
     o, s = (np.array(v) for v in zip(*MIXED[:8], strict=True))
     cells = {"omega": GRID_O[o], "sigma": GRID_S[s], "phi0": np.full(o.size, PI / 2)}
     base = mpajax.Params()
@@ -135,10 +136,14 @@ def test_maps_of_another_duration_and_step_share_the_pool_program(monkeypatch):
         for key in ("amplitude", "phi_R", "posture", "num_steps"):
             out.setdefault(key, np.zeros(o.size, np.asarray(res[key]).dtype))[i] = res[key]
 
-    traced = []  # the pool's loop is traced into a new program (its compile threads, so counted here)
-    pre_window = fs._pre_window
-    monkeypatch.setattr(fs, "_pre_window", lambda *a: traced.append(1) or pre_window(*a))
+    traced = []  # the pool's or the window's loop traced into a new program (in compile threads: counted here)
+    pre_window, saving = fs._pre_window, fs._saving
+    monkeypatch.setattr(fs, "_pre_window", lambda *a: traced.append("pool") or pre_window(*a))
+    monkeypatch.setattr(fs, "_saving", lambda *a: traced.append("window") or saving(*a))
     fs.run_cells(cells, base, ts, 7.0, 0.02, done, lanes=32)
+    assert "pool" not in traced
+    traced.clear()  # a window of the same samples per step and padded sizes as the first: no new window either
+    fs.run_cells(cells, base, np.linspace(7.0, 9.0, 201), 9.0, 0.025, lambda i, o: None, lanes=32)
     monkeypatch.undo()
     assert not traced
     ref = jax.jit(lambda c: fs.fixed_metrics(c, base, ts, 7.0, 0.02))(cells)
@@ -147,10 +152,12 @@ def test_maps_of_another_duration_and_step_share_the_pool_program(monkeypatch):
         np.testing.assert_allclose(out[key], np.asarray(ref[key]), rtol=1e-9, atol=1e-9, err_msg=key)  # SETTLE
 
 
+@pytest.mark.production_codegen
 def test_two_host_devices_give_one_devices_map(tmp_path):
     """The fixed-step map on two host devices (one program for both, two pools taking turns; set before jax
     starts, so in a subprocess) is bit for bit the one-device map, over several calls, refills and window
-    batches; the time calibration runs that program on both devices."""
+    batches; the time calibration runs that program on both devices. Bit for bit as users compile it (the cheaper
+    code generator compiles the pmap'd and the jitted window apart in the last bits)."""
     grid = (np.linspace(-2 * PI, 2 * PI, 8), np.linspace(-0.2, 0.2, 12), [PI / 2])
     kw = {"t_final": 20.0, "window": (10.0, 20.0), "method": "rk4", "lanes": 32}
     code = textwrap.dedent(f"""
