@@ -62,7 +62,7 @@ import optimistix as optx
 
 from ._domain import traced as _traced
 from ._dynamics import vector_field
-from ._params import Params
+from ._params import Params, _linear_coefficients_of
 from ._results import SUCCESSFUL, result_code
 from ._simulate import make_solver
 from ._stability import NEUTRAL
@@ -79,8 +79,8 @@ __all__ = ["Orbit", "Branch", "find_orbit", "orbit_guess", "continue_orbit", "sh
 TWO_PI = 2.0 * math.pi
 N_SAMPLES = 256  # the orbit is sampled at k T / N_SAMPLES, k = 0..N_SAMPLES (k = N_SAMPLES / 2: T / 2)
 SYMMETRIC = 1e-6  # symmetry_defect below this: a swap-symmetric orbit
-NEWTON_STEPS = 40  # Newton's iteration cap of find_orbit and of the location of points (a static argument:
-#                    continuation steps use their own, smaller cap, one more compiled program)
+NEWTON_STEPS = 40  # Newton's iteration cap of find_orbit, of continuation steps (which accept fewer) and of the
+#                    location of points: a static argument, so one cap is one compiled program
 POINT_TYPES = ("fold", "branch point", "symmetry-breaking pitchfork", "period doubling", "Neimark-Sacker")
 # S y = (-theta, -theta_dot, phi2, phi1): the mirror that swaps the two actuators
 _SWAP = np.array([[-1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, 0, 1.0], [0, 0, 1.0, 0]])
@@ -412,7 +412,9 @@ def sweep_metrics(orbit: Orbit) -> dict:
     y = orbit.samples[:-1]
     d = y[:, 2] - y[:, 3]
     c, s = np.mean(np.cos(d)), np.mean(np.sin(d))
-    w = np.abs(np.asarray(vector_field(0.0, y, orbit.params)))
+    # in NumPy on float parameters with S1..S4 given: op-by-op JAX on the orbit's parameters cost ~60 ms a call
+    host = Params.from_dict(orbit.params.to_dict())
+    w = np.abs(np.asarray(vector_field(0.0, y, host, _linear_coefficients_of(host.mpa))))
     fast, slow = np.maximum(w[:, 2], w[:, 3]), np.minimum(w[:, 2], w[:, 3])
     omega = abs(float(orbit.params.controller.omega))
     m = {"phi_bar": float(np.mod(np.arctan2(s, c), TWO_PI)), "phi_R": float(np.hypot(c, s)),
@@ -499,7 +501,11 @@ def continue_orbit(orbit: Orbit, *, ds: float = 0.02, n_steps: int = 200, bounds
     D = np.array([1.0, 1.0, 1.0, 1.0, 1.0, p_scale])
     say = progress or (lambda s: None)
 
-    def solve(X_pred, t, newton_steps=max_newton):
+    # The corrector runs with the iteration cap of find_orbit and _locate (a static argument: one compiled
+    # program for all three); a step is accepted only below max_newton iterations, as with that cap.
+    cap = max(int(max_newton), NEWTON_STEPS)
+
+    def solve(X_pred, t, newton_steps=cap):
         a = t / D  # t . (X - X_pred) / D = 0: the hyperplane through the predictor, normal to the tangent
         return _run(X_pred, a, np.array([c_sec, a @ X_pred]), params, cfg, 1e-10, tol, newton_steps)
 

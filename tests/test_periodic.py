@@ -12,6 +12,7 @@ import pytest
 
 from mpajax import Params, simulate
 from mpajax import _periodic as per
+from mpajax._modes import MODE_NAMES
 from mpajax._periodic import return_factor
 
 OMEGA = 0.2 * math.pi
@@ -76,6 +77,43 @@ def test_orbit_agrees_with_direct_simulation(orbit):
     # stays on the orbit for n periods (a stable orbit: errors do not grow)
     assert np.abs(y - expected).max() < 1e-7
     assert np.abs(y[-1] - orb.y0 - n * wind).max() < 1e-7
+
+
+def test_sweep_metrics_of_an_orbit_are_the_window_metrics_of_a_run_on_it(orbit):
+    """An orbit's sweep metrics (phi_bar, phi_R, amplitude, swing, alternation) are what the sweep's window
+    metrics (mpajax._metrics) give for samples of a run started on it, over whole periods."""
+    from mpajax._metrics import oscillator_metrics, window_metrics
+
+    orb = orbit[0]
+    n = 3
+    ts = np.concatenate([(np.arange(per.N_SAMPLES) / per.N_SAMPLES + k) * orb.T for k in range(n)])
+    y = np.asarray(simulate(orb.params, float(n * orb.T), ts=ts, y0=orb.y0, rtol=1e-11, atol=1e-12).y)
+    win = (0.0, float(ts[-1]))
+    w, o = window_metrics(ts, y, win), oscillator_metrics(ts, y, orb.params, win)
+    m = per.sweep_metrics(orb)
+    for key in ("phi_bar", "phi_R"):
+        assert abs(m[key] - float(w[key])) < 1e-7, key
+    assert abs(m["swing"] - float(w["swing"])) < 1e-7
+    assert abs(m["amplitude"] - float(np.max(y[:, 0]))) < 1e-3  # the orbit's max against the sampled one
+    assert abs(m["alternation"] - float(o["alternation"])) <= 2.0 / per.N_SAMPLES
+    assert MODE_NAMES[m["mode"]] == "anti-phase"  # the header's region III orbit
+
+
+def test_continuation_steps_reuse_the_corrector_find_orbit_compiled(orbit, monkeypatch):
+    """The corrector's static arguments (its configuration and Newton cap) in continuation steps are those of
+    find_orbit's symmetric solve: continuing an orbit compiles no corrector of its own (one costs seconds)."""
+    orb = orbit[0]
+    seen, real = set(), per._correct
+
+    def spy(X0, a, b, params, cfg, newton_tol, newton_steps):
+        seen.add((cfg, newton_tol, newton_steps))
+        return real(X0, a, b, params, cfg, newton_tol, newton_steps)
+
+    monkeypatch.setattr(per, "_correct", spy)
+    br = per.continue_orbit(orb, direction=-1.0, n_steps=2)
+    assert len(br.p) == 3
+    find = (per._cfg(orb.param, orb.section, orb.half_winding, True, *orb.ode), 1e-10, per.NEWTON_STEPS)
+    assert seen == {find}
 
 
 def test_continued_branch_orbits_are_periodic(branch):
