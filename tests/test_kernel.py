@@ -158,8 +158,10 @@ def test_two_host_devices_give_one_devices_map(tmp_path):
     starts, so in a subprocess) is bit for bit the one-device map, over several calls, refills and window
     batches; the time calibration runs that program on both devices. Bit for bit as users compile it (the cheaper
     code generator compiles the pmap'd and the jitted window apart in the last bits)."""
-    grid = (np.linspace(-2 * PI, 2 * PI, 8), np.linspace(-0.2, 0.2, 12), [PI / 2])
-    kw = {"t_final": 20.0, "window": (10.0, 20.0), "method": "rk4", "lanes": 32}
+    # the default duration and window at 64 lanes: in the runner the one-device map's programs are those of
+    # test_codegen's rk4 case; 144 cells over 2 x 64 lanes refill
+    grid = (np.linspace(-2 * PI, 2 * PI, 12), np.linspace(-0.2, 0.2, 12), [PI / 2])
+    kw = {"method": "rk4", "lanes": 64}
     code = textwrap.dedent(f"""
         import numpy as np, jax
         import mpajax
@@ -169,9 +171,10 @@ def test_two_host_devices_give_one_devices_map(tmp_path):
         devices = jax.local_devices()
         assert len(devices) == 2
         r = sweep(*{[list(g) for g in grid]!r}, devices=devices, **{kw!r})
-        s = Settings(t_final=20.0, window=(10.0, 20.0), method="rk4")
+        s = Settings(method="rk4")
         cells = {{"omega": np.linspace(-6, 6, 8), "sigma": np.full(8, -0.05), "phi0": np.full(8, np.pi / 2)}}
-        rate, extra = fs.pool_rate(cells, mpajax.Params(), s.window_times(), 20.0, 0.025, 32, 100, devices=devices)
+        rate, extra = fs.pool_rate(cells, mpajax.Params(), s.window_times(), s.t_final, s.step, 64, 100,
+                                   devices=devices)
         assert np.isfinite(rate) and rate > 0 and extra >= 0, (rate, extra)
         np.savez({str(tmp_path / "two.npz")!r}, **{{k: v for k, v in r.items() if isinstance(v, np.ndarray)}})
     """)
