@@ -67,3 +67,16 @@ def test_identified_coefficients_override_and_round_trip():
         mp.Params().replace(S_fit=[1.0, 2.0])
     with pytest.raises(mp.ParameterError, match="allowed None or 4 finite numbers"):
         mp.Params().replace(S_fit=[1.0, 2.0, float("nan"), 4.0])
+
+
+def test_to_dict_of_new_values_compiles_at_most_one_program(caplog):
+    """S1..S4 (in every store and cache key) come from one compiled program, not from op-by-op JAX, which compiles
+    each of its ~20 operations on first use (seconds of every process's start)."""
+    import jax
+
+    p = mp.Params().replace(L0=0.31, C1=2.9e5)  # values no earlier call has seen
+    with jax.log_compiles(True), caplog.at_level("WARNING"):
+        d = p.to_dict()
+    compiles = [r.getMessage() for r in caplog.records if r.getMessage().startswith("Compiling ")]
+    assert len(compiles) <= 1, compiles
+    assert d["S3"] > 0 and d["S1"] == float(mp.linear_coefficients(p.mpa)[0])
