@@ -219,6 +219,13 @@ def _linear_coefficients_of(a: MPA) -> tuple[float, float, float, float]:
                              None if a.S_fit is None else tuple(float(x) for x in a.S_fit), a.tension_model, a.slack)
 
 
+def host_params(p: Params) -> tuple[Params, tuple[float, float, float, float]]:
+    """``p`` with every numeric leaf a Python float, and its S1..S4: what the physics functions need to compute
+    in NumPy on the host (as the rig does), with no JAX operation per call."""
+    host = Params.from_dict(p.to_dict())
+    return host, _linear_coefficients_of(host.mpa)
+
+
 _MPA_VALUES = ("L0", "D0", "braid_angle", "wall", "C1", "C2", "gamma")
 
 

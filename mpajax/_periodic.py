@@ -62,7 +62,7 @@ import optimistix as optx
 
 from ._domain import traced as _traced
 from ._dynamics import vector_field
-from ._params import Params, _linear_coefficients_of
+from ._params import Params, host_params
 from ._results import SUCCESSFUL, result_code
 from ._simulate import make_solver
 from ._stability import NEUTRAL
@@ -412,9 +412,8 @@ def sweep_metrics(orbit: Orbit) -> dict:
     y = orbit.samples[:-1]
     d = y[:, 2] - y[:, 3]
     c, s = np.mean(np.cos(d)), np.mean(np.sin(d))
-    # in NumPy on float parameters with S1..S4 given: op-by-op JAX on the orbit's parameters cost ~60 ms a call
-    host = Params.from_dict(orbit.params.to_dict())
-    w = np.abs(np.asarray(vector_field(0.0, y, host, _linear_coefficients_of(host.mpa))))
+    # in NumPy (``host_params``): op-by-op JAX on the orbit's parameters cost ~60 ms a call
+    w = np.abs(np.asarray(vector_field(0.0, y, *host_params(orbit.params))))
     fast, slow = np.maximum(w[:, 2], w[:, 3]), np.minimum(w[:, 2], w[:, 3])
     omega = abs(float(orbit.params.controller.omega))
     m = {"phi_bar": float(np.mod(np.arctan2(s, c), TWO_PI)), "phi_R": float(np.hypot(c, s)),

@@ -8,10 +8,11 @@ import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._domain import diverging, exit_cause, traced
 from ._dynamics import initial_state, signals, vector_field
-from ._params import Params
+from ._params import Params, host_params
 from ._results import DIVERGENCE_CAUSES, Divergence, cause_name
 from ._settings import SOLVERS, Settings, SettingsError
 
@@ -78,8 +79,15 @@ class Solution(eqx.Module):
         return cause_name(self.divergence)
 
     def signals(self) -> dict:
-        """Pressures, lengths, contraction velocities and tensions on the sample grid."""
-        return signals(self.y, self.params)
+        """Pressures, lengths, contraction velocities and tensions on the sample grid: NumPy float64 arrays,
+        computed on the host as the rig path computes them (``host_params``); op by op in JAX each run length
+        compiled each operation anew (1.2-1.5 s). Traced parameters (inside a transformation) compute in JAX."""
+        try:
+            host = host_params(self.params)
+        except jax.errors.ConcretizationTypeError:
+            return signals(self.y, self.params)
+        with np.errstate(all="ignore"):  # the samples after a divergence are inf / NaN
+            return signals(np.asarray(self.y), *host)
 
 
 def _classify(y_end, result, params: Params) -> Divergence:

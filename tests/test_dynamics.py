@@ -181,3 +181,21 @@ def test_another_tolerance_runs_the_same_compiled_solve(caplog):
     traced = [r.getMessage() for r in caplog.records if "tracing _solve " in r.getMessage()]
     assert not traced, traced
     assert steps[1] < steps[0] < steps[2], steps
+
+
+@pytest.mark.parametrize("model", ["linear", "conservation"])
+def test_solution_signals_are_the_jax_paths_values_computed_in_numpy(model):
+    """Solution.signals computes on the host in NumPy (no JAX operation per run length); its values are those of
+    the same functions in JAX on the solution's samples, a divergence's inf/NaN samples included."""
+    from mpajax._dynamics import signals
+
+    for p, tf in ((params(model, omega=0.2 * math.pi, sigma=-0.07), 12.0),
+                  (params(model, omega=2 * math.pi, sigma=-0.056), 8.0)):  # over the top at ~4 s
+        sol = mp.simulate(p, tf)
+        got, ref = sol.signals(), signals(sol.y, sol.params)
+        assert set(got) == set(ref) >= {"p1", "p2", "f1", "f2", "L1", "L2", "v1", "v2"}
+        for k in ref:
+            assert isinstance(got[k], np.ndarray), k
+            np.testing.assert_allclose(got[k], np.asarray(ref[k]), rtol=1e-13, atol=1e-12, err_msg=k)
+    if model == "linear":  # the second run's samples after the stop
+        assert sol.diverged and not np.isfinite(got["f1"]).all()
