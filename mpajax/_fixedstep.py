@@ -101,7 +101,7 @@ class _Loop:
         if isinstance(h, jax.Array):  # the pool's: (h, h / 2, h / 6), arguments of its program (see step_fractions)
             self.step_s = None
             self.h, self.half_h, self.sixth_h = h[0], h[1], h[2]
-        else:  # the window's: constants of its program
+        else:  # a float (fixed_batch, fixed_metrics): constants of their program
             self.step_s = float(h)
             self.h = jnp.asarray(self.step_s, dtype=float)
             self.half_h, self.sixth_h = 0.5 * self.h, self.h / 6.0
@@ -231,11 +231,13 @@ def _pre_window(loop, y, k1, fresh, alive, count, n_end, n, i_w):
     return jax.lax.fori_loop(0, n, body, (y, k1, fresh, alive, count, n_end))
 
 
-def window_plan(ts, first, n_steps: int, i_w: int, step_s: float, pad: bool = False) -> dict:
-    """The window loop's plan as arrays: ``first`` (step i holds samples first[i] .. first[i + 1] - 1), ``pos``
-    (sample j at fraction pos[j] - i of step i; entry n_t, a step's spare slot, 0), ``tj`` (the sample times; entry
-    n_t NaN), the loop bounds ``i_w`` and ``n_steps``, ``n_t`` and ``h`` (``step_fractions``). With ``pad`` the
-    arrays are padded to powers of two, so that the window program of plans of nearby sizes is one program."""
+def window_plan(plan, pad: bool = False) -> dict:
+    """The window loop's part of a ``_plan`` as arrays: ``first`` (step i holds samples first[i] .. first[i + 1]
+    - 1), ``pos`` (sample j at fraction pos[j] - i of step i; entry n_t, a step's spare slot, 0), ``tj`` (the
+    sample times; entry n_t NaN), the loop bounds ``i_w`` and ``n_steps``, ``n_t`` and ``h`` (``step_fractions``).
+    With ``pad`` the arrays are padded to powers of two, so that the window program of plans of nearby sizes is
+    one program."""
+    ts, step_s, n_steps, first, _, i_w = plan
     ts = np.asarray(ts, float)
     n_t = ts.size
     size = (lambda k: 1 << (k - 1).bit_length()) if pad else (lambda k: k)
@@ -321,16 +323,16 @@ def fixed_batch(cells: dict, base: Params, ts: np.ndarray, t_final: float, h: fl
     of ``_simulate._solve`` on the window grid ``ts``. Traceable (call it inside jit)."""
     if method not in METHODS:
         raise ValueError(f"unknown fixed-step method {method!r}: allowed {', '.join(METHODS)}")
-    loop, (ts, _, n_steps, first, per_step, i_w), y, k1, fresh, alive, n_end = _lockstep(cells, base, ts, t_final, h)
+    loop, plan, y, k1, fresh, alive, n_end = _lockstep(cells, base, ts, t_final, h)
+    ts, per_step = plan[0], plan[4]
 
     def sink(buf, j, sample, slope, valid, present):
         val = jnp.where(valid[None], _join(sample), jnp.inf)
         return jax.lax.dynamic_update_index_in_dim(buf, val, jnp.where(present, j, ts.size), 0)
 
     buf = jnp.zeros((ts.size + 1, 4, y[0].shape[0]), float)
-    wp = window_plan(ts, first, n_steps, i_w, loop.step_s)
-    y, k1, alive, n_end, buf = _saving(loop, y, k1, fresh, alive, n_end, wp, per_step, ts.size - int(first[-1]), sink,
-                                       buf)
+    y, k1, alive, n_end, buf = _saving(loop, y, k1, fresh, alive, n_end, window_plan(plan), per_step,
+                                       _last_samples(plan), sink, buf)
     ys = jnp.moveaxis(buf[:ts.size], 2, 0)  # (lanes, T, 4)
     return (ys, *_ends(loop, y, alive, n_end, t_final))
 
@@ -374,9 +376,7 @@ def fixed_metrics(cells: dict, base, ts: np.ndarray, t_final: float, h: float) -
     lockstep loop, the window reduced by running sums. Traceable; what ``fixed_batch`` + the window metrics
     give, to rounding."""
     loop, plan, y, k1, fresh, alive0, n_end0 = _lockstep(cells, base, ts, t_final, h)
-    ts, step_s, n_steps, first, per_step, i_w = plan
-    wp = window_plan(ts, first, n_steps, i_w, step_s)
-    acc, y_w, alive_w, n_end_w = _window_sums(loop, wp, per_step, _last_samples(plan), y, k1, fresh)
+    acc, y_w, alive_w, n_end_w = _window_sums(loop, window_plan(plan), plan[4], _last_samples(plan), y, k1, fresh)
     out = window_sums_finish(acc)
     # a lane that diverged before the window keeps its state, step count and cause from there
     y = _where(alive0, y_w, y)
@@ -452,7 +452,7 @@ def _spread(ts, t_final, h, cpu, devices):
         pool = jax.pmap(raw_pool, in_axes=(0, 0, None, None, None, None), devices=devices)
         raw_window = _window_program(plan[4], _last_samples(plan), bool(cpu)).__wrapped__
         window = jax.pmap(raw_window, in_axes=(0, 0, 0, 0, None, None), devices=devices)
-        _SPREAD[key] = (pool, window, step_fractions(step_s), np.int32(i_w), _padded_window_plan(plan))
+        _SPREAD[key] = (pool, window, step_fractions(step_s), np.int32(i_w), window_plan(plan, pad=True))
     pool, window, h_arg, i_w_arg, wp = _SPREAD[key]
     nd = len(devices)
 
@@ -478,8 +478,7 @@ def _programs(ts, t_final, h, cpu):
         plan = _plan(ts, t_final, h)
         step_s, i_w = plan[1], plan[5]
         shared, h_arg, i_w_arg = _pool_program(bool(cpu)), step_fractions(step_s), np.int32(i_w)
-
-        shared_window, wp = _window_program(plan[4], _last_samples(plan), bool(cpu)), _padded_window_plan(plan)
+        shared_window, wp = _window_program(plan[4], _last_samples(plan), bool(cpu)), window_plan(plan, pad=True)
 
         def pool(st, cells, base, n):
             return shared(st, cells, base, n, h_arg, i_w_arg)
@@ -489,11 +488,6 @@ def _programs(ts, t_final, h, cpu):
 
         _PROGRAMS[key] = plan, pool, window
     return _PROGRAMS[key]
-
-
-def _padded_window_plan(plan) -> dict:
-    ts, step_s, n_steps, first, _, i_w = plan
-    return window_plan(ts, first, n_steps, i_w, step_s, pad=True)
 
 
 _WINDOWS: dict = {}

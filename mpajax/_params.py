@@ -213,8 +213,8 @@ class Params(eqx.Module):
 
 
 def _linear_coefficients_of(a: MPA) -> tuple[float, float, float, float]:
-    """S1..S4 of ``a`` as floats, memoised by the MPA's values (a pure function: the eager jax.grad behind
-    it costs ~40 ms, and to_dict runs on every sweep call for its store key)."""
+    """S1..S4 of ``a`` as floats, memoised by the MPA's values (a pure function: each call of the compiled
+    ``linear_coefficients`` is a device round trip, and to_dict runs on every sweep call for its store key)."""
     return _coefficients_for(tuple(float(getattr(a, f)) for f in _MPA_VALUES),
                              None if a.S_fit is None else tuple(float(x) for x in a.S_fit), a.tension_model, a.slack)
 

@@ -30,8 +30,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from .._dynamics import plant_vector_field
-from .._params import Params
-from .._tension import linear_coefficients
+from .._params import Params, host_params
 from .config import RigConfig
 from .protocol import (
     FLAG_BOOT,
@@ -51,7 +50,7 @@ __all__ = ["Plant", "VirtualFirmware", "VirtualRig", "FaultPlan", "open_pty", "a
 
 def _plain(params: Params) -> Params:
     """The same parameters with every numeric leaf a Python float (NumPy dispatch, no JAX at run time)."""
-    return Params.from_dict(params.to_dict())  # to_dict gives floats
+    return host_params(params)[0]
 
 
 def attribute_snapshot(params: Params) -> SimpleNamespace:
@@ -74,8 +73,7 @@ class Plant:
     theta' (rad/s), P1, P2 (Pa, in the MPAs)."""
 
     def __init__(self, params: Params, tau: float, rate: float):
-        self.params = _plain(params)
-        self.coeffs = tuple(float(c) for c in linear_coefficients(self.params.mpa))  # S1..S4 once, not per call
+        self.params, self.coeffs = host_params(params)  # S1..S4 once, not per call
         self._p = attribute_snapshot(self.params)
         self.tau = float(tau)
         self.h = 1.0 / float(rate)
