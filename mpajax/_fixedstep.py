@@ -426,44 +426,60 @@ def _pool_program(cpu):
 _SPREAD: dict = {}
 
 
-def _lanes_split(a, d: int):
-    """(..., d L) -> (d, ..., L): a flat pool's arrays as the per-device blocks of ``pmap`` (lanes last)."""
-    a = np.asarray(a)
-    return np.moveaxis(a.reshape(*a.shape[:-1], d, -1), -2, 0)
+def _sharded(fn, devices, lanes_args, out_ndims):
+    """``fn`` (a one-device program on (..., lanes) arrays) on every one of ``devices`` at once, compiled once for
+    them all: a jitted ``shard_map`` over the lanes' (last) axis of the arguments flagged in ``lanes_args`` (the
+    others replicated) and of its outputs (``out_ndims``: their ranks, as a pytree), so each device runs the
+    single-device program on its block of lanes and every lane computes what it computes on one device. It
+    takes and returns flat (..., devices x lanes) arrays, device i holding lanes i L .. (i + 1) L - 1; one compile
+    per argument structure."""
+    from jax.sharding import Mesh, NamedSharding
+    from jax.sharding import PartitionSpec as P
 
+    mesh = Mesh(np.asarray(devices), ("lanes",))
+    compiled: dict = {}
 
-def _lanes_join(a):
-    """(d, ..., L) -> (..., d L), the inverse of ``_lanes_split``."""
-    a = np.asarray(a)
-    return np.moveaxis(a, 0, -2).reshape(*a.shape[1:-1], -1)
+    def lanes_last(ndim):
+        return P(*([None] * (ndim - 1)), "lanes")
+
+    out_specs = jax.tree.map(lanes_last, out_ndims)
+
+    def call(*args):
+        leaves, tree = jax.tree.flatten(args)
+        key = tree, tuple(np.ndim(x) for x in leaves)
+        if key not in compiled:
+            in_specs = tuple(jax.tree.map(lambda x, lanes=lanes: lanes_last(np.ndim(x)) if lanes else P(), a)
+                             for a, lanes in zip(args, lanes_args, strict=True))
+            program = jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
+            compiled[key] = jax.jit(program, in_shardings=jax.tree.map(lambda q: NamedSharding(mesh, q), in_specs,
+                                                                       is_leaf=lambda q: isinstance(q, P)))
+        return compiled[key](*args)
+
+    return call
 
 
 def _spread(ts, t_final, h, cpu, devices):
-    """The pool's and the window's programs of ``_programs`` on every one of ``devices`` at once: each is compiled
-    once for them all (``pmap``: the single-device program, replicated, so every lane computes what it computes
-    on one device) instead of once per device. They take and return flat (..., lanes) host arrays."""
+    """The pool's and the window's programs of ``_programs`` on every one of ``devices`` at once (``_sharded``)
+    instead of compiled once per device. They take and return flat (..., lanes) host arrays."""
     plan, _, _ = _programs(ts, t_final, h, cpu)
     key = (np.asarray(ts, float).tobytes(), float(t_final), float(h), bool(cpu), tuple(d.id for d in devices))
     if key not in _SPREAD:
         if len(_SPREAD) > 8:
             _SPREAD.clear()
         step_s, i_w = plan[1], plan[5]
-        raw_pool = _pool_program(bool(cpu)).__wrapped__
-        pool = jax.pmap(raw_pool, in_axes=(0, 0, None, None, None, None), devices=devices)
+        pool = _sharded(_pool_program(bool(cpu)).__wrapped__, devices, (True, True, False, False, False, False),
+                        {"y": 2, "k1": 2, "fresh": 1, "alive": 1, "count": 1, "n_end": 1, "moved": 1})
         raw_window = _window_program(plan[4], _last_samples(plan), bool(cpu)).__wrapped__
-        window = jax.pmap(raw_window, in_axes=(0, 0, 0, 0, None, None), devices=devices)
+        acc = jax.tree.map(np.ndim, window_sums_init((1,), np))
+        window = _sharded(raw_window, devices, (True, True, True, True, False, False), (acc, 2, 1, 1))
         _SPREAD[key] = (pool, window, step_fractions(step_s), np.int32(i_w), window_plan(plan, pad=True))
     pool, window, h_arg, i_w_arg, wp = _SPREAD[key]
-    nd = len(devices)
-
-    def split(tree):
-        return jax.tree.map(lambda a: _lanes_split(a, nd), tree)
 
     def pool_call(st, cells, base, n):
-        return pool(split(st), split(cells), base, n, h_arg, i_w_arg)
+        return pool(st, cells, base, n, h_arg, i_w_arg)
 
     def window_call(y, k1, fresh, cells, base):
-        return window(*split((y, k1, fresh, cells)), base, wp)
+        return window(y, k1, fresh, cells, base, wp)
 
     return plan, pool_call, window_call
 
@@ -571,7 +587,7 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
     cpu = (devices[0].platform if devices[0] is not None else jax.default_backend()) == "cpu"
     if len(devices) > 1:
         (ts, step_s, n_steps, first, per_step, i_w), pool, window = _spread(ts, t_final, h, cpu, devices)
-        bt, get = traced(base), lambda out: jax.tree.map(_lanes_join, jax.device_get(out))
+        bt, get = traced(base), jax.device_get
     else:
         (ts, step_s, n_steps, first, per_step, i_w), pool, window = _programs(ts, t_final, h, cpu)
         d = devices[0]

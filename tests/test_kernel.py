@@ -156,8 +156,7 @@ def test_maps_of_another_duration_and_step_share_the_compiled_programs(monkeypat
 def test_two_host_devices_give_one_devices_map(tmp_path):
     """The fixed-step map on two host devices (one program for both, two pools taking turns; set before jax
     starts, so in a subprocess) is bit for bit the one-device map, over several calls, refills and window
-    batches; the time calibration runs that program on both devices. Bit for bit as users compile it (the cheaper
-    code generator compiles the pmap'd and the jitted window apart in the last bits)."""
+    batches; the time calibration runs that program on both devices. Bit for bit as users compile it."""
     # the default duration and window at 64 lanes: in the runner the one-device map's programs are those of
     # test_codegen's rk4 case; 144 cells over 2 x 64 lanes refill
     grid = (np.linspace(-2 * PI, 2 * PI, 12), np.linspace(-0.2, 0.2, 12), [PI / 2])
