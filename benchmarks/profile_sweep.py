@@ -6,8 +6,8 @@ In CPU seconds of this process (time.process_time), so a shared machine inflates
 wall time would; cells drawn (seed 0) from the 201 x 201 grid, 80 s, window 70-80 s, phi0 pi/2.
 Rows: import; compile of each path; adaptive per-cell cost and its solver steps by mode (lanes wait
 for none: vmap width 1 on the CPU, but a stopped or chaotic cell takes more steps); the saved window's
-share (two-phase vs default); rk4 per-cell cost split into the step loop and the window metrics, per
-lane count.
+share (two-phase vs default); rk4 per-cell cost with the window's running sums (what a sweep computes) and
+saving the window's samples instead (``fixed_batch``), per lane count.
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ def main(argv=None):
     from mpajax import Params
     from mpajax._fixedstep import fixed_batch
     from mpajax._modes import MODE_NAMES, classify_mode
-    from mpajax._sweep import FIXED_STEP, _fixed_batch_cells, _settings, sweep_cells, window_times
+    from mpajax._settings import FIXED_STEP, Settings
+    from mpajax._sweep import _fixed_batch_cells, sweep_cells
 
     print(f"import jax + mpajax: {c_import:.2f} s cpu")
     rng = np.random.default_rng(0)
@@ -65,9 +66,9 @@ def main(argv=None):
                 steps = m["num_steps"][mode == i]
                 if steps.size:
                     print(f"    {name:9s} {steps.size:3d} cells, steps mean {steps.mean():6.0f} max {steps.max():6d}")
-    ts = window_times(80.0, (70.0, 80.0), 0.01)
+    st = Settings(t_final=80.0, window=(70.0, 80.0), dt=0.01, method="rk4", step=FIXED_STEP)
+    ts = st.window_times()
     base = Params()
-    st = _settings(80.0, None, 0.01, "tsit5", 1e-8, 1e-9, 2**20, method="rk4")
     for lanes in (int(x) for x in a.lanes.split(",")):
         x = {k: jnp.asarray(v) for k, v in cells(lanes).items()}
         full = jax.jit(lambda q: _fixed_batch_cells(q, base, ts, st))
@@ -78,9 +79,9 @@ def main(argv=None):
         loop(x)
         t_loop = cpu(loop, x, reps=reps)
         print(f"rk4 step {FIXED_STEP:g} s, {lanes:4d} lanes: compile+first {t_c:.2f} s cpu; {1e3 * t_full / lanes:.3f} "
-              f"ms cpu/cell = loop {1e3 * t_loop / lanes:.3f} + metrics {1e3 * (t_full - t_loop) / lanes:.3f}; "
-              f"{1e9 * t_loop / lanes / (4 * round(80 / FIXED_STEP)):.0f} ns per evaluation and lane")
-
+              f"ms cpu/cell with the window's running sums (every metric), {1e3 * t_loop / lanes:.3f} saving the "
+              f"window's samples instead; {1e9 * t_full / lanes / (4 * round(80 / FIXED_STEP)):.0f} ns per "
+              "evaluation and lane")
 
 if __name__ == "__main__":
     main()

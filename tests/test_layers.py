@@ -153,3 +153,46 @@ def test_scripts_and_notebooks_use_the_public_api():
                 bad += [f"{nb.relative_to(REPO)}: {n}" for n in _private_imports(src)]
     assert not bad, "private modules imported by scripts or notebooks:\n" + "\n".join(bad)
     assert _private_imports("from mpajax._sweep import sweep\nimport mpajax.rig._x\nfrom mpajax import _style")
+
+
+def _mpajax_names(text: str) -> list[tuple[str, str | None]]:
+    """(module, name) of every ``from mpajax... import name`` (name None: ``import mpajax...``) in a script,
+    function-local imports included."""
+    out = []
+    for node in ast.walk(ast.parse(text)):
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").split(".")[0] == "mpajax":
+            out += [(node.module, a.name) for a in node.names]
+        elif isinstance(node, ast.Import):
+            out += [(a.name, None) for a in node.names if a.name.split(".")[0] == "mpajax"]
+    return out
+
+
+def _missing(module: str, name: str | None) -> str | None:
+    import importlib
+
+    try:
+        mod = importlib.import_module(module)
+    except ImportError as e:
+        return f"{module}: {e}"
+    if name is None or name == "*" or hasattr(mod, name):
+        return None
+    try:
+        importlib.import_module(f"{module}.{name}")
+    except ImportError:
+        return f"{module} has no {name}"
+    return None
+
+
+def test_every_name_the_scripts_import_from_mpajax_exists():
+    """The benchmarks, experiments, tools and notebooks import only names mpajax has (a script that ran once and
+    rotted as the library moved fails here, not in a user's hands)."""
+    sources = [(f.relative_to(REPO), f.read_text()) for f in sorted(
+        [*REPO.glob("benchmarks/*.py"), *REPO.glob("experiments/*.py"), *REPO.glob("tools/*.py")])]
+    for nb in sorted(REPO.glob("notebooks/*.ipynb")):
+        cells = json.loads(nb.read_text())["cells"]
+        src = "\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "code")
+        sources.append((nb.relative_to(REPO), "\n".join(line for line in src.splitlines()
+                                                       if not line.lstrip().startswith(("%", "!")))))
+    bad = [f"{path}: {m}" for path, text in sources for m in (_missing(*n) for n in _mpajax_names(text)) if m]
+    assert not bad, "names imported from mpajax that it does not have:\n" + "\n".join(bad)
+    assert _missing("mpajax._sweep", "window_times") and _missing("mpajax", "Params") is None
