@@ -28,6 +28,7 @@ accuracy against the adaptive path and the speed.
 
 from __future__ import annotations
 
+import itertools
 import time
 from typing import TYPE_CHECKING
 
@@ -630,16 +631,15 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
     compiling.shutdown(wait=False)
 
     def refill(P):
-        for lane in np.nonzero(P.cell < 0)[0]:
-            c = next(queue, None)
-            if c is None:
-                return
-            P.cell[lane] = c
-            P.st["y"][:, lane], P.st["k1"][:, lane] = y0[:, c], 0.0
-            P.st["fresh"][lane], P.st["alive"][lane], P.st["count"][lane], P.st["n_end"][lane] = True, True, 0, n_steps
-            P.moved_before[lane] = np.inf
-            for k, v in cells.items():
-                P.params[k][lane] = v[c]
+        free = np.nonzero(P.cell < 0)[0]
+        c = np.fromiter(itertools.islice(queue, free.size), np.int64)  # drawn only as lanes free up (``order``)
+        lane = free[:c.size]
+        P.cell[lane] = c
+        P.st["y"][:, lane], P.st["k1"][:, lane] = y0[:, c], 0.0
+        P.st["fresh"][lane], P.st["alive"][lane], P.st["count"][lane], P.st["n_end"][lane] = True, True, 0, n_steps
+        P.moved_before[lane] = np.inf
+        for k, v in cells.items():
+            P.params[k][lane] = v[c]
 
     # the cells' parameters validated once; a finished batch's are sliced from them (no check per batch)
     all_params = base.replace(**cells) if cells else base
