@@ -479,10 +479,69 @@ def _spread(ts, t_final, h, cpu, devices):
     def pool_call(st, cells, base, n):
         return pool(st, cells, base, n, h_arg, i_w_arg)
 
-    def window_call(y, k1, fresh, cells, base):
-        return window(y, k1, fresh, cells, base, wp)
+    idle = _idle_plan(wp)
+
+    def window_call(y, k1, fresh, cells, base, steps=True):
+        return window(y, k1, fresh, cells, base, wp if steps else idle)
 
     return plan, pool_call, window_call
+
+
+def _idle_plan(wp: dict) -> dict:
+    """A window plan of the same arrays whose loop takes no step (first step = last): a call with it compiles the
+    window program and computes almost nothing."""
+    return wp | {"i_w": wp["n_steps"]}
+
+
+def _bound(ts, t_final, h, base, devices):
+    """The pool's and the window's programs of one step plan on ``devices`` (a list; [None]: the default device)
+    with ``base`` bound: (plan, pool(st, cells, n), window(y, k1, fresh, cells, steps=True), key). Several devices
+    run each call at once (``_spread``), one device takes its arrays there; ``key`` names the programs and their
+    argument structure for ``_warm_window``."""
+    cpu = (devices[0].platform if devices[0] is not None else jax.default_backend()) == "cpu"
+    d = devices[0]
+    if len(devices) > 1:
+        plan, pool, window = _spread(ts, t_final, h, cpu, devices)
+        bt = traced(base)
+        put = lambda a: a  # noqa: E731 - the sharded programs place their arguments
+    else:
+        plan, pool, window = _programs(ts, t_final, h, cpu)
+        bt = traced(base) if d is None else jax.device_put(traced(base), d)
+        put = (lambda a: a) if d is None else (lambda a: jax.device_put(a, d))
+    key = (np.asarray(ts, float).tobytes(), float(t_final), float(h), cpu,
+           tuple(getattr(x, "id", None) for x in devices), jax.tree.structure(bt))
+
+    def pool_call(st, cells, n):
+        return pool(*put((st, cells)), bt, n)
+
+    def window_call(y, k1, fresh, cells, steps=True):
+        return window(*put((y, k1, fresh, cells)), bt, steps)
+
+    return plan, pool_call, window_call, key
+
+
+_WARM: dict = {}
+
+
+def _warm_window(key, window, y, cells):
+    """The window program for lanes like ``y`` (4, L) and ``cells`` {leaf: (L,)}, compiled in a background thread
+    by a call that takes no step (``_idle_plan``), once per program and argument structure: a future. The sweep's
+    time calibration starts it beside its own compile of the pool, so that the two compile on both cores."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    full = (key, y.shape, tuple(sorted(cells)))
+    old = _WARM.get(full)
+    if old is not None and old.done() and old.exception() is not None:  # a failed compile is tried again
+        del _WARM[full]
+    if full not in _WARM:
+        if len(_WARM) > 8:
+            _WARM.clear()
+        args = (np.ascontiguousarray(y, float), np.zeros(y.shape), np.ones(y.shape[1], bool),
+                {k: np.ascontiguousarray(v, float) for k, v in cells.items()})
+        compiling = ThreadPoolExecutor(max_workers=1)
+        _WARM[full] = compiling.submit(lambda: jax.block_until_ready(window(*args, steps=False)))
+        compiling.shutdown(wait=False)
+    return _WARM[full]
 
 
 def _programs(ts, t_final, h, cpu):
@@ -500,8 +559,10 @@ def _programs(ts, t_final, h, cpu):
         def pool(st, cells, base, n):
             return shared(st, cells, base, n, h_arg, i_w_arg)
 
-        def window(y, k1, fresh, cells, base):
-            return shared_window(y, k1, fresh, cells, base, wp)
+        idle = _idle_plan(wp)
+
+        def window(y, k1, fresh, cells, base, steps=True):
+            return shared_window(y, k1, fresh, cells, base, wp if steps else idle)
 
         _PROGRAMS[key] = plan, pool, window
     return _PROGRAMS[key]
@@ -585,18 +646,8 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
     if lanes % LANE_ALIGN:
         raise ValueError(f"lanes = {lanes} must be a multiple of {LANE_ALIGN}")
     devices = list(devices) if devices else [None]
-    cpu = (devices[0].platform if devices[0] is not None else jax.default_backend()) == "cpu"
-    if len(devices) > 1:
-        (ts, step_s, n_steps, first, per_step, i_w), pool, window = _spread(ts, t_final, h, cpu, devices)
-        bt, get = traced(base), jax.device_get
-    else:
-        (ts, step_s, n_steps, first, per_step, i_w), pool, window = _programs(ts, t_final, h, cpu)
-        d = devices[0]
-        bt, get = traced(base) if d is None else jax.device_put(traced(base), d), jax.device_get
-        if d is not None:
-            pool_on, window_on = pool, window
-            pool = lambda *a: pool_on(*jax.device_put(a[:-1], d), a[-1])  # noqa: E731 - the arrays to the device
-            window = lambda *a: window_on(*jax.device_put(a[:-1], d), a[-1])  # noqa: E731
+    (ts, step_s, n_steps, first, per_step, i_w), pool, window, key = _bound(ts, t_final, h, base, devices)
+    get = jax.device_get
     cells = {k: np.ascontiguousarray(v, dtype=float) for k, v in cells.items()}
     n = _lanes_of(cells)
     y0 = np.asarray(initial_state(base.replace(phi0=cells["phi0"]) if "phi0" in cells else base, np), float)
@@ -622,12 +673,12 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
         return idx, (ys, ks, fresh, sub)
 
     # compile both programs before the first call needs them, in parallel threads (XLA compiles without the GIL):
-    # the window's while the pool runs
-    compiling = ThreadPoolExecutor(max_workers=2)
+    # the window's while the pool runs (started earlier by the time calibration, if it ran)
+    ready_window = _warm_window(key, window, window_inputs([(0, y0[:, 0], np.zeros(4), True)])[1][0],
+                                {k: v for k, v in pools[0].params.items()})
+    compiling = ThreadPoolExecutor(max_workers=1)
     idle, idle_params = pools[0].st | {}, pools[0].params | {}
-    ready_pool = compiling.submit(lambda: jax.block_until_ready(pool(idle, idle_params, bt, np.int32(0))))
-    dummy = window_inputs([(0, y0[:, 0], np.zeros(4), True)])[1]
-    ready_window = compiling.submit(lambda: jax.block_until_ready(window(*dummy, bt)))
+    ready_pool = compiling.submit(lambda: jax.block_until_ready(pool(idle, idle_params, np.int32(0))))
     compiling.shutdown(wait=False)
 
     def refill(P):
@@ -699,7 +750,7 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
     ready_pool.result()
 
     def call(P):  # dispatched, not awaited: the devices run while the host works
-        return pool(P.st, P.params, bt, np.int32(n_call)) if n_call else None
+        return pool(P.st, P.params, np.int32(n_call)) if n_call else None
 
     # a pool's next call goes out as soon as its last one is handled (the order of refills, and so every result,
     # does not depend on the timing)
@@ -710,7 +761,7 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
             batch, wq[:] = wq[:L], wq[L:]
             idx, args = window_inputs(batch)
             ready_window.result()
-            windows.append((idx, window(*args, bt)))
+            windows.append((idx, window(*args)))
         for i in sorted(running):
             out = running.pop(i)
             after_call(pools[i], None if out is None else get(out))
@@ -727,16 +778,11 @@ def pool_rate(cells: dict, base, ts, t_final: float, h: float, lanes: int, n_ste
     """How fast the pool program of a sweep runs here: (lane-steps per second and device of its second call, the
     first call's extra time, s) on ``lanes`` lanes per device (the sweep's pool) holding ``cells`` ({leaf: (k,)},
     NumPy; repeated to fill the lanes) over ``n_steps`` steps, on ``device`` or, all at once, on ``devices``. It is
-    the program the sweep then runs (compiled once for both)."""
-    devices = list(devices) if devices and len(devices) > 1 else None
-    device = devices[0] if devices else device
-    cpu = (device.platform if device is not None else jax.default_backend()) == "cpu"
-    if devices:
-        (ts, _, n_all, _, _, i_w), pool, _ = _spread(ts, t_final, h, cpu, devices)
-    else:
-        (ts, _, n_all, _, _, i_w), pool, _ = _programs(ts, t_final, h, cpu)
-    nd = len(devices) if devices else 1
-    L = lanes * nd
+    the program the sweep then runs (compiled once for both), and the sweep's window program starts compiling
+    beside it (``_warm_window``)."""
+    devices = list(devices) if devices and len(devices) > 1 else [device]
+    (ts, _, n_all, _, _, i_w), pool, window, key = _bound(ts, t_final, h, base, devices)
+    L = lanes * len(devices)
     k = _lanes_of(cells)
     pick = np.arange(L) % k
     lane_cells = {key: np.ascontiguousarray(np.asarray(v, dtype=float)[pick]) for key, v in cells.items()}
@@ -744,9 +790,8 @@ def pool_rate(cells: dict, base, ts, t_final: float, h: float, lanes: int, n_ste
     st = {"y": np.ascontiguousarray(np.broadcast_to(y0, (L, 4)).T), "k1": np.zeros((4, L)),
           "fresh": np.ones(L, bool), "alive": np.ones(L, bool), "count": np.zeros(L, np.int32),
           "n_end": np.full(L, n_all, np.int32)}
-    args = (st, lane_cells, traced(base))
-    if device is not None and not devices:
-        args = jax.device_put(args, device)
+    _warm_window(key, window, st["y"], lane_cells)  # the sweep's window compiles beside this pool (both cores)
+    args = (st, lane_cells)
     n = np.int32(min(int(n_steps), max(i_w, 1)))
     t0 = time.perf_counter()
     jax.block_until_ready(pool(*args, n))

@@ -16,7 +16,7 @@ from _codegen import TEST_XLA_FLAGS
 
 import mpajax
 from mpajax import _fixedstep as fs
-from mpajax._dynamics import signals, vector_field
+from mpajax._dynamics import initial_state, signals, vector_field
 from mpajax._modes import label_sweep
 from mpajax._pendulum import moment_arms
 from mpajax._settings import Settings
@@ -150,6 +150,32 @@ def test_maps_of_another_duration_and_step_share_the_compiled_programs(monkeypat
     np.testing.assert_array_equal(out["num_steps"], np.asarray(ref["num_steps"]))
     for key in ("amplitude", "phi_R", "posture"):
         np.testing.assert_allclose(out[key], np.asarray(ref[key]), rtol=1e-9, atol=1e-9, err_msg=key)  # SETTLE
+
+
+def test_calibration_starts_the_window_compile_and_its_warm_up_takes_no_step(monkeypatch):
+    """The time calibration (``pool_rate``) starts compiling the sweep's window program beside its own pool, by a
+    call whose plan takes no step (its lanes come back as they went in); the sweep that follows traces neither
+    program again. 96 lanes and a 12.5 s plan: programs no other test compiles."""
+    o, s = (np.array(v) for v in zip(*MIXED[:8], strict=True))
+    cells = {"omega": GRID_O[o], "sigma": GRID_S[s], "phi0": np.full(o.size, PI / 2)}
+    base, ts = mpajax.Params(), np.linspace(10.5, 12.5, 201)
+    traced = []
+    pre_window, saving = fs._pre_window, fs._saving
+    monkeypatch.setattr(fs, "_pre_window", lambda *a: traced.append("pool") or pre_window(*a))
+    monkeypatch.setattr(fs, "_saving", lambda *a: traced.append("window") or saving(*a))
+    warming = set(fs._WARM)
+    rate, _ = fs.pool_rate(cells, base, ts, 12.5, 0.025, 96, 50)
+    assert rate > 0
+    new = [f for k, f in fs._WARM.items() if k not in warming]
+    assert len(new) == 1, "the calibration started no window compile"
+    acc, y, alive, n_end = new[0].result()
+    y0 = np.asarray(initial_state(base.replace(phi0=cells["phi0"]), np)).T
+    np.testing.assert_array_equal(np.asarray(y)[:, :8], y0)  # no step taken
+    assert np.all(np.asarray(alive)) and sorted(traced) == ["pool", "window"]
+    traced.clear()
+    fs.run_cells(cells, base, ts, 12.5, 0.025, lambda i, o: None, lanes=96)
+    monkeypatch.undo()
+    assert not traced
 
 
 @pytest.mark.production_codegen
