@@ -536,8 +536,9 @@ def _warm_window(key, window, y, cells):
     if full not in _WARM:
         if len(_WARM) > 8:
             _WARM.clear()
-        args = (np.ascontiguousarray(y, float), np.zeros(y.shape), np.ones(y.shape[1], bool),
-                {k: np.ascontiguousarray(v, float) for k, v in cells.items()})
+        # copies: the caller's arrays may change while the thread hands them to the program
+        args = (np.array(y, float), np.zeros(y.shape), np.ones(y.shape[1], bool),
+                {k: np.array(v, float) for k, v in cells.items()})
         compiling = ThreadPoolExecutor(max_workers=1)
         _WARM[full] = compiling.submit(lambda: jax.block_until_ready(window(*args, steps=False)))
         compiling.shutdown(wait=False)
@@ -674,8 +675,7 @@ def run_cells(cells: dict, base, ts, t_final: float, h: float, on_done, *, lanes
 
     # compile both programs before the first call needs them, in parallel threads (XLA compiles without the GIL):
     # the window's while the pool runs (started earlier by the time calibration, if it ran)
-    ready_window = _warm_window(key, window, window_inputs([(0, y0[:, 0], np.zeros(4), True)])[1][0],
-                                {k: v for k, v in pools[0].params.items()})
+    ready_window = _warm_window(key, window, window_inputs([(0, y0[:, 0], np.zeros(4), True)])[1][0], pools[0].params)
     compiling = ThreadPoolExecutor(max_workers=1)
     idle, idle_params = pools[0].st | {}, pools[0].params | {}
     ready_pool = compiling.submit(lambda: jax.block_until_ready(pool(idle, idle_params, np.int32(0))))
@@ -785,7 +785,7 @@ def pool_rate(cells: dict, base, ts, t_final: float, h: float, lanes: int, n_ste
     L = lanes * len(devices)
     k = _lanes_of(cells)
     pick = np.arange(L) % k
-    lane_cells = {key: np.ascontiguousarray(np.asarray(v, dtype=float)[pick]) for key, v in cells.items()}
+    lane_cells = {leaf: np.ascontiguousarray(np.asarray(v, dtype=float)[pick]) for leaf, v in cells.items()}
     y0 = np.asarray(initial_state(base.replace(phi0=lane_cells["phi0"]) if "phi0" in lane_cells else base, np))
     st = {"y": np.ascontiguousarray(np.broadcast_to(y0, (L, 4)).T), "k1": np.zeros((4, L)),
           "fresh": np.ones(L, bool), "alive": np.ones(L, bool), "count": np.zeros(L, np.int32),
