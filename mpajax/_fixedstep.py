@@ -467,24 +467,29 @@ def _spread(ts, t_final, h, cpu, devices):
     if key not in _SPREAD:
         if len(_SPREAD) > 8:
             _SPREAD.clear()
-        step_s, i_w = plan[1], plan[5]
         pool = _sharded(_pool_program(bool(cpu)).__wrapped__, devices, (True, True, False, False, False, False),
                         {"y": 2, "k1": 2, "fresh": 1, "alive": 1, "count": 1, "n_end": 1, "moved": 1})
         raw_window = _window_program(plan[4], _last_samples(plan), bool(cpu)).__wrapped__
         acc = jax.tree.map(np.ndim, window_sums_init((1,), np))
         window = _sharded(raw_window, devices, (True, True, True, True, False, False), (acc, 2, 1, 1))
-        _SPREAD[key] = (pool, window, step_fractions(step_s), np.int32(i_w), window_plan(plan, pad=True))
-    pool, window, h_arg, i_w_arg, wp = _SPREAD[key]
+        _SPREAD[key] = _plan_bound(plan, pool, window)
+    return (plan, *_SPREAD[key])
+
+
+def _plan_bound(plan, pool, window):
+    """``pool(st, cells, base, n)`` and ``window(y, k1, fresh, cells, base, steps=True)``: the shared programs
+    (one device's or ``_sharded``) with the plan's step, window start and padded window plan as their arguments
+    (``steps`` False: the plan that takes no step, ``_idle_plan``)."""
+    h_arg, i_w_arg, wp = step_fractions(plan[1]), np.int32(plan[5]), window_plan(plan, pad=True)
+    idle = _idle_plan(wp)
 
     def pool_call(st, cells, base, n):
         return pool(st, cells, base, n, h_arg, i_w_arg)
 
-    idle = _idle_plan(wp)
-
     def window_call(y, k1, fresh, cells, base, steps=True):
         return window(y, k1, fresh, cells, base, wp if steps else idle)
 
-    return plan, pool_call, window_call
+    return pool_call, window_call
 
 
 def _idle_plan(wp: dict) -> dict:
@@ -553,19 +558,8 @@ def _programs(ts, t_final, h, cpu):
         if len(_PROGRAMS) > 8:
             _PROGRAMS.clear()
         plan = _plan(ts, t_final, h)
-        step_s, i_w = plan[1], plan[5]
-        shared, h_arg, i_w_arg = _pool_program(bool(cpu)), step_fractions(step_s), np.int32(i_w)
-        shared_window, wp = _window_program(plan[4], _last_samples(plan), bool(cpu)), window_plan(plan, pad=True)
-
-        def pool(st, cells, base, n):
-            return shared(st, cells, base, n, h_arg, i_w_arg)
-
-        idle = _idle_plan(wp)
-
-        def window(y, k1, fresh, cells, base, steps=True):
-            return shared_window(y, k1, fresh, cells, base, wp if steps else idle)
-
-        _PROGRAMS[key] = plan, pool, window
+        _PROGRAMS[key] = plan, *_plan_bound(plan, _pool_program(bool(cpu)),
+                                            _window_program(plan[4], _last_samples(plan), bool(cpu)))
     return _PROGRAMS[key]
 
 

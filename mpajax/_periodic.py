@@ -412,7 +412,7 @@ def sweep_metrics(orbit: Orbit) -> dict:
     y = orbit.samples[:-1]
     d = y[:, 2] - y[:, 3]
     c, s = np.mean(np.cos(d)), np.mean(np.sin(d))
-    # in NumPy (``host_params``): op-by-op JAX on the orbit's parameters cost ~60 ms a call
+    # in NumPy (``host_params``): op-by-op JAX on the orbit's parameters dispatches every operation
     w = np.abs(np.asarray(vector_field(0.0, y, *host_params(orbit.params))))
     fast, slow = np.maximum(w[:, 2], w[:, 3]), np.minimum(w[:, 2], w[:, 3])
     omega = abs(float(orbit.params.controller.omega))

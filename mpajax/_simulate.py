@@ -80,8 +80,8 @@ class Solution(eqx.Module):
 
     def signals(self) -> dict:
         """Pressures, lengths, contraction velocities and tensions on the sample grid: NumPy float64 arrays,
-        computed on the host as the rig path computes them (``host_params``); op by op in JAX each run length
-        compiled each operation anew (1.2-1.5 s). Traced parameters (inside a transformation) compute in JAX."""
+        computed on the host as the rig path computes them (``host_params``), since op by op in JAX every new run
+        length would compile each operation again. Traced parameters (inside a transformation) compute in JAX."""
         try:
             host = host_params(self.params)
         except jax.errors.ConcretizationTypeError:

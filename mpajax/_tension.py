@@ -79,7 +79,7 @@ def linear_coefficients(mpa: MPA) -> tuple[Array, Array, Array, Array]:
 @jax.jit
 def _linearised(mpa: MPA) -> tuple[Array, Array, Array, Array]:
     # Eq. 18's S1..S4, compiled as one program: called on concrete values (Params.to_dict, the rig's plant), op
-    # by op it would compile each of its ~20 operations on first use, ~1.8 s of every process's start against ~0.3 s
+    # by op it would compile each of its ~20 operations on first use, in every process that builds a key
     Lt = jnp.asarray(mpa.L_tilde, dtype=float)
     g1 = G1(mpa, Lt)
     g2 = G2(mpa, Lt)

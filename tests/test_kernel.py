@@ -121,7 +121,18 @@ def test_compaction_changes_only_rounding_noise():
         np.testing.assert_array_equal(la[k], lb[k], err_msg=k)
 
 
-def test_maps_of_another_duration_and_step_share_the_compiled_programs(monkeypatch):
+@pytest.fixture
+def traced(monkeypatch):
+    """The names of the rk4 programs ("pool", "window") traced into a new program while the test runs (their
+    loops are traced in compile threads, so they are counted as their loop functions are called)."""
+    names = []
+    pre_window, saving = fs._pre_window, fs._saving
+    monkeypatch.setattr(fs, "_pre_window", lambda *a: names.append("pool") or pre_window(*a))
+    monkeypatch.setattr(fs, "_saving", lambda *a: names.append("window") or saving(*a))
+    return names
+
+
+def test_maps_of_another_duration_and_step_share_the_compiled_programs(traced, monkeypatch):
     """The pool's step and window start are arguments of its compiled program: a map of another duration, window
     and step (same lanes) traces and compiles no new pool, and one whose window has the same samples per step
     and padded sizes (``window_plan``) no new window; its cells are those of fixed_metrics, the lockstep loop
@@ -130,21 +141,18 @@ def test_maps_of_another_duration_and_step_share_the_compiled_programs(monkeypat
     cells = {"omega": GRID_O[o], "sigma": GRID_S[s], "phi0": np.full(o.size, PI / 2)}
     base = mpajax.Params()
     fs.run_cells(cells, base, np.linspace(10.0, 12.0, 201), 12.0, 0.025, lambda i, o: None, lanes=32)
+    traced.clear()  # what that first map compiled
     ts, out = np.linspace(5.0, 7.0, 101), {}
 
     def done(i, res):
         for key in ("amplitude", "phi_R", "posture", "num_steps"):
             out.setdefault(key, np.zeros(o.size, np.asarray(res[key]).dtype))[i] = res[key]
 
-    traced = []  # the pool's or the window's loop traced into a new program (in compile threads: counted here)
-    pre_window, saving = fs._pre_window, fs._saving
-    monkeypatch.setattr(fs, "_pre_window", lambda *a: traced.append("pool") or pre_window(*a))
-    monkeypatch.setattr(fs, "_saving", lambda *a: traced.append("window") or saving(*a))
     fs.run_cells(cells, base, ts, 7.0, 0.02, done, lanes=32)
     assert "pool" not in traced
     traced.clear()  # a window of the same samples per step and padded sizes as the first: no new window either
     fs.run_cells(cells, base, np.linspace(7.0, 9.0, 201), 9.0, 0.025, lambda i, o: None, lanes=32)
-    monkeypatch.undo()
+    monkeypatch.undo()  # counting ends (the traced fixture patches with this monkeypatch)
     assert not traced
     ref = jax.jit(lambda c: fs.fixed_metrics(c, base, ts, 7.0, 0.02))(cells)
     np.testing.assert_array_equal(out["num_steps"], np.asarray(ref["num_steps"]))
@@ -152,17 +160,13 @@ def test_maps_of_another_duration_and_step_share_the_compiled_programs(monkeypat
         np.testing.assert_allclose(out[key], np.asarray(ref[key]), rtol=1e-9, atol=1e-9, err_msg=key)  # SETTLE
 
 
-def test_calibration_starts_the_window_compile_and_its_warm_up_takes_no_step(monkeypatch):
+def test_calibration_starts_the_window_compile_and_its_warm_up_takes_no_step(traced, monkeypatch):
     """The time calibration (``pool_rate``) starts compiling the sweep's window program beside its own pool, by a
     call whose plan takes no step (its lanes come back as they went in); the sweep that follows traces neither
     program again. 96 lanes and a 12.5 s plan: programs no other test compiles."""
     o, s = (np.array(v) for v in zip(*MIXED[:8], strict=True))
     cells = {"omega": GRID_O[o], "sigma": GRID_S[s], "phi0": np.full(o.size, PI / 2)}
     base, ts = mpajax.Params(), np.linspace(10.5, 12.5, 201)
-    traced = []
-    pre_window, saving = fs._pre_window, fs._saving
-    monkeypatch.setattr(fs, "_pre_window", lambda *a: traced.append("pool") or pre_window(*a))
-    monkeypatch.setattr(fs, "_saving", lambda *a: traced.append("window") or saving(*a))
     warming = set(fs._WARM)
     rate, _ = fs.pool_rate(cells, base, ts, 12.5, 0.025, 96, 50)
     assert rate > 0
@@ -174,7 +178,7 @@ def test_calibration_starts_the_window_compile_and_its_warm_up_takes_no_step(mon
     assert np.all(np.asarray(alive)) and sorted(traced) == ["pool", "window"]
     traced.clear()
     fs.run_cells(cells, base, ts, 12.5, 0.025, lambda i, o: None, lanes=96)
-    monkeypatch.undo()
+    monkeypatch.undo()  # counting ends (the traced fixture patches with this monkeypatch)
     assert not traced
 
 
