@@ -2,7 +2,8 @@
 phase oscillators (Eqs. 1-18 of the paper in docs/model.md), in JAX.
 
 Importing mpajax enables float64 in JAX (the analysis needs it); set MPAJAX_X64=0 before import
-to leave JAX's default alone.
+to leave JAX's default alone. On a CPU with AVX-512 it also asks XLA for 512-bit vectors
+(mpajax/_xlaflags.py; MPAJAX_CPU_VECTOR_WIDTH=0 leaves XLA's default).
 
 The public names below load on first use (PEP 562), so that ``import mpajax.cli`` and
 ``mpajax --help`` do not pay for importing JAX; a subcommand imports what it runs.
@@ -18,6 +19,10 @@ if _os.environ.get("MPAJAX_X64", "1") != "0":
         _sys.modules["jax"].config.update("jax_enable_x64", True)
     else:  # JAX reads its flags from the environment when it is first imported
         _os.environ["JAX_ENABLE_X64"] = "1"
+
+from ._xlaflags import apply_cpu_flags as _apply_cpu_flags  # noqa: E402
+
+_apply_cpu_flags()
 
 # public name -> the private module that defines it
 _EXPORTS = {

@@ -1,0 +1,68 @@
+"""The XLA flags mpajax asks for at import: a wider vector width on CPUs with AVX-512.
+
+XLA's CPU backend vectorises for 256-bit registers unless told otherwise. The fixed-step map kernel
+(``_fixedstep``, ``_vecmath``) is float64 arithmetic over lanes, and on a CPU with AVX-512 it takes less CPU
+time with 512-bit vectors, with the same results bit for bit (benchmarks/vector_width.py measures both). On a
+CPU without AVX-512 the flag changes nothing, so it is not set there.
+
+XLA reads ``XLA_FLAGS`` once, when JAX starts its first backend: the flag is added only before that, only if
+the user's own ``XLA_FLAGS`` does not set the vector width, and never if ``MPAJAX_CPU_VECTOR_WIDTH=0``
+(``MPAJAX_CPU_VECTOR_WIDTH=256`` or ``512`` asks for that width whatever the CPU). Plain Python: no JAX here.
+"""
+
+import os
+import sys
+
+VECTOR_WIDTH_ENV = "MPAJAX_CPU_VECTOR_WIDTH"
+VECTOR_WIDTH_FLAG = "--xla_cpu_prefer_vector_width"
+_WIDTHS = ("128", "256", "512")
+
+
+def cpu_has_avx512(cpuinfo: str = "/proc/cpuinfo") -> bool:
+    """Whether the CPU reports AVX-512F (Linux's /proc/cpuinfo; False where it cannot be read)."""
+    try:
+        with open(cpuinfo, encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return "avx512f" in line.split(":", 1)[-1].split()
+    except OSError:
+        pass
+    return False
+
+
+def _backend_started() -> bool:
+    jax = sys.modules.get("jax")
+    if jax is None:
+        return False
+    xb = sys.modules.get("jax._src.xla_bridge")
+    started = getattr(xb, "backends_are_initialized", None)
+    return True if started is None else bool(started())  # unknown JAX internals: assume too late
+
+
+def vector_width(environ=None, cpuinfo: str = "/proc/cpuinfo") -> str | None:
+    """The vector width mpajax would ask XLA for, or None to leave XLA's default.
+
+    Raises ValueError for an ``MPAJAX_CPU_VECTOR_WIDTH`` that is not 0, 128, 256 or 512."""
+    env = os.environ if environ is None else environ
+    choice = env.get(VECTOR_WIDTH_ENV, "").strip().lower()
+    if choice in ("0", "off", "no", "false"):
+        return None
+    if choice and choice != "auto":
+        if choice not in _WIDTHS:
+            raise ValueError(f"{VECTOR_WIDTH_ENV}={env[VECTOR_WIDTH_ENV]!r}: allowed are 0 (XLA's default), "
+                             f"auto, {', '.join(_WIDTHS)}")
+        return choice
+    return "512" if cpu_has_avx512(cpuinfo) else None
+
+
+def apply_cpu_flags(environ=None, cpuinfo: str = "/proc/cpuinfo") -> bool:
+    """Add the vector-width flag to ``XLA_FLAGS`` where it applies (see the module docstring); True if added."""
+    env = os.environ if environ is None else environ
+    width = vector_width(env, cpuinfo)
+    if width is None or _backend_started():
+        return False
+    have = env.get("XLA_FLAGS", "").split()
+    if any(f.split("=", 1)[0] == VECTOR_WIDTH_FLAG for f in have):
+        return False  # the user's choice wins
+    env["XLA_FLAGS"] = " ".join([*have, f"{VECTOR_WIDTH_FLAG}={width}"])
+    return True

@@ -1,0 +1,83 @@
+"""The XLA vector-width flag mpajax asks for at import (mpajax/_xlaflags.py)."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+import mpajax._xlaflags as xf
+from mpajax._xlaflags import VECTOR_WIDTH_ENV, VECTOR_WIDTH_FLAG, apply_cpu_flags, cpu_has_avx512, vector_width
+
+
+@pytest.fixture
+def cpus(tmp_path, monkeypatch):
+    """Fake /proc/cpuinfo files, in a process whose JAX backend counts as not yet started."""
+    monkeypatch.setattr(xf, "_backend_started", lambda: False)
+
+    def write(flags: str):
+        p = tmp_path / f"cpuinfo-{abs(hash(flags))}"
+        p.write_text(f"processor\t: 0\nvendor_id\t: GenuineIntel\nflags\t\t: {flags}\n\nprocessor\t: 1\n"
+                     f"flags\t\t: {flags}\n")
+        return str(p)
+    return {"avx512": write("fpu sse2 avx avx2 fma avx512f avx512dq avx512bw"),
+            "avx2": write("fpu sse2 avx avx2 fma avx512_bf16_lookalike"),
+            "missing": str(tmp_path / "no-such-file")}
+
+
+def test_cpu_detection_reads_the_flags_line(cpus):
+    assert cpu_has_avx512(cpus["avx512"])
+    assert not cpu_has_avx512(cpus["avx2"])  # a flag that merely contains the letters does not count
+    assert not cpu_has_avx512(cpus["missing"])
+
+
+def test_added_once_on_avx512_only(cpus):
+    env = {"XLA_FLAGS": "--xla_foo=1"}
+    assert not apply_cpu_flags(env, cpus["avx2"]) and env == {"XLA_FLAGS": "--xla_foo=1"}
+    assert apply_cpu_flags(env, cpus["avx512"])
+    assert env["XLA_FLAGS"] == f"--xla_foo=1 {VECTOR_WIDTH_FLAG}=512"
+    assert not apply_cpu_flags(env, cpus["avx512"])  # idempotent
+    assert env["XLA_FLAGS"].count(VECTOR_WIDTH_FLAG) == 1
+    empty = {}
+    assert apply_cpu_flags(empty, cpus["avx512"]) and empty["XLA_FLAGS"] == f"{VECTOR_WIDTH_FLAG}=512"
+
+
+def test_the_users_choice_wins(cpus):
+    env = {"XLA_FLAGS": f"{VECTOR_WIDTH_FLAG}=128"}
+    assert not apply_cpu_flags(env, cpus["avx512"]) and env["XLA_FLAGS"] == f"{VECTOR_WIDTH_FLAG}=128"
+    off = {VECTOR_WIDTH_ENV: "0"}
+    assert vector_width(off, cpus["avx512"]) is None and not apply_cpu_flags(off, cpus["avx512"])
+    assert "XLA_FLAGS" not in off
+    assert vector_width({VECTOR_WIDTH_ENV: "256"}, cpus["avx512"]) == "256"
+    assert vector_width({VECTOR_WIDTH_ENV: "512"}, cpus["avx2"]) == "512"
+    assert vector_width({VECTOR_WIDTH_ENV: "auto"}, cpus["avx2"]) is None
+
+
+@pytest.mark.parametrize("bad", ["1024", "wide", "-1"])
+def test_a_bad_choice_names_what_is_allowed(bad, cpus):
+    with pytest.raises(ValueError, match=rf"{VECTOR_WIDTH_ENV}=.*allowed are 0 .*auto, 128, 256, 512"):
+        vector_width({VECTOR_WIDTH_ENV: bad}, cpus["avx2"])
+
+
+def test_not_added_once_a_backend_runs(cpus, monkeypatch):
+    import jax.numpy as jnp
+
+    monkeypatch.undo()  # the real check
+    jnp.zeros(1).block_until_ready()  # this process's backend is up: XLA will not read XLA_FLAGS again
+    assert xf._backend_started()
+    env = {}
+    assert not apply_cpu_flags(env, cpus["avx512"]) and env == {}
+
+
+def test_import_sets_it_before_jax_starts():
+    code = ("import os, mpajax; from mpajax._xlaflags import vector_width; import jax.numpy as jnp;"
+            "jnp.ones(1).block_until_ready(); w = vector_width();"
+            "flags = os.environ.get('XLA_FLAGS', '');"
+            f"assert (f'{VECTOR_WIDTH_FLAG}=' + w in flags) if w else '{VECTOR_WIDTH_FLAG}' not in flags, flags;"
+            "print('ok')")
+    env = {k: v for k, v in os.environ.items() if k != VECTOR_WIDTH_ENV}
+    for choice in (None, "256"):
+        if choice is not None:
+            env[VECTOR_WIDTH_ENV] = choice
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0 and out.stdout.strip() == "ok", (choice, out.stderr[-2000:])
