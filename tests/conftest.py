@@ -16,6 +16,24 @@ use_test_codegen()
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
+
+# -- a memo for JAX's traceback filter, a cost of tracing only --------------------------------------------------
+#
+# Every equinox error_if that diffrax traces walks the whole Python stack (pytest's is deep) and asks JAX, per
+# frame and per excluded path, whether the file lies under it: abspath, commonpath and a stat each time, about
+# 10 ms per error_if. The answer depends only on the two paths, so the tests memoise it; results are the same,
+# and tracing an adaptive solve costs about a tenth less (docs/testing.md). Left alone if JAX moves it.
+def _memoise_jax_path_filter():
+    import functools
+
+    from jax._src import traceback_util as tu
+
+    f = getattr(tu, "_path_starts_with", None)
+    if callable(f) and not hasattr(f, "cache_info"):
+        tu._path_starts_with = functools.lru_cache(maxsize=4096)(f)
+
+
+_memoise_jax_path_filter()
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 # as diffrax does: an implicit broadcast of arrays of different ranks ((n,) + (n, 1) -> (n, n)) is an error in
