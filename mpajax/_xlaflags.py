@@ -7,7 +7,8 @@ CPU without AVX-512 the flag changes nothing, so it is not set there.
 
 XLA reads ``XLA_FLAGS`` once, when JAX starts its first backend: the flag is added only before that, only if
 the user's own ``XLA_FLAGS`` does not set the vector width, and never if ``MPAJAX_CPU_VECTOR_WIDTH=0``
-(``MPAJAX_CPU_VECTOR_WIDTH=256`` or ``512`` asks for that width whatever the CPU). Plain Python: no JAX here.
+(``MPAJAX_CPU_VECTOR_WIDTH=128``, ``256`` or ``512`` asks for that width whatever the CPU; ``auto``, or unset,
+is the rule above). Plain Python: no JAX here.
 """
 
 import os
@@ -56,9 +57,18 @@ def vector_width(environ=None, cpuinfo: str = "/proc/cpuinfo") -> str | None:
 
 
 def apply_cpu_flags(environ=None, cpuinfo: str = "/proc/cpuinfo") -> bool:
-    """Add the vector-width flag to ``XLA_FLAGS`` where it applies (see the module docstring); True if added."""
+    """Add the vector-width flag to ``XLA_FLAGS`` where it applies (see the module docstring); True if added.
+
+    A bad ``MPAJAX_CPU_VECTOR_WIDTH`` is warned about and XLA's default kept: a speed setting should not
+    make ``import mpajax`` fail (the ``mpajax`` command refuses it, exit code 2)."""
     env = os.environ if environ is None else environ
-    width = vector_width(env, cpuinfo)
+    try:
+        width = vector_width(env, cpuinfo)
+    except ValueError as e:
+        import warnings
+
+        warnings.warn(f"{e}; XLA's default vector width is used", RuntimeWarning, stacklevel=2)
+        return False
     if width is None or _backend_started():
         return False
     have = env.get("XLA_FLAGS", "").split()

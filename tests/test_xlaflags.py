@@ -81,3 +81,16 @@ def test_import_sets_it_before_jax_starts():
             env[VECTOR_WIDTH_ENV] = choice
         out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
         assert out.returncode == 0 and out.stdout.strip() == "ok", (choice, out.stderr[-2000:])
+
+
+def test_a_bad_choice_warns_at_import_and_the_command_refuses_it(cpus, monkeypatch, capsys):
+    env = {VECTOR_WIDTH_ENV: "1024", "XLA_FLAGS": "--xla_foo=1"}
+    with pytest.warns(RuntimeWarning, match=rf"{VECTOR_WIDTH_ENV}='1024': allowed are .*XLA's default vector width"):
+        assert not apply_cpu_flags(env, cpus["avx512"])
+    assert env["XLA_FLAGS"] == "--xla_foo=1"
+    from mpajax.cli import main
+
+    monkeypatch.setenv(VECTOR_WIDTH_ENV, "wide")
+    assert main(["sweep", "--omega", "0:1:2", "--sigma", "0:0.1:2", "--phi0", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == f"mpajax: error: {VECTOR_WIDTH_ENV}='wide': allowed are 0 (XLA's default), auto, 128, 256, 512"

@@ -170,6 +170,16 @@ def _one_line(e: Exception, caught=()) -> str:
     return text + (f" (warnings: {'; '.join(seen)})" if seen and "(warnings: " not in text else "")
 
 
+def _check_vector_width() -> None:
+    """A bad MPAJAX_CPU_VECTOR_WIDTH is bad input here (the import only warned and kept XLA's default)."""
+    from .._xlaflags import vector_width
+
+    try:
+        vector_width()
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run ``mpajax ARGV`` (default: ``sys.argv[1:]``); return the exit code.
 
@@ -188,6 +198,7 @@ def _main(argv: list[str]) -> int:
         try:
             with warnings.catch_warnings(record=True) as caught:  # under the filters in force
                 args = _parse(argv)
+                _check_vector_width()
                 _use_compile_cache()
                 code = int(args.run(args) or 0)
             for w in caught:  # a run that ends well shows its warnings as it would have
