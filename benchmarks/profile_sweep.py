@@ -38,10 +38,10 @@ def main(argv=None):
     ap.add_argument("--lanes", default="32,64,128,256")
     a = ap.parse_args(argv)
     from mpajax import Params
-    from mpajax._fixedstep import fixed_batch
+    from mpajax._fixedstep import fixed_batch, fixed_metrics
     from mpajax._modes import MODE_NAMES, classify_mode
     from mpajax._settings import FIXED_STEP, Settings
-    from mpajax._sweep import _fixed_batch_cells, sweep_cells
+    from mpajax._sweep import sweep_cells
 
     print(f"import jax + mpajax: {c_import:.2f} s cpu")
     rng = np.random.default_rng(0)
@@ -71,7 +71,7 @@ def main(argv=None):
     base = Params()
     for lanes in (int(x) for x in a.lanes.split(",")):
         x = {k: jnp.asarray(v) for k, v in cells(lanes).items()}
-        full = jax.jit(lambda q: _fixed_batch_cells(q, base, ts, st))
+        full = jax.jit(lambda q: fixed_metrics(q, base, ts, st.t_final, st.step))  # the lockstep loop
         loop = jax.jit(lambda q: fixed_batch(q, base, ts, 80.0, FIXED_STEP))
         t_c = cpu(full, x)
         reps = max(1, 512 // lanes)

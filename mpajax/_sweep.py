@@ -28,8 +28,8 @@ import numpy as np
 from ._dataset import SweepData, chunk_dir, write_sweep
 from ._domain import traced
 from ._dynamics import initial_state
-from ._fixedstep import fixed_metrics, run_cells
-from ._limits import FIXED_LANES, LANE_ALIGN, batch_lanes, chunk_lanes, pool_lanes
+from ._fixedstep import run_cells
+from ._limits import FIXED_LANES, batch_lanes, chunk_lanes, pool_lanes
 from ._metrics import oscillator_metrics, window_metrics
 from ._modes import MODE_NAMES, MOTION_NAMES, label_sweep
 from ._params import Params
@@ -116,19 +116,6 @@ def _window_outputs(ts, ys, p, window):
     return window_metrics(ts, ys, window) | oscillator_metrics(ts, ys, p, window)
 
 
-def _fixed_batch_cells(cells, base, ts, settings: Settings):
-    """A batch of cells by the fixed-step kernel in one lockstep loop (the multi-device path; one device runs
-    ``_fixed_sweep``): the window metrics as running sums, the same functions of the samples."""
-    n = {v.shape[0] for v in cells.values()}.pop()
-    # Lanes padded to a multiple of _LANE_ALIGN: the compiled loops then run every lane through the same
-    # vector code (with a scalar remainder, a cell's last bits depended on its lane: tests/test_kernel.py)
-    pad = -n % _LANE_ALIGN
-    if pad:
-        cells = {k: jnp.concatenate([v, jnp.broadcast_to(v[:1], (pad,))]) for k, v in cells.items()}
-    out = fixed_metrics(cells, base, ts, settings.t_final, settings.step)
-    return {k: v[:n] for k, v in out.items()}
-
-
 def default_vmap_width(devices, lanes: int) -> int:
     """Cells vectorised together per device: all lanes on an accelerator; 1 on the CPU, where a
     vmapped adaptive solve is slower per cell (every lane steps until the slowest is done, and branches
@@ -144,12 +131,13 @@ def _batch_fn(ts, settings: Settings, devices, vmap_width):
     every numeric leaf traced (``_domain.traced``), as ``simulate`` passes them: so a cell runs the same
     program as ``simulate`` on its parameters, and sweeps that differ only in their base values (a
     calibration's parameter sets) share one compile."""
+    if settings.fixed:
+        raise ValueError("the fixed-step path runs in _fixedstep.run_cells' pools, not in a batch program")
+
     def one(c, base):
         return _cell(c, base, jnp.asarray(ts), settings)
 
     def local(cells, base):
-        if settings.fixed:  # all lanes of the batch in one loop
-            return _fixed_batch_cells(cells, base, ts, settings)
         return jax.lax.map(lambda c: one(c, base), cells, batch_size=vmap_width if vmap_width > 1 else None)
 
     if len(devices) == 1:
@@ -205,7 +193,6 @@ def _cached_batch_fn(ts, settings, devices, vmap_width):
 
 # How many cells a batch holds (chunk_lanes, FIXED_LANES, batch_lanes) is written in _limits, which the
 # pre-flight estimates read before JAX loads.
-_LANE_ALIGN = LANE_ALIGN  # 4 AVX-512 vectors of float64 (also covers AVX2 and its unrolling)
 
 
 def sweep_key(cells: dict, base: Params, settings: Settings) -> str:

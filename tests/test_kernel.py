@@ -2,7 +2,6 @@
 on its lane or the batching, the mirror-symmetric phi0 = 0 solution stays exact, and compacting settled lanes out
 of the pool changes nothing but rounding noise."""
 
-import json
 import os
 import subprocess
 import sys
@@ -12,7 +11,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from _codegen import TEST_XLA_FLAGS
 
 import mpajax
 from mpajax import _fixedstep as fs
@@ -220,10 +218,16 @@ def test_two_host_devices_give_one_devices_map(tmp_path):
             np.testing.assert_array_equal(np.asarray(one[k]), two[k], err_msg=k)
 
 
-CASE = textwrap.dedent("""
-    import json, sys
-    import numpy as np
+@pytest.mark.production_codegen
+def test_cell_independent_of_lane_and_batching_under_the_default_code_generator():
+    """As users compile it (XLA's default code generator: a production_codegen test, so in the runner's
+    subprocess): a cell's outputs are bit for bit the same whatever its lane and the pool it runs in (22 cells in
+    pools of 1 and 22 requested lanes, permuted), so a multi-process run equals a one-process run; and the
+    phi0 = 0 cells of the omega = -1.92 pi row, where the mirror-symmetric solution is unstable, keep theta = 0
+    and phi = 0 exactly. With lanes not padded to a multiple of LANE_ALIGN (set it to 1), the cells' last bits
+    depend on their lane and this fails."""
     from mpajax._sweep import sweep_cells
+
     rng = np.random.default_rng(3)
     sym = np.linspace(-0.2, 0.2, 201)[[147, 149, 158, 167, 172, 186, 191, 194, 195]]
     n = 13
@@ -234,29 +238,7 @@ CASE = textwrap.dedent("""
     perm = rng.permutation(cells["omega"].size)
     b = sweep_cells({k: v[perm] for k, v in cells.items()}, method="rk4", lanes=22)
     differ = [k for k in a if not np.array_equal(np.asarray(a[k])[perm], np.asarray(b[k]), equal_nan=True)]
-    sym_ok = all(float(np.max(np.abs(r[k][:9] if r is a else r[k][np.argsort(perm)][:9]))) == 0.0
-                 for r in (a, b) for k in ("amplitude", "swing", "phi_mean"))
-    print(json.dumps({"differ": differ, "symmetric": sym_ok}))
-""")
-
-
-def _default_codegen_env():
-    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if f not in TEST_XLA_FLAGS]
-    env = dict(os.environ, MPAJAX_TEST_DEFAULT_CODEGEN="1")
-    env.pop("XLA_FLAGS", None)
-    if flags:
-        env["XLA_FLAGS"] = " ".join(flags)
-    return env
-
-
-def test_cell_independent_of_lane_and_batching_under_the_default_code_generator():
-    """As users compile it (XLA's default code generator, in a subprocess): a cell's outputs are bit for bit the
-    same whatever its lane and the pool it runs in (22 cells in pools of 1 and 22 requested lanes, permuted),
-    so a multi-process run equals a one-process run; and the phi0 = 0 cells of the omega = -1.92 pi row, where the
-    mirror-symmetric solution is unstable, keep theta = 0 and phi = 0 exactly. With lanes not padded to a
-    multiple of LANE_ALIGN (set it to 1), the cells' last bits depend on their lane and this fails."""
-    r = subprocess.run([sys.executable, "-c", CASE], capture_output=True, text=True, env=_default_codegen_env(),
-                       timeout=600)
-    assert r.returncode == 0, r.stderr[-3000:]
-    got = json.loads(r.stdout.strip().splitlines()[-1])
-    assert got == {"differ": [], "symmetric": True}, got
+    assert differ == [], differ
+    for r, order in ((a, slice(None)), (b, np.argsort(perm))):
+        for k in ("amplitude", "swing", "phi_mean"):
+            assert float(np.max(np.abs(np.asarray(r[k])[order][:9]))) == 0.0, k
