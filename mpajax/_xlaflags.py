@@ -40,20 +40,29 @@ def _backend_started() -> bool:
     return True if started is None else bool(started())  # unknown JAX internals: assume too late
 
 
-def vector_width(environ=None, cpuinfo: str = "/proc/cpuinfo") -> str | None:
-    """The vector width mpajax would ask XLA for, or None to leave XLA's default.
+def requested_width(environ=None) -> str | None:
+    """What ``MPAJAX_CPU_VECTOR_WIDTH`` asks for: None (0, off: XLA's default), "auto" (unset) or a width.
 
-    Raises ValueError for an ``MPAJAX_CPU_VECTOR_WIDTH`` that is not 0, 128, 256 or 512."""
+    Raises ValueError for any other value, naming what is allowed. Reads only the environment."""
     env = os.environ if environ is None else environ
     choice = env.get(VECTOR_WIDTH_ENV, "").strip().lower()
     if choice in ("0", "off", "no", "false"):
         return None
-    if choice and choice != "auto":
-        if choice not in _WIDTHS:
-            raise ValueError(f"{VECTOR_WIDTH_ENV}={env[VECTOR_WIDTH_ENV]!r}: allowed are 0 (XLA's default), "
-                             f"auto, {', '.join(_WIDTHS)}")
-        return choice
-    return "512" if cpu_has_avx512(cpuinfo) else None
+    if choice in ("", "auto"):
+        return "auto"
+    if choice not in _WIDTHS:
+        raise ValueError(f"{VECTOR_WIDTH_ENV}={env[VECTOR_WIDTH_ENV]!r}: allowed are 0 (XLA's default), "
+                         f"auto, {', '.join(_WIDTHS)}")
+    return choice
+
+
+def vector_width(environ=None, cpuinfo: str = "/proc/cpuinfo") -> str | None:
+    """The vector width mpajax would ask XLA for, or None to leave XLA's default (``requested_width``, with
+    "auto" resolved by the CPU: 512 with AVX-512, else None). Raises ValueError as ``requested_width``."""
+    choice = requested_width(environ)
+    if choice == "auto":
+        return "512" if cpu_has_avx512(cpuinfo) else None
+    return choice
 
 
 def apply_cpu_flags(environ=None, cpuinfo: str = "/proc/cpuinfo") -> bool:

@@ -7,7 +7,14 @@ import sys
 import pytest
 
 import mpajax._xlaflags as xf
-from mpajax._xlaflags import VECTOR_WIDTH_ENV, VECTOR_WIDTH_FLAG, apply_cpu_flags, cpu_has_avx512, vector_width
+from mpajax._xlaflags import (
+    VECTOR_WIDTH_ENV,
+    VECTOR_WIDTH_FLAG,
+    apply_cpu_flags,
+    cpu_has_avx512,
+    requested_width,
+    vector_width,
+)
 
 
 @pytest.fixture
@@ -51,6 +58,9 @@ def test_the_users_choice_wins(cpus):
     assert vector_width({VECTOR_WIDTH_ENV: "256"}, cpus["avx512"]) == "256"
     assert vector_width({VECTOR_WIDTH_ENV: "512"}, cpus["avx2"]) == "512"
     assert vector_width({VECTOR_WIDTH_ENV: "auto"}, cpus["avx2"]) is None
+    # what the command validates reads the environment only: the CPU decides "auto" later
+    assert requested_width({}) == requested_width({VECTOR_WIDTH_ENV: " Auto "}) == "auto"
+    assert requested_width({VECTOR_WIDTH_ENV: "off"}) is None and requested_width({VECTOR_WIDTH_ENV: "128"}) == "128"
 
 
 @pytest.mark.parametrize("bad", ["1024", "wide", "-1"])

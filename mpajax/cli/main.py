@@ -172,10 +172,10 @@ def _one_line(e: Exception, caught=()) -> str:
 
 def _check_vector_width() -> None:
     """A bad MPAJAX_CPU_VECTOR_WIDTH is bad input here (the import only warned and kept XLA's default)."""
-    from .._xlaflags import vector_width
+    from .._xlaflags import requested_width
 
     try:
-        vector_width()
+        requested_width()
     except ValueError as e:
         raise UsageError(str(e)) from None
 
