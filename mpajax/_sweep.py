@@ -36,6 +36,7 @@ from ._params import Params
 from ._results import DIVERGENCE_CAUSES, Divergence, divergence_code, result_code
 from ._settings import FIELDS, Settings
 from ._store import Progress, _Store
+from ._xlaflags import one_thread_pool
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -445,6 +446,7 @@ def _job(cells: dict, params: dict, store: str, index: int, jobs: int, settings:
     _end_with_parent(parent)
     if core is not None:
         _pin({core})
+    one_thread_pool()  # on its core (or sharing the cores with the others): one XLA thread
     _local_cpu_devices(1)
     sweep_cells(cells, Params.from_dict(params), settings=Settings.from_dict(settings), store=store,
                 process_index=index, process_count=jobs, _share=share, **execution)

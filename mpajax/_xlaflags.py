@@ -1,4 +1,5 @@
-"""The XLA flags mpajax asks for at import: a wider vector width on CPUs with AVX-512.
+"""The XLA settings mpajax asks for before JAX starts its CPU backend: a wider vector width on CPUs with
+AVX-512 (at import), and one intra-op thread for the processes of a ``--jobs`` run (``one_thread_pool``).
 
 XLA's CPU backend vectorises for 256-bit registers unless told otherwise. The fixed-step map kernel
 (``_fixedstep``, ``_vecmath``) is float64 arithmetic over lanes, and on a CPU with AVX-512 it takes less CPU
@@ -8,13 +9,19 @@ CPU without AVX-512 the flag changes nothing, so it is not set there.
 XLA reads ``XLA_FLAGS`` once, when JAX starts its first backend: the flag is added only before that, only if
 the user's own ``XLA_FLAGS`` does not set the vector width, and never if ``MPAJAX_CPU_VECTOR_WIDTH=0``
 (``MPAJAX_CPU_VECTOR_WIDTH=128``, ``256`` or ``512`` asks for that width whatever the CPU; ``auto``, or unset,
-is the rule above). Plain Python: no JAX here.
+is the rule above).
+
+The CPU backend runs the independent operations of a program on a pool of threads, one per core it may use
+(``PJRT_NPROC`` sets the count). A process of a ``--jobs`` run is pinned to one core, where a second thread
+only takes turns with the first and hands work across: one thread runs the fixed-step kernel in less time
+(benchmarks/threads.py, docs/parallel.md). Plain Python: no JAX here.
 """
 
 import os
 import sys
 
 VECTOR_WIDTH_ENV = "MPAJAX_CPU_VECTOR_WIDTH"
+THREADS_ENV = "PJRT_NPROC"  # read by XLA's CPU client when it is made: the size of its thread pools
 VECTOR_WIDTH_FLAG = "--xla_cpu_prefer_vector_width"
 _WIDTHS = ("128", "256", "512")
 
@@ -84,4 +91,15 @@ def apply_cpu_flags(environ=None, cpuinfo: str = "/proc/cpuinfo") -> bool:
     if any(f.split("=", 1)[0] == VECTOR_WIDTH_FLAG for f in have):
         return False  # the user's choice wins
     env["XLA_FLAGS"] = " ".join([*have, f"{VECTOR_WIDTH_FLAG}={width}"])
+    return True
+
+
+def one_thread_pool(environ=None) -> bool:
+    """Ask the CPU backend for one intra-op thread (``PJRT_NPROC=1``), for a process that runs on one core; True
+    if set. Only before the backend starts and only if the user has not set ``PJRT_NPROC`` (their choice wins).
+    The results do not change: the same operations run, one after another instead of on two threads."""
+    env = os.environ if environ is None else environ
+    if env.get(THREADS_ENV, "").strip() or _backend_started():
+        return False
+    env[THREADS_ENV] = "1"
     return True

@@ -315,6 +315,18 @@ def test_local_jobs_worker_killed_then_resume(tmp_path, ref, cli_run):
     _same_file(ref, out)
 
 
+def _xla_threads(pid) -> int:
+    """The threads of XLA's CPU intra-op pool in process ``pid`` (named by XLA's thread pool)."""
+    names = []
+    for t in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{t}/comm") as fh:
+                names.append(fh.read().strip())
+        except OSError:  # a thread that ended meanwhile
+            pass
+    return sum(n == "tf_XLAEigen" for n in names)
+
+
 def _running(pid) -> bool:
     """Whether ``pid`` is a process that still runs (a zombie waiting for its new parent has ended)."""
     try:
@@ -338,6 +350,8 @@ def test_local_jobs_parent_killed_worker_ends_then_resume(tmp_path, ref, cli_run
         time.sleep(0.05)  # until the worker (odd cells) has written a chunk
     workers = _spawned_children(proc.pid)
     assert len(workers) == 1
+    # each process runs on one core with one XLA intra-op thread (mpajax/_xlaflags.py, one_thread_pool)
+    assert [_xla_threads(p) for p in (proc.pid, workers[0])] == [1, 1]
     proc.kill()
     proc.wait()
     t0 = time.time()

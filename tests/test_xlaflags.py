@@ -1,4 +1,4 @@
-"""The XLA vector-width flag mpajax asks for at import (mpajax/_xlaflags.py)."""
+"""The XLA settings mpajax asks for before the backend starts (mpajax/_xlaflags.py): vector width, threads."""
 
 import os
 import subprocess
@@ -104,3 +104,31 @@ def test_a_bad_choice_warns_at_import_and_the_command_refuses_it(cpus, monkeypat
     assert main(["sweep", "--omega", "0:1:2", "--sigma", "0:0.1:2", "--phi0", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == f"mpajax: error: {VECTOR_WIDTH_ENV}='wide': allowed are 0 (XLA's default), auto, 128, 256, 512"
+
+
+def test_one_thread_pool_only_before_the_backend_and_not_over_the_users_choice(monkeypatch):
+    monkeypatch.setattr(xf, "_backend_started", lambda: False)
+    env = {}
+    assert xf.one_thread_pool(env) and env == {"PJRT_NPROC": "1"}
+    assert not xf.one_thread_pool(env)  # set already
+    mine = {"PJRT_NPROC": "4"}
+    assert not xf.one_thread_pool(mine) and mine == {"PJRT_NPROC": "4"}
+    monkeypatch.setattr(xf, "_backend_started", lambda: True)
+    late = {}
+    assert not xf.one_thread_pool(late) and late == {}
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task") or len(os.sched_getaffinity(0)) < 2,
+                    reason="counts XLA's threads through /proc on a machine of two or more cores")
+def test_one_thread_pool_gives_the_backend_one_intra_op_thread():
+    """What the ``--jobs`` processes rely on: XLA sizes its CPU thread pool by PJRT_NPROC when the backend is
+    made (one thread), else by the cores (two or more here)."""
+    probe = ("import os, sys, mpajax._xlaflags as x\n"
+             "if sys.argv[1] == '1': x.one_thread_pool()\n"
+             "import jax; jax.devices()\n"
+             "names = [open(f'/proc/self/task/{t}/comm').read().strip() for t in os.listdir('/proc/self/task')]\n"
+             "print(names.count('tf_XLAEigen'))\n")
+    env = {k: v for k, v in os.environ.items() if k != "PJRT_NPROC"}
+    counts = [int(subprocess.run([sys.executable, "-c", probe, flag], env=env, capture_output=True, text=True,
+                                 check=True).stdout) for flag in ("1", "0")]
+    assert counts[0] == 1 and counts[1] >= 2, counts
