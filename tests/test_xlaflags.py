@@ -118,17 +118,21 @@ def test_one_thread_pool_only_before_the_backend_and_not_over_the_users_choice(m
     assert not xf.one_thread_pool(late) and late == {}
 
 
-@pytest.mark.skipif(not os.path.isdir("/proc/self/task") or len(os.sched_getaffinity(0)) < 2,
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task") or (os.cpu_count() or 1) < 2,
                     reason="counts XLA's threads through /proc on a machine of two or more cores")
 def test_one_thread_pool_gives_the_backend_one_intra_op_thread():
     """What the ``--jobs`` processes rely on: XLA sizes its CPU thread pool by PJRT_NPROC when the backend is
     made (one thread), else by the cores (two or more here)."""
     probe = ("import os, sys, mpajax._xlaflags as x\n"
+             "os.sched_setaffinity(0, range(os.cpu_count()))\n"  # a test worker may be pinned to one core
              "if sys.argv[1] == '1': x.one_thread_pool()\n"
              "import jax; jax.devices()\n"
              "names = [open(f'/proc/self/task/{t}/comm').read().strip() for t in os.listdir('/proc/self/task')]\n"
-             "print(names.count('tf_XLAEigen'))\n")
+             "print(names.count('tf_XLAEigen'), len(os.sched_getaffinity(0)))\n")
     env = {k: v for k, v in os.environ.items() if k != "PJRT_NPROC"}
-    counts = [int(subprocess.run([sys.executable, "-c", probe, flag], env=env, capture_output=True, text=True,
-                                 check=True).stdout) for flag in ("1", "0")]
-    assert counts[0] == 1 and counts[1] >= 2, counts
+    runs = [subprocess.run([sys.executable, "-c", probe, flag], env=env, capture_output=True, text=True, check=True)
+            for flag in ("1", "0")]
+    (with_it, cores), (without, _) = (map(int, r.stdout.split()) for r in runs)
+    if cores < 2:
+        pytest.skip("this process may run on one core only")
+    assert with_it == 1 and without >= 2, (with_it, without)
