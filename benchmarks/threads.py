@@ -69,7 +69,7 @@ def _child(lanes: int, steps: int, devices: int) -> dict:
     y, k1, fresh = (np.asarray(out[k]) for k in ("y", "k1", "fresh"))
     t_win, _ = best(lambda: jax.block_until_ready(window(y, k1, fresh, cells)))
     return {"pool_ns": 1e9 * t_pool / (int(n) * lanes), "window_ns": 1e9 * t_win / ((n_steps - i_w) * lanes),
-            "lanes": L}
+            "devices": len(devs)}
 
 
 def _run(config: str, args, cores: list[int]) -> dict:
@@ -98,8 +98,7 @@ def _run(config: str, args, cores: list[int]) -> dict:
             sys.exit(f"{config}: the child failed ({p.returncode})")
         res.append(json.loads(out.strip().splitlines()[-1]))
     # the machine's rate: each device does one lane-step per pool_ns (pool_ns is per lane of it)
-    devices = {"host devices": len(cores)}.get(config, 1)
-    rate = sum(devices / (r["pool_ns"] * 1e-9) for r in res)
+    rate = sum(r["devices"] / (r["pool_ns"] * 1e-9) for r in res)
     return {"pool_ns": max(r["pool_ns"] for r in res), "window_ns": max(r["window_ns"] for r in res), "rate": rate}
 
 

@@ -269,7 +269,7 @@ def _run_sweep(args) -> int:
 
         n_devices = auto_jobs(plan.n_cells, args.chunk or _sweep.FIXED_LANES, stream=decision, unit="host device")
     _sweep._local_cpu_devices(n_devices)
-    if (args.jobs or 1) > 1:  # this process runs pinned to one core: one XLA thread (mpajax/_xlaflags.py)
+    if (args.jobs or 1) > 1:  # one core for each process (or fewer than they): one XLA thread (_xlaflags.py)
         from .._xlaflags import one_thread_pool
 
         one_thread_pool()
