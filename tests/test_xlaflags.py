@@ -123,16 +123,27 @@ def test_one_thread_pool_only_before_the_backend_and_not_over_the_users_choice(m
 def test_one_thread_pool_gives_the_backend_one_intra_op_thread():
     """What the ``--jobs`` processes rely on: XLA sizes its CPU thread pool by PJRT_NPROC when the backend is
     made (one thread), else by the cores (two or more here)."""
+    # The probe widens its mask to every core it may use (a test worker may be pinned to one; a core the
+    # sandbox refuses is left out) and reads each thread's name, passing over threads that end meanwhile.
     probe = ("import os, sys, mpajax._xlaflags as x\n"
-             "os.sched_setaffinity(0, range(os.cpu_count()))\n"  # a test worker may be pinned to one core
+             "ok = []\n"
+             "for c in range(os.cpu_count() or 1):\n"
+             "    try: os.sched_setaffinity(0, {c}); ok.append(c)\n"
+             "    except OSError: pass\n"
+             "if ok: os.sched_setaffinity(0, ok)\n"
              "if sys.argv[1] == '1': x.one_thread_pool()\n"
              "import jax; jax.devices()\n"
-             "names = [open(f'/proc/self/task/{t}/comm').read().strip() for t in os.listdir('/proc/self/task')]\n"
-             "print(names.count('tf_XLAEigen'), len(os.sched_getaffinity(0)))\n")
+             "names = []\n"
+             "for t in os.listdir('/proc/self/task'):\n"
+             "    try: names.append(open(f'/proc/self/task/{t}/comm').read().strip())\n"
+             "    except OSError: pass\n"
+             "print(names.count('tf_XLAEigen'), len(os.sched_getaffinity(0)), len(names))\n")
     env = {k: v for k, v in os.environ.items() if k != "PJRT_NPROC"}
-    runs = [subprocess.run([sys.executable, "-c", probe, flag], env=env, capture_output=True, text=True, check=True)
+    runs = [subprocess.run([sys.executable, "-c", probe, flag], env=env, capture_output=True, text=True)
             for flag in ("1", "0")]
-    (with_it, cores), (without, _) = (map(int, r.stdout.split()) for r in runs)
-    if cores < 2:
-        pytest.skip("this process may run on one core only")
+    for r in runs:
+        assert r.returncode == 0, r.stderr
+    (with_it, cores, seen), (without, _, _) = (map(int, r.stdout.split()) for r in runs)
+    if cores < 2 or not seen:
+        pytest.skip("this process may run on one core only, or cannot read its threads' names")
     assert with_it == 1 and without >= 2, (with_it, without)
