@@ -15,7 +15,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -331,8 +333,12 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
                        store=st.path if st else None)
     if settings.fixed and todo.size:  # the kernel's pools of lanes, one per device
         order, update = None, tracker.update
-        if shared:  # cells in blocks from the shared counter (skipping those done before this run started)
-            order = (int(i) for i in _share.draw(n) if not done[i])
+        if shared:  # cells in blocks from the shared counter, as positions in todo (the cells of the grid that
+            # were not in the store when this process read it: one that another process of the run finished
+            # before then is skipped here; each cell is drawn once)
+            position = np.full(n, -1)
+            position[todo] = np.arange(todo.size)
+            order = (int(position[i]) for i in _share.draw(n) if position[i] >= 0)
             update = _share.progress(tracker.update)
         _fixed_sweep(cells, base, settings, todo, lanes, devices, st, results, update, order)
         todo = todo[:0]
@@ -444,6 +450,9 @@ def _job(cells: dict, params: dict, store: str, index: int, jobs: int, settings:
     draws from ``share``, or every ``jobs``-th), on its own ``core`` when given. It ends when ``parent`` (the
     process that started it) dies."""
     _end_with_parent(parent)
+    # Ctrl-C in a terminal reaches the whole process group: the command stops its workers itself (and says so
+    # in one line), so a worker's own KeyboardInterrupt would only add a traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if core is not None:
         _pin({core})
     one_thread_pool()  # on its core (or sharing the cores with the others): one XLA thread
@@ -464,7 +473,6 @@ def _end_with_parent(parent: int | None, interval: float = 0.5) -> None:
         return
     if sys.platform.startswith("linux"):
         import ctypes
-        import signal
 
         try:
             ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
@@ -472,7 +480,6 @@ def _end_with_parent(parent: int | None, interval: float = 0.5) -> None:
             pass
     if os.getppid() != parent:  # the parent died before the signal was set
         os._exit(1)
-    import threading
 
     def watch():
         while os.getppid() == parent:
@@ -519,11 +526,14 @@ def _run_jobs(cells, params, store, jobs, settings: Settings, execution: dict, p
                                             execution, os.getpid(), None if cores is None else cores[i], share),
                          daemon=True)
              for i in range(1, jobs)]
-    for p in procs:
-        p.start()
-    if cores is not None:
-        _pin({cores[0]})
     try:
+        for p in procs:  # returns once the worker has read its arguments (after importing mpajax)
+            try:
+                p.start()
+            except OSError as e:  # no memory or process slots left
+                raise SweepJobError(f"a sweep job could not start: {e}") from e
+        if cores is not None:
+            _pin({cores[0]})
         sweep_cells(cells, base, settings=settings, store=store, process_index=0, process_count=jobs,
                     progress=progress, max_seconds=max_seconds, _share=share, **execution)
         for p in procs:
@@ -534,7 +544,7 @@ def _run_jobs(cells, params, store, jobs, settings: Settings, execution: dict, p
                                "rerun to resume")
     finally:  # an error or Ctrl-C here stops the workers too
         for p in procs:
-            if p.is_alive():
+            if p.pid is not None and p.is_alive():
                 p.terminate()
                 p.join()
         if cores is not None:

@@ -399,3 +399,40 @@ def test_fixed_step_sweep_loads_no_solver_library(tmp_path):
     assert after_sweep == [] and "diffrax" in after_simulate, (after_sweep, after_simulate)
     with np.load(tmp_path / "map.npz") as z:
         assert z["mode"].shape == (2, 4, 3)
+
+
+def test_jobs_draw_resumes_a_store_that_holds_some_cells(tmp_path):
+    """A process of a --jobs run that finds some cells in the store already (a resumed run, or a partner that
+    wrote chunks before this process read the store) draws the others from the shared counter: the result is
+    the whole map, cell for cell the map of one process without a store."""
+    import multiprocessing as mp
+
+    from mpajax._sweep import _Share, grid_cells, sweep_cells
+
+    cells, _ = grid_cells(np.linspace(-2 * np.pi, 2 * np.pi, 8), np.linspace(-0.2, 0.2, 12), [np.pi / 2])
+    run = {"method": "rk4", "t_final": 20.0, "window": (10.0, 20.0), "lanes": 32}
+    ref = sweep_cells(cells, **run)
+    store = tmp_path / "jobs.chunks"
+    assert sweep_cells(cells, store=store, process_index=0, process_count=3, **run) is None  # a third of the cells
+    got = sweep_cells(cells, store=store, process_index=0, process_count=1, _share=_Share(mp.get_context("spawn")),
+                      **run)
+    assert sorted(got) == sorted(ref)
+    for k in ref:
+        np.testing.assert_array_equal(got[k], ref[k], err_msg=k)
+
+
+def test_jobs_worker_that_cannot_start_is_a_sweep_job_error(tmp_path, monkeypatch):
+    """A --jobs worker whose process cannot be started (no memory, no process slots) stops the run before any
+    work with a SweepJobError that names the cause (the command prints it in one line, exit code 1)."""
+    import multiprocessing.context as mpc
+
+    from mpajax._sweep import SweepJobError, grid_cells, sweep_cells
+
+    def refuse(self):
+        raise OSError(11, "Resource temporarily unavailable")
+
+    monkeypatch.setattr(mpc.SpawnProcess, "start", refuse)
+    cells, _ = grid_cells(np.linspace(-2 * np.pi, 2 * np.pi, 3), np.linspace(-0.2, 0.2, 3), [np.pi / 2])
+    with pytest.raises(SweepJobError, match="could not start.*Resource temporarily unavailable"):
+        sweep_cells(cells, store=tmp_path / "jobs.chunks", jobs=2, method="rk4", t_final=20.0, window=(10.0, 20.0),
+                    lanes=32)
