@@ -78,20 +78,25 @@ def _same_file(ref, other):
 
 
 
-def test_contract_and_kill_resume(tmp_path, ref, cli_run):
-    """SIGKILL mid-run loses at most the chunk in flight; the rerun resumes and matches a clean run."""
+@pytest.mark.parametrize("stop", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_contract_and_kill_resume(tmp_path, ref, cli_run, stop):
+    """SIGKILL mid-run loses at most the chunk in flight; the rerun resumes and matches a clean run. SIGTERM (a
+    scheduler's time limit) stops the run as Ctrl-C does: one line on stderr, exit code 143, the chunks kept."""
     grid = RUN
     cut = tmp_path / "cut.npz"
 
     env = _paused_env()
-    proc = subprocess.Popen(_cli(*grid, "--out", str(cut)), env=env, stderr=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL)
+    proc = subprocess.Popen(_cli(*grid, "--out", str(cut)), env=env, stderr=subprocess.PIPE,
+                            stdout=subprocess.DEVNULL, text=True)
     chunks = tmp_path / "cut.chunks"
     t0 = time.time()
     while len(list(chunks.glob("c*.npz"))) < 3 and time.time() - t0 < 90:
         time.sleep(0.02)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    proc.send_signal(stop)
+    err = proc.communicate(timeout=60)[1]
+    if stop == signal.SIGTERM:
+        assert proc.returncode == 143 and err.strip().splitlines()[-1] == "mpajax: terminated (SIGTERM)", err
+        assert "Traceback" not in err, err
     n_before = len(list(chunks.glob("c*.npz")))
     assert 3 <= n_before < 12 and not cut.exists()
     again = cli_run(["sweep", *grid, "--out", cut])  # the resume reads the killed process's chunks

@@ -10,6 +10,7 @@ Progress, notes and warnings go through the ``mpajax`` logger (:data:`log`), whi
 from __future__ import annotations
 
 import argparse
+import contextlib
 import difflib
 import logging
 import math
@@ -19,7 +20,8 @@ from pathlib import Path
 
 from .._numbers import number, parse_number, parse_pressure, pressure
 
-__all__ = ["EXIT_USAGE", "EXIT_MAX_STEPS", "UsageError", "Parser", "number", "pressure", "key_value", "add_param_flags",
+__all__ = ["EXIT_USAGE", "EXIT_MAX_STEPS", "UsageError", "Terminated", "stop_signals_raise", "Parser", "number",
+           "pressure", "key_value", "add_param_flags",
            "add_run_flags", "add_output_flags", "base_params", "load_params_file", "params_file", "params_from_args",
            "plant_from_args",
            "resolve_params", "check_out", "check_out_dir", "add_limit_flags", "print_json",
@@ -34,6 +36,39 @@ log = logging.getLogger("mpajax")
 
 class UsageError(Exception):
     """Bad user input; reported on one line with exit code 2."""
+
+
+class Terminated(KeyboardInterrupt):
+    """A stop signal (SIGTERM, as a batch scheduler sends at its time limit), raised in the main thread where
+    Ctrl-C raises KeyboardInterrupt, so that the same cleanup runs; the command ends with exit code 128 +
+    ``signum``."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = int(signum)
+
+
+@contextlib.contextmanager
+def stop_signals_raise(signums=None):
+    """While inside: each of ``signums`` (default SIGTERM) raises :class:`Terminated` in the main thread (a no-op
+    in another thread); the previous handlers are put back after."""
+    import signal
+    import threading
+
+    signums = (signal.SIGTERM,) if signums is None else tuple(signums)
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def raise_terminated(signum, frame):
+        raise Terminated(signum)
+
+    before = {s: signal.signal(s, raise_terminated) for s in signums}
+    try:
+        yield
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h)
 
 
 class Parser(argparse.ArgumentParser):

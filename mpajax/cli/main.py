@@ -214,7 +214,14 @@ def _main(argv: list[str]) -> int:
     except UsageError as e:
         _say(f"mpajax: error: {_one_line(e, caught)}")
         return EXIT_USAGE
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
+        from .common import Terminated
+
+        if isinstance(e, Terminated):
+            import signal
+
+            _say(f"mpajax: terminated ({signal.Signals(e.signum).name})")
+            return 128 + e.signum
         _say("mpajax: interrupted")
         return 130
     except Exception as e:  # noqa: BLE001 - the one place that turns any error into one line
