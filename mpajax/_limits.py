@@ -44,6 +44,9 @@ BYTES_PER_WINDOW_SAMPLE = 4 * 8 * 12
 # The fixed-step plan (_fixedstep.step_plan) per step: the step times, their shifted copy, the int64 sample
 # index and its int32 copy, its differences, and that copy again on the device and in the compiled program.
 STEP_PLAN_BYTES_PER_STEP = 40
+# A worker process of `sweep --jobs` (interpreter, JAX and the sweep's programs): measured at 280 MB resident
+# with its programs loaded from the compilation cache and 526 MB while the command's process compiled them.
+WORKER_BYTES = 0.5 * 2**30
 FIXED_LANES = 1024  # lanes of the fixed-step kernel's pool per device on the CPU (docs/sweep.md, Compaction)
 LANE_ALIGN = 32  # the fixed-step kernel pads a batch to this many lanes: 4 AVX-512 vectors of float64
 MAX_FIXED_STEPS = 2**31 - 1  # the fixed-step loop counts its steps in int32, as diffrax its max_steps
@@ -171,6 +174,7 @@ class SweepPlan:
     n_steps: int | None
     batches: int
     rtol: float
+    workers: int = 0  # worker processes on this machine (--jobs N: N - 1)
 
     @property
     def lane_seconds(self) -> float:
@@ -179,12 +183,14 @@ class SweepPlan:
 
     def memory(self) -> dict[str, float]:
         """Bytes: ``results`` (per-cell arrays on the host), ``batch`` (window samples, all processes and
-        devices), ``step_plan`` (fixed-step plans, all processes) and their ``total``."""
+        devices), ``step_plan`` (fixed-step plans, all processes), ``workers`` (the worker processes on this
+        machine themselves) and their ``total``."""
         out = {"results": float(self.n_cells) * SWEEP_BYTES_PER_CELL,
                "batch": float(self.processes) * self.devices * self.computed_lanes * (self.n_window + 1)
                * BYTES_PER_WINDOW_SAMPLE,
                "step_plan": float(self.processes) * ((self.n_steps or 0) + 1) * STEP_PLAN_BYTES_PER_STEP
-               if self.n_steps else 0.0}
+               if self.n_steps else 0.0,
+               "workers": float(self.workers) * WORKER_BYTES}
         out["total"] = sum(out.values())
         return out
 
@@ -205,9 +211,10 @@ def _tolerance_factor(rtol: float) -> float:
 
 
 def sweep_plan(n_cells: int, settings, *, lanes: int | None = None, mem_budget: float = 512e6, devices: int = 1,
-               processes: int = 1, cpu: bool = True) -> SweepPlan:
+               processes: int = 1, cpu: bool = True, workers: int = 0) -> SweepPlan:
     """The plan of a sweep of ``n_cells`` cells run by a :class:`~mpajax.Settings` on ``devices`` devices in each
-    of ``processes`` processes (``--jobs``), batched as ``mpajax._sweep.sweep_cells`` batches."""
+    of ``processes`` processes (``--jobs``), batched as ``mpajax._sweep.sweep_cells`` batches; ``workers`` of the
+    processes are started on this machine by this one (``--jobs N``: N - 1)."""
     n_window = settings.n_window_samples()
     lanes = batch_lanes(n_window, settings.fixed, cpu, mem_budget, lanes)
     devices, processes = max(1, int(devices)), max(1, int(processes))
@@ -219,7 +226,7 @@ def sweep_plan(n_cells: int, settings, *, lanes: int | None = None, mem_budget: 
         computed = lanes
         batches = -(-share // (lanes * devices))
     return SweepPlan(int(n_cells), settings.t_final, settings.method, lanes, computed, devices, processes, n_window,
-                     settings.n_steps() if settings.fixed else None, batches, settings.rtol)
+                     settings.n_steps() if settings.fixed else None, batches, settings.rtol, max(0, int(workers)))
 
 
 def check_sweep_memory(plan: SweepPlan, *, max_memory_gb: float | None = None) -> dict[str, float]:
@@ -231,9 +238,15 @@ def check_sweep_memory(plan: SweepPlan, *, max_memory_gb: float | None = None) -
              (mem["batch"], f"the batches of {plan.computed_lanes} lanes x {plan.n_window:,} window samples")]
     if plan.n_steps:
         parts.append((mem["step_plan"], f"the fixed-step plan of {plan.n_steps:.3g} steps per cell"))
+    if plan.workers:
+        parts.append((mem["workers"], f"{plan.workers} worker process{'es' if plan.workers > 1 else ''} of "
+                                      f"{_gib(WORKER_BYTES)} each"))
     detail = ", ".join(f"{_gib(b)} {name}" for b, name in sorted(parts, reverse=True))
-    _memory(mem["total"], f"{what} ({detail})", max_memory_gb, "--max-memory",  # its parts: which one to shrink
-            "use a coarser grid, a shorter --t-final, a larger --step or a shorter --window")
+    advice = "use a coarser grid, a shorter --t-final, a larger --step or a shorter --window"
+    if plan.workers and mem["workers"] >= 0.5 * mem["total"]:
+        advice = (f"use fewer --jobs (--jobs {plan.workers + 1} starts {plan.workers} worker processes beside this "
+                  "one; each runs on one core)")
+    _memory(mem["total"], f"{what} ({detail})", max_memory_gb, "--max-memory", advice)  # its parts: which to shrink
     if plan.n_steps and plan.n_steps > MAX_FIXED_STEPS:
         raise LimitError(f"{what}: {plan.t_final:g} s takes {plan.n_steps:.3g} fixed steps per cell, more than the "
                          f"{MAX_FIXED_STEPS} one run counts: use a larger --step or a shorter --t-final")

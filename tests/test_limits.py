@@ -33,6 +33,23 @@ def test_sweep_too_big_for_memory_names_estimate_and_flag():
         check_sweep_memory(sweep_plan(10_000, Settings()), max_memory_gb=1e-6)
 
 
+def test_jobs_count_their_worker_processes_memory(cli_run, tmp_path):
+    """Each worker process of --jobs N costs WORKER_BYTES on this machine: a run that would start more than the
+    memory holds is refused before any process starts, naming the workers and what to change."""
+    from mpajax._limits import WORKER_BYTES
+
+    rk4 = Settings(method="rk4")
+    one, sixteen = sweep_plan(441, rk4, processes=16), sweep_plan(441, rk4, processes=16, workers=15)
+    assert one.memory()["workers"] == 0.0
+    assert sixteen.memory()["total"] - one.memory()["total"] == pytest.approx(15 * WORKER_BYTES)
+    with pytest.raises(LimitError, match=r"15 worker processes of 512 MiB each.*use fewer --jobs \(--jobs 16 starts"):
+        check_sweep_memory(sixteen, max_memory_gb=4.0)
+    r = cli_run(["sweep", "--omega=-2pi:2pi:21", "--sigma=-0.2:0.2:21", "--phi0", "pi/2", "--jobs", "16",
+                 "--max-memory", "4GiB", "--out", tmp_path / "j.npz"])
+    assert r.returncode == 2 and "7.5 GiB 15 worker processes" in r.stderr and "use fewer --jobs" in r.stderr, r.stderr
+    assert not (tmp_path / "j.chunks").exists()
+
+
 def test_fixed_step_runs_are_bounded_by_their_step_plan():
     """What a fixed-step run allocates per step bounds it: 1e9 s at the default step, or 3 s of 1e-9 s steps,
     are refused on four cells, naming the step plan and the flag; past the step count the loop holds no flag

@@ -205,7 +205,7 @@ def _plan(args, grid, settings, processes: int):
     n_cells = grid["omega"][2] * grid["sigma"][2] * len(grid["phi0"])
     cpu = _cpu_only()
     plan = sweep_plan(n_cells, settings, lanes=args.chunk, mem_budget=args.mem_budget * 1e6,
-                      devices=args.devices or 1, processes=processes, cpu=cpu)
+                      devices=args.devices or 1, processes=processes, cpu=cpu, workers=(args.jobs or 1) - 1)
     check_sweep_memory(plan, max_memory_gb=args.max_memory)
     if cpu and args.coordinator is None:
         check_sweep_bound(plan, max_hours=args.max_hours)
@@ -231,6 +231,16 @@ def _check_time(args, plan, settings, cells, params, devices, vmap_width) -> Non
         check_steps(settings, rate.steps_per_s * rate.t_cal, rate.t_cal, what="its slowest calibration cell")
     log.info(f"sweep: estimated {hours(seconds)} for {plan.n_cells:,} cells at "
              f"{plan.n_cells / max(seconds - rate.compile_s, 1e-9):.3g} cells/s ({rate.describe()})")
+
+
+def _usable_cores() -> int | None:
+    """The cores this process may run on, or None where that cannot be read."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count()
 
 
 def _cpu_only() -> bool:
@@ -260,6 +270,10 @@ def _sweep_command(args) -> int:
     _check(args, window)
     settings = settings_from_args(args, t_final=args.t_final, window=window)
     plan = _plan(args, grid, settings, args.jobs or args.num_processes or 1)  # before JAX loads
+    cores = _usable_cores()
+    if args.jobs is not None and cores is not None and args.jobs > cores:
+        log.info(f"sweep: --jobs {args.jobs} on {cores} core{'s' if cores > 1 else ''}: the processes share them (no "
+                 f"faster than --jobs {cores})")
 
     import numpy as np
 
