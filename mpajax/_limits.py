@@ -229,6 +229,20 @@ def sweep_plan(n_cells: int, settings, *, lanes: int | None = None, mem_budget: 
                      settings.n_steps() if settings.fixed else None, batches, settings.rtol, max(0, int(workers)))
 
 
+def check_workers_memory(jobs: int, max_memory_gb: float | None = None) -> None:
+    """Refuse ``sweep(..., jobs=N)`` when its N - 1 worker processes (WORKER_BYTES each) would not fit in
+    ``max_memory_gb`` (default: the memory available now). The command's pre-flight counts them with the rest
+    of the sweep (:func:`check_sweep_memory`) and hands its ``--max-memory`` on."""
+    workers = int(jobs) - 1
+    need = workers * WORKER_BYTES
+    limit = available_memory() if max_memory_gb is None else max_memory_gb * 2**30
+    if workers > 0 and need > limit:
+        src = "the memory available" if max_memory_gb is None else f"max_memory_gb={max_memory_gb:g}"
+        raise LimitError(f"jobs={int(jobs)}: {workers} worker process{'es' if workers > 1 else ''} of "
+                         f"{_gib(WORKER_BYTES)} each need about {_gib(need)} of memory, more than {src} "
+                         f"({_gib(limit)}): use fewer jobs (each is a process of one core), or a larger max_memory_gb")
+
+
 def check_sweep_memory(plan: SweepPlan, *, max_memory_gb: float | None = None) -> dict[str, float]:
     """Refuse a sweep whose plan does not fit in memory, or whose fixed-step cells take more steps than the
     loop counts; returns the plan's bytes."""

@@ -31,7 +31,7 @@ from ._dataset import SweepData, chunk_dir, write_sweep
 from ._domain import traced
 from ._dynamics import initial_state
 from ._fixedstep import run_cells
-from ._limits import FIXED_LANES, batch_lanes, chunk_lanes, pool_lanes
+from ._limits import FIXED_LANES, batch_lanes, check_workers_memory, chunk_lanes, pool_lanes
 from ._metrics import oscillator_metrics, window_metrics
 from ._modes import MODE_NAMES, MOTION_NAMES, label_sweep
 from ._params import Params
@@ -252,7 +252,8 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
                 lanes: int | None = None, vmap_width: int | None = None, mem_budget: float = 512e6,
                 devices: Sequence[jax.Device] | None = None, store: str | Path | None = None,
                 progress: bool | TextIO = False, process_index: int | None = None, process_count: int | None = None,
-                jobs: int | None = None, max_seconds: float | None = None, _share: _Share | None = None,
+                jobs: int | None = None, max_seconds: float | None = None, max_memory_gb: float | None = None,
+                _share: _Share | None = None,
                 **options: Any) -> dict | None:
     """Metrics of flat cells {leaf: (n,)} (any Params leaf names: omega, sigma, phi0, A, gamma, ...).
 
@@ -279,7 +280,8 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
     device each, each on its own core where there are enough, share the cells (the fixed-step kernel on a grid
     of more than one pool of lanes per process: each draws blocks of cells from one shared counter as its lanes
     free up; otherwise every ``jobs``-th cell),
-    then this one gathers the store (benchmarks/parallel.py measures what it gains).
+    then this one gathers the store (benchmarks/parallel.py measures what it gains). The workers (about 0.5 GiB
+    each) must fit in ``max_memory_gb`` (default: the memory available), or the call is refused before any starts.
 
     ``max_seconds``: a time budget checked once, at the first rate measured without the compile (the second
     batch): a run it puts over the budget stops there with a ``LimitError`` giving the estimate
@@ -294,6 +296,7 @@ def sweep_cells(cells: dict, params: Params | None = None, *, settings: Settings
             raise ValueError("jobs needs a store (out=FILE.npz): the processes share it")
         if jax.default_backend() != "cpu":  # every worker would see every accelerator
             raise ValueError(f"jobs is for CPU hosts; on {jax.default_backend()} use the devices (--devices)")
+        check_workers_memory(int(jobs), max_memory_gb)
         execution = {"lanes": lanes, "vmap_width": vmap_width, "mem_budget": mem_budget}
         return _run_jobs(cells, params, store, int(jobs), settings, execution, progress, max_seconds)
     base = Params() if params is None else params

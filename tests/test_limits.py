@@ -50,6 +50,29 @@ def test_jobs_count_their_worker_processes_memory(cli_run, tmp_path):
     assert not (tmp_path / "j.chunks").exists()
 
 
+def test_library_jobs_refuse_workers_that_do_not_fit(tmp_path, monkeypatch):
+    """sweep(..., jobs=N) from Python: N - 1 workers that the memory available (or max_memory_gb) cannot hold are
+    refused before any process starts; a larger max_memory_gb lets them start."""
+    import multiprocessing.context as mpc
+
+    import mpajax._limits as limits
+    from mpajax._sweep import grid_cells, sweep_cells
+
+    def no_start(self):
+        raise AssertionError("a worker was started")
+
+    monkeypatch.setattr(mpc.SpawnProcess, "start", no_start)
+    monkeypatch.setattr(limits, "available_memory", lambda: 3 * 2**30)
+    cells, _ = grid_cells([0.5, 1.0], [0.0, 0.1], [1.0])
+    with pytest.raises(LimitError, match=r"jobs=8: 7 worker processes of 512 MiB each need about 3.5 GiB of memory, "
+                                         r"more than the memory available \(3 GiB\): use fewer jobs"):
+        sweep_cells(cells, store=tmp_path / "s.chunks", jobs=8, method="rk4")
+    with pytest.raises(LimitError, match=r"more than max_memory_gb=2 \(2 GiB\)"):
+        sweep_cells(cells, store=tmp_path / "s.chunks", jobs=8, method="rk4", max_memory_gb=2.0)
+    with pytest.raises(AssertionError, match="a worker was started"):  # a larger allowance lets them start
+        sweep_cells(cells, store=tmp_path / "s.chunks", jobs=8, method="rk4", max_memory_gb=4.0)
+
+
 def test_fixed_step_runs_are_bounded_by_their_step_plan():
     """What a fixed-step run allocates per step bounds it: 1e9 s at the default step, or 3 s of 1e-9 s steps,
     are refused on four cells, naming the step plan and the flag; past the step count the loop holds no flag

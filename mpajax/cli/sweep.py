@@ -328,7 +328,8 @@ def _sweep_command(args) -> int:
         res = _sweep.sweep(axes["omega"], axes["sigma"], np.asarray(grid["phi0"]), params, settings=settings,
                            out=args.out, lanes=args.chunk, vmap_width=args.vmap_width,
                            mem_budget=args.mem_budget * 1e6, devices=devices,
-                           progress=False if args.quiet else LogStream(), jobs=jobs, max_seconds=budget, **split)
+                           progress=False if args.quiet else LogStream(), jobs=jobs, max_seconds=budget,
+                           max_memory_gb=args.max_memory, **split)
     except BaseException as e:
         if new_store:
             _remove_if_empty(store)
