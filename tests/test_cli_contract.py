@@ -299,6 +299,25 @@ def test_unexpected_error_one_line_and_trace_file(files, monkeypatch, capsys, tm
     assert "Traceback" in open(trace).read()
 
 
+@pytest.mark.skipif(not hasattr(__import__("signal"), "SIGTERM") or os.name != "posix", reason="POSIX signals")
+def test_sigterm_mid_run_is_one_line_and_exit_143(files, monkeypatch, capsys):
+    """SIGTERM (a scheduler's time limit) while a command runs stops it as Ctrl-C does, with one line and exit
+    code 128 + 15; the handler the process had before is back afterwards."""
+    import signal
+
+    import mpajax._stability as stab
+
+    def killed(params):
+        os.kill(os.getpid(), signal.SIGTERM)
+        raise AssertionError("the signal did not stop the run")
+
+    monkeypatch.setattr(stab, "stability_summary", killed)
+    before = signal.getsignal(signal.SIGTERM)
+    assert main(["stability", *ST]) == 143
+    assert capsys.readouterr().err.splitlines() == ["mpajax: terminated (SIGTERM)"]
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
 @pytest.mark.xdist_group("cli_contract_fig5")  # one worker: the second run reuses the first's compiled solve
 def test_failed_plot_leaves_no_trajectory(files, monkeypatch, capsys):
     """An error after the run (the figure) leaves neither file: both appear at the end or not at all."""

@@ -200,7 +200,7 @@ def _main(argv: list[str]) -> int:
                 args = _parse(argv)
                 _check_vector_width()
                 _use_compile_cache()
-                code = int(args.run(args) or 0)
+                code = _run(args)
             for w in caught:  # a run that ends well shows its warnings as it would have
                 warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
             return code
@@ -232,6 +232,22 @@ def _main(argv: list[str]) -> int:
 
         crash_report(e, argv)
         return EXIT_INTERNAL
+
+
+# Commands that handle stop signals themselves: the rig bridge and the virtual rig end their loops between two
+# steps (their commands and logs must not be cut inside one).
+_OWN_SIGNALS = {"rig", "virtual-rig"}
+
+
+def _run(args) -> int:
+    """The subcommand; SIGTERM (a scheduler's time limit, `kill`) stops it as Ctrl-C does (the same cleanup: a
+    sweep's workers stopped, finished chunks and blocks kept), ending in ``mpajax: terminated (SIGTERM)``."""
+    if args.command in _OWN_SIGNALS:
+        return int(args.run(args) or 0)
+    from .common import stop_signals_raise
+
+    with stop_signals_raise():
+        return int(args.run(args) or 0)
 
 
 def _say(line: str) -> None:

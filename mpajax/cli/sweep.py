@@ -23,7 +23,6 @@ from .common import (
     params_from_args,
     print_json,
     settings_from_args,
-    stop_signals_raise,
     warn_if_degrees,
 )
 
@@ -256,13 +255,6 @@ def _cpu_only() -> bool:
 
 
 def _run_sweep(args) -> int:
-    # SIGTERM (a scheduler's time limit, a kill) stops the sweep as Ctrl-C does: the workers of --jobs are
-    # stopped, finished chunks stay for a rerun, and the command says so (exit code 143)
-    with stop_signals_raise():
-        return _sweep_command(args)
-
-
-def _sweep_command(args) -> int:
     import io
     import shutil
 
