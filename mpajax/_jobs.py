@@ -11,12 +11,21 @@ import math
 import os
 import time
 
-__all__ = ["IDLE_SHARE", "IDLE_INTERVAL_S", "MIN_CHUNKS_PER_JOB", "auto_jobs", "idle_cores", "jobs_for"]
+__all__ = ["IDLE_SHARE", "IDLE_INTERVAL_S", "MIN_CHUNKS_PER_JOB", "auto_jobs", "idle_cores", "jobs_for",
+           "usable_cores"]
 
 # A core counts as free for a second process when at least this share of it was idle at start-up.
 IDLE_SHARE = 0.5
 IDLE_INTERVAL_S = 0.2  # how long auto_jobs watches the CPU counters
 MIN_CHUNKS_PER_JOB = 8  # a process's start costs a few seconds of CPU: fewer chunks than this do not repay it
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity mask on Linux, else the CPU count; at least 1)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
 
 
 def _proc_stat_times(path: str = "/proc/stat") -> tuple[int, int] | None:
@@ -65,10 +74,7 @@ def auto_jobs(n_cells: int, lanes: int, stream=None, *, idle=None, unit: str = "
     0.5 just after a run), then ``jobs_for``. ``idle``: a reading (idle CPUs, source) to use instead
     (tests). Prints the decision and its reason on ``stream`` when given; ``unit``: what is counted ("process", or
     "host device" for devices in one process)."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        cores = os.cpu_count() or 1
+    cores = usable_cores()
     reading = idle if idle is not None else idle_cores()
     if reading is None:
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0

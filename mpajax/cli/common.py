@@ -49,13 +49,12 @@ class Terminated(KeyboardInterrupt):
 
 
 @contextlib.contextmanager
-def stop_signals_raise(signums=None):
-    """While inside: each of ``signums`` (default SIGTERM) raises :class:`Terminated` in the main thread (a no-op
-    in another thread); the previous handlers are put back after."""
+def stop_signals_raise():
+    """While inside: SIGTERM raises :class:`Terminated` in the main thread (a no-op in another thread, where no
+    handler can be set); the previous handler is put back after."""
     import signal
     import threading
 
-    signums = (signal.SIGTERM,) if signums is None else tuple(signums)
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -63,12 +62,11 @@ def stop_signals_raise(signums=None):
     def raise_terminated(signum, frame):
         raise Terminated(signum)
 
-    before = {s: signal.signal(s, raise_terminated) for s in signums}
+    before = signal.signal(signal.SIGTERM, raise_terminated)
     try:
         yield
     finally:
-        for s, h in before.items():
-            signal.signal(s, h)
+        signal.signal(signal.SIGTERM, before)
 
 
 class Parser(argparse.ArgumentParser):

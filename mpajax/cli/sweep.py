@@ -232,16 +232,6 @@ def _check_time(args, plan, settings, cells, params, devices, vmap_width) -> Non
              f"{plan.n_cells / max(seconds - rate.compile_s, 1e-9):.3g} cells/s ({rate.describe()})")
 
 
-def _usable_cores() -> int | None:
-    """The cores this process may run on, or None where that cannot be read."""
-    import os
-
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count()
-
-
 def _cpu_only() -> bool:
     """Whether jax will run on the CPU, without starting a backend: no accelerator plugin or platform set."""
     import importlib.util
@@ -262,8 +252,10 @@ def _run_sweep(args) -> int:
     _check(args, window)
     settings = settings_from_args(args, t_final=args.t_final, window=window)
     plan = _plan(args, grid, settings, args.jobs or args.num_processes or 1)  # before JAX loads
-    cores = _usable_cores()
-    if args.jobs is not None and cores is not None and args.jobs > cores:
+    from .._jobs import usable_cores
+
+    cores = usable_cores()
+    if args.jobs is not None and args.jobs > cores:
         log.info(f"sweep: --jobs {args.jobs} on {cores} core{'s' if cores > 1 else ''}: the processes share them (no "
                  f"faster than --jobs {cores})")
 
